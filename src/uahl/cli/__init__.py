@@ -1,0 +1,41 @@
+"""The ``uahl`` command. Thin: every command calls a function of the package.
+
+Each area registers its commands from its own module here, so that the CLI holds no logic.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+from uahl import __version__
+from uahl.errors import UahlError
+
+
+class _Group(click.Group):
+    """Print a user's error (bad file, bad option value) as one line, exit 2."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except UahlError as exc:
+            click.secho(f"error: {exc}", fg="red", err=True)
+            sys.exit(2)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="uahl")
+def main() -> None:
+    """uahl: uncertainty-aware hybrid virtual sensors for the vehicle sideslip angle."""
+
+
+def _register() -> None:
+    from uahl.cli import data_cmds, demo, ml_cmds, physics_cmds, simulate_cmds
+
+    for module in (demo, data_cmds, simulate_cmds, physics_cmds, ml_cmds):
+        for command in module.COMMANDS:
+            main.add_command(command)
+
+
+_register()

@@ -1,0 +1,1 @@
+"""Machine-learning branch: Informer*, vanilla Informer, data-driven baselines, trainer."""

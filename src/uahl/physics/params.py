@@ -1,0 +1,100 @@
+"""Vehicle parameters as data (one object, Smart Fortwo defaults; SPEC "VMM-2").
+
+Used by the vehicle motion models, the identification and, as the true vehicle, by
+the simulator. SI throughout. Values and sources: ``../shared/docs/vehicle-facts.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+
+from uahl.atomic import write_text_atomic
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Single-track / two-track geometry and inertia of the vehicle.
+
+    Defaults: Smart Fortwo (453) with driver and measurement equipment.
+    """
+
+    mass: float = 950.0
+    """m, kg (900-1000 kg with driver and sensors)."""
+    yaw_inertia: float = 750.0
+    """I_z, kg m^2 (about m l_f l_r)."""
+    wheelbase: float = 1.873
+    """l, m (published, 453)."""
+    lr: float = 0.75
+    """l_r, CoG to rear axle, m (40/60 weight split)."""
+    track_front: float = 1.469
+    track_rear: float = 1.430
+    cog_height: float = 0.55
+    cornering_stiffness_front: float = 55_000.0
+    """C_f per axle, N/rad."""
+    cornering_stiffness_rear: float = 110_000.0
+    """C_r per axle, N/rad."""
+    steering_ratio: float = 20.5
+    """r_s, steering wheel angle / road wheel angle (about 20-21 on the real sample)."""
+    wheel_radius: float = 0.285
+    """Dynamic rolling radius, m."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"VehicleParams.{f.name} must be a positive number, got {value!r}")
+        if self.lr >= self.wheelbase:
+            raise ValueError(
+                f"VehicleParams.lr ({self.lr}) must be smaller than the wheelbase "
+                f"({self.wheelbase})"
+            )
+
+    @property
+    def lf(self) -> float:
+        """l_f, CoG to front axle, m."""
+        return self.wheelbase - self.lr
+
+    def understeer_gradient(self) -> float:
+        """K_us in rad/(m/s^2) of the linear single-track model."""
+        return (
+            self.mass
+            / self.wheelbase
+            * (
+                self.lr / self.cornering_stiffness_front
+                - self.lf / self.cornering_stiffness_rear
+            )
+        )
+
+    def with_(self, **changes: float) -> VehicleParams:
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict, *, source: str = "<dict>") -> VehicleParams:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"{source}: unknown vehicle parameter(s) {unknown}")
+        return cls(**{k: float(v) for k, v in data.items()})
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write as JSON atomically (temp file + rename)."""
+        write_text_atomic(path, json.dumps({"vehicle_params": self.to_dict()}, indent=2) + "\n")
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> VehicleParams:
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path}: cannot read vehicle parameters: {exc}") from exc
+        return cls.from_dict(data.get("vehicle_params", data), source=str(path))
+
+
+SMART_FORTWO = VehicleParams()

@@ -1,0 +1,1 @@
+"""ReV-StED-shaped vehicle simulator: the embedded benchmark dataset."""
