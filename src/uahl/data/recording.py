@@ -77,9 +77,7 @@ class Recording:
         if self.target is not None:
             self.target = np.ascontiguousarray(self.target, dtype=np.float64)
             if self.target.shape != (n,):
-                raise ValueError(
-                    f"{where}: target must have shape ({n},), got {self.target.shape}"
-                )
+                raise ValueError(f"{where}: target must have shape ({n},), got {self.target.shape}")
         for key, values in self.extra.items():
             if np.shape(values)[0] != n:
                 raise ValueError(f"{where}: extra channel {key!r} has wrong length")

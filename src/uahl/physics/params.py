@@ -63,10 +63,7 @@ class VehicleParams:
         return (
             self.mass
             / self.wheelbase
-            * (
-                self.lr / self.cornering_stiffness_front
-                - self.lf / self.cornering_stiffness_rear
-            )
+            * (self.lr / self.cornering_stiffness_front - self.lf / self.cornering_stiffness_rear)
         )
 
     def with_(self, **changes: float) -> VehicleParams:
