@@ -1,0 +1,1 @@
+"""Evaluation: metrics (Tables 1-2), uncertainty quality, reports."""
