@@ -1,5 +1,16 @@
-"""Data layer: the Recording type, ReV-StED readers/writers, validation, sync, splits, windows."""
+"""Data layer: the Recording type, ReV-StED readers/writers, validation, sync, splits, windows.
 
+``uahl.data.windows`` (torch) is not imported here, so that file I/O stays light.
+"""
+
+from uahl.data.io import load_dataset, read_recording, write_canonical, write_revsted
 from uahl.data.recording import Recording, Scenario
 
-__all__ = ["Recording", "Scenario"]
+__all__ = [
+    "Recording",
+    "Scenario",
+    "load_dataset",
+    "read_recording",
+    "write_canonical",
+    "write_revsted",
+]

@@ -1,0 +1,138 @@
+"""``uahl data inspect``: a human summary of one recording file and whether it loads.
+
+Lenient where :func:`uahl.data.io.read_recording` is strict: it reports duration, rate,
+channel ranges (file units) and every gap it can find, then gives the loader's verdict.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from uahl import signals
+from uahl.data import io, validate
+from uahl.errors import DataError
+
+
+@dataclass
+class ChannelSummary:
+    key: str
+    column: str
+    unit: str
+    minimum: float
+    maximum: float
+    mean: float
+    n_bad: int
+    """Cells that are missing, non-numeric, NaN or inf."""
+
+
+@dataclass
+class FileInspection:
+    path: str
+    schema: str | None = None
+    n_rows: int = 0
+    duration_s: float | None = None
+    rate_hz: float | None = None
+    channels: list[ChannelSummary] = field(default_factory=list)
+    gaps: list[tuple[int, float]] = field(default_factory=list)
+    """(1-based data row after the gap, gap length s)."""
+    problems: list[str] = field(default_factory=list)
+    error: DataError | None = None
+    """Why :func:`uahl.data.io.read_recording` refuses the file as it is (None: it loads)."""
+
+    @property
+    def loads(self) -> bool:
+        return self.error is None
+
+    def to_text(self) -> str:
+        lines = [f"file      {self.path}"]
+        if self.schema:
+            lines.append(f"schema    {self.schema}")
+        lines.append(f"rows      {self.n_rows}")
+        if self.duration_s is not None:
+            lines.append(f"duration  {self.duration_s:.3f} s")
+        if self.rate_hz is not None:
+            lines.append(f"rate      {self.rate_hz:.3f} Hz (median period)")
+        if self.channels:
+            lines.append("channels  (file units)")
+            width = max(len(c.column) for c in self.channels)
+            for c in self.channels:
+                bad = f"  {c.n_bad} bad cell(s)" if c.n_bad else ""
+                lines.append(
+                    f"  {c.column:<{width}}  {c.unit:<14} min {c.minimum:>11.4g}  "
+                    f"max {c.maximum:>11.4g}  mean {c.mean:>11.4g}{bad}"
+                )
+        if self.gaps:
+            shown = ", ".join(f"row {r} ({d:.3g} s)" for r, d in self.gaps[:10])
+            more = f" and {len(self.gaps) - 10} more" if len(self.gaps) > 10 else ""
+            lines.append(f"gaps      {len(self.gaps)}: {shown}{more}")
+        else:
+            lines.append("gaps      none")
+        for p in self.problems:
+            lines.append(f"problem   {p}")
+        lines.append("verdict   loads" if self.loads else "verdict   does NOT load as it is")
+        return "\n".join(lines)
+
+
+def inspect_file(path: str | os.PathLike) -> FileInspection:
+    """Summarise ``path``; never raises for bad data (the verdict is in ``.error``)."""
+    path = Path(path)
+    report = FileInspection(path=str(path))
+    try:
+        frame, _ = io._read_frame(path)
+        report.n_rows = len(frame)
+        report.schema, mapping = io.resolve_columns(frame.columns, str(path))
+    except DataError as exc:
+        report.error = exc
+        return report
+    for key, column in mapping.items():
+        if column is None:
+            continue
+        ch = signals.BY_KEY[key]
+        values = pd.to_numeric(frame[column], errors="coerce").to_numpy(np.float64)
+        finite = np.isfinite(values)
+        unit = ch.file_unit if report.schema == "revsted" else ch.si_unit
+        unit = unit.split(" (")[0]
+        if key == signals.TIME.key:
+            if finite.sum() >= 2:
+                t = values[finite]
+                report.duration_s = float(t[-1] - t[0])
+                period = validate.median_period(t)
+                report.rate_hz = 1.0 / period if period > 0 else None
+                if finite.all():
+                    for p in validate.check_time(values, column=column, allow_gaps=True):
+                        if p.kind == "gap":
+                            step = float(values[p.row - 1] - values[p.row - 2])
+                            report.gaps.append((int(p.row), step))
+                        else:
+                            report.problems.append(f"{column}, row {p.row}: {p.message}")
+            continue
+        report.channels.append(
+            ChannelSummary(
+                key=key,
+                column=column,
+                unit=unit,
+                minimum=float(values[finite].min()) if finite.any() else float("nan"),
+                maximum=float(values[finite].max()) if finite.any() else float("nan"),
+                mean=float(values[finite].mean()) if finite.any() else float("nan"),
+                n_bad=int((~finite).sum()),
+            )
+        )
+    if mapping.get(signals.TARGET.key) is None:
+        report.problems.append("no target (sideslip) column: usable for inference only")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # listed below instead
+            rec = io.read_recording(path)
+    except DataError as exc:
+        report.error = exc
+        return report
+    names = {k: v for k, v in mapping.items() if v is not None}
+    for p in validate.check_physics(rec.inputs, names=names):
+        report.problems.append(f"warning, {p.column}: {p.message}")
+    return report

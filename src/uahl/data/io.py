@@ -1,0 +1,414 @@
+"""Reading and writing recordings: ReV-StED files and the canonical SI form.
+
+Two on-disk schemas, both CSV or Parquet (chosen by the suffix ``.csv`` / ``.parquet``):
+
+* **ReV-StED** (the dataset's): ``INS_time_sec`` plus the channels under their ReV-StED
+  names in file units (km/h, deg, deg/s, m/s², ``LatAcc_obd`` negative in a left turn).
+  Both namings are read: the full dataset's (``Yawrate_obd``,
+  ``Correvit_vehiclesideslip_angle_COG``) and the published sample's (``yaw_rate``,
+  ``Correvit_slip_angle_COG_corrvittiltcorrected``). Extra columns are ignored, column
+  order is free. The writer uses the full dataset's names.
+* **canonical**: columns named by the :mod:`uahl.signals` keys, SI, ISO 8855 signs. Extra
+  numeric columns (e.g. simulator truth) are kept in :attr:`Recording.extra`.
+
+The schema is detected from the header. The target (β) is optional in both. Every value
+goes through :mod:`uahl.data.validate`; bad input raises :class:`uahl.errors.DataError`
+with file, column and 1-based data row (CSV messages add the file line).
+
+Precision: canonical CSV is written with the shortest round-trip representation (exact
+float64 round trip); ReV-StED CSV writes time that way and the channels in file units with
+12 significant digits, so that a file with up to 12 significant digits (the dataset has
+3 decimals) is reproduced exactly after read -> write. Parquet stores float64 (exact).
+"""
+
+from __future__ import annotations
+
+import io as _io
+import os
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from uahl import signals
+from uahl.atomic import atomic_path
+from uahl.data import validate
+from uahl.data.recording import Recording, Scenario
+from uahl.errors import DataError
+
+CSV_SUFFIXES = (".csv",)
+PARQUET_SUFFIXES = (".parquet", ".pq")
+REVSTED_FLOAT_FORMAT = "%.12g"
+
+#: Column order written by :func:`write_revsted` (the order of the published sample).
+REVSTED_WRITE_ORDER: tuple[signals.Channel, ...] = (
+    signals.TIME,
+    signals.LATERAL_ACCELERATION,
+    signals.BRAKE_PRESSURE,
+    signals.SPEEDOMETER,
+    signals.STEERING_WHEEL_ANGLE,
+    signals.WHEEL_SPEED_FR,
+    signals.WHEEL_SPEED_FL,
+    signals.WHEEL_SPEED_RR,
+    signals.WHEEL_SPEED_RL,
+    signals.YAW_RATE,
+    signals.TARGET,
+)
+
+
+def _file_kind(path: Path) -> str:
+    suffix = path.suffix.lower()
+    if suffix in CSV_SUFFIXES:
+        return "csv"
+    if suffix in PARQUET_SUFFIXES:
+        return "parquet"
+    raise DataError(
+        f"unknown file type {suffix!r}; use {', '.join(CSV_SUFFIXES + PARQUET_SUFFIXES)}",
+        file=str(path),
+    )
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def _check_csv_structure(data: bytes, n_fields: int, file: str) -> None:
+    """Every line must have the header's number of fields (ragged / truncated rows).
+
+    pandas fills a short row with NaN silently, so count the separators per line here
+    (vectorised over the bytes). Skipped for quoted files, where commas may sit in fields.
+    """
+    if b'"' in data:
+        return
+    buf = np.frombuffer(data, dtype=np.uint8)
+    newlines = np.flatnonzero(buf == 10)
+    ends_with_newline = buf.size > 0 and buf[-1] == 10
+    line_ends = newlines if ends_with_newline else np.append(newlines, buf.size)
+    line_starts = np.concatenate(([0], line_ends[:-1] + 1))
+    commas = np.flatnonzero(buf == 44)
+    per_line = np.bincount(np.searchsorted(line_ends, commas), minlength=line_ends.size)
+    lengths = line_ends - line_starts
+    # A line with only "\r" or nothing is blank; allow blank lines at the end only.
+    blank = lengths - (buf[np.maximum(line_ends - 1, 0)] == 13) <= 0
+    last_content = int(np.flatnonzero(~blank)[-1]) if (~blank).any() else -1
+    bad = np.flatnonzero((per_line != n_fields - 1)[: last_content + 1])
+    if bad.size:
+        line = int(bad[0])
+        got = int(per_line[line]) + 1 if not blank[line] else 0
+        truncated = line == last_content and not ends_with_newline and got < n_fields
+        what = "truncated file: the last line is cut" if truncated else "ragged row"
+        raise DataError(
+            f"{what}: file line {line + 1} has {got} field(s), the header has {n_fields}",
+            file=file,
+            row=line,
+        )
+
+
+def _read_frame(path: Path) -> tuple[pd.DataFrame, int | None]:
+    """The raw table and the data-row -> file-line offset (None for Parquet)."""
+    file = str(path)
+    kind = _file_kind(path)
+    if not path.is_file():
+        raise DataError("file does not exist", file=file)
+    if kind == "parquet":
+        try:
+            frame = pd.read_parquet(path)
+        except Exception as exc:  # pyarrow raises several unrelated types
+            raise DataError(f"not a readable Parquet file: {exc}", file=file) from exc
+        if frame.shape[1] == 0:
+            raise DataError("empty file: no columns", file=file)
+        if len(frame) == 0:
+            raise DataError("header only: the file has columns but no data rows", file=file)
+        return frame, None
+    data = path.read_bytes()
+    if not data.strip():
+        raise DataError("empty file", file=file)
+    header_end = data.find(b"\n")
+    header = data if header_end < 0 else data[:header_end]
+    if not data[header_end + 1 :].strip() or header_end < 0:
+        raise DataError("header only: the file has no data rows", file=file)
+    try:
+        frame = pd.read_csv(_io.BytesIO(data), nrows=0)
+    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise DataError(f"unreadable CSV header: {exc}", file=file) from exc
+    del header
+    _check_csv_structure(data, frame.shape[1], file)
+    try:
+        frame = pd.read_csv(_io.BytesIO(data), low_memory=False)
+    except pd.errors.ParserError as exc:
+        raise DataError(f"malformed CSV: {exc}", file=file) from exc
+    return frame, 1
+
+
+def _pick(columns: Sequence[str], names: Sequence[str], file: str) -> str | None:
+    present = [n for n in names if n in columns]
+    if len(present) > 1:
+        raise DataError(
+            f"ambiguous: both {present[0]!r} and {present[1]!r} are present for the same channel",
+            file=file,
+            column=present[1],
+        )
+    return present[0] if present else None
+
+
+def resolve_columns(columns: Sequence[str], file: str) -> tuple[str, dict[str, str | None]]:
+    """Detect the schema and map every canonical key to the file's column name.
+
+    Returns ``("revsted" | "canonical", {key: column})``; the target maps to None when
+    absent. A missing input column is a DataError naming it.
+    """
+    columns = list(columns)
+    keys = (signals.TIME.key, *signals.INPUT_KEYS)
+    n_canonical = sum(k in columns for k in keys)
+    n_revsted = sum(any(n in columns for n in signals.BY_KEY[k].revsted_names) for k in keys)
+    if n_canonical == 0 and n_revsted == 0:
+        raise DataError(
+            f"neither a ReV-StED file ({signals.TIME.file_name!r} ...) nor a canonical one "
+            f"({signals.TIME.key!r} ...): columns are {columns[:12]}",
+            file=file,
+        )
+    schema = "canonical" if n_canonical > n_revsted else "revsted"
+    mapping: dict[str, str | None] = {}
+    for key in (*keys, signals.TARGET.key):
+        ch = signals.BY_KEY[key]
+        names = (key,) if schema == "canonical" else ch.revsted_names
+        mapping[key] = _pick(columns, names, file)
+        if mapping[key] is None and key != signals.TARGET.key:
+            raise DataError(
+                f"missing column for {ch.description} ({ch.key}); expected "
+                + " or ".join(repr(n) for n in names),
+                file=file,
+                column=names[0],
+            )
+    return schema, mapping
+
+
+def _numeric(series: pd.Series, column: str, file: str, line_offset: int | None) -> np.ndarray:
+    if pd.api.types.is_numeric_dtype(series) and not pd.api.types.is_bool_dtype(series):
+        return series.to_numpy(np.float64)
+    values = pd.to_numeric(series, errors="coerce")
+    bad = np.flatnonzero(values.isna().to_numpy() & series.notna().to_numpy())
+    if bad.size:
+        r = int(bad[0]) + 1
+        raise validate.Problem(
+            "non_numeric",
+            f"non-numeric value {series.iloc[r - 1]!r} ({bad.size} such cell(s))",
+            column,
+            r,
+        ).to_error(file, line_offset=line_offset)
+    return values.to_numpy(np.float64)
+
+
+def read_recording(
+    path: str | os.PathLike,
+    *,
+    fill_gaps: bool = False,
+    name: str | None = None,
+    scenarios: Sequence[Scenario] = (),
+    max_gap_s: float = validate.MAX_FILL_GAP_S,
+    physics_checks: bool = True,
+    require_target: bool = False,
+) -> Recording:
+    """Read a ReV-StED or canonical CSV/Parquet file into a validated SI :class:`Recording`.
+
+    ``fill_gaps`` opts in to :func:`uahl.data.validate.fill_gaps` (linear interpolation of
+    gaps up to ``max_gap_s``; the inserted rows are marked in ``extra["gap_filled"]`` and
+    ``scenarios`` — row indices of the file — are moved to the new rows).
+    ``physics_checks=False`` disables the unit/sign plausibility tests of
+    :func:`uahl.data.validate.check_physics` (e.g. for a recording of a standing vehicle
+    whose channels are known to be right); everything else is always checked.
+    """
+    path = Path(path)
+    file = str(path)
+    frame, line_offset = _read_frame(path)
+    schema, mapping = resolve_columns(frame.columns, file)
+    if require_target and mapping[signals.TARGET.key] is None:
+        names = signals.TARGET.revsted_names if schema == "revsted" else (signals.TARGET.key,)
+        raise DataError("the target column is required but missing", file=file, column=names[0])
+
+    def si(key: str) -> np.ndarray:
+        ch = signals.BY_KEY[key]
+        raw = _numeric(frame[mapping[key]], mapping[key], file, line_offset)
+        return raw if schema == "canonical" else ch.file_to_si(raw)
+
+    time = si(signals.TIME.key)
+    problems = validate.check_time(time, column=mapping[signals.TIME.key], allow_gaps=fill_gaps)
+    validate.raise_first(problems, file, line_offset=line_offset)
+    columns = [si(k) for k in signals.INPUT_KEYS]
+    target_col = mapping[signals.TARGET.key]
+    target = si(signals.TARGET.key) if target_col is not None else None
+    for key, values in zip(signals.INPUT_KEYS, columns, strict=True):
+        validate.raise_first(
+            validate.check_values(values, signals.BY_KEY[key], column=mapping[key]),
+            file,
+            line_offset=line_offset,
+        )
+    if target is not None:
+        validate.raise_first(
+            validate.check_values(target, signals.TARGET, column=target_col),
+            file,
+            line_offset=line_offset,
+        )
+    extra: dict[str, np.ndarray] = {}
+    if schema == "canonical":
+        used = {c for c in mapping.values() if c is not None}
+        for c in frame.columns:
+            if c not in used and (
+                pd.api.types.is_numeric_dtype(frame[c]) or pd.api.types.is_bool_dtype(frame[c])
+            ):
+                extra[str(c)] = frame[c].to_numpy()
+    scenarios = tuple(scenarios)
+    if fill_gaps:
+        series = columns + ([target] if target is not None else [])
+        series += [np.asarray(v, dtype=np.float64) for v in extra.values()]
+        time, filled_series, filled, new_index = validate.fill_gaps(
+            time, series, max_gap_s=max_gap_s, file=file, time_column=mapping["time"]
+        )
+        if filled.any():
+            columns = filled_series[: len(columns)]
+            rest = filled_series[len(columns) :]
+            if target is not None:
+                target, rest = rest[0], rest[1:]
+            extra = dict(zip(extra, rest, strict=True))
+            extra["gap_filled"] = filled
+            scenarios = _move_scenarios(scenarios, new_index, file)
+    inputs = np.column_stack(columns)
+    if physics_checks:
+        names = {k: v for k, v in mapping.items() if v is not None}
+        problems = validate.check_physics(inputs, names=names)
+        validate.raise_first(problems, file)
+        for p in problems:  # only non-fatal ones are left
+            warnings.warn(f"{file}: column {p.column!r}: {p.message}", stacklevel=2)
+    try:
+        return Recording(
+            name=name or path.stem,
+            time=time,
+            inputs=inputs,
+            target=target,
+            scenarios=scenarios,
+            source=file,
+            extra=extra,
+        )
+    except ValueError as exc:  # scenario boundaries outside the file
+        raise DataError(str(exc), file=file) from exc
+
+
+def _move_scenarios(
+    scenarios: tuple[Scenario, ...], new_index: np.ndarray, file: str
+) -> tuple[Scenario, ...]:
+    from dataclasses import replace
+
+    n = new_index.size
+    moved = []
+    for sc in scenarios:
+        if sc.stop > n:
+            raise DataError(
+                f"scenario {sc.scenario_id!r} [{sc.start}, {sc.stop}) leaves the file ({n} rows)",
+                file=file,
+            )
+        moved.append(
+            replace(sc, start=int(new_index[sc.start]), stop=int(new_index[sc.stop - 1]) + 1)
+        )
+    return tuple(moved)
+
+
+def detect_schema(path: str | os.PathLike) -> str:
+    """``"revsted"`` or ``"canonical"`` from a file's header (reads the header only)."""
+    path = Path(path)
+    kind = _file_kind(path)
+    if kind == "parquet":
+        import pyarrow.parquet as pq
+
+        columns = pq.read_schema(path).names
+    else:
+        columns = list(pd.read_csv(path, nrows=0).columns)
+    return resolve_columns(columns, str(path))[0]
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def _write_frame(frame: pd.DataFrame, path: Path, *, float_format: str | None) -> Path:
+    kind = _file_kind(path)
+    with atomic_path(path) as tmp:
+        if kind == "parquet":
+            frame.to_parquet(tmp, index=False)
+        else:
+            frame.to_csv(tmp, index=False, float_format=float_format, lineterminator="\n")
+    return path
+
+
+def revsted_frame(recording: Recording, *, include_extra: bool = False) -> pd.DataFrame:
+    """The recording in the ReV-StED schema: full-dataset names, file units, dataset sign."""
+    data: dict[str, np.ndarray] = {}
+    for ch in REVSTED_WRITE_ORDER:
+        if ch is signals.TARGET and recording.target is None:
+            continue
+        data[ch.file_name] = ch.si_to_file(recording.channel(ch.key))
+    if include_extra:
+        for key, values in recording.extra.items():
+            if key in data:
+                raise ValueError(f"extra channel {key!r} clashes with a ReV-StED column")
+            data[key] = values
+    return pd.DataFrame(data)
+
+
+def write_revsted(
+    recording: Recording, path: str | os.PathLike, *, include_extra: bool = False
+) -> Path:
+    """Write the ReV-StED schema (CSV or Parquet by suffix), atomically.
+
+    ``include_extra`` appends ``recording.extra`` channels under their own names, in SI
+    (readers of the schema ignore them).
+    """
+    path = Path(path)
+    frame = revsted_frame(recording, include_extra=include_extra)
+    if _file_kind(path) == "csv":
+        # Shortest exact repr for the epoch time (12 digits would cut sub-second digits).
+        frame[signals.TIME.file_name] = recording.time.astype(str)
+    return _write_frame(frame, path, float_format=REVSTED_FLOAT_FORMAT)
+
+
+def write_canonical(recording: Recording, path: str | os.PathLike) -> Path:
+    """Write the canonical SI form (columns = signal keys + extras), CSV or Parquet, atomic.
+
+    Float64 round trip is exact in both formats (CSV uses the shortest exact repr).
+    """
+    return _write_frame(recording.to_frame(), Path(path), float_format=None)
+
+
+# --------------------------------------------------------------------------- datasets
+
+
+def load_dataset(directory: str | os.PathLike, *, fill_gaps: bool = False) -> list[Recording]:
+    """All recordings of a dataset folder.
+
+    With ``manifest.json`` (:mod:`uahl.data.manifest`), the listed files in order with their
+    scenarios; without, every ``*.csv`` / ``*.parquet`` file (sorted by name) as one
+    recording of one scenario named after the file.
+    """
+    from uahl.data.manifest import MANIFEST_NAME, read_manifest
+
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise DataError("dataset folder does not exist", file=str(directory))
+    if (directory / MANIFEST_NAME).is_file():
+        manifest = read_manifest(directory)
+        return [
+            read_recording(
+                directory / entry.file,
+                fill_gaps=fill_gaps,
+                name=Path(entry.file).stem,
+                scenarios=entry.scenarios,
+            )
+            for entry in manifest.recordings
+        ]
+    files = sorted(
+        p
+        for p in directory.iterdir()
+        if p.is_file() and p.suffix.lower() in CSV_SUFFIXES + PARQUET_SUFFIXES
+    )
+    if not files:
+        raise DataError("no manifest.json and no CSV/Parquet files", file=str(directory))
+    return [read_recording(p, fill_gaps=fill_gaps) for p in files]

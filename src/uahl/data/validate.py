@@ -1,0 +1,419 @@
+"""Validation of recordings read from files: never let a wrong number through silently.
+
+Every check returns :class:`Problem` objects; :func:`raise_first` turns the first fatal one
+into a :class:`uahl.errors.DataError` naming file, column and row. ``uahl data inspect``
+prints them all instead.
+
+Row convention: ``Problem.row`` and ``DataError.row`` are **1-based data rows** (the first
+row after the header is row 1). For CSV files the message also gives the file line
+(``row + 1``, the header being line 1).
+
+Checks (in this order, each on the SI arrays after unit conversion):
+
+* time: finite, strictly increasing (duplicates and steps back are errors), gaps longer
+  than ``GAP_FACTOR`` x the median period (errors unless the caller repairs them with
+  :func:`fill_gaps`);
+* values: NaN/inf, outside :attr:`uahl.signals.Channel.plausible_si`;
+* units and signs by physics (:func:`check_physics`), each only when the recording has
+  enough excitation for the test to be conclusive; the thresholds sit far from the normal
+  values and near the factors of the typical mistakes (3.6 for m/s vs km/h, 57.3 for rad vs
+  deg, -1 for a flipped sign).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from uahl import signals
+from uahl.errors import DataError
+
+GAP_FACTOR = 1.5
+"""A time step longer than this many median periods is a gap."""
+MAX_FILL_GAP_S = 1.0
+"""Default longest gap that :func:`fill_gaps` will interpolate over, seconds."""
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One finding of a check. ``row`` is a 1-based data row (None: whole column/file)."""
+
+    kind: str
+    message: str
+    column: str | None = None
+    row: int | None = None
+    fatal: bool = True
+
+    def to_error(self, file: str | None, *, line_offset: int | None = None) -> DataError:
+        message = self.message
+        if self.row is not None and line_offset is not None:
+            message = f"{message} (file line {self.row + line_offset})"
+        return DataError(message, file=file, column=self.column, row=self.row)
+
+
+def raise_first(
+    problems: Sequence[Problem], file: str | None, *, line_offset: int | None = None
+) -> None:
+    """Raise the first fatal problem as a :class:`DataError`."""
+    for p in problems:
+        if p.fatal:
+            raise p.to_error(file, line_offset=line_offset)
+
+
+def median_period(time: np.ndarray) -> float:
+    """Median sample period in s (robust to CAN jitter and to a few gaps)."""
+    dt = np.diff(time)
+    dt = dt[dt > 0]
+    return float(np.median(dt)) if dt.size else float("nan")
+
+
+def check_time(time: np.ndarray, *, column: str, allow_gaps: bool = False) -> list[Problem]:
+    """Finite, strictly increasing, no gaps (> ``GAP_FACTOR`` median periods)."""
+    problems: list[Problem] = []
+    bad = np.flatnonzero(~np.isfinite(time))
+    if bad.size:
+        problems.append(
+            Problem("nan", f"time is {time[bad[0]]} (NaN/inf)", column, int(bad[0]) + 1)
+        )
+        return problems
+    if time.size < 2:
+        return problems
+    dt = np.diff(time)
+    dup = np.flatnonzero(dt == 0)
+    if dup.size:
+        r = int(dup[0]) + 2
+        problems.append(
+            Problem(
+                "duplicate_time",
+                f"duplicate timestamp {time[r - 1]!r} (same as the previous row; "
+                f"{dup.size} duplicate(s) in total)",
+                column,
+                r,
+            )
+        )
+    back = np.flatnonzero(dt < 0)
+    if back.size:
+        r = int(back[0]) + 2
+        problems.append(
+            Problem(
+                "non_monotonic_time",
+                f"timestamp {time[r - 1]!r} is earlier than the previous row's "
+                f"{time[r - 2]!r} ({back.size} step(s) back in total)",
+                column,
+                r,
+            )
+        )
+    if dup.size or back.size:
+        return problems
+    period = median_period(time)
+    gaps = np.flatnonzero(dt > GAP_FACTOR * period)
+    for g in gaps:
+        problems.append(
+            Problem(
+                "gap",
+                f"gap of {dt[g]:.4g} s before this row (median period {period:.4g} s); "
+                f"repair with fill_gaps=True / --fill-gaps",
+                column,
+                int(g) + 2,
+                fatal=not allow_gaps,
+            )
+        )
+    return problems
+
+
+def find_gaps(time: np.ndarray) -> tuple[np.ndarray, float]:
+    """Indices ``i`` with ``time[i+1] - time[i] > GAP_FACTOR * period``, and the period."""
+    period = median_period(time)
+    return np.flatnonzero(np.diff(time) > GAP_FACTOR * period), period
+
+
+def fill_gaps(
+    time: np.ndarray,
+    columns: Sequence[np.ndarray],
+    *,
+    max_gap_s: float = MAX_FILL_GAP_S,
+    file: str | None = None,
+    time_column: str = "time",
+) -> tuple[np.ndarray, list[np.ndarray], np.ndarray, np.ndarray]:
+    """Opt-in gap repair by linear interpolation onto the regular grid inside each gap.
+
+    For a gap of length ``d`` (> ``GAP_FACTOR`` median periods ``T``),
+    ``k = round(d / T) - 1`` samples are inserted, evenly spaced between the two rows that
+    bound the gap, and every column is linearly interpolated between those two rows. The
+    original samples are kept unchanged. Gaps longer than ``max_gap_s`` are refused (a
+    DataError), because a straight line over a long gap is an invented measurement.
+
+    Returns ``(time, columns, filled_mask, original_row_index)``: ``filled_mask[i]`` is
+    True for inserted rows and ``original_row_index[j]`` is the new index of original
+    row ``j`` (to move scenario boundaries).
+    """
+    gaps, period = find_gaps(time)
+    n = time.size
+    if gaps.size == 0:
+        return time, list(columns), np.zeros(n, dtype=bool), np.arange(n)
+    dt = np.diff(time)
+    too_long = gaps[dt[gaps] > max_gap_s]
+    if too_long.size:
+        g = int(too_long[0])
+        raise DataError(
+            f"gap of {dt[g]:.4g} s before this row is longer than the {max_gap_s} s that "
+            f"fill_gaps may interpolate over; cut the recording there instead",
+            file=file,
+            column=time_column,
+            row=g + 2,
+        )
+    inserted = np.zeros(n, dtype=np.int64)
+    inserted[gaps] = np.maximum(np.rint(dt[gaps] / period).astype(np.int64) - 1, 1)
+    # New index of original row j: j + all samples inserted before it.
+    new_index = np.arange(n) + np.concatenate(([0], np.cumsum(inserted)[:-1]))
+    m = n + int(inserted.sum())
+    new_time = np.empty(m)
+    new_time[new_index] = time
+    filled = np.ones(m, dtype=bool)
+    filled[new_index] = False
+    for g in gaps:
+        k = int(inserted[g])
+        frac = np.arange(1, k + 1) / (k + 1)
+        new_time[new_index[g] + 1 : new_index[g] + 1 + k] = time[g] + frac * dt[g]
+    new_columns = [np.interp(new_time, time, c) for c in columns]
+    return new_time, new_columns, filled, new_index
+
+
+def check_values(values: np.ndarray, channel: signals.Channel, *, column: str) -> list[Problem]:
+    """NaN/inf and physically impossible values of one SI column."""
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size:
+        r = int(bad[0])
+        return [
+            Problem(
+                "nan",
+                f"value is {values[r]} (missing, NaN or inf; {bad.size} such row(s))",
+                column,
+                r + 1,
+            )
+        ]
+    lo, hi = channel.plausible_si
+    out = np.flatnonzero((values < lo) | (values > hi))
+    if out.size:
+        r = int(out[0])
+        return [
+            Problem(
+                "out_of_range",
+                f"value {channel.si_to_file(values[r]):.6g} {channel.file_unit} "
+                f"({values[r]:.6g} {channel.si_unit}) is outside the plausible range "
+                f"[{channel.si_to_file(lo):.6g}, {channel.si_to_file(hi):.6g}] "
+                f"{channel.file_unit}; wrong unit or sensor fault ({out.size} such row(s))",
+                column,
+                r + 1,
+            )
+        ]
+    return []
+
+
+def _slope(y: np.ndarray, x: np.ndarray) -> tuple[float, float]:
+    """Least-squares slope of y = k x through the origin, and the correlation of x, y."""
+    sxx = float(np.dot(x, x))
+    if sxx <= 0 or x.size < 3:
+        return float("nan"), 0.0
+    k = float(np.dot(x, y)) / sxx
+    sx, sy = np.std(x), np.std(y)
+    r = float(np.corrcoef(x, y)[0, 1]) if sx > 0 and sy > 0 else 0.0
+    return k, r
+
+
+MIN_SAMPLES = 25
+"""Samples a physics test needs before its verdict counts (0.5 s at 50 Hz)."""
+
+
+def check_physics(inputs: np.ndarray, *, names: dict[str, str]) -> list[Problem]:
+    """Unit and sign checks from vehicle physics on the SI inputs ``(N, 9)``.
+
+    ``names`` maps canonical keys to the file's column names (for the messages).
+    Findings that match a known mistake (a factor 3.6 or 57, a flipped sign) are fatal;
+    a merely unusual ratio is reported as a non-fatal warning (``Problem.fatal=False``).
+    Tests (each skipped when its excitation is too small to decide):
+
+    1. speedometer / mean wheel speed ~ 1 (the speedometer over-reads a few %):
+       ~3.6 or ~1/3.6 means one side is in m/s where km/h is declared;
+    2. each wheel / median of the four wheels ~ 1 over the recording;
+    3. a_y against v * yaw rate (steady cornering), slope ~ +1 after the dataset's sign
+       flip: ~-1 is a flipped lateral acceleration, ~57 a yaw rate in rad/s declared as
+       deg/s, ~3.6 all speeds in m/s declared as km/h;
+    4. rear wheel-speed difference against yaw rate, slope = rear track (~0.8..2.5 m):
+       ~57 x the track is again a yaw rate in rad/s;
+    5. v * steering wheel angle / yaw rate = steering ratio x wheelbase (kinematic, low
+       a_y), ~15..150 m: below 5 m the steering is in rad where deg is declared.
+    """
+    problems: list[Problem] = []
+    ix = signals.IDX
+    vs = inputs[:, ix["speedometer"]]
+    wheels = inputs[:, [ix[k] for k in signals.WHEEL_SPEED_KEYS]]
+    v = wheels.mean(axis=1)
+    yaw = inputs[:, ix["yaw_rate"]]
+    ay = inputs[:, ix["lateral_acceleration"]]
+    sw = inputs[:, ix["steering_wheel_angle"]]
+
+    def name(key: str) -> str:
+        return names.get(key, key)
+
+    # 1. speedometer vs wheels.
+    moving = np.maximum(np.abs(vs), np.abs(v)) > 3.0
+    if moving.sum() >= MIN_SAMPLES and np.all(np.abs(v[moving]) > 0.05):
+        ratio = float(np.median(vs[moving] / v[moving]))
+        if 2.4 < ratio < 5.5:
+            problems.append(
+                Problem(
+                    "wrong_unit",
+                    f"the wheel speeds are {ratio:.2f} x slower than the speedometer: they "
+                    f"look like m/s where km/h is declared",
+                    name(signals.WHEEL_SPEED_KEYS[0]),
+                )
+            )
+        elif 1 / 5.5 < ratio < 1 / 2.4:
+            problems.append(
+                Problem(
+                    "wrong_unit",
+                    f"the speedometer reads {1 / ratio:.2f} x less than the wheel speeds: "
+                    f"it looks like m/s where km/h is declared",
+                    name("speedometer"),
+                )
+            )
+        elif not 0.7 < ratio < 1.5:
+            problems.append(
+                Problem(
+                    "inconsistent",
+                    f"speedometer / mean wheel speed = {ratio:.3g} (expected about 1.0-1.1)",
+                    name("speedometer"),
+                    fatal=False,
+                )
+            )
+    # 2. one wheel against the others.
+    med = np.median(wheels, axis=1)
+    mov = med > 3.0
+    if mov.sum() >= MIN_SAMPLES:
+        for j, key in enumerate(signals.WHEEL_SPEED_KEYS):
+            r = float(np.median(wheels[mov, j] / med[mov]))
+            if not 0.5 < r < 2.0:
+                hint = " (m/s where km/h is declared?)" if 2.4 < 1 / max(r, 1e-9) < 5.5 else ""
+                problems.append(
+                    Problem(
+                        "wrong_unit",
+                        f"this wheel reads {r:.3g} x the median of the four wheels{hint}",
+                        name(key),
+                    )
+                )
+    if any(p.fatal for p in problems):
+        return problems  # tests 3-5 need consistent speeds
+
+    # 3. a_y vs v * yaw rate; decided on the a_y excitation so that a yaw rate that is
+    # 57x too small still gets tested.
+    sel = (np.abs(v) > 2.0) & (np.abs(ay) > 1.0)
+    if sel.sum() >= MIN_SAMPLES:
+        k, r = _slope(ay[sel], v[sel] * yaw[sel])
+        if abs(r) > 0.7 and np.isfinite(k):
+            if k < -0.4:
+                problems.append(
+                    Problem(
+                        "wrong_sign",
+                        f"lateral acceleration has the wrong sign: a_y = {k:.3g} * v * yaw "
+                        f"rate (expected +1 in ISO 8855; ReV-StED's LatAcc_obd is negative "
+                        f"in a left turn and is flipped on reading)",
+                        name("lateral_acceleration"),
+                    )
+                )
+            elif 20 < k < 150:
+                problems.append(
+                    Problem(
+                        "wrong_unit",
+                        f"a_y = {k:.3g} * v * yaw rate (expected ~1): the yaw rate looks like "
+                        f"rad/s where deg/s is declared",
+                        name("yaw_rate"),
+                    )
+                )
+            elif 2.4 < k < 5.5:
+                problems.append(
+                    Problem(
+                        "wrong_unit",
+                        f"a_y = {k:.3g} * v * yaw rate (expected ~1): speedometer and wheel "
+                        f"speeds look like m/s where km/h is declared",
+                        name("speedometer"),
+                    )
+                )
+            elif 1 / 150 < k < 1 / 20:
+                problems.append(
+                    Problem(
+                        "wrong_unit",
+                        f"a_y = {k:.3g} * v * yaw rate (expected ~1): the yaw rate looks like "
+                        f"deg/s where rad/s is declared",
+                        name("yaw_rate"),
+                    )
+                )
+            elif not 0.4 < k < 2.5:
+                problems.append(
+                    Problem(
+                        "inconsistent",
+                        f"a_y = {k:.3g} * v * yaw rate (expected ~1): check the units of "
+                        f"lateral acceleration, yaw rate and speeds",
+                        name("lateral_acceleration"),
+                        fatal=False,
+                    )
+                )
+    # 4. rear wheel-speed difference vs yaw rate = rear track.
+    dv = wheels[:, 3] - wheels[:, 2]
+    sel = np.abs(dv) > 0.1
+    if sel.sum() >= MIN_SAMPLES and not any(p.column == name("yaw_rate") for p in problems):
+        k, r = _slope(dv[sel], yaw[sel])
+        if abs(r) > 0.7 and np.isfinite(k):
+            if 20 < k < 200:
+                problems.append(
+                    Problem(
+                        "wrong_unit",
+                        f"(v_rr - v_rl) = {k:.3g} m * yaw rate (expected the rear track, about "
+                        f"1.4 m): the yaw rate looks like rad/s where deg/s is declared",
+                        name("yaw_rate"),
+                    )
+                )
+            elif k < 0:
+                problems.append(
+                    Problem(
+                        "wrong_sign",
+                        f"(v_rr - v_rl) = {k:.3g} m * yaw rate: yaw rate sign flipped or "
+                        f"left/right wheels swapped (expected about +1.4 m)",
+                        name("yaw_rate"),
+                    )
+                )
+    # 5. steering wheel angle vs kinematic yaw.
+    sel = (np.abs(yaw) > 0.1) & (np.abs(v) > 2.0) & (np.abs(ay) < 4.0)
+    if sel.sum() >= MIN_SAMPLES and not any(p.column == name("yaw_rate") for p in problems):
+        same_sign = float(np.mean(np.sign(sw[sel]) == np.sign(yaw[sel])))
+        product = float(np.median(np.abs(v[sel] * sw[sel] / yaw[sel])))
+        if same_sign < 0.2:
+            problems.append(
+                Problem(
+                    "wrong_sign",
+                    f"steering wheel angle has the opposite sign to the yaw rate in "
+                    f"{1 - same_sign:.0%} of the turning samples (both must be positive left)",
+                    name("steering_wheel_angle"),
+                )
+            )
+        elif product < 5.0:
+            problems.append(
+                Problem(
+                    "wrong_unit",
+                    f"v * steering / yaw rate = {product:.3g} m (expected steering ratio x "
+                    f"wheelbase, ~15-150 m): the steering looks like rad where deg is declared",
+                    name("steering_wheel_angle"),
+                )
+            )
+        elif product > 1000.0:
+            problems.append(
+                Problem(
+                    "wrong_unit",
+                    f"v * steering / yaw rate = {product:.3g} m (expected ~15-150 m): the "
+                    f"steering looks like deg where rad is declared",
+                    name("steering_wheel_angle"),
+                )
+            )
+    return problems

@@ -1,0 +1,226 @@
+"""Attention: ProbSparse self-attention (paper Eq. 2 and 3) and full attention, multi-head layer.
+
+Shapes: ``N`` batch, ``H`` heads, ``L_Q``/``L_K`` query/key lengths, ``D`` head dim,
+``d = H·D`` model dim.
+
+ProbSparse (Zhou et al. 2021, SPEC "ML model"): ``U = c·⌈ln L_K⌉`` keys are sampled per
+query, the sparsity measure ``M(q_i, K) = max_j s_ij − mean_j s_ij`` (Eq. 3) is taken on that
+sample, the top ``u = c·⌈ln L_Q⌉`` queries attend to all keys (Eq. 2) and the lazy ones
+get ``mean(V)`` (unmasked) or the running MEAN of ``V`` (masked). Differences to the
+official Informer2020 code, all deliberate (see docs/informer-notes.md):
+
+- the mean in ``M`` is the mean over the sampled keys (Eq. 3's estimator), not the sampled
+  sum divided by ``L_K``;
+- the masked lazy queries use the running mean, not the running sum;
+- in eval the key sample is a fixed buffer (seeded at construction, saved with the
+  weights), so eval is deterministic and has no random op (exportable);
+- budgets are clamped to ``[1, L]`` so ``L = 1`` samples one key instead of none;
+- attention dropout is applied (training only);
+- when ``u ≥ L_Q`` every query is active and the layer is full attention exactly.
+
+The scores ``Q·Kᵀ`` are computed once as one GEMM and the sampled entries are gathered from
+them: for ``L_K < U·D`` (here 100 < 25·64) that matrix is smaller than the official
+gathered key tensor (``N·H·L_Q·U·D`` floats) and GEMM-fast, and its rows are reused for the
+active queries.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+AttentionKind = Literal["prob", "full"]
+
+_EVAL_SAMPLE_SEED = 20210202  # fixed seed of the eval key sample buffers (any constant works)
+
+
+def sparse_budget(factor: int, length: int) -> int:
+    """``c·⌈ln L⌉`` clamped to ``[1, L]`` (the official code gives 0 at ``L = 1``)."""
+    if length < 1:
+        raise ValueError(f"sequence length must be >= 1, got {length}")
+    return max(1, min(length, factor * math.ceil(math.log(length))))
+
+
+def prob_sparse_attention(
+    q: Tensor,
+    k: Tensor,
+    v: Tensor,
+    *,
+    n_top: int,
+    key_sample: Tensor,
+    causal: bool,
+    dropout_p: float = 0.0,
+    scale: float | None = None,
+) -> Tensor:
+    """ProbSparse attention for given budgets; returns the context ``(N, H, L_Q, D)``.
+
+    ``q``: (N, H, L_Q, D); ``k``, ``v``: (N, H, L_K, D); ``key_sample``: (L_Q, U) key indices
+    (shared by batch and heads); ``n_top``: number ``u`` of active queries. ``causal``
+    requires ``L_Q == L_K`` (decoder self-attention).
+    """
+    n, h, l_q, d = q.shape
+    l_k = k.shape[2]
+    if causal and l_q != l_k:
+        raise ValueError(f"causal attention needs L_Q == L_K, got {l_q} and {l_k}")
+    scale = 1.0 / math.sqrt(d) if scale is None else scale
+    scores = torch.matmul(q, k.transpose(-2, -1))  # (N, H, L_Q, L_K), unscaled
+    u_keys = key_sample.shape[1]
+    with torch.no_grad():  # the selection is discrete: no gradient flows through it
+        sampled = scores.detach().gather(-1, key_sample.expand(n, h, l_q, u_keys))  # (N,H,L_Q,U)
+        sparsity = sampled.amax(-1) - sampled.mean(-1)  # (N, H, L_Q), Eq. 3 on the sample
+        top = sparsity.topk(n_top, dim=-1, sorted=False).indices  # (N, H, u)
+    rows = scores.gather(2, top.unsqueeze(-1).expand(n, h, n_top, l_k)) * scale  # (N,H,u,L_K)
+    if causal:
+        key_pos = torch.arange(l_k, device=q.device)
+        rows = rows.masked_fill(key_pos > top.unsqueeze(-1), float("-inf"))
+    weights = torch.softmax(rows, dim=-1)
+    if dropout_p > 0.0:
+        weights = F.dropout(weights, p=dropout_p, training=True)
+    active = torch.matmul(weights, v)  # (N, H, u, D)
+    if causal:  # lazy query i gets mean(v_0..v_i): the running MEAN, not the running sum
+        counts = torch.arange(1, l_k + 1, device=v.device, dtype=v.dtype).unsqueeze(-1)
+        context = v.cumsum(dim=2) / counts  # (N, H, L_Q, D)
+    else:
+        context = v.mean(dim=2, keepdim=True).expand(n, h, l_q, d)  # (N, H, L_Q, D)
+    return context.scatter(2, top.unsqueeze(-1).expand(n, h, n_top, d), active)
+
+
+class ProbAttention(nn.Module):
+    """ProbSparse attention with a random key sample in training and a fixed one in eval.
+
+    ``max_len`` bounds the query length covered by the eval sample buffer; longer inputs
+    reuse its rows cyclically (still deterministic).
+    """
+
+    def __init__(
+        self,
+        *,
+        factor: int = 5,
+        causal: bool = False,
+        dropout: float = 0.0,
+        max_len: int = 128,
+        sample_seed: int = 0,
+    ) -> None:
+        super().__init__()
+        self.factor = factor
+        self.causal = causal
+        self.dropout = dropout
+        self.max_len = max_len
+        u_max = sparse_budget(factor, max_len)
+        g = torch.Generator().manual_seed(_EVAL_SAMPLE_SEED + sample_seed)
+        # Uniform [0, 1) numbers; key index = floor(u · L_K): a sample with replacement for
+        # any L_K, fixed for the life of the weights.
+        self.register_buffer("eval_uniform", torch.rand(max_len, u_max, generator=g))
+        self.generator: torch.Generator | None = None  # training sample; None: global RNG
+
+    def key_sample(self, l_q: int, l_k: int, device: torch.device) -> Tensor:
+        """(L_Q, U) key indices: random in training, the fixed buffer sample in eval."""
+        u_keys = sparse_budget(self.factor, l_k)
+        if self.training:
+            idx = torch.randint(l_k, (l_q, u_keys), generator=self.generator)
+            return idx.to(device)
+        uniform = self.eval_uniform
+        if u_keys > uniform.shape[1] or l_q > uniform.shape[0]:
+            rows = torch.arange(l_q, device=uniform.device) % uniform.shape[0]
+            cols = torch.arange(u_keys, device=uniform.device) % uniform.shape[1]
+            uniform = uniform[rows][:, cols]
+        idx = (uniform[:l_q, :u_keys] * l_k).long().clamp_(max=l_k - 1)
+        return idx.to(device)
+
+    def forward(self, q: Tensor, k: Tensor, v: Tensor) -> Tensor:
+        """q (N,H,L_Q,D), k/v (N,H,L_K,D) → context (N,H,L_Q,D)."""
+        l_q, l_k = q.shape[2], k.shape[2]
+        n_top = sparse_budget(self.factor, l_q)
+        p = self.dropout if self.training else 0.0
+        if n_top >= l_q:  # every query active: exactly full attention
+            return full_attention(q, k, v, causal=self.causal, dropout_p=p)
+        return prob_sparse_attention(
+            q,
+            k,
+            v,
+            n_top=n_top,
+            key_sample=self.key_sample(l_q, l_k, q.device),
+            causal=self.causal,
+            dropout_p=p,
+        )
+
+
+def full_attention(
+    q: Tensor, k: Tensor, v: Tensor, *, causal: bool, dropout_p: float = 0.0
+) -> Tensor:
+    """Canonical softmax attention (fused kernel); q (N,H,L_Q,D), k/v (N,H,L_K,D)."""
+    return F.scaled_dot_product_attention(q, k, v, dropout_p=dropout_p, is_causal=causal)
+
+
+class FullAttention(nn.Module):
+    """Full (canonical) attention with the same interface as :class:`ProbAttention`."""
+
+    def __init__(self, *, causal: bool = False, dropout: float = 0.0) -> None:
+        super().__init__()
+        self.causal = causal
+        self.dropout = dropout
+
+    def forward(self, q: Tensor, k: Tensor, v: Tensor) -> Tensor:
+        return full_attention(
+            q, k, v, causal=self.causal, dropout_p=self.dropout if self.training else 0.0
+        )
+
+
+class AttentionLayer(nn.Module):
+    """Multi-head attention: project, split heads, attend, merge heads, project.
+
+    No ``mix`` reshape (the official code's mix scrambles time steps across heads).
+    """
+
+    def __init__(
+        self,
+        d_model: int,
+        n_heads: int,
+        *,
+        kind: AttentionKind = "prob",
+        causal: bool = False,
+        factor: int = 5,
+        dropout: float = 0.0,
+        max_len: int = 128,
+        sample_seed: int = 0,
+    ) -> None:
+        super().__init__()
+        if d_model % n_heads:
+            raise ValueError(f"d_model={d_model} is not divisible by n_heads={n_heads}")
+        self.n_heads = n_heads
+        self.query = nn.Linear(d_model, d_model)
+        self.key_value = nn.Linear(d_model, 2 * d_model)  # one GEMM for K and V
+        self.out = nn.Linear(d_model, d_model)
+        if kind == "prob":
+            self.inner: nn.Module = ProbAttention(
+                factor=factor,
+                causal=causal,
+                dropout=dropout,
+                max_len=max_len,
+                sample_seed=sample_seed,
+            )
+        elif kind == "full":
+            self.inner = FullAttention(causal=causal, dropout=dropout)
+        else:
+            raise ValueError(f"unknown attention kind {kind!r}; use 'prob' or 'full'")
+
+    def forward(self, x_q: Tensor, x_kv: Tensor, *, keep_last: int | None = None) -> Tensor:
+        """x_q (N, L_Q, d), x_kv (N, L_K, d) → (N, L_Q, d), or (N, keep_last, d).
+
+        ``keep_last`` projects only the last rows: all queries still take part in the
+        ProbSparse selection, but the output projection (position-wise) skips the rest.
+        """
+        n, l_q, d_model = x_q.shape
+        l_k = x_kv.shape[1]
+        h = self.n_heads
+        q = self.query(x_q).view(n, l_q, h, -1).transpose(1, 2)  # (N, H, L_Q, D)
+        k, v = self.key_value(x_kv).view(n, l_k, 2, h, -1).permute(2, 0, 3, 1, 4).unbind(0)
+        context = self.inner(q, k, v)  # (N, H, L_Q, D)
+        if keep_last is not None:
+            context = context[:, :, l_q - keep_last :]
+        context = context.transpose(1, 2).reshape(n, context.shape[2], d_model)
+        return self.out(context)

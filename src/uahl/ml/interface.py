@@ -1,0 +1,131 @@
+"""The interface every model of the ML branch implements (Informer*, Informer, baselines).
+
+A model takes a batch ``{"x_enc": (N, L, 9), "x_dec": (N, B+F+1, 9)}`` of normalised
+inputs (the measured β is never part of it, SPEC) and returns its outputs for
+t = L … L+F, i.e. ``(N, F+1)`` tensors, in normalised target units:
+``{"mu", "sigma", "nu"}`` for a Student-t model, ``{"mu"}`` for a point model.
+:meth:`SideslipModel.predict` converts to SI (rad, rad²). The target scaling (mean/std of
+β on the training split, SPEC) lives in buffers, so it is saved with the weights.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar, Literal
+
+import torch
+from torch import Tensor, nn
+
+from uahl.ml.student_t import delta_ml, predictive_variance, student_t_loss
+from uahl.signals import N_INPUTS
+
+OutputKind = Literal["student_t", "point"]
+
+
+@dataclass(frozen=True)
+class WindowSpec:
+    """Window lengths (SPEC "Signals and conventions"): L, B, F at 50 Hz."""
+
+    encoder_length: int = 100
+    context_length: int = 25
+    forecast_length: int = 5
+
+    def __post_init__(self) -> None:
+        if self.encoder_length < 1:
+            raise ValueError(f"encoder_length must be >= 1, got {self.encoder_length}")
+        if not 0 <= self.context_length < self.encoder_length:
+            raise ValueError(
+                f"context_length must be in [0, encoder_length), got {self.context_length}"
+            )
+        if self.forecast_length < 0:
+            raise ValueError(f"forecast_length must be >= 0, got {self.forecast_length}")
+
+    @property
+    def decoder_length(self) -> int:
+        return self.context_length + self.forecast_length + 1
+
+    @property
+    def n_outputs(self) -> int:
+        """F + 1 outputs, for t = L … L+F."""
+        return self.forecast_length + 1
+
+
+@dataclass
+class Prediction:
+    """SI predictions for t = L … L+F, each (N, F+1): β in rad, variances in rad²."""
+
+    beta: Tensor
+    variance: Tensor | None = None
+    """Unclipped predictive variance ν/(ν−2)·σ² (Student-t models)."""
+    delta: Tensor | None = None
+    """δ_ml = min(variance, 1 deg²) (SPEC)."""
+    sigma: Tensor | None = None
+    nu: Tensor | None = None
+
+
+class SideslipModel(nn.Module):
+    """Base of all models: target scaling buffers, loss, SI prediction."""
+
+    output: ClassVar[OutputKind] = "point"
+
+    def __init__(self, window: WindowSpec) -> None:
+        super().__init__()
+        self.window = window
+        self.register_buffer("target_loc", torch.zeros(()))
+        self.register_buffer("target_scale", torch.ones(()))
+
+    def set_target_scaling(self, loc: float, scale: float) -> None:
+        """β_norm = (β − loc)/scale; from the training split's statistics."""
+        if not scale > 0:
+            raise ValueError(f"target scale must be > 0, got {scale}")
+        self.target_loc.fill_(float(loc))
+        self.target_scale.fill_(float(scale))
+
+    def check_batch(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        x_enc, x_dec = batch["x_enc"], batch["x_dec"]
+        w = self.window
+        for key, x, length in (
+            ("x_enc", x_enc, w.encoder_length),
+            ("x_dec", x_dec, w.decoder_length),
+        ):
+            if x.ndim != 3 or tuple(x.shape[1:]) != (length, N_INPUTS):
+                raise ValueError(
+                    f"{key} must have shape (N, {length}, {N_INPUTS}) (the onboard inputs "
+                    f"only), got {tuple(x.shape)}"
+                )
+        return x_enc, x_dec
+
+    def normalise_target(self, y: Tensor) -> Tensor:
+        return (y - self.target_loc) / self.target_scale
+
+    def loss(self, out: dict[str, Tensor], y: Tensor) -> Tensor:
+        """Training loss for SI targets ``y`` (N, F+1): summed over t, batch-averaged.
+
+        Student-t: the NLL of Eq. 4; point models: squared error. Computed in normalised
+        target units (the SI NLL differs by the constant (F+1)·ln scale).
+        """
+        y_norm = self.normalise_target(y)
+        if self.output == "student_t":
+            return student_t_loss(y_norm, out["mu"], out["sigma"], out["nu"])
+        return ((out["mu"] - y_norm) ** 2).sum(dim=-1).mean()
+
+    def to_si(self, out: dict[str, Tensor]) -> Prediction:
+        """Normalised outputs → SI :class:`Prediction`."""
+        beta = out["mu"] * self.target_scale + self.target_loc
+        if self.output != "student_t":
+            return Prediction(beta=beta)
+        sigma = out["sigma"] * self.target_scale
+        variance = predictive_variance(sigma, out["nu"])
+        return Prediction(
+            beta=beta, variance=variance, delta=delta_ml(variance), sigma=sigma, nu=out["nu"]
+        )
+
+    def predict(self, batch: dict[str, Tensor]) -> Prediction:
+        """Deterministic SI prediction (eval mode, no autograd)."""
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.inference_mode():
+                return self.to_si(self(batch))
+        finally:
+            self.train(was_training)

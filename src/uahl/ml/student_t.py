@@ -1,0 +1,82 @@
+"""Student-t output head, its negative log-likelihood (paper Eq. 4) and δ_ml (Eq. 5, SPEC).
+
+The final fully connected layer predicts μ_t, σ_t, ν_t per output step with
+σ = softplus(·) + ε (σ > 0) and ν = 3 + softplus(·) (ν ≥ 3, so the variance
+ν/(ν−2)·σ² exists). The loss is the Student-t NLL summed over t = L … L+F and averaged
+over the batch. δ_ml = min(ν/(ν−2)·σ², 1 deg²): SPEC replaces the paper's max(…, 1),
+which would make δ_ml ≥ 1 and the expert-fusion blend meaningless; the unclipped
+predictive variance is returned as well.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.stats
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from uahl.signals import DEG
+
+NU_MIN = 3.0
+DELTA_CLIP_RAD2 = DEG**2  # 1 deg² in rad²
+_HALF_LOG_PI = 0.5 * math.log(math.pi)
+
+
+class StudentTHead(nn.Module):
+    """(N, T, d) → μ, σ, ν each (N, T), in the model's (normalised) target units."""
+
+    def __init__(self, d_model: int, *, sigma_eps: float = 1e-3) -> None:
+        super().__init__()
+        self.projection = nn.Linear(d_model, 3)
+        self.sigma_eps = sigma_eps
+
+    def forward(self, h: Tensor) -> dict[str, Tensor]:
+        raw = self.projection(h)  # (N, T, 3)
+        mu, sigma_raw, nu_raw = raw.unbind(-1)
+        return {
+            "mu": mu,
+            "sigma": F.softplus(sigma_raw) + self.sigma_eps,
+            "nu": NU_MIN + F.softplus(nu_raw),
+        }
+
+
+def student_t_nll(y: Tensor, mu: Tensor, sigma: Tensor, nu: Tensor) -> Tensor:
+    """Elementwise −ln p(y | μ, σ, ν) (the summand of Eq. 4); broadcasting shapes.
+
+    −ln Γ((ν+1)/2) + ln Γ(ν/2) + ln σ + ½ ln(νπ) + (ν+1)/2 · ln(1 + (y−μ)²/(νσ²)).
+    """
+    z2 = ((y - mu) / sigma) ** 2
+    return (
+        torch.lgamma(nu / 2)
+        - torch.lgamma((nu + 1) / 2)
+        + torch.log(sigma)
+        + 0.5 * torch.log(nu)
+        + _HALF_LOG_PI
+        + (nu + 1) / 2 * torch.log1p(z2 / nu)
+    )
+
+
+def student_t_loss(y: Tensor, mu: Tensor, sigma: Tensor, nu: Tensor) -> Tensor:
+    """Eq. 4: NLL summed over the F+1 output steps (last dim), averaged over the batch."""
+    return student_t_nll(y, mu, sigma, nu).sum(dim=-1).mean()
+
+
+def predictive_variance(sigma: Tensor, nu: Tensor) -> Tensor:
+    """Var[y] = ν/(ν−2)·σ² (finite for ν > 2; the head guarantees ν ≥ 3)."""
+    return nu / (nu - 2) * sigma**2
+
+
+def delta_ml(variance_rad2: Tensor) -> Tensor:
+    """δ_ml = min(variance, 1 deg²) from a variance in rad² (SPEC), in rad²."""
+    return variance_rad2.clamp(max=DELTA_CLIP_RAD2)
+
+
+def central_interval(
+    mu: np.ndarray, sigma: np.ndarray, nu: np.ndarray, level: float = 0.9
+) -> tuple[np.ndarray, np.ndarray]:
+    """Equal-tailed ``level`` interval of the Student-t, numpy (torch has no t quantile)."""
+    half = np.asarray(sigma) * scipy.stats.t.ppf(0.5 + level / 2, np.asarray(nu))
+    return np.asarray(mu) - half, np.asarray(mu) + half

@@ -1,0 +1,95 @@
+"""VMM-1: the kinematic single-track model (paper Eq. 4-5) and its uncertainty (Eq. 10).
+
+    θ_A = θ_sw / r_s
+    β_vm1 = atan(l_r / l · tan θ_A)                     (Eq. 4)
+    ψ̇_vm1 = v · tan θ_A / l                              (Eq. 5)
+    δ_vm1 = |ψ̇_vm1 − ψ̇_obd|                             (Eq. 10, absolute value as SPEC)
+
+v is the vehicle speed from the wheel speeds (SPEC: the speedometer over-reads), taken as
+the mean of the four wheel speeds, the same v_x the paper uses in Eq. 6. Every function
+here is elementwise, so it works on whole recordings (arrays) and on single samples
+(floats) alike; :class:`Vmm1` adds the one-sample-at-a-time ``update(sample)`` form.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from uahl.physics.params import VehicleParams
+from uahl.signals import IDX
+
+_V = IDX["speedometer"]
+_SW = IDX["steering_wheel_angle"]
+_YAW = IDX["yaw_rate"]
+_AY = IDX["lateral_acceleration"]
+_FL, _FR = IDX["wheel_speed_fl"], IDX["wheel_speed_fr"]
+_RL, _RR = IDX["wheel_speed_rl"], IDX["wheel_speed_rr"]
+
+
+def vehicle_speed(inputs: np.ndarray) -> np.ndarray:
+    """v in m/s: mean of the four wheel speeds of ``inputs`` (..., 9), SPEC channel order."""
+    inputs = np.asarray(inputs, dtype=np.float64)
+    return 0.25 * (inputs[..., _FL] + inputs[..., _FR] + inputs[..., _RL] + inputs[..., _RR])
+
+
+def ackermann_angle(steering_wheel_angle, params: VehicleParams):
+    """θ_A = θ_sw / r_s in rad (Eq. 5, right)."""
+    return steering_wheel_angle / params.steering_ratio
+
+
+def kinematic_sideslip(theta_a, params: VehicleParams):
+    """β of the kinematic model, atan(l_r/l · tan θ_A) (Eq. 4)."""
+    return np.arctan(params.lr / params.wheelbase * np.tan(theta_a))
+
+
+def kinematic_yaw_rate(theta_a, speed, params: VehicleParams):
+    """ψ̇ of the kinematic model, v · tan θ_A / l (Eq. 5)."""
+    return speed * np.tan(theta_a) / params.wheelbase
+
+
+@dataclass(frozen=True)
+class Vmm1Output:
+    """VMM-1 estimates, SI: β (rad), ψ̇ (rad/s) and δ_vm1 = |ψ̇_vm1 − ψ̇_obd| (rad/s)."""
+
+    beta: np.ndarray
+    yaw_rate: np.ndarray
+    delta: np.ndarray
+
+
+def vmm1(inputs: np.ndarray, params: VehicleParams) -> Vmm1Output:
+    """Run VMM-1 on inputs of shape (..., 9) (one recording (N, 9), a batch (B, T, 9))."""
+    inputs = np.asarray(inputs, dtype=np.float64)
+    if inputs.shape[-1] != len(IDX):
+        raise ValueError(f"inputs must have {len(IDX)} channels last, got shape {inputs.shape}")
+    theta_a = ackermann_angle(inputs[..., _SW], params)
+    yaw = kinematic_yaw_rate(theta_a, vehicle_speed(inputs), params)
+    return Vmm1Output(
+        beta=kinematic_sideslip(theta_a, params),
+        yaw_rate=yaw,
+        delta=np.abs(yaw - inputs[..., _YAW]),
+    )
+
+
+class Vmm1:
+    """One-sample-at-a-time VMM-1 for the streaming sensor (same numbers as :func:`vmm1`).
+
+    The per-sample path uses plain floats and :mod:`math` only, so it is cheap and maps
+    one-to-one to embedded code.
+    """
+
+    __slots__ = ("_lr_over_l", "_inv_l", "_inv_rs")
+
+    def __init__(self, params: VehicleParams) -> None:
+        self._lr_over_l = params.lr / params.wheelbase
+        self._inv_l = 1.0 / params.wheelbase
+        self._inv_rs = 1.0 / params.steering_ratio
+
+    def update(self, sample) -> tuple[float, float, float]:
+        """One CAN sample (9 SI values, SPEC order) → (β_vm1, ψ̇_vm1, δ_vm1)."""
+        tan_a = math.tan(sample[_SW] * self._inv_rs)
+        speed = 0.25 * (sample[_FL] + sample[_FR] + sample[_RL] + sample[_RR])
+        yaw = speed * tan_a * self._inv_l
+        return math.atan(self._lr_over_l * tan_a), yaw, abs(yaw - sample[_YAW])

@@ -1,0 +1,380 @@
+"""The embedded benchmark: scenario mix, batched simulation, sensors, recordings, files.
+
+``generate_benchmark(config)`` plans a ReV-StED-like mix of scenarios (maneuver shares
+by duration, five drivers, a wet share), simulates them in duration-sorted batches
+(optionally in several processes), applies the sensor models and returns SI
+:class:`~uahl.data.Recording` objects, several scenarios per recording (one driver and one
+road condition per recording, like a test session). With ``out_dir`` it also writes one
+ReV-StED-schema file per recording and ``manifest.json``.
+
+Determinism: one seed → ``SeedSequence`` → the plan generator (scenario list, per-scenario
+seeds) and the vehicle's sensor calibration; every scenario then draws from its own
+``Generator(SeedSequence(scenario.seed))`` (plan, CAN timing, noise), so a scenario is
+reproducible from the manifest alone and independent of the number of processes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from uahl.data.recording import Recording, Scenario
+from uahl.simulate.config import BenchmarkConfig
+from uahl.simulate.drivers import DRIVERS
+from uahl.simulate.maneuvers import DURATION_RANGE, MANEUVERS, ScenarioSpec, build_plan
+from uahl.simulate.runner import ScenarioRun, simulate_batch
+from uahl.simulate.sensors import (
+    IMU_LATENCY,
+    STAMP_MARGIN,
+    VehicleCalibration,
+    apply_can_sensors,
+    can_message_timing,
+    correvit_streams,
+    reference_sideslip,
+)
+
+SESSION_GAP = 600.0
+"""s between recordings (a break between test sessions)."""
+TRUTH_PREFIX = "sim_"
+
+
+@dataclass
+class SimulatedScenario:
+    """One scenario after the sensors: inputs (SI, SPEC order), reference β, truth."""
+
+    spec: ScenarioSpec
+    inputs: np.ndarray
+    target: np.ndarray
+    truth: dict[str, np.ndarray]
+    info: dict
+    raw: dict[str, dict[str, np.ndarray]]
+    """Raw streams with times relative to the scenario start: ``correvit``, ``imu``,
+    ``can_<group>`` (only with ``config.raw_streams``)."""
+
+
+def plan_scenarios(config: BenchmarkConfig) -> list[ScenarioSpec]:
+    """The scenario list: durations per maneuver share, drivers, wet/dry, seeds."""
+    rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(2)[0])
+    total = config.hours * 3600.0
+    shares = {m: w for m, w in config.maneuver_mix.items() if w > 0}
+    norm = sum(shares.values())
+    specs: list[tuple[str, float]] = []
+    for maneuver in MANEUVERS:
+        if maneuver not in shares:
+            continue
+        budget = total * shares[maneuver] / norm
+        lo, hi = DURATION_RANGE[maneuver]
+        count = max(1, int(round(budget / (0.5 * (lo + hi)))))
+        durations = rng.uniform(lo, hi, count)
+        durations *= budget / durations.sum()
+        durations = np.maximum(durations, 20.0)
+        specs += [(maneuver, float(round(d, 2))) for d in durations]
+    order = rng.permutation(len(specs))
+    driver_names = list(DRIVERS)
+    n_wet = int(round(config.wet_fraction * len(specs)))
+    wet = np.zeros(len(specs), dtype=bool)
+    wet[rng.permutation(len(specs))[:n_wet]] = True
+    out = []
+    for rank, i in enumerate(order):
+        maneuver, duration = specs[i]
+        is_wet = bool(wet[rank])
+        friction = rng.uniform(*(config.wet_friction if is_wet else config.dry_friction))
+        out.append(ScenarioSpec(
+            scenario_id=f"s{rank:04d}_{maneuver}",
+            maneuver=maneuver,
+            driver=driver_names[rank % len(driver_names)],
+            friction=float(round(friction, 4)),
+            wet=is_wet,
+            duration=duration,
+            seed=int(rng.integers(0, 2**62)),
+        ))
+    return out
+
+
+def _scenario_rngs(spec: ScenarioSpec) -> list[np.random.Generator]:
+    """plan, timing, driver noise, sensor noise, Correvit noise."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(spec.seed).spawn(5)]
+
+
+def _simulate_and_measure(specs: list[ScenarioSpec], config: BenchmarkConfig,
+                          calibration: VehicleCalibration) -> list[SimulatedScenario]:
+    """One batch: plans, integration, sensors (runs in a worker process)."""
+    dt, sub = config.dt, config.substeps
+    row_dt = dt * sub
+    rngs = [_scenario_rngs(s) for s in specs]
+    plans = [build_plan(s, DRIVERS[s.driver], config.vehicle, r[0])
+             for s, r in zip(specs, rngs, strict=True)]
+    timings = [
+        can_message_timing(int(round(s.duration * config.output_rate_hz)), config.sensors,
+                           r[1], dt, row_dt)
+        for s, r in zip(specs, rngs, strict=True)
+    ]
+    runs = simulate_batch(specs, plans, timings, [r[2] for r in rngs], config)
+    return [
+        _measure(run, timing, r[3], r[4], config, calibration)
+        for run, timing, r in zip(runs, timings, rngs, strict=True)
+    ]
+
+
+def _measure(run: ScenarioRun, timing, rng_sensor, rng_correvit, config: BenchmarkConfig,
+             calibration: VehicleCalibration) -> SimulatedScenario:
+    sensors, sub, dt = config.sensors, config.substeps, config.dt
+    row_dt = dt * sub
+    m = run.n_rows
+    inputs = apply_can_sensors(run.can, run.truth["speed"], timing, config.vehicle, sensors,
+                               calibration, rng_sensor, row_dt)
+    # Correvit / IMU noise for every raw sample, shared by the reference and raw streams.
+    n_steps, n_imu = m * sub, m * 2
+    nvx, nvy, nr = correvit_streams(np.zeros(n_steps), np.zeros(n_steps), np.zeros(n_imu),
+                                    sensors, rng_correvit)
+    c = run.correvit
+    step, qi = c["step"], c["imu_index"]
+    target = reference_sideslip(c["vx_poi"] + nvx[step], c["vy_poi"] + nvy[step],
+                                c["imu_yaw_rate"] + nr[qi], sensors)
+    truth = {TRUTH_PREFIX + k: v for k, v in run.truth.items()}
+    raw: dict[str, dict[str, np.ndarray]] = {}
+    if config.raw_streams:
+        raw = _raw_streams(run, timing, inputs, nvx, nvy, nr, config)
+    return SimulatedScenario(spec=run.spec, inputs=inputs, target=target, truth=truth,
+                             info=run.plan.info, raw=raw)
+
+
+def _raw_streams(run, timing, inputs, nvx, nvy, nr, config) -> dict[str, dict[str, np.ndarray]]:
+    from uahl import signals
+    from uahl.simulate.sensors import CAN_GROUPS
+
+    sensors, dt = config.sensors, config.dt
+    r = run.raw
+    n_steps = len(r["correvit_vx_poi"])
+    period = float(r["imu_period"])
+    n_imu = len(r["imu_yaw_rate"])
+    out = {
+        "correvit": {
+            "time": np.arange(n_steps) * dt + sensors.correvit_latency - STAMP_MARGIN,
+            "vx_poi": r["correvit_vx_poi"] + nvx[:n_steps],
+            "vy_poi": r["correvit_vy_poi"] + nvy[:n_steps],
+        },
+        "imu": {
+            "time": np.arange(n_imu) * period + IMU_LATENCY - STAMP_MARGIN,
+            "acc_x": r["imu_acc_x"],
+            "acc_y": r["imu_acc_y"],
+            "acc_z": r["imu_acc_z"],
+            "roll_rate": r["imu_roll_rate"],
+            "yaw_rate": r["imu_yaw_rate"] + nr[:n_imu],
+        },
+    }
+    # CAN: the messages the 50 Hz rows received, at their receive times.
+    columns = {
+        "speedometer": ["speedometer"],
+        "steering_wheel_angle": ["steering_wheel_angle"],
+        "yaw_rate": ["yaw_rate"],
+        "lateral_acceleration": ["lateral_acceleration"],
+        "brake_pressure": ["brake_pressure"],
+        "wheel_speeds": list(signals.WHEEL_SPEED_KEYS),
+    }
+    for g, group in enumerate(CAN_GROUPS):
+        idx = timing.message_index[:, g]
+        msgs, first_row = np.unique(idx, return_index=True)
+        stream = {"time": timing.receive_time[g][msgs]}
+        for key in columns[group]:
+            stream[key] = inputs[first_row, signals.IDX[key]]
+        out[f"can_{group}"] = stream
+    return out
+
+
+def _batches(specs: list[ScenarioSpec], batch_size: int) -> list[list[ScenarioSpec]]:
+    """Duration-sorted batches (little padding); at least two when there is enough work,
+    so that two processes can share it. Fixed by the config, not by the process count."""
+    ordered = sorted(specs, key=lambda s: (s.duration, s.scenario_id))
+    n_batches = max(math.ceil(len(ordered) / batch_size), 2 if len(ordered) >= 32 else 1)
+    return [list(b) for b in np.array_split(np.array(ordered, dtype=object), n_batches)]
+
+
+def simulate_scenarios(
+    specs: list[ScenarioSpec],
+    config: BenchmarkConfig,
+    *,
+    workers: int = 1,
+    on_batch_done: Callable[[int], None] | None = None,
+) -> list[SimulatedScenario]:
+    """Simulate and measure ``specs``; results in the order of ``specs``."""
+    calibration = VehicleCalibration.draw(
+        config.sensors, np.random.default_rng(np.random.SeedSequence(config.seed).spawn(2)[1])
+    )
+    batches = _batches(specs, config.batch_size)
+    results: dict[str, SimulatedScenario] = {}
+    if workers <= 1 or len(batches) == 1:
+        for batch in batches:
+            for res in _simulate_and_measure(batch, config, calibration):
+                results[res.spec.scenario_id] = res
+            if on_batch_done:
+                on_batch_done(len(batch))
+    else:
+        cfg = replace(config, progress=False)
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = [pool.submit(_simulate_and_measure, b, cfg, calibration) for b in batches]
+            for fut, batch in zip(futures, batches, strict=True):
+                for res in fut.result():
+                    results[res.spec.scenario_id] = res
+                if on_batch_done:
+                    on_batch_done(len(batch))
+    return [results[s.scenario_id] for s in specs]
+
+
+def _assemble(simulated: list[SimulatedScenario], config: BenchmarkConfig) -> list[Recording]:
+    """Group scenarios into recordings: one driver and one road condition per session."""
+    groups: dict[tuple[str, bool], list[SimulatedScenario]] = {}
+    for sc in simulated:
+        groups.setdefault((sc.spec.driver, sc.spec.wet), []).append(sc)
+    recordings = []
+    start = config.start_time
+    row_dt = 1.0 / config.output_rate_hz
+    k = config.scenarios_per_recording
+    for (driver, wet), members in sorted(groups.items()):
+        for c in range(0, len(members), k):
+            chunk = members[c:c + k]
+            name = f"sim_{len(recordings):03d}_{driver}_{'wet' if wet else 'dry'}"
+            n = sum(len(s.target) for s in chunk)
+            scenarios, row = [], 0
+            for s in chunk:
+                scenarios.append(Scenario(
+                    scenario_id=s.spec.scenario_id, start=row, stop=row + len(s.target),
+                    maneuver=s.spec.maneuver, driver=s.spec.driver,
+                    friction=s.spec.friction, wet=s.spec.wet, seed=s.spec.seed,
+                ))
+                row += len(s.target)
+            extra = {key: np.concatenate([s.truth[key] for s in chunk]) for key in chunk[0].truth}
+            rec = Recording(
+                name=name,
+                time=start + np.arange(n) * row_dt,
+                inputs=np.concatenate([s.inputs for s in chunk]),
+                target=np.concatenate([s.target for s in chunk]),
+                scenarios=tuple(scenarios),
+                source=f"uahl.simulate seed={config.seed}",
+                extra=extra,
+            )
+            recordings.append(rec)
+            start += n * row_dt + SESSION_GAP
+    return recordings
+
+
+def raw_streams_of(recording: Recording, simulated: list[SimulatedScenario]
+                   ) -> dict[str, dict[str, np.ndarray]]:
+    """The raw streams of a recording, on the recording's absolute time axis."""
+    by_id = {s.spec.scenario_id: s for s in simulated}
+    out: dict[str, list[dict[str, np.ndarray]]] = {}
+    for sc in recording.scenarios:
+        t0 = recording.time[sc.start]
+        for name, stream in by_id[sc.scenario_id].raw.items():
+            shifted = dict(stream)
+            shifted["time"] = stream["time"] + t0
+            out.setdefault(name, []).append(shifted)
+    return {
+        name: {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+        for name, parts in out.items()
+    }
+
+
+@dataclass
+class Benchmark:
+    """The result of :func:`generate_benchmark_full`."""
+
+    config: BenchmarkConfig
+    specs: list[ScenarioSpec]
+    recordings: list[Recording]
+    simulated: list[SimulatedScenario]
+
+
+def generate_benchmark_full(config: BenchmarkConfig, *, workers: int = 1,
+                            on_batch_done: Callable[[int], None] | None = None) -> Benchmark:
+    specs = plan_scenarios(config)
+    simulated = simulate_scenarios(specs, config, workers=workers, on_batch_done=on_batch_done)
+    return Benchmark(config=config, specs=specs, recordings=_assemble(simulated, config),
+                     simulated=simulated)
+
+
+def generate_benchmark(
+    config: BenchmarkConfig | str = "small",
+    out_dir: str | os.PathLike | None = None,
+    *,
+    seed: int | None = None,
+    workers: int = 1,
+    file_format: str = "csv",
+    include_truth: bool = False,
+) -> list[Recording]:
+    """Generate the benchmark; SI recordings with scenarios (and files when ``out_dir``).
+
+    ``config``: a :class:`BenchmarkConfig` or a preset name (``"small"``, ``"default"``);
+    ``seed`` overrides the config's seed. Each recording's ``extra`` holds the exact
+    simulator states (``sim_beta``, ``sim_vx``, ``sim_vy``, ``sim_yaw_rate``,
+    ``sim_lat_acc_cog``, ``sim_roll``, ``sim_speed``, …), SI.
+    """
+    if isinstance(config, str):
+        config = BenchmarkConfig.preset(config)
+    if seed is not None:
+        config = replace(config, seed=seed)
+    bench = generate_benchmark_full(config, workers=workers)
+    if out_dir is not None:
+        write_benchmark(bench, out_dir, file_format=file_format, include_truth=include_truth)
+    return bench.recordings
+
+
+def write_benchmark(bench: Benchmark, out_dir: str | os.PathLike, *, file_format: str = "csv",
+                    include_truth: bool = False) -> Path:
+    """One ReV-StED file per recording, ``manifest.json``, raw streams under ``raw/``."""
+    from uahl.data.io import write_revsted
+    from uahl.data.manifest import DatasetManifest, RecordingEntry, write_manifest
+
+    if file_format not in ("csv", "parquet"):
+        raise ValueError(f"file_format must be 'csv' or 'parquet', got {file_format!r}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    entries = []
+    for rec in bench.recordings:
+        file = f"{rec.name}.{file_format}"
+        write_revsted(rec, out / file, include_extra=include_truth)
+        entries.append(RecordingEntry(file=file, scenarios=list(rec.scenarios)))
+        if bench.config.raw_streams:
+            _write_raw(raw_streams_of(rec, bench.simulated), out / "raw" / rec.name)
+    info = {s.spec.scenario_id: _jsonable(s.info) for s in bench.simulated}
+    manifest = DatasetManifest(
+        recordings=entries,
+        seed=bench.config.seed,
+        vehicle=bench.config.vehicle.to_dict(),
+        simulator={
+            "generator": "uahl.simulate",
+            "config": _jsonable(bench.config.to_dict()),
+            "drivers": {k: d.to_dict() for k, d in DRIVERS.items()},
+            "scenario_info": info,
+        },
+    )
+    return write_manifest(out, manifest)
+
+
+def _write_raw(streams: dict[str, dict[str, np.ndarray]], folder: Path) -> None:
+    import pandas as pd
+
+    from uahl.atomic import atomic_path
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, stream in streams.items():
+        with atomic_path(folder / f"{name}.parquet") as tmp:
+            pd.DataFrame(stream).to_parquet(tmp, index=False)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return obj

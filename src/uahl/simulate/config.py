@@ -1,0 +1,305 @@
+"""Typed parameters of the simulator: the simulated car (tyres, roll, wheels, drivetrain),
+its sensors, and the benchmark generator (``default`` ≈ 5 h and a ``small`` test preset).
+
+The geometry, inertia and *linear* cornering stiffnesses come from
+:class:`uahl.physics.params.VehicleParams`, the same object the vehicle motion models use,
+so that the simulator's small-slip behaviour is the linear single-track model the VMMs
+assume (the Magic Formula's ``B`` is derived from them, ``B = C_α / (C·D)``). Everything
+else (Magic Formula shape, roll, wheel inertia, brakes, sensors) lives here. SI units.
+Sources: ``../shared/docs/vehicle-facts.md`` and the real sample's README.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+from uahl.physics.params import VehicleParams
+
+G = 9.81
+DEG = math.pi / 180.0
+KMH = 1.0 / 3.6
+
+
+def _check_positive(obj: Any, names: tuple[str, ...]) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{type(obj).__name__}.{name} must be positive, got {value!r}")
+
+
+@dataclass(frozen=True)
+class TyreParams:
+    """Pacejka Magic Formula (pure slip) + cosine combined-slip weights + relaxation.
+
+    Values are typical passenger-car tyre values (facts file: C ≈ 1.3–1.5, relaxation
+    length 0.3–0.5 m). The lateral stiffness is not a free parameter: it is the axle's
+    linear cornering stiffness of :class:`VehicleParams`, split over the two tyres and
+    scaled with the vertical load.
+    """
+
+    c_lat: float = 1.4
+    """C_y, lateral shape factor (peak-to-sliding ratio sin(C·π/2) ≈ 0.81)."""
+    e_lat: float = -0.6
+    """E_y, lateral curvature; negative puts the peak at a realistic 6–9° slip angle."""
+    c_long: float = 1.65
+    """C_x, longitudinal shape factor (Pacejka's typical value)."""
+    e_long: float = -0.5
+    """E_x, longitudinal curvature (peak near 10–12 % slip)."""
+    long_stiffness_per_load: float = 16.0
+    """K_x / F_z: longitudinal slip stiffness per unit load, 1 (≈ 15–20 for car tyres)."""
+    load_sensitivity_mu: float = 0.08
+    """Relative drop of μ per unit relative load increase (μ falls slightly with F_z)."""
+    load_sensitivity_stiffness: float = 0.2
+    """Degressive cornering stiffness: K_y = C_α f (1 − ε (f − 1)), f = F_z / F_z0."""
+    combined_b_lat: float = 10.0
+    """B of G_yκ = cos(C atan(B κ)): 10 halves F_y near 17 % slip."""
+    combined_b_long: float = 10.0
+    """B of G_xα = cos(C atan(B α))."""
+    relaxation_length: float = 0.4
+    """σ, m: first-order lateral relaxation α̇ = |v|/σ (α_ss − α)."""
+    rolling_resistance: float = 0.012
+    """f_r, rolling resistance torque f_r F_z R."""
+
+    def __post_init__(self) -> None:
+        _check_positive(
+            self,
+            ("c_lat", "c_long", "long_stiffness_per_load", "combined_b_lat",
+             "combined_b_long", "relaxation_length"),
+        )
+        if not -2.0 < self.e_lat < 1.0 or not -2.0 < self.e_long < 1.0:
+            raise ValueError("TyreParams: Magic Formula E must lie in (-2, 1)")
+
+
+@dataclass(frozen=True)
+class SimVehicle:
+    """The simulated car: :class:`VehicleParams` plus the parameters only the simulator needs.
+
+    Defaults: Smart Fortwo 453, rear-wheel drive. ``lr = 0.78`` m (between the 40/60
+    estimate 0.75 m and the 0.8 m that fits the real sample kinematically) and
+    ``steering_ratio = 20.5`` (real sample: 20–21). The replay against the real sample
+    (docs/simulate.md) was the check for these choices.
+    """
+
+    params: VehicleParams = field(
+        default_factory=lambda: VehicleParams(lr=0.78, steering_ratio=20.5)
+    )
+    tyre: TyreParams = field(default_factory=TyreParams)
+    roll_stiffness_share_front: float = 0.55
+    """χ_f, front share of the roll stiffness (facts file)."""
+    roll_gradient: float = 5.0 * DEG / G
+    """Steady roll angle per lateral acceleration, rad/(m/s²) (small car: 4–6 °/g)."""
+    roll_inertia: float = 250.0
+    """I_xx of the sprung mass about the roll axis, kg m² (≈ m (T²+h²)/12·0.6)."""
+    roll_damping_ratio: float = 0.5
+    roll_axis_height: float = 0.10
+    """Height of the roll axis under the CoG, m (front/rear roll centres ≈ 0.05/0.15 m)."""
+    ackermann: float = 0.6
+    """Share of the Ackermann correction in the front wheels' steer angles (0 = parallel)."""
+    wheel_inertia_front: float = 0.6
+    """kg m², wheel + brake disc."""
+    wheel_inertia_rear: float = 1.0
+    """kg m², wheel + drum + drive shaft and the gearbox share of the engine inertia."""
+    max_drive_force: float = 3500.0
+    """N at the ground (≈ 1 000 N m wheel torque in first gear)."""
+    max_drive_power: float = 52_000.0
+    """W (52 kW, 71 hp Smart 453)."""
+    brake_gain_front: float = 12.0
+    """N m per bar per front wheel (≈ 1 g at 80 bar, 2/3 front bias)."""
+    brake_gain_rear: float = 6.0
+    drag_area: float = 0.72
+    """c_d A, m² (0.37 × 1.95 m²)."""
+    air_density: float = 1.2
+
+    def __post_init__(self) -> None:
+        _check_positive(
+            self,
+            ("roll_stiffness_share_front", "roll_gradient", "roll_inertia",
+             "roll_damping_ratio", "wheel_inertia_front", "wheel_inertia_rear",
+             "max_drive_force", "max_drive_power", "brake_gain_front", "brake_gain_rear",
+             "drag_area", "air_density"),
+        )
+        if not 0 < self.roll_stiffness_share_front < 1:
+            raise ValueError("SimVehicle.roll_stiffness_share_front must lie in (0, 1)")
+        if not 0 <= self.ackermann <= 1:
+            raise ValueError("SimVehicle.ackermann must lie in [0, 1]")
+        if not 0 <= self.roll_axis_height < self.params.cog_height:
+            raise ValueError("SimVehicle.roll_axis_height must lie below the CoG")
+
+    @property
+    def roll_lever(self) -> float:
+        """h', CoG height above the roll axis, m."""
+        return self.params.cog_height - self.roll_axis_height
+
+    @property
+    def roll_stiffness(self) -> float:
+        """K_φ, N m/rad, from the roll gradient: K φ = m h' (a_y + g φ) at steady state."""
+        m, h = self.params.mass, self.roll_lever
+        return m * h * (1.0 / self.roll_gradient + G)
+
+    @property
+    def roll_damping(self) -> float:
+        k_eff = self.roll_stiffness - self.params.mass * G * self.roll_lever
+        return 2.0 * self.roll_damping_ratio * math.sqrt(k_eff * self.roll_inertia)
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["params"] = self.params.to_dict()
+        return data
+
+    def with_params(self, **changes: float) -> SimVehicle:
+        return replace(self, params=self.params.with_(**changes))
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """Onboard CAN sensors and the Correvit reference.
+
+    Resolutions marked "sample" are measured on the real ReV-StED sample (the smallest
+    non-zero step between distinct values of each column); the others are typical
+    production values from the facts file.
+    """
+
+    yaw_rate_noise: float = 0.15 * DEG
+    yaw_rate_bias_max: float = 0.4 * DEG
+    yaw_rate_resolution: float = 1.28 * DEG
+    """rad/s (sample: 1.28 °/s steps — coarse, but that is what the real CAN gives)."""
+    yaw_rate_bandwidth_hz: float = 15.0
+    lat_acc_noise: float = 0.06
+    lat_acc_bias_max: float = 0.1
+    lat_acc_resolution: float = 0.075
+    """m/s² (sample)."""
+    lat_acc_bandwidth_hz: float = 25.0
+    steering_noise: float = 0.1 * DEG
+    steering_offset_max: float = 2.0 * DEG
+    steering_resolution: float = 0.5 * DEG
+    """rad (sample: ≈ 0.48–0.53° steps)."""
+    wheel_speed_noise: float = 0.03 * KMH
+    wheel_speed_resolution: float = 0.05 * KMH
+    """m/s (sample)."""
+    wheel_radius_error_max: float = 0.02
+    """Relative error of the ECU's nominal radius (±1–3 %); per axle plus per-wheel part."""
+    speedometer_gain_range: tuple[float, float] = (0.02, 0.05)
+    speedometer_offset_range: tuple[float, float] = (0.3 * KMH, 1.0 * KMH)
+    speedometer_resolution: float = 0.0625 * KMH
+    """m/s (sample: 1/16 km/h)."""
+    speedometer_time_constant: float = 0.25
+    brake_pressure_noise: float = 0.05
+    brake_pressure_resolution: float = 1.0 / 11.0
+    """bar (sample: 0.0909 steps)."""
+    brake_pressure_offset_range: tuple[float, float] = (0.2, 1.2)
+    can_periods: dict[str, float] = field(
+        default_factory=lambda: {
+            "speedometer": 0.04,
+            "steering_wheel_angle": 0.01,
+            "yaw_rate": 0.02,
+            "lateral_acceleration": 0.02,
+            "brake_pressure": 0.02,
+            "wheel_speeds": 0.02,
+        }
+    )
+    """CAN message period per signal, s: the closest-preceding value is up to one period old."""
+    can_latency: float = 0.004
+    """Transport + gateway latency, s, on top of the message age."""
+    correvit_noise: float = 0.05 * DEG
+    """β noise σ (accuracy ±0.1° ≈ 2σ)."""
+    correvit_velocity_noise: float = 0.005
+    """m/s per velocity component at the point of installation."""
+    correvit_latency: float = 0.006
+    correvit_position: tuple[float, float, float] = (-1.45, -0.70, 0.45)
+    """Correvit's point of installation relative to the CoG (x fwd, y left, z up), m:
+    rear right corner, as on ReV-StED's test vehicle photo-typical mounts."""
+    acc_sensor_position: tuple[float, float, float] = (0.15, 0.0, -0.15)
+    """The ESC cluster (yaw rate + a_y) near the tunnel, relative to the CoG, m."""
+    imu_position: tuple[float, float, float] = (-0.2, 0.0, 0.05)
+    """ADMA-like IMU relative to the CoG, m."""
+    imu_acc_noise: float = 0.005 * G
+    imu_rate_noise: float = 0.02 * DEG
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+PRESETS = ("default", "small")
+
+
+@dataclass(frozen=True)
+class BenchmarkConfig:
+    """What the generator produces. ``default``: ≈ 5 h ReV-StED-like mix; ``small``: tests.
+
+    ``maneuver_mix`` maps a maneuver name (see :mod:`uahl.simulate.maneuvers`) to its share
+    of the total duration; ``wet_fraction`` of the scenarios use a wet μ.
+    """
+
+    hours: float = 5.0
+    seed: int = 0
+    maneuver_mix: dict[str, float] = field(
+        default_factory=lambda: {
+            "track": 0.28,
+            "constant_radius": 0.15,
+            "figure_eight": 0.12,
+            "slalom": 0.11,
+            "double_lane_change": 0.11,
+            "step_steer": 0.12,
+            "sine_with_dwell": 0.11,
+        }
+    )
+    wet_fraction: float = 0.2
+    dry_friction: tuple[float, float] = (0.95, 1.05)
+    wet_friction: tuple[float, float] = (0.6, 0.7)
+    scenarios_per_recording: int = 8
+    batch_size: int = 192
+    dt: float = 0.002
+    """Integration step, s (500 Hz, the Correvit rate)."""
+    output_rate_hz: float = 50.0
+    raw_streams: bool = False
+    start_time: float = 1_716_990_000.0
+    """Unix time of the first sample (the real sample was recorded in May 2024)."""
+    vehicle: SimVehicle = field(default_factory=SimVehicle)
+    sensors: SensorParams = field(default_factory=SensorParams)
+    progress: bool = False
+
+    def __post_init__(self) -> None:
+        _check_positive(self, ("hours", "dt", "output_rate_hz", "scenarios_per_recording",
+                               "batch_size"))
+        unknown = set(self.maneuver_mix) - set(_known_maneuvers())
+        if unknown:
+            raise ValueError(f"BenchmarkConfig: unknown maneuver(s) {sorted(unknown)}")
+        if any(v < 0 for v in self.maneuver_mix.values()) or sum(
+            self.maneuver_mix.values()
+        ) <= 0:
+            raise ValueError("BenchmarkConfig.maneuver_mix needs non-negative shares")
+        if not 0 <= self.wet_fraction <= 1:
+            raise ValueError("BenchmarkConfig.wet_fraction must lie in [0, 1]")
+        steps = 1.0 / (self.dt * self.output_rate_hz)
+        if abs(steps - round(steps)) > 1e-9:
+            raise ValueError("BenchmarkConfig: 1/(dt·output_rate) must be an integer")
+
+    @property
+    def substeps(self) -> int:
+        """Integration steps per output sample."""
+        return int(round(1.0 / (self.dt * self.output_rate_hz)))
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> BenchmarkConfig:
+        """``default`` (≈ 5 h) or ``small`` (every maneuver and driver, ≈ 4 min)."""
+        if name == "default":
+            return cls(**overrides)
+        if name == "small":
+            base = {"hours": 0.07, "scenarios_per_recording": 4}
+            base.update(overrides)
+            return cls(**base)
+        raise ValueError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["vehicle"] = self.vehicle.to_dict()
+        out["sensors"] = self.sensors.to_dict()
+        return out
+
+
+def _known_maneuvers() -> tuple[str, ...]:
+    from uahl.simulate.maneuvers import MANEUVERS
+
+    return tuple(MANEUVERS)
