@@ -1,5 +1,5 @@
 """Benchmark: WindowDataset over 0.9 M samples (the size of ReV-StED) — build time,
-batching speed and memory.
+batching speed and memory — plus writing/reading those samples as ReV-StED files.
 
 Run: ``.venv/bin/python bench/bench_windows.py [--samples 900000] [--repeats 3]``
 
@@ -12,12 +12,15 @@ from __future__ import annotations
 import argparse
 import gc
 import statistics
+import tempfile
 import time
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
 import torch
 
+from uahl.data.io import read_recording, write_revsted
 from uahl.data.splits import split_scenarios
 from uahl.data.synthetic import synthetic_recording
 from uahl.data.windows import Normalizer, WindowDataset
@@ -52,6 +55,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--batches", type=int, default=1000)
     parser.add_argument("--batch-size", type=int, default=128)
+    parser.add_argument("--skip-io", action="store_true", help="skip the file I/O timing")
     args = parser.parse_args()
     torch.set_num_threads(1)
 
@@ -123,6 +127,26 @@ def main() -> None:
         t_train.append(time.perf_counter() - t0)
     print(f"WindowDataset build (train split only): {statistics.median(t_train):.3f} s, "
           f"{len(train)} windows")  # fmt: skip
+
+    if not args.skip_io:
+        bench_io(recs)
+
+
+def bench_io(recs) -> None:
+    """Write and read all recordings as ReV-StED CSV and Parquet (one pass each)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        for suffix in (".csv", ".parquet"):
+            paths = [Path(tmp) / f"{r.name}{suffix}" for r in recs]
+            t0 = time.perf_counter()
+            for rec, path in zip(recs, paths, strict=True):
+                write_revsted(rec, path)
+            t_write = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            n = sum(len(read_recording(path)) for path in paths)
+            t_read = time.perf_counter() - t0
+            size = sum(p.stat().st_size for p in paths)
+            print(f"ReV-StED {suffix[1:]:<7}: write {t_write:.2f} s, read+validate {t_read:.2f} s "
+                  f"({n} rows, {len(paths)} files, {size / 2**20:.1f} MiB)")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -87,12 +87,13 @@ def random_drive(
     def smooth(scale_s: float) -> np.ndarray:
         white = rng.normal(size=n)
         k = np.exp(-np.arange(int(5 * scale_s / DT)) * DT / scale_s)
-        out = np.convolve(white, k / np.sqrt(np.sum(k**2)), mode="same")
+        # twice: a smooth (differentiable) signal, like a driver's steering
+        out = np.convolve(np.convolve(white, k, mode="same"), k, mode="same")
         return out / max(np.std(out), 1e-9)
 
     speed = np.interp(np.tanh(smooth(8.0) / 1.5), [-1, 1], v_range)
     curvature = smooth(1.5) * 0.5 * max_ay / np.maximum(speed, 1.0) ** 2
-    curvature = np.clip(curvature, -0.12, 0.12)
+    curvature = np.clip(curvature, -0.05, 0.05)
     delta = np.arctan(params.wheelbase * curvature) + params.understeer_gradient() * (
         speed**2 * curvature
     )

@@ -97,3 +97,13 @@ def test_split_command(tmp_path):
     assert len(split.train) + len(split.validation) + len(split.test) == 20
     assert split.seed == 3
     assert f"train {len(split.train)}" in result.output
+
+
+def test_inspect_truncated_file_summarises_complete_rows(tmp_path):
+    path = write_revsted(synthetic_recording(400, seed=6), tmp_path / "t.csv")
+    text = path.read_text()
+    path.write_text(text[: text.rindex("\n", 0, len(text) - 1) + 20])  # cut the last line
+    result = _run("data", "inspect", path)
+    assert result.exit_code == 2
+    assert "rows      399" in result.output and "summary covers data rows 1-399" in result.output
+    assert "truncated file" in result.output and "Traceback" not in result.output

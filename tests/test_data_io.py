@@ -219,3 +219,35 @@ def _empty(tmp_path: Path) -> Path:
     d = tmp_path / "empty"
     d.mkdir()
     return d
+
+
+def test_round_significant_matches_printf_and_prints_short():
+    from uahl.data.io import round_significant
+
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=20_000) * 10.0 ** rng.integers(-8, 12, 20_000)
+    x[:4] = [20.875 / 3.6 * 3.6, 0.0, -0.0, 1716990839.85]
+    got = round_significant(x)
+    ref = np.array([float(f"{v:.12g}") for v in x])
+    assert np.mean(got == ref) > 0.999  # differs only at near-ties, by one last digit
+    np.testing.assert_allclose(got, ref, rtol=1e-11)
+    assert got[0] == 20.875 and repr(float(got[0])) == "20.875"
+    big = got[4:][np.abs(got[4:]) >= 1e-11]  # smaller values are left as they are
+    digits = [len(repr(abs(float(v))).split("e")[0].replace(".", "").strip("0")) for v in big]
+    assert max(digits) <= 12
+    nan_inf = round_significant(np.array([np.nan, np.inf, 1e-300]))
+    assert np.isnan(nan_inf[0]) and nan_inf[1] == np.inf and nan_inf[2] == 1e-300
+
+
+@needs_sample
+def test_real_sample_physics_ratios_are_normal():
+    from uahl.data.validate import physics_ratios
+
+    stats = physics_ratios(read_recording(OBD).inputs)
+    assert 1.0 < stats.speedometer_over_wheels < 1.1  # over-reads by design
+    assert all(0.9 < w < 1.1 for w in stats.wheel_over_median)
+    assert 0.9 < stats.lat_acc_over_v_yaw < 1.3
+    assert stats.rear_track_m == pytest.approx(1.35, abs=0.1)
+    # Steering ratio ~20.5 x wheelbase 1.873 m = 38 m (README: ratio about 21).
+    assert stats.steering_ratio_x_wheelbase_m == pytest.approx(38.4, rel=0.15)
+    assert stats.steering_same_sign > 0.95

@@ -327,3 +327,37 @@ def test_unusual_but_not_wrong_ratio_is_a_warning(tmp_path, frame):
     report = inspect_file(path)
     assert report.loads
     assert any("warning, speedo_obd" in p for p in report.problems)
+
+
+def test_crlf_line_endings_and_trailing_blank_lines_are_fine(tmp_path, rec):
+    text = write_revsted(rec, tmp_path / "a.csv").read_text()
+    path = tmp_path / "crlf.csv"
+    path.write_bytes((text.replace("\n", "\r\n") + "\r\n\r\n").encode())
+    back = read_recording(path)
+    np.testing.assert_array_equal(back.inputs, read_recording(tmp_path / "a.csv").inputs)
+
+
+def test_check_sample_for_streaming(rec):
+    from uahl.data.validate import check_sample
+
+    assert check_sample(rec.inputs[0]) == []
+    bad = rec.inputs[0].copy()
+    bad[2] = np.nan  # yaw rate
+    bad[0] = 200.0  # speedometer 720 km/h
+    problems = check_sample(bad)
+    assert [(p.kind, p.column) for p in problems] == [
+        ("out_of_range", "speedometer"),
+        ("nan", "yaw_rate"),
+    ]
+    with pytest.raises(ValueError, match="shape"):
+        check_sample(rec.inputs[:2])
+
+
+def test_target_dropouts_kept_only_on_request(tmp_path, frame):
+    path = _csv(tmp_path, _set(frame, 20, "Correvit_vehiclesideslip_angle_COG", ""))
+    err = _error(path)
+    assert (err.column, err.row) == ("Correvit_vehiclesideslip_angle_COG", 20)
+    rec = read_recording(path, allow_target_nan=True)
+    assert np.flatnonzero(np.isnan(rec.target)).tolist() == [19]
+    inf = _csv(tmp_path, _set(frame, 20, "Correvit_vehiclesideslip_angle_COG", "inf"), "i.csv")
+    assert _error(inf, allow_target_nan=True).row == 20

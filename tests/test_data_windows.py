@@ -237,3 +237,21 @@ def test_recording_without_target_gives_nan_y(recordings, normalizer):
     ds = WindowDataset([bare], normalizer=normalizer)
     assert torch.isnan(ds[0]["y"]).all()
     assert torch.isfinite(ds[0]["x_enc"]).all()
+
+
+def test_windows_with_nan_targets_are_skipped(recordings, normalizer):
+    rec = recordings[1]
+    beta = rec.target.copy()
+    beta[450] = np.nan  # a reference dropout inside scenario b/s0001 (rows 300-600)
+    holed = Recording(name="b", time=rec.time, inputs=rec.inputs, target=beta,
+                      scenarios=rec.scenarios)  # fmt: skip
+    full = WindowDataset([rec], normalizer=normalizer)
+    ds = WindowDataset([holed], normalizer=normalizer)
+    # Windows with row_t in 450-F ... 450 contain the NaN among their F+1 targets.
+    dropped = set(full.row_t.tolist()) - set(ds.row_t.tolist())
+    assert dropped == set(range(450 - F, 451))
+    assert not torch.isnan(ds.get_batch(np.arange(len(ds)))["y"]).any()
+    kept = WindowDataset([holed], normalizer=normalizer, skip_nan_target=False)
+    assert len(kept) == len(full)
+    norm = Normalizer.fit([holed])
+    assert np.isfinite(norm.target_mean) and np.isfinite(norm.target_std)

@@ -35,6 +35,15 @@ from uahl.signals import DEG
 TINY = {"d_model": 16, "n_heads": 2, "d_ff": 32, "dropout": 0.0}
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny models: one thread avoids OpenMP contention on the shared 2-core machine."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 def _qkv(n=2, h=2, l_q=12, l_k=12, d=8, seed=0, dtype=torch.float64):
     g = torch.Generator().manual_seed(seed)
     return tuple(

@@ -1,5 +1,59 @@
-"""CLI commands of this area (registered in uahl.cli)."""
+"""``uahl simulate``: write the embedded benchmark dataset (ReV-StED schema + manifest)."""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import replace
 
 import click
 
-COMMANDS: list[click.Command] = []
+from uahl.errors import UahlError
+
+
+@click.command("simulate")
+@click.option("--hours", type=click.FloatRange(min=0.001), default=None,
+              help="Total duration (default: the preset's, 5 h for 'default').")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
+              help="Dataset folder to write (created).")
+@click.option("--preset", type=click.Choice(["default", "small"]), default="default",
+              show_default=True)
+@click.option("--raw-streams", is_flag=True,
+              help="Also write the raw multi-rate streams (Correvit 500 Hz, IMU 100 Hz, CAN).")
+@click.option("--format", "file_format", type=click.Choice(["csv", "parquet"]), default="csv",
+              show_default=True)
+@click.option("--include-truth", is_flag=True,
+              help="Append the exact simulator states (sim_*) to every file.")
+@click.option("--workers", type=click.IntRange(min=1), default=min(2, os.cpu_count() or 1),
+              show_default=True, help="Processes.")
+def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_truth, workers):
+    """Simulate the benchmark: Smart Fortwo, 7 maneuvers, 5 drivers, dry and wet."""
+    from tqdm import tqdm
+
+    from uahl.simulate.benchmark import generate_benchmark_full, plan_scenarios, write_benchmark
+    from uahl.simulate.config import BenchmarkConfig
+
+    overrides = {"seed": seed, "raw_streams": raw_streams}
+    if hours is not None:
+        overrides["hours"] = hours
+    try:
+        config = BenchmarkConfig.preset(preset, **overrides)
+    except ValueError as exc:
+        raise UahlError(str(exc)) from exc
+    n = len(plan_scenarios(config))
+    start = time.perf_counter()
+    with tqdm(total=n, desc="simulate", unit="scenario") as bar:
+        bench = generate_benchmark_full(replace(config), workers=workers,
+                                        on_batch_done=bar.update)
+    simulated = time.perf_counter() - start
+    write_benchmark(bench, out_dir, file_format=file_format, include_truth=include_truth)
+    rows = sum(len(r) for r in bench.recordings)
+    click.echo(
+        f"wrote {len(bench.recordings)} recordings, {n} scenarios, {rows} rows "
+        f"({rows / config.output_rate_hz / 3600:.2f} h) to {out_dir} "
+        f"(simulated in {simulated:.1f} s, total {time.perf_counter() - start:.1f} s)"
+    )
+
+
+COMMANDS: list[click.Command] = [simulate]

@@ -42,6 +42,8 @@ class FileInspection:
     gaps: list[tuple[int, float]] = field(default_factory=list)
     """(1-based data row after the gap, gap length s)."""
     problems: list[str] = field(default_factory=list)
+    consistency: validate.PhysicsRatios | None = None
+    """The physics-check statistics (only for a file that loads)."""
     error: DataError | None = None
     """Why :func:`uahl.data.io.read_recording` refuses the file as it is (None: it loads)."""
 
@@ -73,6 +75,8 @@ class FileInspection:
             lines.append(f"gaps      {len(self.gaps)}: {shown}{more}")
         else:
             lines.append("gaps      none")
+        if self.consistency is not None:
+            lines.append(f"physics   {self.consistency.to_text()}")
         for p in self.problems:
             lines.append(f"problem   {p}")
         lines.append("verdict   loads" if self.loads else "verdict   does NOT load as it is")
@@ -84,12 +88,41 @@ def inspect_file(path: str | os.PathLike) -> FileInspection:
     path = Path(path)
     report = FileInspection(path=str(path))
     try:
-        frame, _ = io._read_frame(path)
+        try:
+            frame, _ = io.read_table(path)
+        except DataError as exc:
+            # A ragged / truncated CSV row: summarise the rows before it, keep the verdict.
+            if exc.row is None or exc.row < 2 or path.suffix.lower() not in io.CSV_SUFFIXES:
+                raise
+            report.error = exc
+            frame = pd.read_csv(path, nrows=exc.row - 1)
+            report.problems.append(f"summary covers data rows 1-{exc.row - 1} only: {exc}")
         report.n_rows = len(frame)
         report.schema, mapping = io.resolve_columns(frame.columns, str(path))
     except DataError as exc:
         report.error = exc
         return report
+    _summarise(report, frame, mapping)
+    if report.error is not None:
+        return report
+    if mapping.get(signals.TARGET.key) is None:
+        report.problems.append("no target (sideslip) column: usable for inference only")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # listed below instead
+            rec = io.read_recording(path)
+    except DataError as exc:
+        report.error = exc
+        return report
+    report.consistency = validate.physics_ratios(rec.inputs)
+    names = {k: v for k, v in mapping.items() if v is not None}
+    for p in validate.check_physics(rec.inputs, names=names):
+        report.problems.append(f"warning, {p.column}: {p.message}")
+    return report
+
+
+def _summarise(report: FileInspection, frame: pd.DataFrame, mapping: dict) -> None:
+    """Duration, rate, gaps and channel ranges (file units) of a raw table."""
     for key, column in mapping.items():
         if column is None:
             continue
@@ -123,16 +156,3 @@ def inspect_file(path: str | os.PathLike) -> FileInspection:
                 n_bad=int((~finite).sum()),
             )
         )
-    if mapping.get(signals.TARGET.key) is None:
-        report.problems.append("no target (sideslip) column: usable for inference only")
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # listed below instead
-            rec = io.read_recording(path)
-    except DataError as exc:
-        report.error = exc
-        return report
-    names = {k: v for k, v in mapping.items() if v is not None}
-    for p in validate.check_physics(rec.inputs, names=names):
-        report.problems.append(f"warning, {p.column}: {p.message}")
-    return report

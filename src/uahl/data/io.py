@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.csv as pacsv
 
 from uahl import signals
 from uahl.atomic import atomic_path
@@ -40,7 +42,7 @@ from uahl.errors import DataError
 
 CSV_SUFFIXES = (".csv",)
 PARQUET_SUFFIXES = (".parquet", ".pq")
-REVSTED_FLOAT_FORMAT = "%.12g"
+REVSTED_SIGNIFICANT_DIGITS = 12
 
 #: Column order written by :func:`write_revsted` (the order of the published sample).
 REVSTED_WRITE_ORDER: tuple[signals.Channel, ...] = (
@@ -105,8 +107,9 @@ def _check_csv_structure(data: bytes, n_fields: int, file: str) -> None:
         )
 
 
-def _read_frame(path: Path) -> tuple[pd.DataFrame, int | None]:
-    """The raw table and the data-row -> file-line offset (None for Parquet)."""
+def read_table(path: Path) -> tuple[pd.DataFrame, int | None]:
+    """The raw table (structure checked, values unconverted) and the data-row -> file-line
+    offset (1 for CSV, None for Parquet)."""
     file = str(path)
     kind = _file_kind(path)
     if not path.is_file():
@@ -125,14 +128,12 @@ def _read_frame(path: Path) -> tuple[pd.DataFrame, int | None]:
     if not data.strip():
         raise DataError("empty file", file=file)
     header_end = data.find(b"\n")
-    header = data if header_end < 0 else data[:header_end]
-    if not data[header_end + 1 :].strip() or header_end < 0:
+    if header_end < 0 or not data[header_end + 1 :].strip():
         raise DataError("header only: the file has no data rows", file=file)
     try:
         frame = pd.read_csv(_io.BytesIO(data), nrows=0)
     except (pd.errors.ParserError, UnicodeDecodeError) as exc:
         raise DataError(f"unreadable CSV header: {exc}", file=file) from exc
-    del header
     _check_csv_structure(data, frame.shape[1], file)
     try:
         frame = pd.read_csv(_io.BytesIO(data), low_memory=False)
@@ -209,6 +210,7 @@ def read_recording(
     max_gap_s: float = validate.MAX_FILL_GAP_S,
     physics_checks: bool = True,
     require_target: bool = False,
+    allow_target_nan: bool = False,
 ) -> Recording:
     """Read a ReV-StED or canonical CSV/Parquet file into a validated SI :class:`Recording`.
 
@@ -218,10 +220,13 @@ def read_recording(
     ``physics_checks=False`` disables the unit/sign plausibility tests of
     :func:`uahl.data.validate.check_physics` (e.g. for a recording of a standing vehicle
     whose channels are known to be right); everything else is always checked.
+    ``allow_target_nan=True`` keeps missing/NaN β cells (reference-sensor dropouts) as NaN
+    instead of refusing the file; inf and implausible β stay errors, and
+    :class:`uahl.data.windows.WindowDataset` skips windows whose targets contain NaN.
     """
     path = Path(path)
     file = str(path)
-    frame, line_offset = _read_frame(path)
+    frame, line_offset = read_table(path)
     schema, mapping = resolve_columns(frame.columns, file)
     if require_target and mapping[signals.TARGET.key] is None:
         names = signals.TARGET.revsted_names if schema == "revsted" else (signals.TARGET.key,)
@@ -245,8 +250,9 @@ def read_recording(
             line_offset=line_offset,
         )
     if target is not None:
+        checked = np.where(np.isnan(target), 0.0, target) if allow_target_nan else target
         validate.raise_first(
-            validate.check_values(target, signals.TARGET, column=target_col),
+            validate.check_values(checked, signals.TARGET, column=target_col),
             file,
             line_offset=line_offset,
         )
@@ -329,13 +335,50 @@ def detect_schema(path: str | os.PathLike) -> str:
 # --------------------------------------------------------------------------- writing
 
 
-def _write_frame(frame: pd.DataFrame, path: Path, *, float_format: str | None) -> Path:
+_POW10 = np.array([float(f"1e{i}") for i in range(23)])  # exact doubles 1e0 ... 1e22
+
+
+def round_significant(x: np.ndarray, digits: int = REVSTED_SIGNIFICANT_DIGITS) -> np.ndarray:
+    """The double nearest to ``x`` rounded to ``digits`` significant decimal digits.
+
+    Vectorised ``float(f"{x:.{digits}g}")``: ``rint(x * 10^k) / 10^k`` with an exact power
+    of ten is one correctly rounded division, so the shortest repr of the result has at
+    most ``digits`` digits (e.g. 20.875000000000004 -> 20.875). Near an exact tie the last
+    digit may differ by one from ``%.12g`` (the product ``x * 10^k`` is rounded first);
+    the relative error stays below ``10^(1 - digits)``. Values whose scale needs
+    more than 22 decimals (|x| < 1e-11 at 12 digits) are left as they are.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    out = x.copy()
+    finite = np.isfinite(x) & (x != 0)
+    k = np.zeros(x.shape, dtype=np.int64)
+    k[finite] = digits - 1 - np.floor(np.log10(np.abs(x[finite]))).astype(np.int64)
+    up = finite & (k >= 0) & (k <= 22)
+    out[up] = np.rint(x[up] * _POW10[k[up]]) / _POW10[k[up]]
+    down = finite & (k < 0) & (k >= -22)
+    out[down] = np.rint(x[down] / _POW10[-k[down]]) * _POW10[-k[down]]
+    return out
+
+
+def _write_csv(frame: pd.DataFrame, tmp: Path) -> None:
+    # pyarrow writes floats with the shortest exact repr, ~10x faster than pandas' to_csv.
+    # Its header is always quoted; write a plain one so the file stays quote-free.
+    bad = [c for c in frame.columns if any(ch in str(c) for ch in ',"\n')]
+    if bad:
+        raise ValueError(f"column names must not contain commas, quotes or newlines: {bad}")
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    with open(tmp, "wb") as f:
+        f.write((",".join(map(str, frame.columns)) + "\n").encode())
+        pacsv.write_csv(table, f, write_options=pacsv.WriteOptions(include_header=False))
+
+
+def _write_frame(frame: pd.DataFrame, path: Path) -> Path:
     kind = _file_kind(path)
     with atomic_path(path) as tmp:
         if kind == "parquet":
             frame.to_parquet(tmp, index=False)
         else:
-            frame.to_csv(tmp, index=False, float_format=float_format, lineterminator="\n")
+            _write_csv(frame, tmp)
     return path
 
 
@@ -365,9 +408,12 @@ def write_revsted(
     path = Path(path)
     frame = revsted_frame(recording, include_extra=include_extra)
     if _file_kind(path) == "csv":
-        # Shortest exact repr for the epoch time (12 digits would cut sub-second digits).
-        frame[signals.TIME.file_name] = recording.time.astype(str)
-    return _write_frame(frame, path, float_format=REVSTED_FLOAT_FORMAT)
+        # Channels to 12 significant digits; the epoch time keeps its exact repr
+        # (12 digits would cut sub-second digits).
+        for ch in REVSTED_WRITE_ORDER[1:]:
+            if ch.file_name in frame:
+                frame[ch.file_name] = round_significant(frame[ch.file_name].to_numpy())
+    return _write_frame(frame, path)
 
 
 def write_canonical(recording: Recording, path: str | os.PathLike) -> Path:
@@ -375,7 +421,7 @@ def write_canonical(recording: Recording, path: str | os.PathLike) -> Path:
 
     Float64 round trip is exact in both formats (CSV uses the shortest exact repr).
     """
-    return _write_frame(recording.to_frame(), Path(path), float_format=None)
+    return _write_frame(recording.to_frame(), Path(path))
 
 
 # --------------------------------------------------------------------------- datasets

@@ -227,13 +227,84 @@ MIN_SAMPLES = 25
 """Samples a physics test needs before its verdict counts (0.5 s at 50 Hz)."""
 
 
+@dataclass(frozen=True)
+class PhysicsRatios:
+    """The statistics behind :func:`check_physics`; None where the data cannot decide."""
+
+    speedometer_over_wheels: float | None
+    """Median speedometer / mean wheel speed (normal: about 1.0-1.1)."""
+    wheel_over_median: tuple[float | None, ...]
+    """Per wheel (FL, FR, RL, RR): median of wheel / median of the four (normal: ~1)."""
+    lat_acc_over_v_yaw: float | None
+    """Least-squares slope of a_y on v * yaw rate (normal: ~+1)."""
+    rear_track_m: float | None
+    """Slope of (v_rr - v_rl) on the yaw rate (normal: the rear track, ~1.3-1.5 m)."""
+    steering_ratio_x_wheelbase_m: float | None
+    """Median |v * steering / yaw rate| at low a_y (normal: ~15-150 m)."""
+    steering_same_sign: float | None
+    """Share of turning samples where steering and yaw rate have the same sign (~1)."""
+
+    def to_text(self) -> str:
+        def f(v: float | None, fmt: str = ".3g") -> str:
+            return "n/a" if v is None else format(v, fmt)
+
+        wheels = "/".join(f(w) for w in self.wheel_over_median)
+        return (
+            f"speedo/wheels {f(self.speedometer_over_wheels)}, wheel/median {wheels}, "
+            f"a_y/(v*yaw) {f(self.lat_acc_over_v_yaw)}, rear track {f(self.rear_track_m)} m, "
+            f"v*steer/yaw {f(self.steering_ratio_x_wheelbase_m)} m, "
+            f"steer~yaw sign {f(self.steering_same_sign, '.0%')}"
+        )
+
+
+def physics_ratios(inputs: np.ndarray) -> PhysicsRatios:
+    """Consistency statistics of the SI inputs ``(N, 9)``; each only with enough excitation.
+
+    The lateral-acceleration test is selected on |a_y| (not on v * yaw rate) so that a yaw
+    rate 57x too small is still tested.
+    """
+    ix = signals.IDX
+    vs = inputs[:, ix["speedometer"]]
+    wheels = inputs[:, [ix[k] for k in signals.WHEEL_SPEED_KEYS]]
+    v = wheels.mean(axis=1)
+    yaw = inputs[:, ix["yaw_rate"]]
+    ay = inputs[:, ix["lateral_acceleration"]]
+    sw = inputs[:, ix["steering_wheel_angle"]]
+
+    speedo = None
+    moving = np.maximum(np.abs(vs), np.abs(v)) > 3.0
+    if moving.sum() >= MIN_SAMPLES and np.all(np.abs(v[moving]) > 0.05):
+        speedo = float(np.median(vs[moving] / v[moving]))
+    per_wheel: tuple[float | None, ...] = (None,) * 4
+    med = np.median(wheels, axis=1)
+    mov = med > 3.0
+    if mov.sum() >= MIN_SAMPLES:
+        per_wheel = tuple(float(np.median(wheels[mov, j] / med[mov])) for j in range(4))
+
+    def slope_if_clear(y: np.ndarray, x: np.ndarray, sel: np.ndarray) -> float | None:
+        if sel.sum() < MIN_SAMPLES:
+            return None
+        k, r = _slope(y[sel], x[sel])
+        return k if abs(r) > 0.7 and np.isfinite(k) else None
+
+    lat = slope_if_clear(ay, v * yaw, (np.abs(v) > 2.0) & (np.abs(ay) > 1.0))
+    dv = wheels[:, 3] - wheels[:, 2]
+    track = slope_if_clear(dv, yaw, np.abs(dv) > 0.1)
+    product = same_sign = None
+    sel = (np.abs(yaw) > 0.1) & (np.abs(v) > 2.0) & (np.abs(ay) < 4.0)
+    if sel.sum() >= MIN_SAMPLES:
+        same_sign = float(np.mean(np.sign(sw[sel]) == np.sign(yaw[sel])))
+        product = float(np.median(np.abs(v[sel] * sw[sel] / yaw[sel])))
+    return PhysicsRatios(speedo, per_wheel, lat, track, product, same_sign)
+
+
 def check_physics(inputs: np.ndarray, *, names: dict[str, str]) -> list[Problem]:
     """Unit and sign checks from vehicle physics on the SI inputs ``(N, 9)``.
 
     ``names`` maps canonical keys to the file's column names (for the messages).
     Findings that match a known mistake (a factor 3.6 or 57, a flipped sign) are fatal;
     a merely unusual ratio is reported as a non-fatal warning (``Problem.fatal=False``).
-    Tests (each skipped when its excitation is too small to decide):
+    Tests on :func:`physics_ratios` (each skipped when its excitation is too small):
 
     1. speedometer / mean wheel speed ~ 1 (the speedometer over-reads a few %):
        ~3.6 or ~1/3.6 means one side is in m/s where km/h is declared;
@@ -246,174 +317,141 @@ def check_physics(inputs: np.ndarray, *, names: dict[str, str]) -> list[Problem]
     5. v * steering wheel angle / yaw rate = steering ratio x wheelbase (kinematic, low
        a_y), ~15..150 m: below 5 m the steering is in rad where deg is declared.
     """
+    stats = physics_ratios(inputs)
     problems: list[Problem] = []
-    ix = signals.IDX
-    vs = inputs[:, ix["speedometer"]]
-    wheels = inputs[:, [ix[k] for k in signals.WHEEL_SPEED_KEYS]]
-    v = wheels.mean(axis=1)
-    yaw = inputs[:, ix["yaw_rate"]]
-    ay = inputs[:, ix["lateral_acceleration"]]
-    sw = inputs[:, ix["steering_wheel_angle"]]
 
     def name(key: str) -> str:
         return names.get(key, key)
 
+    def add(kind: str, message: str, key: str, fatal: bool = True) -> None:
+        problems.append(Problem(kind, message, name(key), fatal=fatal))
+
     # 1. speedometer vs wheels.
-    moving = np.maximum(np.abs(vs), np.abs(v)) > 3.0
-    if moving.sum() >= MIN_SAMPLES and np.all(np.abs(v[moving]) > 0.05):
-        ratio = float(np.median(vs[moving] / v[moving]))
+    ratio = stats.speedometer_over_wheels
+    if ratio is not None:
         if 2.4 < ratio < 5.5:
-            problems.append(
-                Problem(
-                    "wrong_unit",
-                    f"the wheel speeds are {ratio:.2f} x slower than the speedometer: they "
-                    f"look like m/s where km/h is declared",
-                    name(signals.WHEEL_SPEED_KEYS[0]),
-                )
+            add(
+                "wrong_unit",
+                f"the wheel speeds are {ratio:.2f} x slower than the speedometer: they look "
+                f"like m/s where km/h is declared",
+                signals.WHEEL_SPEED_KEYS[0],
             )
         elif 1 / 5.5 < ratio < 1 / 2.4:
-            problems.append(
-                Problem(
-                    "wrong_unit",
-                    f"the speedometer reads {1 / ratio:.2f} x less than the wheel speeds: "
-                    f"it looks like m/s where km/h is declared",
-                    name("speedometer"),
-                )
+            add(
+                "wrong_unit",
+                f"the speedometer reads {1 / ratio:.2f} x less than the wheel speeds: it looks "
+                f"like m/s where km/h is declared",
+                "speedometer",
             )
         elif not 0.7 < ratio < 1.5:
-            problems.append(
-                Problem(
-                    "inconsistent",
-                    f"speedometer / mean wheel speed = {ratio:.3g} (expected about 1.0-1.1)",
-                    name("speedometer"),
-                    fatal=False,
-                )
+            add(
+                "inconsistent",
+                f"speedometer / mean wheel speed = {ratio:.3g} (expected about 1.0-1.1)",
+                "speedometer",
+                fatal=False,
             )
     # 2. one wheel against the others.
-    med = np.median(wheels, axis=1)
-    mov = med > 3.0
-    if mov.sum() >= MIN_SAMPLES:
-        for j, key in enumerate(signals.WHEEL_SPEED_KEYS):
-            r = float(np.median(wheels[mov, j] / med[mov]))
-            if not 0.5 < r < 2.0:
-                hint = " (m/s where km/h is declared?)" if 2.4 < 1 / max(r, 1e-9) < 5.5 else ""
-                problems.append(
-                    Problem(
-                        "wrong_unit",
-                        f"this wheel reads {r:.3g} x the median of the four wheels{hint}",
-                        name(key),
-                    )
-                )
+    for key, r in zip(signals.WHEEL_SPEED_KEYS, stats.wheel_over_median, strict=True):
+        if r is not None and not 0.5 < r < 2.0:
+            hint = " (m/s where km/h is declared?)" if 2.4 < 1 / max(r, 1e-9) < 5.5 else ""
+            add("wrong_unit", f"this wheel reads {r:.3g} x the median of the four{hint}", key)
     if any(p.fatal for p in problems):
         return problems  # tests 3-5 need consistent speeds
 
-    # 3. a_y vs v * yaw rate; decided on the a_y excitation so that a yaw rate that is
-    # 57x too small still gets tested.
-    sel = (np.abs(v) > 2.0) & (np.abs(ay) > 1.0)
-    if sel.sum() >= MIN_SAMPLES:
-        k, r = _slope(ay[sel], v[sel] * yaw[sel])
-        if abs(r) > 0.7 and np.isfinite(k):
-            if k < -0.4:
-                problems.append(
-                    Problem(
-                        "wrong_sign",
-                        f"lateral acceleration has the wrong sign: a_y = {k:.3g} * v * yaw "
-                        f"rate (expected +1 in ISO 8855; ReV-StED's LatAcc_obd is negative "
-                        f"in a left turn and is flipped on reading)",
-                        name("lateral_acceleration"),
-                    )
-                )
-            elif 20 < k < 150:
-                problems.append(
-                    Problem(
-                        "wrong_unit",
-                        f"a_y = {k:.3g} * v * yaw rate (expected ~1): the yaw rate looks like "
-                        f"rad/s where deg/s is declared",
-                        name("yaw_rate"),
-                    )
-                )
-            elif 2.4 < k < 5.5:
-                problems.append(
-                    Problem(
-                        "wrong_unit",
-                        f"a_y = {k:.3g} * v * yaw rate (expected ~1): speedometer and wheel "
-                        f"speeds look like m/s where km/h is declared",
-                        name("speedometer"),
-                    )
-                )
-            elif 1 / 150 < k < 1 / 20:
-                problems.append(
-                    Problem(
-                        "wrong_unit",
-                        f"a_y = {k:.3g} * v * yaw rate (expected ~1): the yaw rate looks like "
-                        f"deg/s where rad/s is declared",
-                        name("yaw_rate"),
-                    )
-                )
-            elif not 0.4 < k < 2.5:
-                problems.append(
-                    Problem(
-                        "inconsistent",
-                        f"a_y = {k:.3g} * v * yaw rate (expected ~1): check the units of "
-                        f"lateral acceleration, yaw rate and speeds",
-                        name("lateral_acceleration"),
-                        fatal=False,
-                    )
-                )
+    # 3. a_y vs v * yaw rate.
+    k = stats.lat_acc_over_v_yaw
+    if k is not None:
+        fit = f"a_y = {k:.3g} * v * yaw rate (expected ~1)"
+        if k < -0.4:
+            add(
+                "wrong_sign",
+                f"lateral acceleration has the wrong sign: a_y = {k:.3g} * v * yaw rate "
+                f"(expected +1 in ISO 8855; ReV-StED's LatAcc_obd is negative in a left turn "
+                f"and is flipped on reading)",
+                "lateral_acceleration",
+            )
+        elif 20 < k < 150:
+            add("wrong_unit", f"{fit}: the yaw rate looks like rad/s where deg/s is declared",
+                "yaw_rate")  # fmt: skip
+        elif 2.4 < k < 5.5:
+            add(
+                "wrong_unit",
+                f"{fit}: speedometer and wheel speeds look like m/s where km/h is declared",
+                "speedometer",
+            )
+        elif 1 / 150 < k < 1 / 20:
+            add("wrong_unit", f"{fit}: the yaw rate looks like deg/s where rad/s is declared",
+                "yaw_rate")  # fmt: skip
+        elif not 0.4 < k < 2.5:
+            add(
+                "inconsistent",
+                f"{fit}: check the units of lateral acceleration, yaw rate and speeds",
+                "lateral_acceleration",
+                fatal=False,
+            )
+    yaw_flagged = any(p.column == name("yaw_rate") for p in problems)
     # 4. rear wheel-speed difference vs yaw rate = rear track.
-    dv = wheels[:, 3] - wheels[:, 2]
-    sel = np.abs(dv) > 0.1
-    if sel.sum() >= MIN_SAMPLES and not any(p.column == name("yaw_rate") for p in problems):
-        k, r = _slope(dv[sel], yaw[sel])
-        if abs(r) > 0.7 and np.isfinite(k):
-            if 20 < k < 200:
-                problems.append(
-                    Problem(
-                        "wrong_unit",
-                        f"(v_rr - v_rl) = {k:.3g} m * yaw rate (expected the rear track, about "
-                        f"1.4 m): the yaw rate looks like rad/s where deg/s is declared",
-                        name("yaw_rate"),
-                    )
-                )
-            elif k < 0:
-                problems.append(
-                    Problem(
-                        "wrong_sign",
-                        f"(v_rr - v_rl) = {k:.3g} m * yaw rate: yaw rate sign flipped or "
-                        f"left/right wheels swapped (expected about +1.4 m)",
-                        name("yaw_rate"),
-                    )
-                )
+    track = stats.rear_track_m
+    if track is not None and not yaw_flagged:
+        if 20 < track < 200:
+            add(
+                "wrong_unit",
+                f"(v_rr - v_rl) = {track:.3g} m * yaw rate (expected the rear track, about "
+                f"1.4 m): the yaw rate looks like rad/s where deg/s is declared",
+                "yaw_rate",
+            )
+        elif track < 0:
+            add(
+                "wrong_sign",
+                f"(v_rr - v_rl) = {track:.3g} m * yaw rate: yaw rate sign flipped or "
+                f"left/right wheels swapped (expected about +1.4 m)",
+                "yaw_rate",
+            )
     # 5. steering wheel angle vs kinematic yaw.
-    sel = (np.abs(yaw) > 0.1) & (np.abs(v) > 2.0) & (np.abs(ay) < 4.0)
-    if sel.sum() >= MIN_SAMPLES and not any(p.column == name("yaw_rate") for p in problems):
-        same_sign = float(np.mean(np.sign(sw[sel]) == np.sign(yaw[sel])))
-        product = float(np.median(np.abs(v[sel] * sw[sel] / yaw[sel])))
+    product, same_sign = stats.steering_ratio_x_wheelbase_m, stats.steering_same_sign
+    if product is not None and same_sign is not None and not yaw_flagged:
         if same_sign < 0.2:
-            problems.append(
-                Problem(
-                    "wrong_sign",
-                    f"steering wheel angle has the opposite sign to the yaw rate in "
-                    f"{1 - same_sign:.0%} of the turning samples (both must be positive left)",
-                    name("steering_wheel_angle"),
-                )
+            add(
+                "wrong_sign",
+                f"steering wheel angle has the opposite sign to the yaw rate in "
+                f"{1 - same_sign:.0%} of the turning samples (both must be positive left)",
+                "steering_wheel_angle",
             )
         elif product < 5.0:
-            problems.append(
-                Problem(
-                    "wrong_unit",
-                    f"v * steering / yaw rate = {product:.3g} m (expected steering ratio x "
-                    f"wheelbase, ~15-150 m): the steering looks like rad where deg is declared",
-                    name("steering_wheel_angle"),
-                )
+            add(
+                "wrong_unit",
+                f"v * steering / yaw rate = {product:.3g} m (expected steering ratio x "
+                f"wheelbase, ~15-150 m): the steering looks like rad where deg is declared",
+                "steering_wheel_angle",
             )
         elif product > 1000.0:
-            problems.append(
-                Problem(
-                    "wrong_unit",
-                    f"v * steering / yaw rate = {product:.3g} m (expected ~15-150 m): the "
-                    f"steering looks like deg where rad is declared",
-                    name("steering_wheel_angle"),
-                )
+            add(
+                "wrong_unit",
+                f"v * steering / yaw rate = {product:.3g} m (expected ~15-150 m): the "
+                f"steering looks like deg where rad is declared",
+                "steering_wheel_angle",
             )
+    return problems
+
+
+_LO = np.array([c.plausible_si[0] for c in signals.INPUT_CHANNELS])
+_HI = np.array([c.plausible_si[1] for c in signals.INPUT_CHANNELS])
+
+
+def check_sample(x: np.ndarray) -> list[Problem]:
+    """One SI input row ``(9,)`` for the streaming sensor: NaN/inf and plausible ranges.
+
+    The per-sample counterpart of :func:`check_values` (the whole-recording physics tests
+    need many samples and are not applied here).
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if x.shape != (signals.N_INPUTS,):
+        raise ValueError(f"expected one input row of shape ({signals.N_INPUTS},), got {x.shape}")
+    problems = []
+    for j in np.flatnonzero(~np.isfinite(x) | (x < _LO) | (x > _HI)):
+        ch = signals.INPUT_CHANNELS[j]
+        kind = "nan" if not np.isfinite(x[j]) else "out_of_range"
+        problems.append(
+            Problem(kind, f"{ch.key} = {x[j]!r} {ch.si_unit} is not a plausible value", ch.key)
+        )
     return problems

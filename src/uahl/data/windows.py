@@ -113,6 +113,9 @@ class Normalizer:
         if not t_values:
             raise DataError("no target (β) in the training scenarios to fit statistics on")
         t = np.concatenate(t_values)
+        t = t[~np.isnan(t)]  # reference dropouts kept as NaN (read_recording option)
+        if t.size == 0:
+            raise DataError("the training scenarios' target (β) is NaN throughout")
         t_std = float(np.std(t))
         return cls(
             input_mean=mean,
@@ -191,7 +194,9 @@ class WindowDataset(Dataset):
 
     ``scenario_ids=None`` takes every scenario. ``stride`` > 1 keeps every stride-th window
     start of each scenario (starting at its first row). Recordings without a target give
-    ``y`` = NaN.
+    ``y`` = NaN. In recordings with a target, windows whose F+1 targets contain a NaN
+    (reference dropouts, ``read_recording(allow_target_nan=True)``) are left out unless
+    ``skip_nan_target=False``.
 
     Per-window metadata (arrays, one entry per window): :attr:`recording_index`,
     :attr:`scenario_index` (into :attr:`scenario_ids`) and :attr:`row_t` (row of t = L in
@@ -208,6 +213,7 @@ class WindowDataset(Dataset):
         forecast_length: int = 5,
         normalizer: Normalizer,
         stride: int = 1,
+        skip_nan_target: bool = True,
     ) -> None:
         L, B, F = int(encoder_length), int(context_length), int(forecast_length)
         if L < 1 or B < 0 or F < 0:
@@ -226,6 +232,7 @@ class WindowDataset(Dataset):
         total = sum(b - a for _, a, b, _ in segments)
         inputs = np.empty((total, signals.N_INPUTS), dtype=np.float32)
         target = np.empty(total, dtype=np.float32)
+        has_target = np.zeros(total, dtype=bool)
         mean = normalizer.input_mean
         std = normalizer.input_std
         starts, rec_idx, scen_idx, row_t = [], [], [], []
@@ -235,6 +242,7 @@ class WindowDataset(Dataset):
             n = b - a
             inputs[offset : offset + n] = (rec.inputs[a:b] - mean) / std
             target[offset : offset + n] = rec.target[a:b] if rec.target is not None else np.nan
+            has_target[offset : offset + n] = rec.target is not None
             n_windows = n - (L + F) + 1
             if n_windows > 0:
                 local = np.arange(0, n_windows, stride, dtype=np.int64)
@@ -256,6 +264,14 @@ class WindowDataset(Dataset):
         self.recording_index = cat(rec_idx, np.int32)
         self.scenario_index = cat(scen_idx, np.int32)
         self.row_t = cat(row_t, np.int64)
+        missing = np.isnan(target) & has_target
+        if skip_nan_target and missing.any():
+            # Prefix sums of NaN targets: a window is kept when its y rows hold none.
+            nan_rows = np.concatenate(([0], np.cumsum(missing)))
+            keep = nan_rows[self.starts + L + F] == nan_rows[self.starts + L - 1]
+            if not keep.all():
+                self.starts, self.recording_index = self.starts[keep], self.recording_index[keep]
+                self.scenario_index, self.row_t = self.scenario_index[keep], self.row_t[keep]
         self._x = torch.from_numpy(self.inputs)
         self._y = torch.from_numpy(self.target)
         self._enc_offsets = torch.arange(L)

@@ -71,7 +71,11 @@ class DistillingLayer(nn.Module):
 
     def __init__(self, d_model: int) -> None:
         super().__init__()
-        self.conv = nn.Conv1d(d_model, d_model, kernel_size=3, padding=1, padding_mode="circular")
+        # No conv bias: BatchNorm removes any per-channel constant, so a bias would only be
+        # a parameter without gradient (Adam then moves it on round-off noise).
+        self.conv = nn.Conv1d(
+            d_model, d_model, kernel_size=3, padding=1, padding_mode="circular", bias=False
+        )
         self.norm = nn.BatchNorm1d(d_model)
         self.activation = nn.ELU()
         self.pool = nn.MaxPool1d(kernel_size=3, stride=2, padding=1)

@@ -16,7 +16,7 @@ from typing import ClassVar, Literal
 import torch
 from torch import Tensor, nn
 
-from uahl.ml.student_t import delta_ml, predictive_variance, student_t_loss
+from uahl.ml.student_t import delta_ml, predictive_variance, student_t_nll
 from uahl.signals import N_INPUTS
 
 OutputKind = Literal["student_t", "point"]
@@ -98,16 +98,20 @@ class SideslipModel(nn.Module):
     def normalise_target(self, y: Tensor) -> Tensor:
         return (y - self.target_loc) / self.target_scale
 
-    def loss(self, out: dict[str, Tensor], y: Tensor) -> Tensor:
-        """Training loss for SI targets ``y`` (N, F+1): summed over t, batch-averaged.
+    def sample_losses(self, out: dict[str, Tensor], y: Tensor) -> Tensor:
+        """Per-window loss (N,) for SI targets ``y`` (N, F+1), summed over t = L … L+F.
 
-        Student-t: the NLL of Eq. 4; point models: squared error. Computed in normalised
-        target units (the SI NLL differs by the constant (F+1)·ln scale).
+        Student-t: the NLL of Eq. 4; point models: the squared error. Computed in
+        normalised target units (the SI NLL is this plus (F+1)·ln scale).
         """
         y_norm = self.normalise_target(y)
         if self.output == "student_t":
-            return student_t_loss(y_norm, out["mu"], out["sigma"], out["nu"])
-        return ((out["mu"] - y_norm) ** 2).sum(dim=-1).mean()
+            return student_t_nll(y_norm, out["mu"], out["sigma"], out["nu"]).sum(dim=-1)
+        return ((out["mu"] - y_norm) ** 2).sum(dim=-1)
+
+    def loss(self, out: dict[str, Tensor], y: Tensor) -> Tensor:
+        """Training loss: :meth:`sample_losses` averaged over the batch."""
+        return self.sample_losses(out, y).mean()
 
     def to_si(self, out: dict[str, Tensor]) -> Prediction:
         """Normalised outputs → SI :class:`Prediction`."""

@@ -391,7 +391,38 @@ def _kf_update(x1, x2, a11, a12, a22, z1, z2, r11, r12, r22):
 
 
 # ------------------------------------------------------------------------------------ model
-def _kf_loop(phi, u, z, active, noise: Vmm2Noise, with_nll: bool) -> dict:
+_SMALL_BATCH = 8  # below this many recordings the float loop beats numpy's dispatch cost
+
+
+def _kf_loop_floats(phi, u, z, lens_sorted, noise: Vmm2Noise, with_nll: bool) -> dict:
+    """The time loop for a few recordings: :func:`_kf_step` on Python floats, one by one."""
+    n_t, n_rec = z[0].shape
+    out = np.full((5, n_t, n_rec), np.nan)
+    nll = np.zeros(n_rec)
+    q, r = noise.q, noise.r
+    for b in range(n_rec):
+        n = int(lens_sorted[b])
+        f11, f12, f21, f22, u1, u2, z1, z2 = (a[:n, b].tolist() for a in (*phi, *u, *z))
+        s1, s2, p11, p12, p22, det, quad = _kf_update(z1[0], z2[0], *noise.p0, z1[0], z2[0], *r)
+        acc = 0.5 * (math.log(det) + quad)
+        rows = [(s1, s2, p11, p12, p22)]
+        for t in range(1, n):
+            s1, s2, p11, p12, p22, det, quad = _kf_step(
+                s1, s2, p11, p12, p22,
+                f11[t], f12[t], f21[t], f22[t], u1[t], u2[t], z1[t], z2[t], q, r,
+            )  # fmt: skip
+            if with_nll:
+                acc += 0.5 * (math.log(det) + quad)
+            rows.append((s1, s2, p11, p12, p22))
+        out[:, :n, b] = np.array(rows).T
+        nll[b] = acc
+    o1, o2, o11, o12, o22 = out
+    return {"s1": o1, "s2": o2, "p11": o11, "p12": o12, "p22": o22, "nll": nll}
+
+
+def _kf_loop(
+    phi, u, z, active, noise: Vmm2Noise, with_nll: bool, lens_sorted: np.ndarray
+) -> dict:
     """The batched filter's time loop over (T, B) arrays, vectorised across B.
 
     Each numpy call on a few hundred values costs about 1 µs of dispatch, whatever the
@@ -405,6 +436,8 @@ def _kf_loop(phi, u, z, active, noise: Vmm2Noise, with_nll: bool) -> dict:
     u1, u2 = u
     z1, z2 = z
     n_t, n_rec = z1.shape
+    if n_rec < _SMALL_BATCH:
+        return _kf_loop_floats(phi, u, z, lens_sorted, noise, with_nll)
     out = np.full((5, n_t, n_rec), np.nan)
     o1, o2, o11, o12, o22 = out
     # t = 0: prior = first measurement with covariance P0, then the update.
@@ -506,6 +539,20 @@ def _kf_loop(phi, u, z, active, noise: Vmm2Noise, with_nll: bool) -> dict:
     return {"s1": o1, "s2": o2, "p11": o11, "p12": o12, "p22": o22, "nll": nll}
 
 
+@dataclass(frozen=True)
+class PreparedBatch:
+    """A batch's per-step arrays (T, B), sorted by length; reusable across Q and R."""
+
+    phi: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    u: tuple[np.ndarray, np.ndarray]
+    z: tuple[np.ndarray, np.ndarray]
+    lens: np.ndarray
+    order: np.ndarray
+    identity: bool
+    config: Vmm2Config
+    params: VehicleParams
+
+
 class Vmm2:
     """VMM-2 with its vehicle parameters, configuration and noise (saved together as JSON)."""
 
@@ -565,6 +612,10 @@ class Vmm2:
         ``beta, yaw_rate, var_beta, cov, var_yaw_rate, beta_measured``, ``n`` (B,) and,
         with ``with_nll``, ``nll_sum`` (B,): the innovation negative log-likelihood.
         """
+        return self.filter_prepared(self.prepare(inputs, lengths), with_nll=with_nll)
+
+    def prepare(self, inputs: np.ndarray, lengths: Sequence[int] | None = None) -> PreparedBatch:
+        """Measurements and transition matrices of a padded batch (independent of Q, R)."""
         x = np.asarray(inputs, dtype=np.float64)
         if x.ndim != 3 or x.shape[2] != N_INPUTS:
             raise ValueError(f"inputs must have shape (B, T, {N_INPUTS}), got {x.shape}")
@@ -577,17 +628,32 @@ class Vmm2:
         order = np.argsort(-lens, kind="stable")
         identity = bool(np.all(order == np.arange(n_rec)))
         xt = np.ascontiguousarray(np.swapaxes(x if identity else x[order], 0, 1))
-        lens_sorted = lens[order]
-        active = np.searchsorted(-lens_sorted, -np.arange(n_t), side="left")  # (T,)
-        z1 = self.measurement(xt)
-        z2 = xt[..., _YAW]
         f11, f12, f21, f22, u1, u2 = self.transition(xt)
-        out = _kf_loop(
-            (f11, f12, f21, f22), (u1, u2), (z1, z2), active, self.noise, with_nll
+        return PreparedBatch(
+            phi=(f11, f12, f21, f22),
+            u=(u1, u2),
+            z=(self.measurement(xt), xt[..., _YAW]),
+            lens=lens,
+            order=order,
+            identity=identity,
+            config=self.config,
+            params=self.params,
         )
 
+    def filter_prepared(
+        self, prep: PreparedBatch, *, with_nll: bool = False
+    ) -> dict:
+        """Run the filter with this model's noise on a :meth:`prepare`-d batch."""
+        if prep.config != self.config or prep.params != self.params:
+            raise ValueError("batch was prepared with other parameters or configuration")
+        lens, order = prep.lens, prep.order
+        lens_sorted = lens[order]
+        n_t = prep.z[0].shape[0]
+        active = np.searchsorted(-lens_sorted, -np.arange(n_t), side="left")  # (T,)
+        out = _kf_loop(prep.phi, prep.u, prep.z, active, self.noise, with_nll, lens_sorted)
+
         def back(a: np.ndarray) -> np.ndarray:  # (T, B) sorted → (B, T) in input order
-            return a.T if identity else a.T[np.argsort(order)]
+            return a.T if prep.identity else a.T[np.argsort(order)]
 
         res = {
             "beta": back(out["s1"]),
@@ -595,7 +661,7 @@ class Vmm2:
             "var_beta": back(out["p11"]),
             "cov": back(out["p12"]),
             "var_yaw_rate": back(out["p22"]),
-            "beta_measured": np.array(back(z1)),
+            "beta_measured": np.array(back(prep.z[0])),
             "n": lens,
         }
         if with_nll:
@@ -604,11 +670,10 @@ class Vmm2:
         res["beta_measured"][pad] = np.nan
         return res
 
-    def run_batch(self, recordings: Sequence[np.ndarray]) -> list[Vmm2Output]:
-        """Filter many recordings' inputs (each (N_i, 9)) at once; one output per recording."""
+    @staticmethod
+    def pad(recordings: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Stack recordings' inputs (N_i, 9) into a zero-padded (B, T, 9) and lengths."""
         arrays = [np.asarray(a, dtype=np.float64) for a in recordings]
-        if not arrays:
-            return []
         for i, a in enumerate(arrays):
             if a.ndim != 2 or a.shape[1] != N_INPUTS or len(a) == 0:
                 raise ValueError(f"recording {i}: inputs must have shape (N>0, {N_INPUTS})")
@@ -616,7 +681,11 @@ class Vmm2:
         padded = np.zeros((len(arrays), lens.max(), N_INPUTS))
         for i, a in enumerate(arrays):
             padded[i, : len(a)] = a
-        res = self.filter_batch(padded, lens, with_nll=True)
+        return padded, lens
+
+    @staticmethod
+    def outputs(res: dict) -> list[Vmm2Output]:
+        """Split a :meth:`filter_batch` result into one :class:`Vmm2Output` per recording."""
         return [
             Vmm2Output(
                 beta=res["beta"][i, :n].copy(),
@@ -625,10 +694,17 @@ class Vmm2:
                 var_yaw_rate=res["var_yaw_rate"][i, :n].copy(),
                 cov_beta_yaw_rate=res["cov"][i, :n].copy(),
                 beta_measured=res["beta_measured"][i, :n].copy(),
-                nll=float(res["nll_sum"][i] / n),
+                nll=float(res["nll_sum"][i] / n) if "nll_sum" in res else float("nan"),
             )
-            for i, n in enumerate(lens)
+            for i, n in enumerate(res["n"])
         ]
+
+    def run_batch(self, recordings: Sequence[np.ndarray]) -> list[Vmm2Output]:
+        """Filter many recordings' inputs (each (N_i, 9)) at once; one output per recording."""
+        if not len(recordings):
+            return []
+        padded, lens = self.pad(recordings)
+        return self.outputs(self.filter_batch(padded, lens, with_nll=True))
 
     def run(self, inputs: np.ndarray) -> Vmm2Output:
         """Filter one recording's inputs (N, 9)."""

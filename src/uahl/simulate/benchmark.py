@@ -70,10 +70,20 @@ def plan_scenarios(config: BenchmarkConfig) -> list[ScenarioSpec]:
             continue
         budget = total * shares[maneuver] / norm
         lo, hi = DURATION_RANGE[maneuver]
-        count = max(1, int(round(budget / (0.5 * (lo + hi)))))
+        if config.max_scenario_duration is not None:
+            hi = min(hi, config.max_scenario_duration)
+            lo = min(lo, 0.8 * hi)
+        count = max(1, int(round(budget / (0.5 * (lo + hi)))), math.ceil(budget / hi - 1e-9))
         durations = rng.uniform(lo, hi, count)
         durations *= budget / durations.sum()
-        durations = np.maximum(durations, 20.0)
+        # Rescaling may push one past the cap: spread the excess over the others.
+        for _ in range(5):
+            over = np.maximum(durations - hi, 0.0)
+            if over.sum() < 1e-9:
+                break
+            durations = np.minimum(durations, hi)
+            durations += over.sum() * (durations < hi) / max(np.sum(durations < hi), 1)
+        durations = np.maximum(durations, 10.0)
         specs += [(maneuver, float(round(d, 2))) for d in durations]
     order = rng.permutation(len(specs))
     driver_names = list(DRIVERS)

@@ -76,14 +76,14 @@ class TyreParams:
 class SimVehicle:
     """The simulated car: :class:`VehicleParams` plus the parameters only the simulator needs.
 
-    Defaults: Smart Fortwo 453, rear-wheel drive. ``lr = 0.78`` m (between the 40/60
-    estimate 0.75 m and the 0.8 m that fits the real sample kinematically) and
-    ``steering_ratio = 20.5`` (real sample: 20–21). The replay against the real sample
-    (docs/simulate.md) was the check for these choices.
+    Defaults: Smart Fortwo 453, rear-wheel drive. ``lr = 0.80`` m (a 43/57 split, within
+    the published 45/55 … 40/60 range; the real sample fits it kinematically and the
+    replay fits it best: β RMSE 0.19° vs 0.33° at 0.75 m) and ``steering_ratio = 20.5``
+    (real sample: 20–21). See docs/simulate.md for the replay.
     """
 
     params: VehicleParams = field(
-        default_factory=lambda: VehicleParams(lr=0.78, steering_ratio=20.5)
+        default_factory=lambda: VehicleParams(lr=0.80, steering_ratio=20.5)
     )
     tyre: TyreParams = field(default_factory=TyreParams)
     roll_stiffness_share_front: float = 0.55
@@ -249,6 +249,8 @@ class BenchmarkConfig:
     dry_friction: tuple[float, float] = (0.95, 1.05)
     wet_friction: tuple[float, float] = (0.6, 0.7)
     scenarios_per_recording: int = 8
+    max_scenario_duration: float | None = None
+    """Cap on a scenario's duration, s (the small preset uses short scenarios: fast tests)."""
     batch_size: int = 192
     dt: float = 0.002
     """Integration step, s (500 Hz, the Correvit rate)."""
@@ -287,7 +289,7 @@ class BenchmarkConfig:
         if name == "default":
             return cls(**overrides)
         if name == "small":
-            base = {"hours": 0.07, "scenarios_per_recording": 4}
+            base = {"hours": 0.07, "scenarios_per_recording": 4, "max_scenario_duration": 30.0}
             base.update(overrides)
             return cls(**base)
         raise ValueError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")

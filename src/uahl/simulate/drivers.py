@@ -122,14 +122,19 @@ def speed_control(
     gain: np.ndarray,
     max_decel: np.ndarray,
     vehicle: SimVehicle,
+    feedforward: np.ndarray | float = 0.0,
 ) -> SpeedCommand:
-    """PI speed control split into drive torque (N m, rear axle) and brake pressure (bar)."""
+    """PI speed control split into drive torque (N m, rear axle) and brake pressure (bar).
+
+    ``feedforward``: the reference's own acceleration, m/s² (known for time-based
+    references, e.g. a replayed speed profile).
+    """
     p = vehicle.params
     resist = (
         0.5 * vehicle.air_density * vehicle.drag_area * speed**2
         + vehicle.tyre.rolling_resistance * p.mass * G
     )
-    force = p.mass * (gain * error + 0.1 * gain * integral) + resist
+    force = p.mass * (gain * error + 0.1 * gain * integral + feedforward) + resist
     force = np.maximum(force, -p.mass * max_decel)
     drive_limit = np.minimum(vehicle.max_drive_force,
                              vehicle.max_drive_power / np.maximum(speed, 1.0))

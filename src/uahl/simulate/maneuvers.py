@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from uahl.simulate.config import DEG, G, KMH, SimVehicle
+from uahl.simulate.config import DEG, KMH, G, SimVehicle
 from uahl.simulate.drivers import DriverProfile
 
 DS = 0.5
@@ -74,6 +74,8 @@ class ScenarioPlan:
     speed_from_path: bool
     steer_rate_limit: float
     info: dict = field(default_factory=dict)
+    driver_noise: bool = True
+    """Add the driver's slow steering wander (off for replays of measured steering)."""
 
 
 def steer_for_lateral_acceleration(speed: float, ay: float, vehicle: SimVehicle) -> float:
@@ -383,5 +385,6 @@ def build_plan(spec: ScenarioSpec, driver: DriverProfile, vehicle: SimVehicle,
     try:
         builder = MANEUVERS[spec.maneuver]
     except KeyError:
-        raise ValueError(f"unknown maneuver {spec.maneuver!r}; known: {', '.join(MANEUVERS)}") from None
+        known = ", ".join(MANEUVERS)
+        raise ValueError(f"unknown maneuver {spec.maneuver!r}; known: {known}") from None
     return builder(spec, driver, vehicle, rng)

@@ -55,6 +55,36 @@ class ScenarioRun:
         return len(self.truth["beta"])
 
 
+ESC_MIN_SPEED = 5.0
+ESC_GAIN = 6000.0
+"""N m of brake torque per rad/s of excess yaw rate."""
+ESC_MAX_TORQUE = 1500.0
+
+
+def stability_control(s, theta: np.ndarray, mu: np.ndarray, model: TwoTrackModel,
+                      torque: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A minimal ESC (the Smart has it as standard; ReV-StED has no spin-outs).
+
+    Reference yaw rate of the linear single-track model, limited to 0.85 μ g / v; when the
+    yaw rate exceeds it by more than 0.05 rad/s + 10 % (oversteer), the outer front wheel is
+    braked in proportion (yaw moment against the excess) and the engine torque is cut.
+    Understeer is left to the driver, as in most production ESC tunings of small cars.
+    """
+    p = model.vehicle.params
+    v = np.maximum(s.vx, 1.0)
+    delta = theta / p.steering_ratio
+    r_ref = v * delta / (p.wheelbase + p.understeer_gradient() * v * v)
+    limit = 0.85 * mu * G / v
+    r_ref = np.clip(r_ref, -limit, limit)
+    same = np.sign(s.r) == np.sign(r_ref)
+    excess = np.abs(s.r) - np.where(same, np.abs(r_ref), 0.0) - (0.05 + 0.1 * np.abs(r_ref))
+    active = (excess > 0) & (s.vx > ESC_MIN_SPEED)
+    amount = np.where(active, np.minimum(ESC_GAIN * excess, ESC_MAX_TORQUE), 0.0)
+    torque[0] = np.where(s.r < 0, amount, 0.0)  # turning right: the outer wheel is FL
+    torque[1] = np.where(s.r >= 0, amount, 0.0)
+    return torque, active
+
+
 def _pad(rows: list[np.ndarray], width: int) -> np.ndarray:
     out = np.empty((len(rows), width))
     for i, r in enumerate(rows):
@@ -99,8 +129,9 @@ def simulate_batch(
     closed = np.array([pl.closed_loop for pl in plans])
     from_path = np.array([pl.speed_from_path for pl in plans])
     noise = np.stack([
-        _steering_noise(n_rows + 2, d.steering_noise * (1.0 if pl.closed_loop else 0.3), g,
-                        row_dt)
+        _steering_noise(n_rows + 2,
+                        d.steering_noise * (1.0 if pl.closed_loop else 0.3) * pl.driver_noise,
+                        g, row_dt)
         for d, pl, g in zip(drivers, plans, noise_rngs, strict=True)
     ])
     preview_time = np.array([d.preview_time for d in drivers])
@@ -155,7 +186,6 @@ def simulate_batch(
     xs, ys, zs = sensors.acc_sensor_position
     last_ay = np.zeros(n)
     last_yaw_acc = np.zeros(n)
-    last_roll_acc = np.zeros(n)
 
     ring = np.zeros((RING, len(RING_CHANNELS), n))
     ring_v = np.zeros((RING, 3, n))
@@ -174,6 +204,7 @@ def simulate_batch(
         imu = {k: np.zeros((n_imu, n)) for k in ("acc_x", "acc_y", "acc_z", "roll_rate",
                                                     "yaw_rate")}
     last_ax = np.zeros(n)
+    esc_torque = np.zeros((4, n))
 
     progress = None
     if config.progress:
@@ -244,7 +275,8 @@ def simulate_batch(
             v_ref = np.where(from_path, path_v[cols, ahead], speed_prog[:, k])
             error = v_ref - s.vx
             integral = np.clip(integral + error * row_dt, -5.0, 5.0)
-            cmd = speed_control(error, integral, s.vx, gain, max_decel, vehicle)
+            ff = np.where(from_path, 0.0, (speed_prog[:, k + 1] - speed_prog[:, k]) / row_dt)
+            cmd = speed_control(error, integral, s.vx, gain, max_decel, vehicle, ff)
             drive_cmd, brake_cmd = cmd.drive_torque, cmd.brake_pressure
             if progress is not None:
                 progress.update(1)
@@ -255,9 +287,10 @@ def simulate_batch(
         drive = drive + dt / DRIVE_TIME_CONSTANT * (drive_cmd - drive)
         brake = brake + dt / BRAKE_TIME_CONSTANT * (brake_cmd - brake)
         r_before = s.r
-        out = model.step(s, theta, drive, brake, mu, dt)
+        esc_torque, esc_active = stability_control(s, theta, mu, model, esc_torque)
+        out = model.step(s, theta, np.where(esc_active, 0.0, drive), brake, mu, dt, esc_torque)
         last_ax, last_ay = out.ax, out.ay
-        last_yaw_acc, last_roll_acc = out.yaw_acc, out.roll_acc
+        last_yaw_acc = out.yaw_acc
         # Accelerometer at the ESC cluster: lever arm, roll/gravity, roll acceleration.
         ay_sensor = (
             out.ay + out.yaw_acc * xs - r_before**2 * ys + G * np.sin(s.roll)

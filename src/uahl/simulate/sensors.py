@@ -134,7 +134,7 @@ class VehicleCalibration:
 
 
 def _quantise(x: np.ndarray, resolution: float) -> np.ndarray:
-    return np.round(x / resolution) * resolution
+    return np.round(x / resolution) * resolution + 0.0  # + 0.0 turns -0.0 into 0.0
 
 
 def _per_message(values_at_rows: np.ndarray, index: np.ndarray, noise: np.ndarray) -> np.ndarray:

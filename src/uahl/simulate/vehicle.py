@@ -103,9 +103,9 @@ class TwoTrackModel:
         col = np.ones((4, 1))
         self.xw = np.array([[self.lf], [self.lf], [-self.lr], [-self.lr]])
         self.yw = np.array([[self.tf / 2], [-self.tf / 2], [self.tr / 2], [-self.tr / 2]])
-        self.fz_static = np.array(
-            [[self.m * G * self.lr / (2 * self.l)]] * 2 + [[self.m * G * self.lf / (2 * self.l)]] * 2
-        )
+        fz_front = self.m * G * self.lr / (2 * self.l)
+        fz_rear = self.m * G * self.lf / (2 * self.l)
+        self.fz_static = np.array([[fz_front]] * 2 + [[fz_rear]] * 2)
         self.c_alpha0 = np.array(
             [[p.cornering_stiffness_front / 2]] * 2 + [[p.cornering_stiffness_rear / 2]] * 2
         )
@@ -163,11 +163,13 @@ class TwoTrackModel:
         brake_pressure: np.ndarray,
         mu: np.ndarray,
         dt: float,
+        wheel_brake_torque: np.ndarray | None = None,
     ) -> StepOutputs:
         """Advance ``s`` in place by ``dt``.
 
         ``drive_torque``: total rear-axle torque, N m (≥ 0); ``brake_pressure``: bar (≥ 0);
-        ``mu``: road friction per scenario.
+        ``mu``: road friction per scenario; ``wheel_brake_torque``: optional ``(4, n)``
+        extra per-wheel brake torque, N m (the stability control's interventions).
         """
         veh = self.vehicle
         tyre = veh.tyre
@@ -207,6 +209,8 @@ class TwoTrackModel:
             - self.brake_gain * brake_pressure
             - self.radius * (fx + tyre.rolling_resistance * fz)
         )
+        if wheel_brake_torque is not None:
+            torque = torque - wheel_brake_torque
         k_slip = tyre.long_stiffness_per_load * fz
         denom = self.inertia + dt * self.radius**2 * k_slip / v_den
         s.omega = np.maximum(s.omega + dt * torque / denom, 0.0)

@@ -1,0 +1,191 @@
+"""Estimating VMM-2's noise covariances R and Q from data (SPEC "VMM-2": not hand-typed).
+
+Procedure (:func:`fit_vmm2`):
+
+1. **R from measurement residuals on the training scenarios.**
+   R_ββ = mean((β̃ − β)²), the mean squared error of the rough measurement against the
+   reference β (bias included: the filter treats it as noise, so its full size counts).
+   R_ψψ: against the true yaw rate when a recording carries one (``extra["yaw_rate_true"]``,
+   simulated data); otherwise from consistency — the white-noise variance of ψ̇_obd from
+   its second differences, σ² = (1.4826·MAD(Δ²ψ̇))² / 6 (a smooth signal's Δ² at 50 Hz is
+   negligible; Var Δ²w = 6σ² for white w). R is diagonal (the two sensors are separate).
+2. **Q by minimising the validation error.** Q = diag(q_β, q_ψ) per step; log10 q on a
+   coarse grid, then Nelder-Mead from the best grid point. Objective ``"mse"``: mean squared
+   β error on the validation scenarios (needs β); ``"nll"``: the innovation negative
+   log-likelihood (needs only onboard signals).
+3. **Measurement variant** (``"paper"`` Eq. 6 or ``"steady_state"``): both are fitted; the
+   one with the lower validation MAE of β is the default (both are reported).
+
+P0 = R. The result is a :class:`uahl.physics.vmm2.Vmm2` whose JSON holds Q, R, P0 and this
+procedure's record (objective values, sample counts).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from uahl.data.recording import Recording
+from uahl.errors import DataError
+from uahl.physics.params import VehicleParams
+from uahl.physics.vmm1 import _YAW
+from uahl.physics.vmm2 import MEASUREMENTS, PreparedBatch, Vmm2, Vmm2Config, Vmm2Noise
+from uahl.signals import DEG
+
+YAW_TRUTH_KEY = "yaw_rate_true"
+
+
+def yaw_rate_noise_variance(yaw_rates: Sequence[np.ndarray]) -> float:
+    """White-noise variance of measured yaw rates from second differences (robust)."""
+    d2 = np.concatenate([np.diff(np.asarray(y, dtype=np.float64), 2) for y in yaw_rates])
+    if d2.size < 10:
+        raise DataError("yaw-rate noise: need at least 12 samples", column="yaw_rate")
+    sigma_d2 = 1.4826 * np.median(np.abs(d2 - np.median(d2)))
+    return float(max(sigma_d2**2 / 6.0, 1e-12))  # floor: a noiseless/quantised signal
+
+
+def estimate_r(model: Vmm2, train: Sequence[Recording]) -> tuple[tuple[float, float, float], dict]:
+    """R = diag(R_ββ, R_ψψ) from the training recordings (procedure step 1)."""
+    if not all(r.has_target for r in train):
+        raise DataError("estimating R needs ground-truth β in every training recording")
+    err = np.concatenate([model.measurement(r.inputs) - r.target for r in train])
+    r_bb = float(np.mean(err**2))
+    if all(YAW_TRUTH_KEY in r.extra for r in train):
+        yaw_err = np.concatenate([r.inputs[:, _YAW] - r.extra[YAW_TRUTH_KEY] for r in train])
+        r_yy, how = float(np.mean(yaw_err**2)), "mean squared error against the true yaw rate"
+    else:
+        r_yy = yaw_rate_noise_variance([r.inputs[:, _YAW] for r in train])
+        how = "white-noise variance from second differences of the measured yaw rate"
+    r_bb = max(r_bb, 1e-12)
+    r_yy = max(r_yy, 1e-12)
+    info = {
+        "R_beta": f"mean squared error of the {model.config.measurement} measurement vs β",
+        "R_yaw_rate": how,
+        "n_train_samples": int(err.size),
+        "rms_beta_measurement_deg": float(np.sqrt(r_bb) / DEG),
+        "sigma_yaw_rate_deg_s": float(np.sqrt(r_yy) / DEG),
+    }
+    return (r_bb, 0.0, r_yy), info
+
+
+def _objective(model: Vmm2, prep: PreparedBatch, targets: list, objective: str) -> float:
+    res = model.filter_prepared(prep, with_nll=objective == "nll")
+    if objective == "nll":
+        return float(np.sum(res["nll_sum"]) / np.sum(res["n"]))
+    err = np.concatenate(
+        [res["beta"][i, :n] - t for i, (n, t) in enumerate(zip(res["n"], targets, strict=True))]
+    )
+    return float(np.mean(err**2))
+
+
+def fit_q(
+    model: Vmm2,
+    val: Sequence[Recording],
+    *,
+    objective: str = "mse",
+    grid: Sequence[float] = (-10, -9, -8, -7, -6, -5, -4),
+    refine: bool = True,
+    max_evals: int = 40,
+) -> tuple[tuple[float, float, float], dict]:
+    """Q = diag(q_β, q_ψ) minimising the validation objective (procedure step 2)."""
+    if objective not in ("mse", "nll"):
+        raise ValueError(f"objective must be 'mse' or 'nll', got {objective!r}")
+    if objective == "mse" and not all(r.has_target for r in val):
+        raise DataError("objective 'mse' needs ground-truth β in every validation recording")
+    cache: dict[tuple[float, float], float] = {}
+    prep = model.prepare(*Vmm2.pad([r.inputs for r in val]))  # Q does not change Φ, u, z
+    targets = [r.target for r in val]
+    lo, hi = min(grid) - 3.0, max(grid) + 3.0
+
+    def cost(log_q: np.ndarray) -> float:
+        key = (round(float(log_q[0]), 6), round(float(log_q[1]), 6))
+        if key not in cache:
+            q = (10.0 ** key[0], 0.0, 10.0 ** key[1])
+            cache[key] = _objective(
+                model.with_(noise=_with_q(model.noise, q)), prep, targets, objective
+            )
+        return cache[key]
+
+    points = [np.array([a, b], dtype=np.float64) for a in grid for b in grid]
+    values = [cost(p) for p in points]
+    best = points[int(np.argmin(values))]
+    if refine:
+        res = minimize(
+            cost,
+            best,
+            method="Nelder-Mead",
+            bounds=[(lo, hi), (lo, hi)],
+            options={"maxfev": max_evals, "xatol": 0.02, "fatol": 0.0},
+        )
+        if res.fun <= min(values):
+            best = res.x
+    q = (float(10.0 ** best[0]), 0.0, float(10.0 ** best[1]))
+    info = {
+        "Q": f"diag(q_beta, q_yaw_rate) minimising validation {objective} "
+        "(log10 grid, then Nelder-Mead)",
+        "objective": objective,
+        "objective_value": cost(best),
+        "n_evaluations": len(cache),
+    }
+    return q, info
+
+
+def _with_q(noise: Vmm2Noise, q: tuple[float, float, float]) -> Vmm2Noise:
+    return Vmm2Noise(q=q, r=noise.r, p0=noise.p0, procedure=noise.procedure)
+
+
+@dataclass
+class Vmm2Fit:
+    """The chosen model and what each measurement variant achieved on validation."""
+
+    model: Vmm2
+    variants: dict[str, Vmm2] = field(default_factory=dict)
+    validation_mae_deg: dict[str, float] = field(default_factory=dict)
+
+
+def fit_vmm2(
+    params: VehicleParams,
+    train: Sequence[Recording],
+    val: Sequence[Recording],
+    *,
+    measurements: Sequence[str] = MEASUREMENTS,
+    objective: str = "mse",
+    config: Vmm2Config | None = None,
+) -> Vmm2Fit:
+    """Fit R (train) and Q (validation) for each measurement variant; pick by validation MAE."""
+    if not train or not val:
+        raise DataError("fitting VMM-2 needs training and validation recordings")
+    base = config if config is not None else Vmm2Config()
+    fit = Vmm2Fit(model=None)  # type: ignore[arg-type]
+    for measurement in measurements:
+        model = Vmm2(params, Vmm2Noise.prior(), Vmm2Config(
+            measurement=measurement, v_min=base.v_min, dt=base.dt
+        ))  # fmt: skip
+        r, r_info = estimate_r(model, train)
+        model = model.with_(noise=Vmm2Noise(q=model.noise.q, r=r, p0=r))
+        q, q_info = fit_q(model, val, objective=objective)
+        model = model.with_(noise=Vmm2Noise(q=q, r=r, p0=r, procedure={**r_info, **q_info}))
+        outs = model.run_batch([rec.inputs for rec in val])
+        if all(rec.has_target for rec in val):
+            err = np.concatenate([o.beta - rec.target for o, rec in zip(outs, val, strict=True)])
+            mae = float(np.mean(np.abs(err)) / DEG)
+        else:
+            mae = float("nan")
+        fit.variants[measurement] = model
+        fit.validation_mae_deg[measurement] = mae
+    ranked = sorted(fit.variants, key=lambda k: (np.nan_to_num(fit.validation_mae_deg[k], nan=1e9)))
+    chosen = ranked[0]
+    model = fit.variants[chosen]
+    procedure = dict(model.noise.procedure)
+    procedure["measurement_choice"] = {
+        "chosen": chosen,
+        "validation_mae_deg": fit.validation_mae_deg,
+        "rule": "lowest validation MAE of beta",
+    }
+    fit.model = model.with_(
+        noise=Vmm2Noise(q=model.noise.q, r=model.noise.r, p0=model.noise.p0, procedure=procedure)
+    )
+    return fit

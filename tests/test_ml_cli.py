@@ -1,0 +1,114 @@
+"""``uahl train`` / ``uahl predict`` end to end on a small synthetic dataset folder."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from click.testing import CliRunner
+
+from uahl.cli import main
+from uahl.data.io import write_canonical
+from uahl.data.synthetic import synthetic_recording
+from uahl.signals import DEG
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+@pytest.fixture
+def dataset(tmp_path):
+    folder = tmp_path / "data"
+    for k in range(10):
+        rec = synthetic_recording(400, name=f"rec{k:02d}", seed=k, noise=0.005)
+        write_canonical(rec, folder / f"rec{k:02d}.csv")
+    return folder
+
+
+def test_train_then_predict(dataset, tmp_path):
+    runner = CliRunner()
+    out = tmp_path / "ckpt"
+    result = runner.invoke(
+        main,
+        [
+            "train",
+            str(dataset),
+            "--model",
+            "dnn",
+            "--out",
+            str(out),
+            "--epochs",
+            "2",
+            "--stride",
+            "3",
+            "--seed",
+            "3",
+            "--no-progress",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    assert "dnn: 2 epoch(s)" in result.output
+    split = json.loads((out / "split.json").read_text())
+    assert split["seed"] == 3 and len(split["test"]) >= 1
+    pred_file = tmp_path / "pred.csv"
+    result = runner.invoke(
+        main, ["predict", str(out), str(dataset), "--out", str(pred_file), "--scenarios", "test"]
+    )
+    assert result.exit_code == 0, result.output
+    frame = pd.read_csv(pred_file)
+    assert {"recording", "scenario_id", "row", "time", "beta_ml_deg", "beta_true_deg"} <= set(frame)
+    assert set(frame["scenario_id"]) == set(split["test"])
+    # 400 rows per file, L + F = 105 → 296 windows per test scenario; rows are t = L.
+    assert len(frame) == 296 * len(split["test"]) and frame["row"].min() == 99
+    assert np.isfinite(frame["beta_ml_deg"]).all()
+
+
+def test_predict_student_t_writes_delta_in_square_degrees(dataset, tmp_path):
+    runner = CliRunner()
+    out = tmp_path / "ckpt"
+    result = runner.invoke(
+        main,
+        [
+            "train",
+            str(dataset),
+            "--model",
+            "informer_star",
+            "--out",
+            str(out),
+            "--epochs",
+            "1",
+            "--stride",
+            "20",
+            "--no-progress",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    pred_file = tmp_path / "pred.csv"
+    assert (
+        runner.invoke(main, ["predict", str(out), str(dataset), "--out", str(pred_file)]).exit_code
+        == 0
+    )
+    frame = pd.read_csv(pred_file)
+    assert (frame["delta_ml_deg2"] <= 1.0 + 1e-9).all()
+    np.testing.assert_allclose(
+        frame["delta_ml_deg2"], np.minimum(frame["variance_ml_deg2"], 1.0), rtol=1e-5
+    )
+    assert (frame["nu_ml"] >= 3).all()
+    assert DEG > 0
+
+
+def test_bad_checkpoint_is_a_clear_error(dataset, tmp_path):
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "config.json").write_text("{}")
+    result = CliRunner().invoke(
+        main, ["predict", str(tmp_path / "bad"), str(dataset), "--out", str(tmp_path / "p.csv")]
+    )
+    assert result.exit_code == 2 and "not a uahl ML checkpoint" in result.output

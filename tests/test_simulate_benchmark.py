@@ -1,0 +1,225 @@
+"""The benchmark generator on the small preset: coverage, physical consistency of the
+outputs, sensor models, determinism, files, raw streams through uahl.data.sync."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from uahl import signals
+from uahl.simulate import BenchmarkConfig, generate_benchmark
+from uahl.simulate.benchmark import generate_benchmark_full, plan_scenarios, raw_streams_of
+from uahl.simulate.config import DEG, KMH, SimVehicle
+from uahl.simulate.drivers import DRIVERS
+from uahl.simulate.maneuvers import MANEUVERS
+
+VEH = SimVehicle().params
+
+
+@pytest.fixture(scope="module")
+def small():
+    return generate_benchmark_full(BenchmarkConfig.preset("small", seed=7))
+
+
+def _tiny(**kw):
+    base = dict(hours=0.008, maneuver_mix={"slalom": 1.0, "track": 1.0},
+                max_scenario_duration=15.0, scenarios_per_recording=2)
+    base.update(kw)
+    return BenchmarkConfig(**base)
+
+
+def _cat(recs, key):
+    return np.concatenate([r.channel(key) for r in recs])
+
+
+def test_small_preset_covers_every_maneuver_and_driver_and_some_wet(small):
+    specs = small.specs
+    assert {s.maneuver for s in specs} == set(MANEUVERS)
+    assert {s.driver for s in specs} == set(DRIVERS)
+    wet = [s for s in specs if s.wet]
+    assert wet and all(0.6 <= s.friction <= 0.7 for s in wet)
+    assert all(0.95 <= s.friction <= 1.05 for s in specs if not s.wet)
+    total = sum(len(r) for r in small.recordings) / 50.0
+    assert total == pytest.approx(0.07 * 3600, rel=0.02)
+    # Scenarios tile each recording exactly, with their metadata.
+    for rec in small.recordings:
+        assert rec.scenarios[0].start == 0 and rec.scenarios[-1].stop == len(rec)
+        pairs = zip(rec.scenarios[:-1], rec.scenarios[1:], strict=True)
+        assert all(a.stop == b.start for a, b in pairs)
+        assert len({sc.driver for sc in rec.scenarios}) == 1
+
+
+def test_no_nan_no_divergence_and_plausible_ranges(small):
+    for rec in small.recordings:
+        assert np.isfinite(rec.inputs).all() and np.isfinite(rec.target).all()
+        for j, ch in enumerate(signals.INPUT_CHANNELS):
+            lo, hi = ch.plausible_si
+            assert lo <= rec.inputs[:, j].min() and rec.inputs[:, j].max() <= hi, ch.key
+        beta = rec.extra["sim_beta"]
+        assert np.abs(beta).max() < 20 * DEG
+        speed = rec.extra["sim_speed"]
+        assert 1.5 < speed.min() and speed.max() < 45.0
+        assert np.abs(rec.extra["sim_lat_acc_cog"]).max() < 1.05 * 9.81
+
+
+def test_lateral_acceleration_is_v_times_beta_dot_plus_yaw_rate(small):
+    """a_y ≈ v (β̇ + ψ̇) for the truth, and the sensor adds only its own terms."""
+    for rec in small.recordings:
+        for sc in rec.scenarios:
+            s = slice(sc.start, sc.stop)
+            v = rec.extra["sim_speed"][s]
+            beta = rec.extra["sim_beta"][s]
+            r = rec.extra["sim_yaw_rate"][s]
+            ay = rec.extra["sim_lat_acc_cog"][s]
+            kin = v * (np.gradient(beta, 0.02) + r)
+            inner = slice(5, -5)
+            err = (ay - kin)[inner]
+            assert np.sqrt(np.mean(err**2)) < 0.05 * max(np.abs(ay).max(), 1.0) + 0.05
+            # Sensor = CoG a_y + roll/gravity term g sin φ (+ small lever-arm terms, bias,
+            # noise, quantisation, 25 Hz bandwidth and CAN age).
+            meas = rec.channel("lateral_acceleration")[s]
+            roll = rec.extra["sim_roll"][s]
+            if np.abs(ay).max() > 2:
+                assert np.corrcoef(roll, ay)[0, 1] > 0.9  # rolls outward (positive, left turn)
+            resid = meas - (ay + 9.81 * np.sin(roll))
+            resid -= np.mean(resid)  # the per-scenario bias
+            assert np.sqrt(np.mean(resid**2)) < 0.08 + 0.03 * np.abs(ay).max()
+            if np.abs(ay).max() > 3.0:
+                slope = np.polyfit(ay, meas, 1)[0]
+                assert 1.0 < slope < 1.15, sc.scenario_id  # roll gradient 5°/g: +8.7 %
+
+
+def test_wheel_speed_differences_are_yaw_rate_times_track(small):
+    rec_all = small.recordings
+    r = np.concatenate([rec.extra["sim_yaw_rate"] for rec in rec_all])
+    v = np.concatenate([rec.extra["sim_vx"] for rec in rec_all])
+    ax = np.concatenate([rec.extra["sim_long_acc"] for rec in rec_all])
+    coasting = (np.abs(_cat(rec_all, "steering_wheel_angle")) < 90 * DEG) & (np.abs(ax) < 0.5)
+
+    def slope(a, b, mask):
+        diff = _cat(rec_all, b) - _cat(rec_all, a)
+        x = np.column_stack([r, v, np.ones_like(r)])[mask]  # v: the radius errors
+        return np.linalg.lstsq(x, diff[mask], rcond=None)[0]
+
+    # Free-rolling front axle (coasting, small steer): kinematics alone; a left turn
+    # (r > 0) speeds the right wheel up. Under braking the unloaded inner wheel slips more.
+    front = slope("wheel_speed_fl", "wheel_speed_fr", coasting)
+    assert front[0] == pytest.approx(VEH.track_front, rel=0.03)
+    assert abs(front[1]) < 0.03
+    # Driven rear axle with an open differential: equal torque, so the unloaded inner wheel
+    # slips more and the difference falls a few per cent short of r·T_r — the real sample
+    # shows the same (1.32 m for a 1.43 m track, its README).
+    rear = slope("wheel_speed_rl", "wheel_speed_rr", np.ones_like(r, bool))
+    assert 0.85 * VEH.track_rear < rear[0] < 1.0 * VEH.track_rear
+
+
+def test_speedometer_reads_high_within_eu_75_443(small):
+    v_shown = _cat(small.recordings, "speedometer")
+    v_true = np.concatenate([rec.extra["sim_speed"] for rec in small.recordings])
+    assert np.all(v_shown >= v_true - 1e-9)
+    assert np.all(v_shown - v_true <= 0.1 * v_true + 4 * KMH + 1e-9)
+    assert np.mean(v_shown - v_true) > 0.3 * KMH
+
+
+def test_signals_are_quantised_like_the_real_sample(small):
+    rec = small.recordings[0]
+    for key, step in (("yaw_rate", 1.28 * DEG), ("lateral_acceleration", 0.075),
+                      ("wheel_speed_fl", 0.05 * KMH), ("speedometer", 0.0625 * KMH)):
+        q = rec.channel(key) / step
+        assert np.abs(q - np.round(q)).max() < 1e-6, key
+    # The 40 ms speedometer message repeats over 50 Hz rows; steering (10 ms) rarely.
+    changes = np.mean(np.diff(rec.channel("speedometer")) != 0)
+    assert changes < 0.6
+
+
+def test_reference_sideslip_is_correvit_like(small):
+    target = np.concatenate([rec.target for rec in small.recordings])
+    beta = np.concatenate([rec.extra["sim_beta"] for rec in small.recordings])
+    err = np.rad2deg(target - beta)
+    # ±0.1° accuracy class; 6 ms latency adds a little in fast transients.
+    assert 0.01 < np.sqrt(np.mean(err**2)) < 0.1
+    assert np.abs(err).max() < 1.0
+
+
+def test_sign_conventions_are_iso(small):
+    rec_all = small.recordings
+    r = np.concatenate([rec.extra["sim_yaw_rate"] for rec in rec_all])
+    turning = np.abs(r) > 0.2
+    assert np.mean(np.sign(_cat(rec_all, "yaw_rate")[turning]) == np.sign(r[turning])) > 0.99
+    assert np.mean(np.sign(_cat(rec_all, "lateral_acceleration")[turning])
+                   == np.sign(r[turning])) > 0.97
+    assert np.mean(np.sign(_cat(rec_all, "steering_wheel_angle")[turning])
+                   == np.sign(r[turning])) > 0.95
+
+
+def test_deterministic_for_a_seed_and_different_for_another():
+    a = generate_benchmark(_tiny(seed=3))
+    b = generate_benchmark(_tiny(seed=3))
+    c = generate_benchmark(_tiny(seed=4))
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x.inputs, y.inputs)
+        np.testing.assert_array_equal(x.target, y.target)
+        assert x.scenarios == y.scenarios
+    assert not np.array_equal(a[0].inputs[:100], c[0].inputs[:100])
+    # The plan alone is reproducible and covers the mix.
+    assert plan_scenarios(_tiny(seed=3)) == plan_scenarios(_tiny(seed=3))
+
+
+def test_files_and_manifest_round_trip_with_the_dataset_sign(tmp_path, small):
+    from uahl.data.io import load_dataset
+    from uahl.data.manifest import read_manifest
+    from uahl.simulate.benchmark import write_benchmark
+
+    subset = replace(small, recordings=small.recordings[:2])
+    write_benchmark(subset, tmp_path)
+    manifest = read_manifest(tmp_path)
+    assert manifest.seed == 7 and manifest.vehicle["params"]["lr"] == VEH.lr
+    loaded = load_dataset(tmp_path)
+    for rec, back in zip(subset.recordings, loaded, strict=True):
+        assert back.scenarios == rec.scenarios
+        np.testing.assert_allclose(back.inputs, rec.inputs, rtol=1e-10, atol=1e-9)
+        np.testing.assert_allclose(back.target, rec.target, rtol=1e-10, atol=1e-12)
+    import pandas as pd
+
+    frame = pd.read_csv(tmp_path / manifest.recordings[0].file)
+    left = subset.recordings[0].extra["sim_lat_acc_cog"] > 2.0
+    if left.any():
+        assert np.all(frame["LatAcc_obd"].to_numpy()[left] < 0)  # dataset sign
+
+
+def test_raw_streams_sync_back_to_the_50hz_rows():
+    """Closest-preceding sync + Eq. 16 lever arm (uahl.data.sync) on the raw streams
+    reproduces the 50 Hz CAN rows and the CoG reference exactly."""
+    from uahl.data.sync import correvit_to_cog, sideslip_from_velocity, sync_to_reference
+
+    cfg = _tiny(seed=5, raw_streams=True)
+    bench = generate_benchmark_full(cfg)
+    cx, cy, cz = cfg.sensors.correvit_position
+    for rec in bench.recordings:
+        raw = raw_streams_of(rec, bench.simulated)
+        assert np.median(np.diff(raw["correvit"]["time"])) == pytest.approx(0.002, rel=1e-3)
+        assert np.median(np.diff(raw["imu"]["time"])) == pytest.approx(0.01, rel=1e-3)
+        streams = {
+            "correvit": (raw["correvit"]["time"],
+                         np.column_stack([raw["correvit"]["vx_poi"], raw["correvit"]["vy_poi"]])),
+            "imu_yaw": (raw["imu"]["time"], raw["imu"]["yaw_rate"]),
+        }
+        for key in signals.INPUT_KEYS:
+            group = "wheel_speeds" if key.startswith("wheel_speed") else key
+            streams[key] = (raw[f"can_{group}"]["time"], raw[f"can_{group}"][key])
+        synced = sync_to_reference(rec.time, streams, before_first="nan")
+        # Only the first row of each recording precedes a stream's first sample.
+        ok = np.ones(len(rec), bool)
+        for values in synced.values():
+            ok &= np.isfinite(values).reshape(len(rec), -1).all(axis=1)
+        assert ok[1:].all() and ok.sum() >= len(rec) - 1
+        for key in signals.INPUT_KEYS:
+            np.testing.assert_array_equal(synced[key][ok], rec.channel(key)[ok])
+        v_cog = correvit_to_cog(synced["correvit"], synced["imu_yaw"],
+                                np.array([-cx, -cy, -cz]))
+        np.testing.assert_allclose(sideslip_from_velocity(v_cog)[ok], rec.target[ok],
+                                   atol=1e-12)
+        # The lever arm matters: without it β would be off by ψ̇ x / v.
+        beta_poi = np.arctan2(synced["correvit"][:, 1], synced["correvit"][:, 0])
+        assert np.abs(beta_poi - rec.target)[ok].max() > 0.1 * DEG
