@@ -195,8 +195,9 @@ def main() -> None:
     torch.set_num_threads(1)
 
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread")
-    peak = sgemm_peak()
-    print(f"measured fp32 sgemm peak (2048³, one thread): {peak:.1f} GFLOP/s")
+    peaks = [sgemm_peak()]
+    print(f"measured fp32 sgemm peak (2048³, one thread): {peaks[0]:.1f} GFLOP/s")
+    peak = peaks[0]
 
     models: dict[str, Ours | Reference] = {"ours_prob": Ours("prob"), "ours_full": Ours("full")}
     if args.reference:
@@ -217,8 +218,24 @@ def main() -> None:
             f"forward+backward at batch 128 {fl_train[k] / 1e9:.1f} GFLOP"
         )
 
-    print(f"\nprediction at batch 1 (eval, inference_mode), median of {args.repeats}:")
     t1 = interleaved({k: (lambda m=m: m.predict(b1)) for k, m in models.items()}, args.repeats)
+    tfb1 = interleaved(
+        {k: (lambda m=m: m.forward_backward(b1)) for k, m in models.items()}, args.repeats
+    )
+    peaks.append(sgemm_peak())
+    tf128 = interleaved(
+        {k: (lambda m=m: m.predict(b128)) for k, m in models.items()}, args.train_repeats
+    )
+    ts = interleaved({k: (lambda m=m: m.step(b128)) for k, m in models.items()}, args.train_repeats)
+    peaks.append(sgemm_peak())
+    # The machine is shared: the best sgemm seen is the closest to the true peak.
+    peak = max(peaks)
+    print(
+        f"sgemm peak measured {len(peaks)}× during the run: "
+        + ", ".join(f"{p:.1f}" for p in peaks)
+        + f" GFLOP/s; fractions below use the best, {peak:.1f}"
+    )
+    print(f"\nprediction at batch 1 (eval, inference_mode), median of {args.repeats}:")
     for k, t in t1.items():
         print(
             f"  {k:10s} {t * 1e3:7.2f} ms  ({fl_pred[k] / t / 1e9:5.1f} GFLOP/s = "
@@ -226,23 +243,16 @@ def main() -> None:
             f"{fl_pred[k] / peak / 1e6:.1f} ms)"
         )
     print(f"forward+backward at batch 1 (train mode), median of {args.repeats}:")
-    tfb1 = interleaved(
-        {k: (lambda m=m: m.forward_backward(b1)) for k, m in models.items()}, args.repeats
-    )
     for k, t in tfb1.items():
         print(f"  {k:10s} {t * 1e3:7.2f} ms")
 
     print(f"forward at batch 128 (eval, inference_mode), median of {args.train_repeats}:")
-    tf128 = interleaved(
-        {k: (lambda m=m: m.predict(b128)) for k, m in models.items()}, args.train_repeats
-    )
     for k, t in tf128.items():
         print(
             f"  {k:10s} {t:7.3f} s  ({128 * fl_pred[k] / t / 1e9:5.1f} GFLOP/s = "
             f"{100 * 128 * fl_pred[k] / t / 1e9 / peak:4.1f} % of peak)"
         )
     print(f"training step at batch 128 (forward+backward+Adam), median of {args.train_repeats}:")
-    ts = interleaved({k: (lambda m=m: m.step(b128)) for k, m in models.items()}, args.train_repeats)
     for k, t in ts.items():
         print(
             f"  {k:10s} {t:7.3f} s  ({fl_train[k] / t / 1e9:5.1f} GFLOP/s = "
@@ -278,7 +288,6 @@ def main() -> None:
     if args.profile:
         print()
         profile_step(models["ours_prob"], 32)
-    print(f"\nsgemm peak measured again at the end: {sgemm_peak():.1f} GFLOP/s (start: {peak:.1f})")
 
 
 if __name__ == "__main__":

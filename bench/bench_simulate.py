@@ -12,6 +12,7 @@ mix by maneuver / driver / wet. The default dataset is written to ``--out`` (not
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import statistics
 import time
@@ -22,28 +23,44 @@ from pathlib import Path
 import numpy as np
 
 
+def _cpu_seconds() -> float:
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def _peak_mb() -> tuple[float, float]:
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     return own, children
 
 
-def step_cost(batch_sizes=(1, 64, 164, 328), steps=1000) -> dict[int, float]:
-    """µs per integration step (vehicle + driver + sensors) for a batch of n scenarios."""
-    from uahl.simulate.benchmark import _simulate_and_measure, plan_scenarios
+def step_cost(batch_sizes=(1, 64, 156, 312), steps=1000) -> dict[int, float]:
+    """µs per integration step of :func:`simulate_batch` (vehicle, driver, ESC, sensor
+    filters, CAN ring buffer) for a batch of n scenarios; plans are built beforehand."""
+    from uahl.simulate.benchmark import _scenario_rngs, plan_scenarios
     from uahl.simulate.config import BenchmarkConfig
-    from uahl.simulate.sensors import VehicleCalibration
+    from uahl.simulate.drivers import DRIVERS
+    from uahl.simulate.maneuvers import build_plan
+    from uahl.simulate.runner import simulate_batch
+    from uahl.simulate.sensors import can_message_timing
 
     cfg = BenchmarkConfig.preset("default")
     specs = plan_scenarios(cfg)
-    cal = VehicleCalibration.draw(cfg.sensors, np.random.default_rng(0))
     out = {}
     for n in batch_sizes:
         batch = [replace(s, duration=steps * cfg.dt) for s in (specs * 2)[:n]]
-        _simulate_and_measure(batch[:1], cfg, cal)  # warm-up
-        t0 = time.perf_counter()
-        _simulate_and_measure(batch, cfg, cal)
-        out[n] = (time.perf_counter() - t0) / steps * 1e6
+        rngs = [_scenario_rngs(s) for s in batch]
+        plans = [build_plan(s, DRIVERS[s.driver], cfg.vehicle, r[0])
+                 for s, r in zip(batch, rngs, strict=True)]
+        timings = [can_message_timing(int(round(s.duration * 50)), cfg.sensors, r[1], cfg.dt,
+                                      0.02) for s, r in zip(batch, rngs, strict=True)]
+        best = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            simulate_batch(batch, plans, timings, [r[2] for r in rngs], cfg)
+            best.append(time.perf_counter() - t0)
+        out[n] = statistics.median(best) / steps * 1e6
     return out
 
 
@@ -105,6 +122,47 @@ def figure(recordings, path: Path) -> None:
     plt.close(fig)
 
 
+def replay_figure(sample: Path, path: Path) -> dict[str, float]:
+    """Replay of the real sample (raw and offset-corrected steering) vs the measurements."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from uahl.data.io import read_recording
+    from uahl.simulate.replay import estimate_steering_offset, replay
+
+    rec = read_recording(sample)
+    raw = replay(rec)
+    offset = estimate_steering_offset(rec)
+    fixed = replay(rec, steering_offset=offset)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), dpi=90, sharex=True)
+    t = raw.time
+    axes[0].plot(t, np.rad2deg(raw.yaw_rate_real), "k", lw=1.2, label="real (CAN, 1.28 °/s steps)")
+    axes[0].plot(t, np.rad2deg(raw.yaw_rate_sim), "tab:blue", lw=1, label="simulated")
+    axes[0].plot(t, np.rad2deg(fixed.yaw_rate_sim), "tab:green", lw=1, ls="--",
+                 label=f"simulated, steering offset {np.rad2deg(offset):.1f}° removed")
+    axes[0].set_ylabel("yaw rate [°/s]")
+    axes[0].legend(fontsize=7)
+    axes[1].plot(t, np.rad2deg(raw.beta_real), "k", lw=1.2, label="real (Correvit)")
+    axes[1].plot(t, np.rad2deg(raw.beta_sim), "tab:blue", lw=1, label="simulated")
+    axes[1].plot(t, np.rad2deg(raw.beta_kinematic), "tab:red", lw=1, ls=":",
+                 label="kinematic (VMM-1)")
+    axes[1].set_ylabel("β [°]")
+    axes[1].set_xlabel("time [s]")
+    axes[1].legend(fontsize=7)
+    m = raw.metrics()
+    axes[0].set_title(f"Replay of the ReV-StED sample: yaw RMSE {m['yaw_rate_rmse_deg_s']:.2f} °/s,"
+                      f" β RMSE {m['beta_rmse_deg']:.2f}°", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return {**{f"raw_{k}": v for k, v in m.items()},
+            **{f"offset_{k}": v for k, v in fixed.metrics().items()},
+            "steering_offset_deg": float(np.rad2deg(offset))}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--workers", type=int, default=2)
@@ -113,6 +171,10 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("/tmp/uahl_bench"))
     ap.add_argument("--figure", type=Path, default=None)
     ap.add_argument("--no-step-cost", action="store_true")
+    ap.add_argument("--replay-figure", type=Path, default=None,
+                    help="also replay the real sample and plot it here")
+    ap.add_argument("--sample", type=Path, default=Path(__file__).resolve().parents[2]
+                    / "shared" / "data" / "revsted-sample" / "OBD_Sample.csv")
     args = ap.parse_args()
 
     from uahl.simulate.benchmark import generate_benchmark_full, write_benchmark
@@ -121,16 +183,21 @@ def main() -> None:
     cfg = BenchmarkConfig.preset("default", hours=args.hours)
     times = []
     bench = None
+    cpu = []
     for _ in range(args.repeats):
+        c0 = _cpu_seconds()
         t0 = time.perf_counter()
         bench = generate_benchmark_full(cfg, workers=args.workers)
         times.append(time.perf_counter() - t0)
+        cpu.append(_cpu_seconds() - c0)
     t0 = time.perf_counter()
     write_benchmark(bench, args.out)
     t_write = time.perf_counter() - t0
     own, children = _peak_mb()
     print(f"generate default {args.hours} h, workers={args.workers}: "
           f"median {statistics.median(times):.1f} s over {args.repeats} run(s) {times}")
+    print(f"CPU time (all processes): median {statistics.median(cpu):.1f} s; "
+          f"load average now {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"write CSV + manifest to {args.out}: {t_write:.1f} s")
     print(f"peak RSS: main process {own:.0f} MB, largest worker {children:.0f} MB")
     for key, value in stats(bench.recordings).items():
@@ -138,9 +205,13 @@ def main() -> None:
     if args.figure:
         figure(bench.recordings, args.figure)
         print(f"figure: {args.figure} ({args.figure.stat().st_size / 1024:.0f} KB)")
+    if args.replay_figure:
+        for key, value in replay_figure(args.sample, args.replay_figure).items():
+            print(f"replay {key}: {value:.3f}")
+        print(f"figure: {args.replay_figure}")
     if not args.no_step_cost:
         for n, us in step_cost().items():
-            print(f"step cost, batch of {n:4d} scenarios: {us:7.1f} µs/step "
+            print(f"step cost (median of 3), batch of {n:4d} scenarios: {us:7.1f} µs/step "
                   f"({us / n:6.2f} µs per scenario-step)")
 
 

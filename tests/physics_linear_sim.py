@@ -68,9 +68,9 @@ def simulate(
     vy = speed * np.sin(beta)
     tf, tr = params.track_front, params.track_rear
     for key, sign in (("fl", -1), ("fr", 1)):
-        x[:, IDX[f"wheel_speed_{key}"]] = (vx + sign * yaw * tf / 2) * np.cos(
-            road_wheel_angle
-        ) + (vy + params.lf * yaw) * np.sin(road_wheel_angle)
+        x[:, IDX[f"wheel_speed_{key}"]] = (vx + sign * yaw * tf / 2) * np.cos(road_wheel_angle) + (
+            vy + params.lf * yaw
+        ) * np.sin(road_wheel_angle)
     for key, sign in (("rl", -1), ("rr", 1)):
         x[:, IDX[f"wheel_speed_{key}"]] = vx + sign * yaw * tr / 2
     for key in ("fl", "fr", "rl", "rr"):

@@ -375,3 +375,61 @@ def test_no_squeeze_without_dim_in_ml_sources():
     src = Path(__file__).parents[1] / "src" / "uahl" / "ml"
     offenders = [p.name for p in src.glob("*.py") if re.search(r"\.squeeze\(\)", p.read_text())]
     assert offenders == []
+
+
+def test_fast_dropout_rate_scale_gradient_and_eval_identity():
+    from uahl.ml.dropout import Dropout, dropout
+
+    torch.manual_seed(0)
+    x = torch.ones(400_000, requires_grad=True)
+    y = dropout(x, 0.05, training=True)
+    dropped = (y == 0).double().mean()
+    assert abs(float(dropped) - 0.05) < 5 * math.sqrt(0.05 * 0.95 / 400_000)
+    kept = y[y != 0]
+    assert torch.allclose(kept, torch.full_like(kept, 65536 / (65536 - 3277)))
+    y.sum().backward()
+    torch.testing.assert_close(x.grad, y.detach())  # d(x·m)/dx = m
+    layer = Dropout(0.5).eval()
+    z = torch.randn(10)
+    assert layer(z) is z
+
+
+def test_eval_model_exports_to_onnx_and_matches_onnxruntime():
+    """No random op and no numpy in the eval graph: the traced export runs in onnxruntime."""
+    import io
+    import warnings
+
+    ort = pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+
+    class Wrapper(torch.nn.Module):
+        def __init__(self, model):
+            super().__init__()
+            self.model = model
+
+        def forward(self, x_enc, x_dec):
+            out = self.model({"x_enc": x_enc, "x_dec": x_dec})
+            return out["mu"], out["sigma"], out["nu"]
+
+    cfg = InformerConfig(**TINY)
+    torch.manual_seed(0)
+    wrapper = Wrapper(Informer(cfg).eval()).eval()
+    example = _batch(n=2, cfg=cfg)
+    buf = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(
+            wrapper,
+            (example["x_enc"], example["x_dec"]),
+            buf,
+            dynamo=False,
+            input_names=["x_enc", "x_dec"],
+            dynamic_axes={"x_enc": {0: "n"}, "x_dec": {0: "n"}},
+        )
+    session = ort.InferenceSession(buf.getvalue())
+    other = _batch(n=3, cfg=cfg, seed=1)  # another batch size and input
+    got = session.run(None, {"x_enc": other["x_enc"].numpy(), "x_dec": other["x_dec"].numpy()})
+    with torch.no_grad():
+        want = wrapper(other["x_enc"], other["x_dec"])
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_allclose(g, w.numpy(), rtol=1e-5, atol=1e-6)

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.linalg
-from physics_linear_sim import load_real_sample, random_drive, simulate
 
+from physics_linear_sim import load_real_sample, random_drive, simulate
 from uahl.physics import vmm1 as vmm1_mod
 from uahl.physics import vmm2 as vmm2_mod
 from uahl.physics.params import VehicleParams

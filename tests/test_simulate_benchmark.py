@@ -62,6 +62,15 @@ def test_no_nan_no_divergence_and_plausible_ranges(small):
         assert np.abs(rec.extra["sim_lat_acc_cog"]).max() < 1.05 * 9.81
 
 
+def test_lateral_acceleration_never_exceeds_the_scenario_friction(small):
+    for rec in small.recordings:
+        for sc in rec.scenarios:
+            ay = np.abs(rec.extra["sim_lat_acc_cog"][sc.start:sc.stop])
+            # Quasi-steady limit μ g; the load-sensitive μ lets a lightly loaded tyre
+            # exceed μ by a few per cent for a moment.
+            assert ay.max() <= 1.08 * sc.friction * 9.81, sc.scenario_id
+
+
 def test_lateral_acceleration_is_v_times_beta_dot_plus_yaw_rate(small):
     """a_y ≈ v (β̇ + ψ̇) for the truth, and the sensor adds only its own terms."""
     for rec in small.recordings:
@@ -223,3 +232,28 @@ def test_raw_streams_sync_back_to_the_50hz_rows():
         # The lever arm matters: without it β would be off by ψ̇ x / v.
         beta_poi = np.arctan2(synced["correvit"][:, 1], synced["correvit"][:, 0])
         assert np.abs(beta_poi - rec.target)[ok].max() > 0.1 * DEG
+
+
+@pytest.mark.slow
+def test_default_benchmark_meets_the_issue_targets():
+    """≈ 5 h, ≥ 10 % of samples at |a_y| > 3 m/s², β beyond ±7.5° present but rare, no
+    divergence, the mix as configured (≈ 1 min on two cores)."""
+    cfg = BenchmarkConfig.preset("default")
+    bench = generate_benchmark_full(cfg, workers=2)
+    recs = bench.recordings
+    hours = sum(len(r) for r in recs) / 50 / 3600
+    assert hours == pytest.approx(5.0, rel=0.01)
+    ay = _cat(recs, "lateral_acceleration")
+    beta = np.rad2deg(np.concatenate([r.target for r in recs]))
+    assert np.mean(np.abs(ay) > 3.0) >= 0.10
+    assert 0 < np.mean(np.abs(beta) > 7.5) < 0.005
+    assert all(np.isfinite(r.inputs).all() for r in recs)
+    assert max(np.abs(r.extra["sim_beta"]).max() for r in recs) < 20 * DEG
+    share = {}
+    for r in recs:
+        for sc in r.scenarios:
+            share[sc.maneuver] = share.get(sc.maneuver, 0) + sc.n_samples
+    total = sum(share.values())
+    norm = sum(cfg.maneuver_mix.values())
+    for m, w in cfg.maneuver_mix.items():
+        assert share[m] / total == pytest.approx(w / norm, abs=0.01)

@@ -140,3 +140,16 @@ def test_traction_slip_on_driven_rear_wheels_and_braking_slip_everywhere():
     assert abs(slip[0, 0]) < 0.002  # free front wheels roll
     assert np.all(slip[:, 1] < -0.005)  # all wheels brake
     assert out.ax[0] > 2.0 and out.ax[1] < -3.0
+
+
+def test_vectorised_speed_profile_equals_the_sequential_passes():
+    from uahl.simulate.maneuvers import DS, limit_acceleration
+
+    rng = np.random.default_rng(1)
+    v = rng.uniform(3, 30, 2000)
+    ref = v.copy()
+    for i in range(len(ref) - 2, -1, -1):  # braking pass
+        ref[i] = min(ref[i], math.sqrt(ref[i + 1] ** 2 + 2 * 4.0 * DS))
+    for i in range(1, len(ref)):  # acceleration pass
+        ref[i] = min(ref[i], math.sqrt(ref[i - 1] ** 2 + 2 * 2.0 * DS))
+    np.testing.assert_allclose(limit_acceleration(v, 2.0, 4.0), ref, rtol=1e-12, atol=1e-12)

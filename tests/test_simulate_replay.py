@@ -38,3 +38,19 @@ def test_replay_captures_the_dynamics_beyond_kinematics(result):
     sim_err = np.abs(result.beta_sim - result.beta_real)[turn].mean()
     kin_err = np.abs(result.beta_kinematic - result.beta_real)[turn].mean()
     assert sim_err < kin_err
+
+
+def test_replay_with_the_estimated_steering_offset():
+    """The real sample holds ≈ +6° of steering on the straight at zero yaw rate (sensor
+    zero offset or camber); removing it leaves mostly the 1.28 °/s quantisation."""
+    if not SAMPLE.is_file():
+        pytest.skip(f"real ReV-StED sample not found at {SAMPLE}")
+    from uahl.data.io import read_recording
+    from uahl.simulate.replay import estimate_steering_offset, replay
+
+    rec = read_recording(SAMPLE)
+    offset = estimate_steering_offset(rec)
+    assert 4.0 < np.rad2deg(offset) < 9.0
+    m = replay(rec, steering_offset=offset).metrics()
+    assert m["yaw_rate_rmse_deg_s"] < 0.8
+    assert m["beta_rmse_deg"] < 0.3

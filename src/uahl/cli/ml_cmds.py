@@ -22,7 +22,7 @@ MODEL_CHOICES = ("informer_star", "informer", "dnn", "ann_sse", "rann")
     default="compact",
     show_default=True,
     help="paper: d=512, H=8, lr 1e-4, batch 128, 20 epochs on every window; "
-    "compact: d=64, H=4 on every 10th window, at most 6 epochs.",
+    "compact: d=64, H=4 on every 50th window, at most 5 epochs.",
 )
 @click.option(
     "--out",

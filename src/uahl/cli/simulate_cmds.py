@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import replace
 
 import click
 
@@ -43,9 +42,11 @@ def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_tru
         raise UahlError(str(exc)) from exc
     n = len(plan_scenarios(config))
     start = time.perf_counter()
-    with tqdm(total=n, desc="simulate", unit="scenario") as bar:
-        bench = generate_benchmark_full(replace(config), workers=workers,
-                                        on_batch_done=bar.update)
+    with tqdm(total=100.0, desc=f"simulate {n} scenarios", unit="%",
+              bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f}% [{elapsed}<{remaining}]") as bar:
+        bench = generate_benchmark_full(config, workers=workers,
+                                        on_progress=lambda f: bar.update(100.0 * f))
+        bar.update(bar.total - bar.n)  # the last partial second of each batch
     simulated = time.perf_counter() - start
     write_benchmark(bench, out_dir, file_format=file_format, include_truth=include_truth)
     rows = sum(len(r) for r in bench.recordings)

@@ -33,6 +33,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from uahl.ml.dropout import dropout
+
 AttentionKind = Literal["prob", "full"]
 
 _EVAL_SAMPLE_SEED = 20210202  # fixed seed of the eval key sample buffers (any constant works)
@@ -79,7 +81,7 @@ def prob_sparse_attention(
         rows = rows.masked_fill(key_pos > top.unsqueeze(-1), float("-inf"))
     weights = torch.softmax(rows, dim=-1)
     if dropout_p > 0.0:
-        weights = F.dropout(weights, p=dropout_p, training=True)
+        weights = dropout(weights, dropout_p, training=True)
     active = torch.matmul(weights, v)  # (N, H, u, D)
     if causal:  # lazy query i gets mean(v_0..v_i): the running MEAN, not the running sum
         counts = torch.arange(1, l_k + 1, device=v.device, dtype=v.dtype).unsqueeze(-1)

@@ -14,6 +14,7 @@ from typing import Any
 
 from torch import Tensor, nn
 
+from uahl.ml.dropout import Dropout
 from uahl.ml.interface import SideslipModel, WindowSpec
 from uahl.signals import N_INPUTS
 
@@ -118,7 +119,7 @@ class DynamicNN(SideslipModel):
         self.net = nn.Sequential(
             nn.Linear(config.taps * N_INPUTS, h1),
             nn.Tanh(),
-            nn.Dropout(config.dropout),
+            Dropout(config.dropout),
             nn.Linear(h1, h2),
             nn.Tanh(),
             nn.Linear(h2, config.n_outputs),

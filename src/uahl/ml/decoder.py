@@ -11,6 +11,7 @@ from __future__ import annotations
 from torch import Tensor, nn
 
 from uahl.ml.attention import AttentionKind, AttentionLayer
+from uahl.ml.dropout import Dropout
 from uahl.ml.encoder import FeedForward
 
 
@@ -47,7 +48,7 @@ class DecoderLayer(nn.Module):
         self.norm1 = nn.LayerNorm(d_model)
         self.norm2 = nn.LayerNorm(d_model)
         self.norm3 = nn.LayerNorm(d_model)
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = Dropout(dropout)
 
     def forward(self, x: Tensor, memory: Tensor, *, keep_last: int | None = None) -> Tensor:
         """x (N, L_dec, d), memory (N, L_enc, d) → (N, L_dec or keep_last, d).

@@ -19,6 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from uahl import signals
+from uahl.ml.dropout import Dropout
 
 
 def sinusoidal_encoding(length: int, d_model: int) -> Tensor:
@@ -43,7 +44,7 @@ class DataEmbedding(nn.Module):
         self.projection = nn.Linear(signals.N_INPUTS, d_model)  # Φ
         # Not persistent: recomputed from (max_len, d), so checkpoints hold only weights.
         self.register_buffer("pe", sinusoidal_encoding(max_len, d_model), persistent=False)
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = Dropout(dropout)
 
     def forward(self, x: Tensor) -> Tensor:
         if x.ndim != 3 or x.shape[-1] != self.n_inputs:

@@ -107,8 +107,8 @@ class TrainConfig:
     @classmethod
     def preset(cls, name: str, model_config: WindowSpec, **overrides: Any) -> TrainConfig:
         """``paper``: the model config's lr/batch/epochs on every window. ``compact``:
-        every 10th training window (5th validation window), at most 6 epochs,
-        patience 2 — minutes on a 2-core CPU with the compact model."""
+        every 50th training window (20th validation window), at most 5 epochs, patience 2
+        — a few minutes per model on one CPU core for the 5 h default benchmark."""
         base = {
             "learning_rate": getattr(model_config, "learning_rate", 1e-4),
             "batch_size": getattr(model_config, "batch_size", 128),
@@ -118,10 +118,10 @@ class TrainConfig:
             extra: dict[str, Any] = {}
         elif name == "compact":
             extra = {
-                "epochs": min(base["epochs"], 6),
+                "epochs": min(base["epochs"], 5),
                 "patience": 2,
-                "train_stride": 10,
-                "val_stride": 5,
+                "train_stride": 50,
+                "val_stride": 20,
             }
         else:
             raise ValueError(f"unknown preset {name!r}; known: paper, compact")

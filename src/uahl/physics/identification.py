@@ -18,11 +18,14 @@ What the physics allows, in this order (each step uses the previous steps' resul
    forces follow from the two equations of motion without integrating anything,
    F_yf = (m·l_r·a_y + I_z·ψ̈)/l, F_yr = (m·l_f·a_y − I_z·ψ̈)/l, and the slip angles from
    the state, α_f = θ_A − β − l_f·ψ̇/v, α_r = −β + l_r·ψ̇/v; C = Huber slope of F_y on α
-   in the linear range (|a_y| ≤ 3 m/s², v ≥ 5 m/s). ψ̈ is a Savitzky-Golay derivative.
+   in the linear range (|a_y| ≤ 3 m/s², |α| ≤ 4°, v ≥ 5 m/s). ψ̈ is a Savitzky-Golay
+   derivative.
    Only C/m is identifiable from lateral dynamics; the stiffnesses are for the given mass.
 
-Confidence intervals: moving-block bootstrap (2 s blocks, which keeps the residuals'
-autocorrelation inside a block) of the whole regression, percentile intervals.
+Every step uses only samples whose four wheel speeds agree (no spin or lock; see
+:func:`uahl.physics.vmm1.wheel_speeds_consistent`). Confidence intervals: moving-block
+bootstrap (2 s blocks, which keeps the residuals' autocorrelation inside a block) of the
+whole regression, percentile intervals.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from scipy.signal import savgol_filter
 from uahl.data.recording import Recording
 from uahl.errors import DataError
 from uahl.physics.params import VehicleParams
-from uahl.physics.vmm1 import _AY, _SW, _YAW, vehicle_speed
+from uahl.physics.vmm1 import _AY, _SW, _YAW, vehicle_speed, wheel_speeds_consistent
 from uahl.signals import DEG, SAMPLE_RATE_HZ
 
 
@@ -50,6 +53,8 @@ class IdentificationConfig:
     min_yaw_rate: float = 2.0 * DEG
     max_yaw_accel: float = 20.0 * DEG
     stiffness_min_speed: float = 5.0
+    max_slip_angle: float = 4.0 * DEG
+    """Linear tyre range for the stiffness fit; larger |α| are leverage points."""
     collinear_corr: float = 0.9
     block_s: float = 2.0
     n_boot: int = 100
@@ -80,6 +85,11 @@ class Estimate:
     n_samples: int
     method: str
 
+    def __post_init__(self) -> None:
+        for name in ("value", "low", "high"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        object.__setattr__(self, "n_samples", int(self.n_samples))
+
 
 @dataclass
 class IdentificationResult:
@@ -106,22 +116,21 @@ def _huber(design: np.ndarray, y: np.ndarray, *, max_iter: int = 100) -> np.ndar
     Hand-written because it runs hundreds of times inside the bootstrap: this 2-3
     parameter IRLS is about 10× faster than scipy's ``least_squares(loss="huber")`` or
     sklearn's ``HuberRegressor`` (generic optimisers) and reaches the same minimum (the
-    Huber loss is convex). The scale is fixed at σ = 1.4826·MAD of the least-squares
-    residuals (threshold 1.345σ), so the fit is scale-equivariant: y·k gives coefficients·k.
+    Huber loss is convex). The scale σ = 1.4826·MAD of the current residuals is updated
+    every iteration (threshold 1.345σ), so the fit is scale-equivariant: y·k gives
+    coefficients·k.
     """
     a = np.column_stack([design, np.ones(len(y))])
     coef, *_ = np.linalg.lstsq(a, y, rcond=None)
-    resid = y - a @ coef
-    sigma = 1.4826 * np.median(np.abs(resid - np.median(resid)))
-    if not sigma > 0:
-        return coef
-    threshold = 1.345 * sigma
     for _ in range(max_iter):
-        w = np.sqrt(np.minimum(1.0, threshold / np.maximum(np.abs(resid), 1e-300)))
-        new, *_ = np.linalg.lstsq(a * w[:, None], y * w, rcond=None)
-        done = np.all(np.abs(new - coef) <= 1e-11 * (np.abs(coef) + 1e-12 * sigma))
-        coef = new
         resid = y - a @ coef
+        sigma = 1.4826 * np.median(np.abs(resid - np.median(resid)))
+        if not sigma > 0:
+            return coef
+        w = np.sqrt(np.minimum(1.0, 1.345 * sigma / np.maximum(np.abs(resid), 1e-300)))
+        new, *_ = np.linalg.lstsq(a * w[:, None], y * w, rcond=None)
+        done = np.all(np.abs(new - coef) <= 1e-11 * (np.abs(coef) + 1e-9 * sigma))
+        coef = new
         if done:
             break
     return coef
@@ -172,7 +181,8 @@ def identify_steering_ratio(
     v = vehicle_speed(inputs)
     yaw, ay, sw = inputs[:, _YAW], inputs[:, _AY], inputs[:, _SW]
     sel = np.flatnonzero(
-        (v >= cfg.min_speed)
+        wheel_speeds_consistent(inputs)
+        & (v >= cfg.min_speed)
         & (np.abs(ay) <= cfg.max_lat_acc)
         & (np.abs(yaw) >= cfg.min_yaw_rate)
         & (np.abs(yaw_accel) <= cfg.max_yaw_accel)
@@ -232,7 +242,8 @@ def identify_lr(
     v = vehicle_speed(inputs)
     yaw, ay = inputs[:, _YAW], inputs[:, _AY]
     sel = np.flatnonzero(
-        (v >= cfg.min_speed)
+        wheel_speeds_consistent(inputs)
+        & (v >= cfg.min_speed)
         & (np.abs(ay) <= cfg.max_lat_acc)
         & (np.abs(yaw) >= cfg.min_yaw_rate)
         & (np.abs(yaw_accel) <= cfg.max_yaw_accel)
@@ -270,17 +281,24 @@ def identify_cornering_stiffness(
     """Step 3 (needs β): C_f, C_r from axle forces vs slip angles (single-track model)."""
     v = vehicle_speed(inputs)
     yaw, ay = inputs[:, _YAW], inputs[:, _AY]
-    sel = np.flatnonzero((v >= cfg.stiffness_min_speed) & (np.abs(ay) <= cfg.max_lat_acc))
+    m, iz, l, lf, lr = params.mass, params.yaw_inertia, params.wheelbase, params.lf, params.lr
+    fast = np.maximum(v, cfg.stiffness_min_speed)
+    alpha_f = inputs[:, _SW] / params.steering_ratio - beta - lf * yaw / fast
+    alpha_r = -beta + lr * yaw / fast
+    sel = np.flatnonzero(
+        wheel_speeds_consistent(inputs)
+        & (v >= cfg.stiffness_min_speed)
+        & (np.abs(ay) <= cfg.max_lat_acc)
+        & (np.abs(alpha_f) <= cfg.max_slip_angle)
+        & (np.abs(alpha_r) <= cfg.max_slip_angle)
+    )
     if sel.size < cfg.min_samples:
         raise DataError(
             f"cornering stiffness: only {sel.size} samples at v ≥ {cfg.stiffness_min_speed} m/s",
             column="sideslip",
         )
     sel = _thin(sel, cfg.max_samples)
-    m, iz, l, lf, lr = params.mass, params.yaw_inertia, params.wheelbase, params.lf, params.lr
-    theta = inputs[sel, _SW] / params.steering_ratio
-    alpha_f = theta - beta[sel] - lf * yaw[sel] / v[sel]
-    alpha_r = -beta[sel] + lr * yaw[sel] / v[sel]
+    alpha_f, alpha_r = alpha_f[sel], alpha_r[sel]
     fy_f = (m * lr * ay[sel] + iz * yaw_accel[sel]) / l
     fy_r = (m * lf * ay[sel] - iz * yaw_accel[sel]) / l
     out = {}
@@ -313,13 +331,13 @@ def identify(
     est, notes = identify_steering_ratio(inputs, yaw_accel, params, cfg)
     result.estimates.update(est)
     result.notes += notes
-    current = params.with_(steering_ratio=est["steering_ratio"].value)
+    current = params.with_(steering_ratio=float(est["steering_ratio"].value))
     if all(r.has_target for r in recordings):
         beta = np.concatenate([r.target for r in recordings])
         est, notes = identify_lr(inputs, beta, yaw_accel, current, cfg)
         result.estimates.update(est)
         result.notes += notes
-        lr = est["lr"].value
+        lr = float(est["lr"].value)
         if not 0.0 < lr < params.wheelbase:
             raise DataError(f"identified l_r = {lr:.3f} m is outside (0, l); check β's sign/unit")
         current = current.with_(lr=lr)
@@ -341,7 +359,7 @@ def identify(
                     "excitation at speed); kept the given cornering stiffnesses"
                 )
             else:
-                current = current.with_(**{k: e.value for k, e in est.items()})
+                current = current.with_(**{k: float(e.value) for k, e in est.items()})
     else:
         result.notes.append("no ground-truth β in every recording: l_r, C_f, C_r not identified")
     result.params = current

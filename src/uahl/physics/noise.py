@@ -3,12 +3,15 @@
 Procedure (:func:`fit_vmm2`):
 
 1. **R from measurement residuals on the training scenarios.**
+   Only samples with consistent wheel speeds count (no spin/lock,
+   :func:`uahl.physics.vmm1.wheel_speeds_consistent`), here and in step 2.
    R_ββ = mean((β̃ − β)²), the mean squared error of the rough measurement against the
    reference β (bias included: the filter treats it as noise, so its full size counts).
-   R_ψψ: against the true yaw rate when a recording carries one (``extra["yaw_rate_true"]``,
+   R_ψψ: against the true yaw rate when a recording carries one (``extra["sim_yaw_rate"]``,
    simulated data); otherwise from consistency — the white-noise variance of ψ̇_obd from
-   its second differences, σ² = (1.4826·MAD(Δ²ψ̇))² / 6 (a smooth signal's Δ² at 50 Hz is
-   negligible; Var Δ²w = 6σ² for white w). R is diagonal (the two sensors are separate).
+   its second differences, σ² = mean(Δ²ψ̇²) / 6 (a smooth signal's Δ² at 50 Hz is
+   negligible; Var Δ²w = 6σ² for white w; extreme 0.5 % left out).
+   R is diagonal (the two sensors are separate).
 2. **Q by minimising the validation error.** Q = diag(q_β, q_ψ) per step; log10 q on a
    coarse grid, then Nelder-Mead from the best grid point. Objective ``"mse"``: mean squared
    β error on the validation scenarios (needs β); ``"nll"``: the innovation negative
@@ -31,30 +34,48 @@ from scipy.optimize import minimize
 from uahl.data.recording import Recording
 from uahl.errors import DataError
 from uahl.physics.params import VehicleParams
-from uahl.physics.vmm1 import _YAW
+from uahl.physics.vmm1 import _YAW, wheel_speeds_consistent
 from uahl.physics.vmm2 import MEASUREMENTS, PreparedBatch, Vmm2, Vmm2Config, Vmm2Noise
 from uahl.signals import DEG
 
-YAW_TRUTH_KEY = "yaw_rate_true"
+YAW_TRUTH_KEYS = ("sim_yaw_rate", "yaw_rate_true")
+"""Names under which a recording's ``extra`` may carry the true yaw rate (simulator)."""
 
 
 def yaw_rate_noise_variance(yaw_rates: Sequence[np.ndarray]) -> float:
-    """White-noise variance of measured yaw rates from second differences (robust)."""
+    """White-noise variance of measured yaw rates from second differences.
+
+    Var(Δ²w) = 6σ² for white noise w; a smooth signal's Δ² at 50 Hz is small, and the
+    largest 0.5 % of |Δ²| (fast transients) are left out. A mean square, not a MAD: a
+    quantised CAN signal has Δ² = 0 most of the time, and its quantisation noise is real.
+    """
     d2 = np.concatenate([np.diff(np.asarray(y, dtype=np.float64), 2) for y in yaw_rates])
     if d2.size < 10:
         raise DataError("yaw-rate noise: need at least 12 samples", column="yaw_rate")
-    sigma_d2 = 1.4826 * np.median(np.abs(d2 - np.median(d2)))
-    return float(max(sigma_d2**2 / 6.0, 1e-12))  # floor: a noiseless/quantised signal
+    a = np.abs(d2)
+    kept = d2[a <= np.quantile(a, 0.995)]
+    return float(max(np.mean(kept**2) / 6.0, 1e-12))
 
 
 def estimate_r(model: Vmm2, train: Sequence[Recording]) -> tuple[tuple[float, float, float], dict]:
     """R = diag(R_ββ, R_ψψ) from the training recordings (procedure step 1)."""
     if not all(r.has_target for r in train):
         raise DataError("estimating R needs ground-truth β in every training recording")
-    err = np.concatenate([model.measurement(r.inputs) - r.target for r in train])
+    ok = [wheel_speeds_consistent(r.inputs) for r in train]
+    err = np.concatenate(
+        [(model.measurement(r.inputs) - r.target)[k] for r, k in zip(train, ok, strict=True)]
+    )
+    if err.size < 10:
+        raise DataError("estimating R: fewer than 10 samples with consistent wheel speeds")
     r_bb = float(np.mean(err**2))
-    if all(YAW_TRUTH_KEY in r.extra for r in train):
-        yaw_err = np.concatenate([r.inputs[:, _YAW] - r.extra[YAW_TRUTH_KEY] for r in train])
+    key = next((k for k in YAW_TRUTH_KEYS if all(k in r.extra for r in train)), None)
+    if key is not None:
+        yaw_err = np.concatenate(
+            [
+                (r.inputs[:, _YAW] - r.extra[key])[k]
+                for r, k in zip(train, ok, strict=True)
+            ]
+        )
         r_yy, how = float(np.mean(yaw_err**2)), "mean squared error against the true yaw rate"
     else:
         r_yy = yaw_rate_noise_variance([r.inputs[:, _YAW] for r in train])
@@ -71,12 +92,17 @@ def estimate_r(model: Vmm2, train: Sequence[Recording]) -> tuple[tuple[float, fl
     return (r_bb, 0.0, r_yy), info
 
 
-def _objective(model: Vmm2, prep: PreparedBatch, targets: list, objective: str) -> float:
+def _objective(
+    model: Vmm2, prep: PreparedBatch, targets: list, masks: list, objective: str
+) -> float:
     res = model.filter_prepared(prep, with_nll=objective == "nll")
     if objective == "nll":
         return float(np.sum(res["nll_sum"]) / np.sum(res["n"]))
     err = np.concatenate(
-        [res["beta"][i, :n] - t for i, (n, t) in enumerate(zip(res["n"], targets, strict=True))]
+        [
+            (res["beta"][i, :n] - t)[k]
+            for i, (n, t, k) in enumerate(zip(res["n"], targets, masks, strict=True))
+        ]
     )
     return float(np.mean(err**2))
 
@@ -98,6 +124,7 @@ def fit_q(
     cache: dict[tuple[float, float], float] = {}
     prep = model.prepare(*Vmm2.pad([r.inputs for r in val]))  # Q does not change Φ, u, z
     targets = [r.target for r in val]
+    masks = [wheel_speeds_consistent(r.inputs) for r in val]
     lo, hi = min(grid) - 3.0, max(grid) + 3.0
 
     def cost(log_q: np.ndarray) -> float:
@@ -105,7 +132,7 @@ def fit_q(
         if key not in cache:
             q = (10.0 ** key[0], 0.0, 10.0 ** key[1])
             cache[key] = _objective(
-                model.with_(noise=_with_q(model.noise, q)), prep, targets, objective
+                model.with_(noise=_with_q(model.noise, q)), prep, targets, masks, objective
             )
         return cache[key]
 
@@ -170,13 +197,18 @@ def fit_vmm2(
         model = model.with_(noise=Vmm2Noise(q=q, r=r, p0=r, procedure={**r_info, **q_info}))
         outs = model.run_batch([rec.inputs for rec in val])
         if all(rec.has_target for rec in val):
-            err = np.concatenate([o.beta - rec.target for o, rec in zip(outs, val, strict=True)])
+            err = np.concatenate(
+                [
+                    (o.beta - rec.target)[wheel_speeds_consistent(rec.inputs)]
+                    for o, rec in zip(outs, val, strict=True)
+                ]
+            )
             mae = float(np.mean(np.abs(err)) / DEG)
         else:
             mae = float("nan")
         fit.variants[measurement] = model
         fit.validation_mae_deg[measurement] = mae
-    ranked = sorted(fit.variants, key=lambda k: (np.nan_to_num(fit.validation_mae_deg[k], nan=1e9)))
+    ranked = sorted(fit.variants, key=lambda k: np.nan_to_num(fit.validation_mae_deg[k], nan=1e9))
     chosen = ranked[0]
     model = fit.variants[chosen]
     procedure = dict(model.noise.procedure)

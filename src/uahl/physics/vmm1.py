@@ -35,6 +35,19 @@ def vehicle_speed(inputs: np.ndarray) -> np.ndarray:
     return 0.25 * (inputs[..., _FL] + inputs[..., _FR] + inputs[..., _RL] + inputs[..., _RR])
 
 
+def wheel_speeds_consistent(inputs: np.ndarray) -> np.ndarray:
+    """Samples where the wheel speeds give the vehicle speed: no spinning or locked wheel.
+
+    All four wheel speeds within 15 % (+0.5 m/s) of their mean, the mean below 70 m/s.
+    Used to keep wheel spin/lock (or a spun-round vehicle) out of fits and noise estimates.
+    """
+    x = np.asarray(inputs, dtype=np.float64)
+    wheels = x[..., [_FL, _FR, _RL, _RR]]
+    v = wheels.mean(axis=-1)
+    spread = np.max(np.abs(wheels - v[..., None]), axis=-1)
+    return (v < 70.0) & (spread <= 0.15 * np.abs(v) + 0.5)
+
+
 def ackermann_angle(steering_wheel_angle, params: VehicleParams):
     """θ_A = θ_sw / r_s in rad (Eq. 5, right)."""
     return steering_wheel_angle / params.steering_ratio

@@ -59,6 +59,11 @@ Measurement = Literal["paper", "steady_state"]
 MEASUREMENTS: tuple[str, ...] = ("paper", "steady_state")
 FORMAT = "uahl-vmm2/1"
 _VX_MIN_PAPER = 0.1  # m/s; below it atan(v_y/v_x) of Eq. 6 is undefined → β̃ = 0
+_Z_TAYLOR = 0.1  # |q h|² below which cosh/sinhc come from their Taylor polynomials
+# Taylor coefficients in z, highest power first (Horner): cosh √z = Σ zᵏ/(2k)!,
+# sinh √z/√z = Σ zᵏ/(2k+1)!; degree 7: truncation < 0.1⁸/16! ≈ 5e-22 for |z| ≤ 0.1.
+_C_TAYLOR = tuple(1.0 / math.factorial(2 * k) for k in range(7, -1, -1))
+_S_TAYLOR = tuple(1.0 / math.factorial(2 * k + 1) for k in range(7, -1, -1))
 _DET_TOL = 1e-4  # |det(A)|·h² below which Γ's closed form loses digits → series
 
 
@@ -215,20 +220,24 @@ def zoh(speed, params: VehicleParams, dt: float):
     q2 = n11 * n11
     q2 += a12 * a21
     z = q2 * (dt * dt)
-    # cosh/sinhc for real eigenvalues (z > 0, low speed only), cos/sinc otherwise
-    r = np.abs(z)
-    np.sqrt(r, out=r)
-    ch = np.cos(r)
-    shc = np.sin(r)
-    real = np.flatnonzero(z > 0.0)
-    if real.size:
-        ch.flat[real] = np.cosh(r.flat[real])
-        shc.flat[real] = np.sinh(r.flat[real])
-    zero = np.flatnonzero(r == 0.0)
-    if zero.size:
-        r.flat[zero] = 1.0
-        shc.flat[zero] = 1.0
-    shc /= r
+    # C(z) = cosh √z, S(z) = sinh √z / √z are entire in z = q²h² (cos/sinc of √−z for
+    # complex eigenvalues). |z| is small at 50 Hz (< 0.06 for the Smart above 2 m/s), where
+    # a degree-7 Taylor polynomial is exact to rounding and cheaper than cos, sin, sqrt;
+    # larger |z| (other vehicles, low v_min) get the closed forms.
+    ch = np.full_like(z, _C_TAYLOR[0])
+    shc = np.full_like(z, _S_TAYLOR[0])
+    for c_k, s_k in zip(_C_TAYLOR[1:], _S_TAYLOR[1:], strict=True):
+        ch *= z
+        ch += c_k
+        shc *= z
+        shc += s_k
+    big = np.flatnonzero(np.abs(z) > _Z_TAYLOR)
+    if big.size:
+        zb = z.flat[big]
+        rb = np.sqrt(np.abs(zb))
+        pos = zb > 0.0
+        ch.flat[big] = np.where(pos, np.cosh(rb), np.cos(rb))
+        shc.flat[big] = np.where(pos, np.sinh(rb), np.sin(rb)) / rb
     e = mu * dt
     np.exp(e, out=e)
     es = e * shc
@@ -391,6 +400,16 @@ def _kf_update(x1, x2, a11, a12, a22, z1, z2, r11, r12, r22):
 
 
 # ------------------------------------------------------------------------------------ model
+def _phi_p_phi_coefficients(f11, f12, f21, f22):
+    """Coefficients of Φ P Φᵀ in (p11, p12, p22), per entry (11, 12, 22)."""
+    return (
+        (f11 * f11, 2.0 * f11 * f12, f12 * f12),
+        (f11 * f21, f11 * f22 + f12 * f21, f12 * f22),
+        (f21 * f21, 2.0 * f21 * f22, f22 * f22),
+    )
+
+
+_CHUNK = 1 << 14  # samples per cache-sized block of the per-sample precomputation
 _SMALL_BATCH = 8  # below this many recordings the float loop beats numpy's dispatch cost
 
 
@@ -421,7 +440,7 @@ def _kf_loop_floats(phi, u, z, lens_sorted, noise: Vmm2Noise, with_nll: bool) ->
 
 
 def _kf_loop(
-    phi, u, z, active, noise: Vmm2Noise, with_nll: bool, lens_sorted: np.ndarray
+    phi, u, z, active, noise: Vmm2Noise, with_nll: bool, lens_sorted: np.ndarray, w=None
 ) -> dict:
     """The batched filter's time loop over (T, B) arrays, vectorised across B.
 
@@ -441,9 +460,7 @@ def _kf_loop(
     out = np.full((5, n_t, n_rec), np.nan)
     o1, o2, o11, o12, o22 = out
     # t = 0: prior = first measurement with covariance P0, then the update.
-    first = _kf_update(
-        z1[0], z2[0], *(np.full(n_rec, c) for c in noise.p0), z1[0], z2[0], *noise.r
-    )
+    first = _kf_update(z1[0], z2[0], *(np.full(n_rec, c) for c in noise.p0), z1[0], z2[0], *noise.r)
     out[:, 0] = first[:5]
     nll = 0.5 * (np.log(first[5]) + first[6])
     if noise.r[1] != 0.0:  # correlated measurement noise: the plain kernel
@@ -460,9 +477,7 @@ def _kf_loop(
         return {"s1": o1, "s2": o2, "p11": o11, "p12": o12, "p22": o22, "nll": nll}
 
     # Φ P Φᵀ = W1·p11 + W2·p12 + W3·p22 entrywise, for symmetric P.
-    wa = (f11 * f11, 2.0 * f11 * f12, f12 * f12)
-    wb = (f11 * f21, f11 * f22 + f12 * f21, f12 * f22)
-    wc = (f21 * f21, 2.0 * f21 * f22, f22 * f22)
+    wa, wb, wc = _phi_p_phi_coefficients(*phi) if w is None else w
     mul, add, sub, rec = np.multiply, np.add, np.subtract, np.reciprocal
     state_all = np.array(first[:5])  # rows s1, s2, p11, p12, p22
     names = (
@@ -485,7 +500,14 @@ def _kf_loop(
             k_prev = k
         if k == n_rec:
             g11, g12, g21, g22, v1, v2, m1, m2 = (
-                f11[t], f12[t], f21[t], f22[t], u1[t], u2[t], z1[t], z2[t]
+                f11[t],
+                f12[t],
+                f21[t],
+                f22[t],
+                u1[t],
+                u2[t],
+                z1[t],
+                z2[t],
             )
             wa1, wa2, wa3 = wa[0][t], wa[1][t], wa[2][t]
             wb1, wb2, wb3 = wb[0][t], wb[1][t], wb[2][t]
@@ -546,6 +568,8 @@ class PreparedBatch:
     phi: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     u: tuple[np.ndarray, np.ndarray]
     z: tuple[np.ndarray, np.ndarray]
+    w: tuple
+    """Coefficients of Φ P Φᵀ (see :func:`_phi_p_phi_coefficients`)."""
     lens: np.ndarray
     order: np.ndarray
     identity: bool
@@ -628,11 +652,12 @@ class Vmm2:
         order = np.argsort(-lens, kind="stable")
         identity = bool(np.all(order == np.arange(n_rec)))
         xt = np.ascontiguousarray(np.swapaxes(x if identity else x[order], 0, 1))
-        f11, f12, f21, f22, u1, u2 = self.transition(xt)
+        rows = self._per_sample(xt.reshape(-1, N_INPUTS)).reshape(16, n_t, n_rec)
         return PreparedBatch(
-            phi=(f11, f12, f21, f22),
-            u=(u1, u2),
-            z=(self.measurement(xt), xt[..., _YAW]),
+            phi=tuple(rows[0:4]),
+            u=tuple(rows[4:6]),
+            z=(rows[6], xt[..., _YAW]),
+            w=(tuple(rows[7:10]), tuple(rows[10:13]), tuple(rows[13:16])),
             lens=lens,
             order=order,
             identity=identity,
@@ -640,9 +665,28 @@ class Vmm2:
             params=self.params,
         )
 
-    def filter_prepared(
-        self, prep: PreparedBatch, *, with_nll: bool = False
-    ) -> dict:
+    def _per_sample(self, flat: np.ndarray) -> np.ndarray:
+        """Φ, u, β̃ and the Φ P Φᵀ coefficients of every row of ``flat`` (N, 9) → (16, N).
+
+        In chunks that stay in the CPU cache: the ~80 elementwise passes of the
+        measurement and the exact discretisation then run from cache, not from memory.
+        """
+        n = flat.shape[0]
+        out = np.empty((16, n))
+        for a in range(0, n, _CHUNK):
+            c = flat[a : a + _CHUNK]
+            o = out[:, a : a + len(c)]
+            f = self.transition(c)
+            for i in range(6):
+                o[i] = f[i]
+            o[6] = self.measurement(c)
+            for i, coef in enumerate(
+                x for group in _phi_p_phi_coefficients(*f[:4]) for x in group
+            ):
+                o[7 + i] = coef
+        return out
+
+    def filter_prepared(self, prep: PreparedBatch, *, with_nll: bool = False) -> dict:
         """Run the filter with this model's noise on a :meth:`prepare`-d batch."""
         if prep.config != self.config or prep.params != self.params:
             raise ValueError("batch was prepared with other parameters or configuration")
@@ -650,7 +694,9 @@ class Vmm2:
         lens_sorted = lens[order]
         n_t = prep.z[0].shape[0]
         active = np.searchsorted(-lens_sorted, -np.arange(n_t), side="left")  # (T,)
-        out = _kf_loop(prep.phi, prep.u, prep.z, active, self.noise, with_nll, lens_sorted)
+        out = _kf_loop(
+            prep.phi, prep.u, prep.z, active, self.noise, with_nll, lens_sorted, prep.w
+        )
 
         def back(a: np.ndarray) -> np.ndarray:  # (T, B) sorted → (B, T) in input order
             return a.T if prep.identity else a.T[np.argsort(order)]
@@ -778,8 +824,10 @@ class Vmm2Stream:
         p, cfg = model.params, model.config
         self._k = _model_constants(p)
         self._dt, self._vmin = cfg.dt, cfg.v_min
-        self._lr_l, self._inv_l, self._inv_rs = p.lr / p.wheelbase, 1.0 / p.wheelbase, (
-            1.0 / p.steering_ratio
+        self._lr_l, self._inv_l, self._inv_rs = (
+            p.lr / p.wheelbase,
+            1.0 / p.wheelbase,
+            (1.0 / p.steering_ratio),
         )
         self._ss_lr = p.lr
         self._ss_a = p.mass * p.lf / (p.wheelbase * p.cornering_stiffness_rear)

@@ -113,7 +113,9 @@ def _scenario_rngs(spec: ScenarioSpec) -> list[np.random.Generator]:
 
 
 def _simulate_and_measure(specs: list[ScenarioSpec], config: BenchmarkConfig,
-                          calibration: VehicleCalibration) -> list[SimulatedScenario]:
+                          calibration: VehicleCalibration,
+                          on_progress: Callable[[float], None] | None = None,
+                          ) -> list[SimulatedScenario]:
     """One batch: plans, integration, sensors (runs in a worker process)."""
     dt, sub = config.dt, config.substeps
     row_dt = dt * sub
@@ -125,7 +127,7 @@ def _simulate_and_measure(specs: list[ScenarioSpec], config: BenchmarkConfig,
                            r[1], dt, row_dt)
         for s, r in zip(specs, rngs, strict=True)
     ]
-    runs = simulate_batch(specs, plans, timings, [r[2] for r in rngs], config)
+    runs = simulate_batch(specs, plans, timings, [r[2] for r in rngs], config, on_progress)
     return [
         _measure(run, timing, r[3], r[4], config, calibration)
         for run, timing, r in zip(runs, timings, rngs, strict=True)
@@ -206,34 +208,69 @@ def _batches(specs: list[ScenarioSpec], batch_size: int) -> list[list[ScenarioSp
     return [list(b) for b in np.array_split(np.array(ordered, dtype=object), n_batches)]
 
 
+class _QueueProgress:
+    """Picklable progress callback of a worker: puts (batch weight × fraction) on a queue."""
+
+    def __init__(self, queue, weight: float) -> None:
+        self.queue, self.weight = queue, weight
+
+    def __call__(self, fraction: float) -> None:
+        self.queue.put(self.weight * fraction)
+
+
 def simulate_scenarios(
     specs: list[ScenarioSpec],
     config: BenchmarkConfig,
     *,
     workers: int = 1,
-    on_batch_done: Callable[[int], None] | None = None,
+    on_progress: Callable[[float], None] | None = None,
 ) -> list[SimulatedScenario]:
-    """Simulate and measure ``specs``; results in the order of ``specs``."""
+    """Simulate and measure ``specs``; results in the order of ``specs``.
+
+    ``on_progress(fraction)`` receives increments of the fraction of the total work done
+    (they sum to ≈ 1), also from worker processes.
+    """
     calibration = VehicleCalibration.draw(
         config.sensors, np.random.default_rng(np.random.SeedSequence(config.seed).spawn(2)[1])
     )
     batches = _batches(specs, config.batch_size)
+    # A batch costs about its longest scenario's duration (all run in lockstep).
+    cost = np.array([max(s.duration for s in b) for b in batches])
+    weights = cost / cost.sum()
     results: dict[str, SimulatedScenario] = {}
     if workers <= 1 or len(batches) == 1:
-        for batch in batches:
-            for res in _simulate_and_measure(batch, config, calibration):
+        for batch, w in zip(batches, weights, strict=True):
+            callback = None if on_progress is None else (lambda f, w=w: on_progress(w * f))
+            for res in _simulate_and_measure(batch, config, calibration, callback):
                 results[res.spec.scenario_id] = res
-            if on_batch_done:
-                on_batch_done(len(batch))
     else:
-        cfg = replace(config, progress=False)
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = [pool.submit(_simulate_and_measure, b, cfg, calibration) for b in batches]
-            for fut, batch in zip(futures, batches, strict=True):
+        import multiprocessing
+        import queue as queue_module
+
+        with multiprocessing.Manager() as manager, ProcessPoolExecutor(
+            max_workers=workers
+        ) as pool:
+            progress_queue = manager.Queue() if on_progress is not None else None
+            futures = [
+                pool.submit(_simulate_and_measure, b, config, calibration,
+                            None if progress_queue is None else _QueueProgress(progress_queue, w))
+                for b, w in zip(batches, weights, strict=True)
+            ]
+            pending = set(futures)
+            while pending:
+                done = {f for f in pending if f.done()}
+                pending -= done
+                if progress_queue is not None:
+                    try:
+                        while True:
+                            on_progress(progress_queue.get(timeout=0.2 if pending else 0))
+                    except queue_module.Empty:
+                        pass
+                elif pending:
+                    next(iter(pending)).result()
+            for fut in futures:
                 for res in fut.result():
                     results[res.spec.scenario_id] = res
-                if on_batch_done:
-                    on_batch_done(len(batch))
     return [results[s.scenario_id] for s in specs]
 
 
@@ -302,9 +339,10 @@ class Benchmark:
 
 
 def generate_benchmark_full(config: BenchmarkConfig, *, workers: int = 1,
-                            on_batch_done: Callable[[int], None] | None = None) -> Benchmark:
+                            on_progress: Callable[[float], None] | None = None) -> Benchmark:
+    """Plan, simulate and assemble; keeps the specs and per-scenario results (raw streams)."""
     specs = plan_scenarios(config)
-    simulated = simulate_scenarios(specs, config, workers=workers, on_batch_done=on_batch_done)
+    simulated = simulate_scenarios(specs, config, workers=workers, on_progress=on_progress)
     return Benchmark(config=config, specs=specs, recordings=_assemble(simulated, config),
                      simulated=simulated)
 

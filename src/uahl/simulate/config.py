@@ -236,13 +236,13 @@ class BenchmarkConfig:
     seed: int = 0
     maneuver_mix: dict[str, float] = field(
         default_factory=lambda: {
-            "track": 0.28,
-            "constant_radius": 0.15,
-            "figure_eight": 0.12,
-            "slalom": 0.11,
-            "double_lane_change": 0.11,
-            "step_steer": 0.12,
-            "sine_with_dwell": 0.11,
+            "track": 0.45,
+            "constant_radius": 0.10,
+            "figure_eight": 0.06,
+            "slalom": 0.09,
+            "double_lane_change": 0.10,
+            "step_steer": 0.11,
+            "sine_with_dwell": 0.09,
         }
     )
     wet_fraction: float = 0.2
@@ -260,7 +260,6 @@ class BenchmarkConfig:
     """Unix time of the first sample (the real sample was recorded in May 2024)."""
     vehicle: SimVehicle = field(default_factory=SimVehicle)
     sensors: SensorParams = field(default_factory=SensorParams)
-    progress: bool = False
 
     def __post_init__(self) -> None:
         _check_positive(self, ("hours", "dt", "output_rate_hz", "scenarios_per_recording",

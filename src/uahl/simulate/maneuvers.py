@@ -120,11 +120,24 @@ def speed_profile(kappa: np.ndarray, a_lat: float, v_max: float, a_acc: float,
     v = np.minimum(v_max, np.sqrt(a_lat / np.maximum(k, 1e-6)))
     # Tight turns (R < 10 m) are driven at parking-lot pace, as in the real sample.
     v = np.minimum(v, np.maximum(0.75 / np.maximum(k, 1e-6), 2.5))
-    for i in range(len(v) - 2, -1, -1):  # sequential recurrence, no vectorised form
-        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2 * a_dec * DS))
-    for i in range(1, len(v)):
-        v[i] = min(v[i], math.sqrt(v[i - 1] ** 2 + 2 * a_acc * DS))
-    return v
+    return limit_acceleration(v, a_acc, a_dec)
+
+
+def limit_acceleration(v: np.ndarray, a_acc: float, a_dec: float) -> np.ndarray:
+    """Largest speed profile ≤ ``v`` that brakes at most ``a_dec`` and accelerates at most
+    ``a_acc`` (m/s²) along the path.
+
+    In u = v² the passes u[i] = min(u[i], u[i±1] + 2 a ds) are min-plus recurrences with
+    the closed form u[i] = min_j (u[j] + 2 a ds |i − j|) over j ahead (braking) or behind
+    (acceleration): a running minimum, so no Python loop over the path.
+    """
+    u = np.asarray(v, dtype=float) ** 2
+    idx = np.arange(len(u))
+    c = 2 * a_dec * DS
+    u = np.minimum.accumulate((u + c * idx)[::-1])[::-1] - c * idx
+    c = 2 * a_acc * DS
+    u = np.minimum.accumulate(u - c * idx) + c * idx
+    return np.sqrt(np.maximum(u, 0.0))
 
 
 def _n_driver_steps(duration: float) -> int:
@@ -316,9 +329,17 @@ def figure_eight(spec, driver, vehicle, rng) -> ScenarioPlan:
 
 
 def track(spec, driver, vehicle, rng) -> ScenarioPlan:
-    a_lat = _target_ay(spec, driver, rng) * rng.uniform(0.7, 1.0)
-    v_max = rng.uniform(70, 120) * KMH
-    a_dec = driver.max_decel * spec.friction * G * rng.uniform(0.35, 0.6)
+    # Most track time is everyday-pace driving between the tests; the rest is driven at
+    # the driver's own limit.
+    sporty = rng.random() < 0.4
+    if sporty:
+        a_lat = _target_ay(spec, driver, rng) * rng.uniform(0.7, 1.0)
+        v_max = rng.uniform(70, 120) * KMH
+        a_dec = driver.max_decel * spec.friction * G * rng.uniform(0.35, 0.6)
+    else:
+        a_lat = rng.uniform(1.5, 3.0) * min(spec.friction, 1.0)
+        v_max = rng.uniform(40, 80) * KMH
+        a_dec = rng.uniform(1.5, 3.0) * min(spec.friction, 1.0)
     segments: list[tuple[float, float]] = [(30.0, 0.0)]
     length = 30.0
     need = v_max * spec.duration + 300
@@ -339,21 +360,17 @@ def track(spec, driver, vehicle, rng) -> ScenarioPlan:
     px, py, kappa = path_from_curvature(segments)
     v = speed_profile(kappa, a_lat, v_max, 2.5, a_dec)
     # Hard straight-line braking events on some long straights.
-    n_events = int(rng.integers(1, 4))
+    n_events = int(rng.integers(1, 4)) if sporty else int(rng.integers(0, 2))
     for _ in range(n_events):
         at = int(rng.uniform(0.1, 0.9) * len(v))
         drop = rng.uniform(0.3, 0.7)
         width = int(rng.uniform(30, 70) / DS)
         window = slice(at, min(at + width, len(v)))
         v[window] = np.minimum(v[window], drop * v[at])
-    v_hard = v.copy()
-    hard = driver.max_decel * spec.friction * G * 0.9
-    for i in range(len(v_hard) - 2, -1, -1):
-        v_hard[i] = min(v_hard[i], math.sqrt(v_hard[i + 1] ** 2 + 2 * hard * DS))
-    for i in range(1, len(v_hard)):
-        v_hard[i] = min(v_hard[i], math.sqrt(v_hard[i - 1] ** 2 + 2 * 2.5 * DS))
+    hard = driver.max_decel * spec.friction * G * (0.9 if sporty else 0.5)
+    v_hard = limit_acceleration(v, 2.5, hard)
     return _closed_loop(px, py, v_hard, min(v_hard[0], 15.0), spec.duration,
-                        info={"a_lat": a_lat, "v_max": v_max})
+                        info={"a_lat": a_lat, "v_max": v_max, "sporty": sporty})
 
 
 Builder = Callable[[ScenarioSpec, DriverProfile, SimVehicle, np.random.Generator], ScenarioPlan]

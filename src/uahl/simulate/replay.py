@@ -52,15 +52,30 @@ class ReplayResult:
         }
 
 
+def estimate_steering_offset(recording: Recording, *, min_speed: float = 8.0,
+                             max_yaw_rate: float = 0.5 * np.pi / 180) -> float:
+    """Steering-wheel angle while driving straight (|ψ̇| < 0.5 °/s, v > 8 m/s): the sensor's
+    zero offset (plus any road camber the driver holds against). NaN without such rows."""
+    steer = recording.channel(signals.STEERING_WHEEL_ANGLE.key)
+    yaw = recording.channel(signals.YAW_RATE.key)
+    wheels = np.column_stack([recording.channel(k) for k in signals.WHEEL_SPEED_KEYS])
+    straight = (np.abs(yaw) < max_yaw_rate) & (wheels.mean(axis=1) > min_speed)
+    return float(np.median(steer[straight])) if straight.sum() >= 50 else float("nan")
+
+
 def replay(recording: Recording, vehicle: SimVehicle | None = None, *,
-           preroll: float = 3.0) -> ReplayResult:
-    """Drive ``vehicle`` (default: the simulator's Smart) with ``recording``'s inputs."""
+           preroll: float = 3.0, steering_offset: float = 0.0) -> ReplayResult:
+    """Drive ``vehicle`` (default: the simulator's Smart) with ``recording``'s inputs.
+
+    ``steering_offset`` (rad) is subtracted from the measured steering-wheel angle, e.g.
+    :func:`estimate_steering_offset`'s value; 0 replays the raw signal.
+    """
     if recording.target is None:
         raise ValueError(f"{recording.name}: replay needs the reference β (target)")
     vehicle = vehicle or SimVehicle()
     config = BenchmarkConfig(vehicle=vehicle)
     rate = config.output_rate_hz
-    steer = recording.channel(signals.STEERING_WHEEL_ANGLE.key)
+    steer = recording.channel(signals.STEERING_WHEEL_ANGLE.key) - steering_offset
     wheels = np.column_stack([recording.channel(k) for k in signals.WHEEL_SPEED_KEYS])
     speed = wheels.mean(axis=1)
     # The wheel speeds are quantised to 0.05 km/h: smooth over ±0.1 s before differentiating.

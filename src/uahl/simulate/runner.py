@@ -11,6 +11,7 @@ from which each 50 Hz row takes the value of the CAN message it would have recei
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,7 +56,12 @@ class ScenarioRun:
         return len(self.truth["beta"])
 
 
+ESC_EVERY = 5
+"""Integration steps per ESC cycle (100 Hz)."""
 ESC_MIN_SPEED = 5.0
+ESC_DEADBAND = 0.07
+"""rad/s of yaw-rate excess the ESC tolerates, plus ESC_DEADBAND_SHARE of the reference."""
+ESC_DEADBAND_SHARE = 0.15
 ESC_GAIN = 6000.0
 """N m of brake torque per rad/s of excess yaw rate."""
 ESC_MAX_TORQUE = 1500.0
@@ -66,7 +72,7 @@ def stability_control(s, theta: np.ndarray, mu: np.ndarray, model: TwoTrackModel
     """A minimal ESC (the Smart has it as standard; ReV-StED has no spin-outs).
 
     Reference yaw rate of the linear single-track model, limited to 0.85 μ g / v; when the
-    yaw rate exceeds it by more than 0.05 rad/s + 10 % (oversteer), the outer front wheel is
+    yaw rate exceeds it by more than 0.07 rad/s + 15 % (oversteer), the outer front wheel is
     braked in proportion (yaw moment against the excess) and the engine torque is cut.
     Understeer is left to the driver, as in most production ESC tunings of small cars.
     """
@@ -77,7 +83,7 @@ def stability_control(s, theta: np.ndarray, mu: np.ndarray, model: TwoTrackModel
     limit = 0.85 * mu * G / v
     r_ref = np.clip(r_ref, -limit, limit)
     same = np.sign(s.r) == np.sign(r_ref)
-    excess = np.abs(s.r) - np.where(same, np.abs(r_ref), 0.0) - (0.05 + 0.1 * np.abs(r_ref))
+    excess = np.abs(s.r) - np.where(same, np.abs(r_ref), 0.0) - (ESC_DEADBAND + ESC_DEADBAND_SHARE * np.abs(r_ref))
     active = (excess > 0) & (s.vx > ESC_MIN_SPEED)
     amount = np.where(active, np.minimum(ESC_GAIN * excess, ESC_MAX_TORQUE), 0.0)
     torque[0] = np.where(s.r < 0, amount, 0.0)  # turning right: the outer wheel is FL
@@ -108,8 +114,13 @@ def simulate_batch(
     timings: list[ScenarioTiming],
     noise_rngs: list[np.random.Generator],
     config: BenchmarkConfig,
+    on_progress: Callable[[float], None] | None = None,
 ) -> list[ScenarioRun]:
-    """Integrate all scenarios of one batch together."""
+    """Integrate all scenarios of one batch together.
+
+    ``on_progress(fraction)`` is called after every second of simulated data with the
+    fraction of this batch just done.
+    """
     vehicle, sensors = config.vehicle, config.sensors
     p = vehicle.params
     n = len(specs)
@@ -162,6 +173,7 @@ def simulate_batch(
     corr_age = row_steps - corr_step
     imu_age = row_steps - imu_index * imu_every
     cx, cy, _ = sensors.correvit_position
+    ref_phases = {int(a) % sub for a in np.concatenate([-corr_age[1:], -imu_age[1:]])}
 
     model = TwoTrackModel(vehicle, n)
     v0 = np.array([pl.initial_speed for pl in plans])
@@ -206,12 +218,7 @@ def simulate_batch(
     last_ax = np.zeros(n)
     esc_torque = np.zeros((4, n))
 
-    progress = None
-    if config.progress:
-        from tqdm import tqdm
-
-        progress = tqdm(total=n_rows, desc=f"simulate {n} scenarios", unit="row",
-                        leave=False)
+    report_every = int(config.output_rate_hz)  # rows (1 s of data)
 
     for j in range(n_rows * sub):
         jm = j % RING
@@ -221,11 +228,13 @@ def simulate_batch(
         ring[jm, 3:7] = s.omega
         ring[jm, 7] = brake
         ring[jm, 8] = s.speed
-        vx_poi = s.vx - s.r * cy
-        vy_poi = s.vy + s.r * cx
-        ring_v[jm, 0] = vx_poi
-        ring_v[jm, 1] = vy_poi
-        ring_v[jm, 2] = s.r
+        # Correvit / IMU values are needed only at the steps the rows pick (and for raw).
+        if raw or (j % sub) in ref_phases or j < sub:
+            vx_poi = s.vx - s.r * cy
+            vy_poi = s.vy + s.r * cx
+            ring_v[jm, 0] = vx_poi
+            ring_v[jm, 1] = vy_poi
+            ring_v[jm, 2] = s.r
         if raw:
             corr_vx[j] = vx_poi
             corr_vy[j] = vy_poi
@@ -278,8 +287,8 @@ def simulate_batch(
             ff = np.where(from_path, 0.0, (speed_prog[:, k + 1] - speed_prog[:, k]) / row_dt)
             cmd = speed_control(error, integral, s.vx, gain, max_decel, vehicle, ff)
             drive_cmd, brake_cmd = cmd.drive_torque, cmd.brake_pressure
-            if progress is not None:
-                progress.update(1)
+            if on_progress is not None and k % report_every == report_every - 1:
+                on_progress(report_every / n_rows)
 
         frac = (j % sub + 1) / sub
         goal = goal_prev + frac * (goal_next - goal_prev)
@@ -287,7 +296,8 @@ def simulate_batch(
         drive = drive + dt / DRIVE_TIME_CONSTANT * (drive_cmd - drive)
         brake = brake + dt / BRAKE_TIME_CONSTANT * (brake_cmd - brake)
         r_before = s.r
-        esc_torque, esc_active = stability_control(s, theta, mu, model, esc_torque)
+        if j % ESC_EVERY == 0:  # the ESC controller runs at 100 Hz
+            esc_torque, esc_active = stability_control(s, theta, mu, model, esc_torque)
         out = model.step(s, theta, np.where(esc_active, 0.0, drive), brake, mu, dt, esc_torque)
         last_ax, last_ay = out.ax, out.ay
         last_yaw_acc = out.yaw_acc
@@ -299,8 +309,6 @@ def simulate_batch(
         yaw_f = yaw_f + k_yaw * (s.r - yaw_f)
         ay_f = ay_f + k_ay * (ay_sensor - ay_f)
 
-    if progress is not None:
-        progress.close()
 
     names = list(RING_CHANNELS)
     runs = []

@@ -21,8 +21,8 @@ import numpy as np
 from uahl.simulate.config import TyreParams
 
 
-def magic_formula(slip: np.ndarray, stiffness: np.ndarray, peak: np.ndarray, c: float,
-                  e: float) -> np.ndarray:
+def magic_formula(slip: np.ndarray, stiffness: np.ndarray, peak: np.ndarray,
+                  c: float | np.ndarray, e: float | np.ndarray) -> np.ndarray:
     """Pure-slip Magic Formula force for slip (rad or 1), slope ``stiffness`` at 0."""
     b = stiffness / (c * np.maximum(peak, 1e-6))
     bx = b * slip
@@ -56,10 +56,12 @@ def combined_forces(
     ``alpha`` is the (relaxed) slip angle, positive giving a positive (leftward) force;
     ``kappa`` the longitudinal slip (ωR − v)/v.
     """
-    mu_eff = effective_friction(mu, fz, fz0, tyre)
-    peak = mu_eff * fz
-    fy0 = magic_formula(alpha, cornering_stiffness(c_alpha0, fz, fz0, tyre), peak,
-                        tyre.c_lat, tyre.e_lat)
+    # Same as effective_friction / cornering_stiffness, sharing f = F_z / F_z0.
+    f_minus_1 = fz / fz0 - 1.0
+    peak = mu * (1.0 - tyre.load_sensitivity_mu * f_minus_1) * fz
+    k_y = c_alpha0 * np.maximum(
+        (f_minus_1 + 1.0) * (1.0 - tyre.load_sensitivity_stiffness * f_minus_1), 0.0)
+    fy0 = magic_formula(alpha, k_y, peak, tyre.c_lat, tyre.e_lat)
     fx0 = magic_formula(kappa, tyre.long_stiffness_per_load * fz, peak,
                         tyre.c_long, tyre.e_long)
     # cos(atan(x)) = 1/sqrt(1 + x²): the same weight without two transcendental calls.

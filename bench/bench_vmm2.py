@@ -1,0 +1,113 @@
+"""VMM-2 speed: the batched numpy filter over 0.9 M samples vs FilterPy step by step.
+
+    .venv/bin/python bench/bench_vmm2.py [--recordings 300] [--steps 3000] [--repeats 5]
+
+Both run the same filter (same Φ, Γθ_A, z, Q, R; FilterPy's Joseph-form update); FilterPy
+runs on a slice (its cost per sample does not depend on the data) and is compared per
+sample. Also times the one-sample streaming form. Medians over repeats, one thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from uahl.physics.params import VehicleParams  # noqa: E402
+from uahl.physics.vmm2 import Vmm2, Vmm2Noise  # noqa: E402
+from uahl.signals import IDX  # noqa: E402
+
+
+def synthetic_batch(n_rec: int, n_t: int, seed: int = 0) -> np.ndarray:
+    """Plausible onboard signals (B, T, 9): varying speed through standstill, steering."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n_t) * 0.02
+    x = np.zeros((n_rec, n_t, 9))
+    phase = rng.uniform(0, 2 * np.pi, (n_rec, 1))
+    speed = np.clip(12 + 10 * np.sin(0.05 * t + phase), 0, None)
+    sw = 1.2 * np.sin(0.6 * t + 2 * phase) + rng.normal(0, 0.01, (n_rec, n_t))
+    yaw = speed * np.tan(sw / 20.5) / 1.873 + rng.normal(0, 0.004, (n_rec, n_t))
+    x[..., IDX["speedometer"]] = speed * 1.05
+    x[..., IDX["steering_wheel_angle"]] = sw
+    x[..., IDX["yaw_rate"]] = yaw
+    x[..., IDX["lateral_acceleration"]] = speed * yaw
+    for key, side in (("fl", -1), ("fr", 1), ("rl", -1), ("rr", 1)):
+        x[..., IDX[f"wheel_speed_{key}"]] = speed + side * 0.72 * yaw
+    return x
+
+
+def filterpy_run(model: Vmm2, x: np.ndarray) -> np.ndarray:
+    from filterpy.kalman import KalmanFilter
+
+    z1 = model.measurement(x)
+    f11, f12, f21, f22, u1, u2 = model.transition(x)
+    kf = KalmanFilter(dim_x=2, dim_z=2, dim_u=2)
+    kf.H = np.eye(2)
+    kf.Q, kf.R = Vmm2Noise.matrix(model.noise.q), Vmm2Noise.matrix(model.noise.r)
+    kf.x = np.array([[z1[0]], [x[0, IDX["yaw_rate"]]]])
+    kf.P = Vmm2Noise.matrix(model.noise.p0)
+    eye = np.eye(2)
+    out = np.empty(len(x))
+    for t in range(len(x)):
+        if t > 0:
+            kf.predict(
+                u=np.array([[u1[t]], [u2[t]]]),
+                B=eye,
+                F=np.array([[f11[t], f12[t]], [f21[t], f22[t]]]),
+            )
+        kf.update(np.array([[z1[t]], [x[t, IDX["yaw_rate"]]]]))
+        out[t] = kf.x[0, 0]
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--recordings", type=int, default=300)
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--filterpy-steps", type=int, default=3000)
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    model = Vmm2(
+        VehicleParams(), Vmm2Noise(q=(3e-8, 0, 1e-6), r=(1e-4, 0, 2e-5), p0=(1e-4, 0, 2e-5))
+    )
+    x = synthetic_batch(args.recordings, args.steps)
+    n = x.shape[0] * x.shape[1]
+    model.filter_batch(x[:, :50])  # warm-up
+    times = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        res = model.filter_batch(x)
+        times.append(time.perf_counter() - t0)
+    t_batch = float(np.median(times))
+    single = x[0, : args.filterpy_steps]
+    fp = []
+    for _ in range(max(1, args.repeats // 2)):
+        t0 = time.perf_counter()
+        beta_fp = filterpy_run(model, single)
+        fp.append(time.perf_counter() - t0)
+    t_fp = float(np.median(fp)) / len(single)
+    err = float(np.max(np.abs(beta_fp - res["beta"][0, : len(single)])))
+    stream = model.stream()
+    rows = [tuple(r) for r in single]
+    t0 = time.perf_counter()
+    for r in rows:
+        stream.update(r)
+    t_stream = (time.perf_counter() - t0) / len(rows)
+    per_sample = t_batch / n
+    print(f"samples: {n} ({args.recordings} recordings x {args.steps} steps)")
+    print(f"uahl VMM-2 batched:   {t_batch:.3f} s total, {per_sample * 1e9:.0f} ns/sample "
+          f"(median of {args.repeats}; includes measurement + ZOH of every sample)")  # fmt: skip
+    print(f"FilterPy step by step: {t_fp * 1e6:.1f} us/sample (on {len(single)} samples)")
+    print(f"ratio FilterPy / uahl batched per sample: {t_fp / per_sample:.0f}x")
+    print(f"uahl streaming update(sample): {t_stream * 1e6:.1f} us/sample "
+          f"({t_fp / t_stream:.1f}x FilterPy)")  # fmt: skip
+    print(f"max |beta_uahl - beta_filterpy| on the slice: {err:.2e} rad")
+
+
+if __name__ == "__main__":
+    main()

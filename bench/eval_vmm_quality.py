@@ -1,0 +1,131 @@
+"""VMM-1 / VMM-2 quality on a simulated benchmark (test split) and on the real sample.
+
+    .venv/bin/python bench/eval_vmm_quality.py [--hours 1.0] [--seed 0] [--data DIR]
+
+Procedure (what a user without the true parameters would do): seeded scenario split
+70:10:20 (uahl.data.splits); identify r_s, l_r, C_f, C_r on the training scenarios;
+fit VMM-2's R on train and Q on validation for both measurement variants; report MAE,
+MSE, MaxE (deg) on the test scenarios overall and in Table 2's conditions, plus
+Hypothesis 1 on the test scenarios. The real sample: identified on itself (20 s only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from uahl.data.io import load_dataset, read_recording
+from uahl.data.splits import split_scenarios
+from uahl.physics.api import vmm_outputs, vmm_quality
+from uahl.physics.hypothesis import hypothesis1, vmm1_residuals
+from uahl.physics.identification import IdentificationConfig, identify
+from uahl.physics.noise import fit_vmm2
+from uahl.physics.quality import errors_deg, format_table
+from uahl.physics.vmm1 import vmm1
+from uahl.signals import IDX
+
+SAMPLE = Path(__file__).parents[2] / "shared" / "data" / "revsted-sample" / "OBD_Sample.csv"
+
+
+MAX_VALID_BETA = np.deg2rad(45.0)
+
+
+def scenario_recordings(recordings, ids):
+    by_id = {sc.scenario_id: rec for rec in recordings for sc in rec.scenarios}
+    return [by_id[i].scenario(i) for i in ids]
+
+
+def drop_spun(recs, label: str):
+    """Scenarios whose reference β exceeds 45° (the car spun: no sideslip sensor case)."""
+    kept = [r for r in recs if np.max(np.abs(r.target)) <= MAX_VALID_BETA]
+    for r in recs:
+        if r not in kept:
+            worst = np.rad2deg(np.max(np.abs(r.target)))
+            print(f"{label}: left out {r.name} (max |β| = {worst:.0f}°)")
+    return kept
+
+
+def evaluate(train, val, test, label: str) -> None:
+    t0 = time.perf_counter()
+    ident = identify(train, config=IdentificationConfig(n_boot=50))
+    print(f"\n== {label}: identification on {sum(len(r) for r in train)} training samples")
+    print(ident.report())
+    params = ident.params
+    fit = fit_vmm2(params, train, val)
+    print(f"VMM-2 validation MAE (deg): {fit.validation_mae_deg} -> "
+          f"{fit.model.config.measurement}")  # fmt: skip
+    results = {}
+    for name, model in fit.variants.items():
+        outs = vmm_outputs(test, params, model)
+        q = vmm_quality(test, outs)
+        if not results:
+            results["VMM-1"] = q["VMM-1"]
+        results[f"VMM-2 ({name})"] = q["VMM-2"]
+    print(f"test: {sum(len(r) for r in test)} samples, {len(test)} scenarios")
+    print(format_table(results))
+    parts = []
+    for rec in test:
+        o = vmm1(rec.inputs, params)
+        parts.append(vmm1_residuals(rec.target, o.beta, rec.inputs[:, IDX["yaw_rate"]], o.yaw_rate))
+    h = hypothesis1(
+        np.concatenate([p[0] for p in parts]),
+        np.concatenate([p[1] for p in parts]),
+        segments=[len(r) for r in test],
+    )
+    print(h.summary())
+    print(f"({time.perf_counter() - t0:.1f} s)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--hours", type=float, default=1.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--data", type=str, default=None, help="a dataset folder instead")
+    args = ap.parse_args()
+    if args.data:
+        recordings = load_dataset(args.data)
+    else:
+        from uahl.simulate import BenchmarkConfig, generate_benchmark
+
+        t0 = time.perf_counter()
+        recordings = generate_benchmark(
+            BenchmarkConfig.preset("default", hours=args.hours, seed=args.seed)
+        )
+        print(f"simulated {args.hours} h of the default mix in {time.perf_counter() - t0:.0f} s")
+    split = split_scenarios(recordings, seed=args.seed)
+    train, val, test = (
+        scenario_recordings(recordings, ids) for ids in (split.train, split.validation, split.test)
+    )
+    label = f"simulated benchmark ({args.hours} h, seed {args.seed})"
+    evaluate(train, val, test, label + ", all test scenarios")
+    train, val, test = (
+        drop_spun(r, n) for r, n in ((train, "train"), (val, "val"), (test, "test"))
+    )
+    evaluate(train, val, test, label + ", spun scenarios left out")
+    if SAMPLE.exists():
+        rec = read_recording(SAMPLE)
+        ident = identify([rec], config=IdentificationConfig(n_boot=50))
+        from uahl.physics.api import split_for_fit
+
+        tr, va, how = split_for_fit([rec])
+        fit = fit_vmm2(ident.params, tr, va)
+        print(f"\n== real sample ({how}; parameters identified on the whole 20 s)")
+        print(ident.report())
+        results = {}
+        for name, model in fit.variants.items():
+            outs = vmm_outputs([rec], ident.params, model)
+            if not results:
+                results["VMM-1"] = errors_deg(
+                    rec.target, outs[0]["beta_vm1"], rec.inputs[:, 0], rec.inputs[:, 3]
+                )
+            results[f"VMM-2 ({name})"] = errors_deg(
+                rec.target, outs[0]["beta_vm2"], rec.inputs[:, 0], rec.inputs[:, 3]
+            )
+        print(format_table(results))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,118 @@
+"""Quality of Informer*, vanilla Informer and the baselines on a simulated dataset.
+
+Trains every model with a preset (default ``compact``) on the seeded scenario split of
+DATA, predicts the test scenarios and prints MAE, MSE, MaxE at t = L in degrees (paper
+"Evaluation metrics"), plus NLL and 90 % interval coverage for Informer*, and the
+training time. All models share the split (seed) and the windows.
+
+    .venv/bin/uahl simulate --preset default --out /tmp/uahl_default
+    .venv/bin/python bench/quality_ml.py /tmp/uahl_default --out /tmp/uahl_quality
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uahl.data.io import load_dataset
+from uahl.data.windows import WindowDataset
+from uahl.ml.checkpoint import load_model
+from uahl.ml.pipeline import (
+    nll_and_coverage,
+    point_metrics_deg,
+    predict_windows,
+    prepare_data,
+)
+from uahl.ml.registry import MODEL_NAMES, make_config
+from uahl.ml.trainer import TrainConfig, train
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("data", type=Path)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--models", default=",".join(MODEL_NAMES))
+    parser.add_argument("--preset", default="compact")
+    parser.add_argument("--epochs", type=int, default=None)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    recordings = load_dataset(args.data)
+    rows = []
+    for name in args.models.split(","):
+        model_config = make_config(name, args.preset)
+        overrides = {"seed": args.seed, "progress": False}
+        if args.epochs:
+            overrides["epochs"] = args.epochs
+        config = TrainConfig.preset(args.preset, model_config, **overrides)
+        data = prepare_data(
+            recordings,
+            model_config,
+            seed=config.seed,
+            train_stride=config.train_stride,
+            val_stride=config.val_stride,
+        )
+        start = time.perf_counter()
+        result = train(
+            name,
+            model_config,
+            data.train,
+            data.validation,
+            normalizer=data.normalizer,
+            out_dir=args.out / name,
+            config=config,
+        )
+        seconds = time.perf_counter() - start
+        model, normalizer, _ = load_model(args.out / name)
+        test = WindowDataset(
+            recordings,
+            scenario_ids=data.split.test,
+            encoder_length=model_config.encoder_length,
+            context_length=model_config.context_length,
+            forecast_length=model_config.forecast_length,
+            normalizer=normalizer,
+        )
+        with torch.inference_mode():
+            pred = predict_windows(model, test)
+        y = test.get_batch(np.arange(len(test)))["y"][:, 0].double().numpy()
+        row = {
+            "model": name,
+            **point_metrics_deg(pred["beta"], y),
+            "train_windows": len(data.train),
+            "epochs": len(result.history),
+            "best_epoch": result.best_epoch,
+            "train_seconds": round(seconds, 1),
+            "parameters": sum(p.numel() for p in model.parameters()),
+        }
+        if "sigma" in pred:
+            row.update(nll_and_coverage(y, pred["beta"], pred["sigma"], pred["nu"]))
+            row["mean_delta_deg2"] = float(np.mean(pred["delta"]) / (np.pi / 180) ** 2)
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+
+    print(
+        f"\n{args.preset} preset, test split ({rows[0]['n']} windows at t = L), "
+        f"{len(recordings)} recordings:"
+    )
+    print(
+        f"{'model':14s} {'MAE °':>7s} {'MSE °²':>8s} {'MaxE °':>7s} {'NLL':>7s} "
+        f"{'cov90':>6s} {'epochs':>6s} {'train s':>8s} {'params':>8s}"
+    )
+    for r in rows:
+        nll = f"{r['nll_deg']:7.3f}" if "nll_deg" in r else f"{'—':>7s}"
+        cov = f"{r['coverage_90']:6.3f}" if "coverage_90" in r else f"{'—':>6s}"
+        print(
+            f"{r['model']:14s} {r['mae_deg']:7.3f} {r['mse_deg2']:8.4f} {r['maxe_deg']:7.3f} "
+            f"{nll} {cov} {r['epochs']:6d} {r['train_seconds']:8.1f} {r['parameters']:8d}"
+        )
+
+
+if __name__ == "__main__":
+    main()
