@@ -70,27 +70,31 @@ def main() -> None:
     ap.add_argument("--recordings", type=int, default=300)
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--filterpy-steps", type=int, default=3000)
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=7)
     args = ap.parse_args()
     model = Vmm2(
         VehicleParams(), Vmm2Noise(q=(3e-8, 0, 1e-6), r=(1e-4, 0, 2e-5), p0=(1e-4, 0, 2e-5))
     )
     x = synthetic_batch(args.recordings, args.steps)
     n = x.shape[0] * x.shape[1]
-    model.filter_batch(x[:, :50])  # warm-up
-    times = []
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
-        res = model.filter_batch(x)
-        times.append(time.perf_counter() - t0)
-    t_batch = float(np.median(times))
     single = x[0, : args.filterpy_steps]
-    fp = []
-    for _ in range(max(1, args.repeats // 2)):
+    model.filter_batch(x[:, :50])  # warm-up
+    t_batch, t_prep, t_fp, ratios, cpu = [], [], [], [], []
+    for _ in range(args.repeats):  # interleaved, so both see the same machine load
+        c0 = time.process_time()
         t0 = time.perf_counter()
+        prep = model.prepare(x)
+        t1 = time.perf_counter()
+        res = model.filter_prepared(prep)
+        t2 = time.perf_counter()
+        cpu.append(time.process_time() - c0)
         beta_fp = filterpy_run(model, single)
-        fp.append(time.perf_counter() - t0)
-    t_fp = float(np.median(fp)) / len(single)
+        t3 = time.perf_counter()
+        t_batch.append(t2 - t0)
+        t_prep.append(t1 - t0)
+        t_fp.append((t3 - t2) / len(single))
+        ratios.append(t_fp[-1] / (t_batch[-1] / n))
+    tb, tp, tf = (float(np.median(a)) for a in (t_batch, t_prep, t_fp))
     err = float(np.max(np.abs(beta_fp - res["beta"][0, : len(single)])))
     stream = model.stream()
     rows = [tuple(r) for r in single]
@@ -98,14 +102,19 @@ def main() -> None:
     for r in rows:
         stream.update(r)
     t_stream = (time.perf_counter() - t0) / len(rows)
-    per_sample = t_batch / n
-    print(f"samples: {n} ({args.recordings} recordings x {args.steps} steps)")
-    print(f"uahl VMM-2 batched:   {t_batch:.3f} s total, {per_sample * 1e9:.0f} ns/sample "
-          f"(median of {args.repeats}; includes measurement + ZOH of every sample)")  # fmt: skip
-    print(f"FilterPy step by step: {t_fp * 1e6:.1f} us/sample (on {len(single)} samples)")
-    print(f"ratio FilterPy / uahl batched per sample: {t_fp / per_sample:.0f}x")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"samples: {n} ({args.recordings} recordings x {args.steps} steps); "
+          f"load average {load:.1f} on {os.cpu_count()} cores")  # fmt: skip
+    print(f"uahl VMM-2 batched:    {tb:.3f} s total ({tp:.3f} s measurement + exact ZOH of "
+          f"every sample, {tb - tp:.3f} s filter loop), {tb / n * 1e9:.0f} ns/sample, "
+          f"median of {args.repeats}")  # fmt: skip
+    print(f"  CPU time of this process for it: {np.median(cpu):.3f} s (wall minus waiting for "
+          "a core on a shared machine)")  # fmt: skip
+    print(f"FilterPy step by step: {tf * 1e6:.1f} us/sample (on {len(single)} samples)")
+    print(f"ratio FilterPy / uahl batched per sample: median {np.median(ratios):.0f}x "
+          f"(range {min(ratios):.0f}-{max(ratios):.0f}x)")  # fmt: skip
     print(f"uahl streaming update(sample): {t_stream * 1e6:.1f} us/sample "
-          f"({t_fp / t_stream:.1f}x FilterPy)")  # fmt: skip
+          f"({tf / t_stream:.1f}x FilterPy)")  # fmt: skip
     print(f"max |beta_uahl - beta_filterpy| on the slice: {err:.2e} rad")
 
 

@@ -232,3 +232,35 @@ def test_cli_bad_params_file_is_a_clean_error(tmp_path):
     bad.write_text('{"vehicle_params": {"mass": -1}}')
     r = CliRunner().invoke(main, ["vmm", str(SAMPLE), "--params", str(bad)])
     assert r.exit_code == 2 and "mass" in r.output
+
+
+# ------------------------------------------------------------------------------------- api
+def test_api_outputs_and_split(simulated):
+    from uahl.physics.api import split_for_fit, vmm_outputs, vmm_quality
+
+    model = Vmm2(TRUE)
+    outs = vmm_outputs(simulated, TRUE, model)
+    assert [len(o["beta_vm2"]) for o in outs] == [len(r) for r in simulated]
+    np.testing.assert_array_equal(outs[1]["beta_vm2"], model.run(simulated[1].inputs).beta)
+    q = vmm_quality(simulated, outs)
+    assert q["VMM-2"]["all"]["mae"] < q["VMM-1"]["all"]["mae"]
+    train, val, how = split_for_fit(simulated[:1])  # one scenario: 70/30 in time
+    assert len(train[0]) == int(0.7 * len(simulated[0])) and "70 %" in how
+    np.testing.assert_array_equal(val[0].inputs, simulated[0].inputs[len(train[0]) :])
+    train, val, _ = split_for_fit(simulated, ["sim0", "sim1"], ["sim2"])
+    assert [r.name for r in train] == ["sim0", "sim1"] and val[0].name == "sim2"
+    with pytest.raises(DataError, match="not in the data"):
+        split_for_fit(simulated, ["nope"], ["sim2"])
+
+
+def test_fit_q_by_innovation_likelihood_needs_no_beta(simulated):
+    from uahl.physics.noise import fit_q
+
+    onboard = [_rec(r.inputs, None, r.name, target=False) for r in simulated[2:]]
+    prior = Vmm2(TRUE).noise
+    model = Vmm2(TRUE, prior)
+    q, info = fit_q(model, onboard, objective="nll", refine=False)
+    assert info["objective"] == "nll" and q[0] > 0 and q[2] > 0
+    with pytest.raises(DataError, match="mse"):
+        fit_q(model, onboard, objective="mse")
+    assert prior.procedure["method"].startswith("prior")

@@ -177,11 +177,19 @@ def test_kf_matches_filterpy(measurement, noise):
     assert ours.nll == pytest.approx(nll, rel=1e-9)
     np.testing.assert_array_equal(ours.delta, ours.var_beta)
     assert np.all(ours.var_beta > 0)
+    # the vectorised numpy loop (>= 8 recordings) against FilterPy as well
+    batched = model.run_batch([x] * 8)[5]
+    np.testing.assert_allclose(batched.beta, states[:, 0], **tol)
+    np.testing.assert_allclose(batched.var_beta, covs[:, 0, 0], **tol)
+    np.testing.assert_allclose(batched.cov_beta_yaw_rate, covs[:, 0, 1], **tol)
+    np.testing.assert_allclose(batched.var_yaw_rate, covs[:, 1, 1], **tol)
+    assert batched.nll == pytest.approx(nll, rel=1e-9)
 
 
+@pytest.mark.parametrize("measurement", ["paper", "steady_state"])
 @pytest.mark.parametrize("noise", [NOISE, NOISE_CORR], ids=["diagonal_R", "correlated_R"])
-def test_stream_equals_batch(noise):
-    model = Vmm2(P, noise, Vmm2Config(measurement="steady_state"))
+def test_stream_equals_batch(noise, measurement):
+    model = Vmm2(P, noise, Vmm2Config(measurement=measurement))
     x = _drive()
     batch = model.run(x)
     stream = model.stream()
@@ -208,6 +216,18 @@ def test_batch_of_unequal_lengths_equals_single_runs():
     res = model.filter_batch(padded, [600, 170])
     assert np.all(np.isnan(res["beta"][1, 170:]))
     np.testing.assert_array_equal(res["beta"][1, :170], outs[1].beta)
+
+
+def test_vectorised_batch_equals_float_path():
+    """>= 8 recordings take the numpy loop, fewer the float loop: same numbers."""
+    model = Vmm2(P, NOISE)
+    recs = [_drive(seed=s)[: 300 + 37 * s] for s in range(9)]
+    outs = model.run_batch(recs)
+    for rec, out in zip(recs, outs, strict=True):
+        single = model.run(rec)
+        np.testing.assert_allclose(out.beta, single.beta, rtol=1e-12, atol=1e-17)
+        np.testing.assert_allclose(out.var_beta, single.var_beta, rtol=1e-12, atol=1e-20)
+        assert out.nll == pytest.approx(single.nll, rel=1e-12)
 
 
 def test_low_speed_holds_kinematic_relation():

@@ -71,10 +71,7 @@ def estimate_r(model: Vmm2, train: Sequence[Recording]) -> tuple[tuple[float, fl
     key = next((k for k in YAW_TRUTH_KEYS if all(k in r.extra for r in train)), None)
     if key is not None:
         yaw_err = np.concatenate(
-            [
-                (r.inputs[:, _YAW] - r.extra[key])[k]
-                for r, k in zip(train, ok, strict=True)
-            ]
+            [(r.inputs[:, _YAW] - r.extra[key])[k] for r, k in zip(train, ok, strict=True)]
         )
         r_yy, how = float(np.mean(yaw_err**2)), "mean squared error against the true yaw rate"
     else:

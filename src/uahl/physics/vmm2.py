@@ -648,7 +648,8 @@ class Vmm2:
         if lens.shape != (n_rec,) or np.any(lens < 1) or np.any(lens > n_t):
             raise ValueError("lengths must give 1..T valid rows for each recording")
         # Sort by length (longest first): at step t the active recordings are a prefix.
-        # One time-major copy (T, B, 9), so that row t, which the loop reads, is contiguous.
+        # One time-major copy (T, B, 9), so that row t, which the loop reads, is contiguous
+        # (cheaper than transposing the 16 per-sample arrays afterwards).
         order = np.argsort(-lens, kind="stable")
         identity = bool(np.all(order == np.arange(n_rec)))
         xt = np.ascontiguousarray(np.swapaxes(x if identity else x[order], 0, 1))
@@ -680,9 +681,7 @@ class Vmm2:
             for i in range(6):
                 o[i] = f[i]
             o[6] = self.measurement(c)
-            for i, coef in enumerate(
-                x for group in _phi_p_phi_coefficients(*f[:4]) for x in group
-            ):
+            for i, coef in enumerate(x for group in _phi_p_phi_coefficients(*f[:4]) for x in group):
                 o[7 + i] = coef
         return out
 
@@ -694,9 +693,7 @@ class Vmm2:
         lens_sorted = lens[order]
         n_t = prep.z[0].shape[0]
         active = np.searchsorted(-lens_sorted, -np.arange(n_t), side="left")  # (T,)
-        out = _kf_loop(
-            prep.phi, prep.u, prep.z, active, self.noise, with_nll, lens_sorted, prep.w
-        )
+        out = _kf_loop(prep.phi, prep.u, prep.z, active, self.noise, with_nll, lens_sorted, prep.w)
 
         def back(a: np.ndarray) -> np.ndarray:  # (T, B) sorted → (B, T) in input order
             return a.T if prep.identity else a.T[np.argsort(order)]

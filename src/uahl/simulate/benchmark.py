@@ -152,12 +152,13 @@ def _measure(run: ScenarioRun, timing, rng_sensor, rng_correvit, config: Benchma
     truth = {TRUTH_PREFIX + k: v for k, v in run.truth.items()}
     raw: dict[str, dict[str, np.ndarray]] = {}
     if config.raw_streams:
-        raw = _raw_streams(run, timing, inputs, nvx, nvy, nr, config)
+        raw = _raw_streams(run, timing, inputs, nvx, nvy, nr, config, rng_correvit)
     return SimulatedScenario(spec=run.spec, inputs=inputs, target=target, truth=truth,
                              info=run.plan.info, raw=raw)
 
 
-def _raw_streams(run, timing, inputs, nvx, nvy, nr, config) -> dict[str, dict[str, np.ndarray]]:
+def _raw_streams(run, timing, inputs, nvx, nvy, nr, config,
+                 rng: np.random.Generator) -> dict[str, dict[str, np.ndarray]]:
     from uahl import signals
     from uahl.simulate.sensors import CAN_GROUPS
 
@@ -174,9 +175,9 @@ def _raw_streams(run, timing, inputs, nvx, nvy, nr, config) -> dict[str, dict[st
         },
         "imu": {
             "time": np.arange(n_imu) * period + IMU_LATENCY - STAMP_MARGIN,
-            "acc_x": r["imu_acc_x"],
-            "acc_y": r["imu_acc_y"],
-            "acc_z": r["imu_acc_z"],
+            # Drawn after the reference's noise, so raw streams never change the 50 Hz data.
+            **{f"acc_{axis}": r[f"imu_acc_{axis}"] + rng.normal(0, sensors.imu_acc_noise, n_imu)
+               for axis in "xyz"},
             "roll_rate": r["imu_roll_rate"],
             "yaw_rate": r["imu_yaw_rate"] + nr[:n_imu],
         },

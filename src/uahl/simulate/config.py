@@ -202,10 +202,9 @@ class SensorParams:
     """CAN message period per signal, s: the closest-preceding value is up to one period old."""
     can_latency: float = 0.004
     """Transport + gateway latency, s, on top of the message age."""
-    correvit_noise: float = 0.05 * DEG
-    """β noise σ (accuracy ±0.1° ≈ 2σ)."""
-    correvit_velocity_noise: float = 0.005
-    """m/s per velocity component at the point of installation."""
+    correvit_velocity_noise: float = 0.01
+    """m/s per velocity component at the point of installation (β noise ≈ 0.06° at 10 m/s:
+    the Correvit's ±0.1° accuracy class)."""
     correvit_latency: float = 0.006
     correvit_position: tuple[float, float, float] = (-1.45, -0.70, 0.45)
     """Correvit's point of installation relative to the CoG (x fwd, y left, z up), m:

@@ -83,7 +83,8 @@ def stability_control(s, theta: np.ndarray, mu: np.ndarray, model: TwoTrackModel
     limit = 0.85 * mu * G / v
     r_ref = np.clip(r_ref, -limit, limit)
     same = np.sign(s.r) == np.sign(r_ref)
-    excess = np.abs(s.r) - np.where(same, np.abs(r_ref), 0.0) - (ESC_DEADBAND + ESC_DEADBAND_SHARE * np.abs(r_ref))
+    tolerated = ESC_DEADBAND + ESC_DEADBAND_SHARE * np.abs(r_ref)
+    excess = np.abs(s.r) - np.where(same, np.abs(r_ref), 0.0) - tolerated
     active = (excess > 0) & (s.vx > ESC_MIN_SPEED)
     amount = np.where(active, np.minimum(ESC_GAIN * excess, ESC_MAX_TORQUE), 0.0)
     torque[0] = np.where(s.r < 0, amount, 0.0)  # turning right: the outer wheel is FL
