@@ -32,9 +32,10 @@ Output (Eq. 8): β_vm2 = s[0], δ_vm2 = P_ββ (posterior variance of β, rad²)
 
 Initialisation: the prior of the first sample is its own measurement with covariance P0.
 
-The same arithmetic kernel (:func:`_kf_step`, + − × ÷ only) runs on numpy arrays over a
-batch of recordings (:meth:`Vmm2.filter_batch`, vectorised across recordings, looping
-over time only) and on Python floats in the streaming form (:class:`Vmm2Stream`).
+Batched (:meth:`Vmm2.filter_batch`): vectorised across recordings, looping over time
+only (:func:`_kf_loop`, the arithmetic of :func:`_kf_step` written into preallocated
+buffers). The streaming form (:class:`Vmm2Stream`) and batches of fewer than 8 recordings
+run :func:`_kf_step` (+ − × ÷ only) on Python floats. All agree with FilterPy to 1e-9.
 """
 
 from __future__ import annotations

@@ -1,5 +1,8 @@
 """Point and uncertainty metrics of the paper's tables (Table 1, Table 2) and beyond.
 
+A foundation module (numpy/scipy only) so that every branch reports with the same
+definitions: physics and ml may import it without importing the evaluation layer.
+
 Inputs are SI (rad, m/s, m/s^2); MAE / MaxE are reported in degrees and MSE in deg^2,
 as the paper's tables are.
 """

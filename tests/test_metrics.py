@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import integrate, stats
 
-from uahl.evaluation import metrics
+from uahl import metrics
 
 
 def test_point_metrics_in_degrees():

@@ -1,1 +1,0 @@
-"""Evaluation: metrics (Tables 1-2), uncertainty quality, reports."""
