@@ -1,15 +1,15 @@
-"""Minimal accuracy figures for the VMMs: MAE, MSE, MaxE in degrees, overall and in the
-four conditions of the paper's Table 2 (speedometer v_s ≤ / > 20 km/h × |a_y| ≤ / > 3 m/s²).
+"""Accuracy of the VMMs: MAE, MSE, MaxE in degrees, overall and in the four conditions of
+the paper's Table 2 (speedometer v_s ≤ / > 20 km/h × |a_y| ≤ / > 3 m/s²).
 
-Only what the physics area needs to report its own quality; the evaluation package owns
-the full tables.
+The definitions are the shared ones of :mod:`uahl.metrics`; this module only arranges
+them as the physics area reports them (rows c1..c4 as in the paper's Table 2).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from uahl.signals import DEG, KMH
+from uahl.metrics import point_metrics, table2_masks
 
 CONDITIONS: dict[str, str] = {
     "all": "all samples",
@@ -21,15 +21,11 @@ CONDITIONS: dict[str, str] = {
 
 
 def condition_masks(speedometer: np.ndarray, lateral_acceleration: np.ndarray) -> dict:
-    """Boolean masks of Table 2's conditions (SI inputs)."""
-    slow = np.asarray(speedometer) <= 20.0 * KMH
-    low = np.abs(np.asarray(lateral_acceleration)) <= 3.0
+    """Boolean masks of Table 2's conditions (SI inputs), keyed all, c1..c4."""
+    masks = list(table2_masks(speedometer, lateral_acceleration).values())
     return {
-        "all": np.ones_like(slow),
-        "c1": slow & low,
-        "c2": slow & ~low,
-        "c3": ~slow & low,
-        "c4": ~slow & ~low,
+        "all": np.ones_like(masks[0]),
+        **dict(zip(("c1", "c2", "c3", "c4"), masks, strict=True)),
     }
 
 
@@ -40,16 +36,11 @@ def errors_deg(
     lateral_acceleration: np.ndarray,
 ) -> dict[str, dict[str, float]]:
     """{condition: {"mae", "mse", "maxe" (deg, deg²), "n"}}; NaN where a condition is empty."""
-    err = (np.asarray(beta_est) - np.asarray(beta_true)) / DEG
+    truth, est = np.asarray(beta_true), np.asarray(beta_est)
     out = {}
     for name, mask in condition_masks(speedometer, lateral_acceleration).items():
-        e = err[mask]
-        out[name] = {
-            "mae": float(np.mean(np.abs(e))) if e.size else float("nan"),
-            "mse": float(np.mean(e**2)) if e.size else float("nan"),
-            "maxe": float(np.max(np.abs(e))) if e.size else float("nan"),
-            "n": int(e.size),
-        }
+        m = point_metrics(est[mask], truth[mask])
+        out[name] = {"mae": m.mae_deg, "mse": m.mse_deg2, "maxe": m.maxe_deg, "n": m.n}
     return out
 
 

@@ -1,0 +1,32 @@
+"""Physics on the simulator's benchmark (engineer B's uahl.simulate): slow integration test."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uahl.physics.api import split_for_fit, vmm_outputs, vmm_quality
+from uahl.physics.identification import IdentificationConfig, identify
+from uahl.physics.noise import fit_vmm2
+
+simulate = pytest.importorskip("uahl.simulate", reason="uahl.simulate not available")
+
+
+@pytest.mark.slow
+def test_identification_and_vmms_on_simulated_benchmark():
+    from uahl.simulate import BenchmarkConfig, generate_benchmark
+
+    cfg = BenchmarkConfig.preset("default", hours=0.3, seed=1)
+    recordings = generate_benchmark(cfg)
+    truth = cfg.vehicle.params
+    train, val, _ = split_for_fit(recordings, seed=1)
+    ident = identify(train, config=IdentificationConfig(n_boot=20))
+    assert ident.params.steering_ratio == pytest.approx(truth.steering_ratio, rel=0.03)
+    assert ident.params.lr == pytest.approx(truth.lr, rel=0.05)
+    fit = fit_vmm2(ident.params, train, val)
+    ok = [r for r in recordings if np.max(np.abs(r.target)) < np.deg2rad(45)]  # no spin
+    q = vmm_quality(ok, vmm_outputs(ok, ident.params, fit.model))
+    vmm1, vmm2 = q["VMM-1"], q["VMM-2"]
+    # the paper's pattern: VMM-1 fails at high lateral acceleration, VMM-2 does not
+    assert vmm1["c4"]["mae"] > 3 * vmm1["c3"]["mae"]
+    assert vmm2["all"]["mae"] < 0.5 * vmm1["all"]["mae"]
