@@ -278,6 +278,65 @@ def test_steering_sign_flipped(tmp_path, frame):
     assert err.column == "SW_pos_obd" and "opposite sign" in str(err)
 
 
+def test_yaw_rate_sign_flipped_is_blamed_on_the_yaw_rate(tmp_path, frame):
+    # a_y, the rear wheel-speed difference and the steering all disagree with ψ̇: the yaw
+    # rate is the one flipped channel, not the lateral acceleration.
+    frame["Yawrate_obd"] = -frame["Yawrate_obd"]
+    err = _physics_error(tmp_path, frame)
+    assert err.column == "Yawrate_obd" and "yaw rate has the wrong sign" in str(err)
+
+
+def test_left_right_wheels_swapped(tmp_path, frame):
+    frame[["VelRL_obd", "VelRR_obd"]] = frame[["VelRR_obd", "VelRL_obd"]].to_numpy()
+    err = _physics_error(tmp_path, frame)
+    assert err.column == "Yawrate_obd" and "left/right wheels swapped" in str(err)
+
+
+def test_rear_track_a_factor_3_6_short_means_wheel_speeds_in_m_per_s(rec):
+    # All speeds in m/s and no lateral excitation: only the rear track can tell.
+    inputs = rec.inputs.copy()
+    inputs[:, [0, 5, 6, 7, 8]] /= 3.6
+    inputs[:, 3] = 0.0
+    problems = check_physics(inputs, names={})
+    assert [(p.kind, p.column, p.fatal) for p in problems] == [
+        ("wrong_unit", "wheel_speed_rl", True)
+    ]
+    assert "wheel speeds look like m/s" in problems[0].message
+
+
+SAMPLE = Path(__file__).parents[2] / "shared" / "data" / "revsted-sample" / "OBD_Sample.csv"
+needs_sample = pytest.mark.skipif(
+    not SAMPLE.is_file(), reason=f"real ReV-StED sample not found at {SAMPLE} (../shared absent)"
+)
+
+
+@needs_sample
+def test_real_sample_with_all_speeds_in_m_per_s_is_refused(tmp_path):
+    # The sample drives at 12-36 km/h: in m/s (declared km/h) every speed is below 3 m/s,
+    # yet a_y = 4.1 v ψ̇ still gives it away.
+    frame = pd.read_csv(SAMPLE)
+    for c in ("speedo_obd", "VelFL_obd", "VelFR_obd", "VelRL_obd", "VelRR_obd"):
+        frame[c] = frame[c] / 3.6
+    err = _physics_error(tmp_path, frame)
+    assert err.column == "speedo_obd" and "speeds look like m/s" in str(err)
+
+
+@needs_sample
+@pytest.mark.parametrize(
+    ("column", "blamed", "text"),
+    [
+        ("yaw_rate", "yaw_rate", "yaw rate has the wrong sign"),
+        ("LatAcc_obd", "LatAcc_obd", "lateral acceleration has the wrong sign"),
+        ("SW_pos_obd", "SW_pos_obd", "opposite sign"),
+    ],
+)
+def test_real_sample_with_one_channel_flipped_names_that_channel(tmp_path, column, blamed, text):
+    frame = pd.read_csv(SAMPLE)
+    frame[column] = -frame[column]
+    err = _physics_error(tmp_path, frame)
+    assert err.column == blamed and text in str(err)
+
+
 def test_canonical_file_with_yaw_rate_in_deg_per_s(tmp_path, rec):
     path = write_canonical(rec, tmp_path / "c.parquet")
     frame = pd.read_parquet(path)

@@ -87,7 +87,7 @@ def sync_to_reference(
                     else f"more than max_age={max_age} s after the stream's last sample"
                 )
                 raise DataError(
-                    f"stream {name!r}: reference time {reference_time[first]!r} is {why} "
+                    f"stream {name!r}: reference time {float(reference_time[first])!r} is {why} "
                     f"({int(invalid.sum())} such reference row(s)); trim the reference or "
                     f"use before_first='nan'",
                     column=name,

@@ -87,7 +87,7 @@ def check_time(time: np.ndarray, *, column: str, allow_gaps: bool = False) -> li
         problems.append(
             Problem(
                 "duplicate_time",
-                f"duplicate timestamp {time[r - 1]!r} (same as the previous row; "
+                f"duplicate timestamp {float(time[r - 1])!r} (same as the previous row; "
                 f"{dup.size} duplicate(s) in total)",
                 column,
                 r,
@@ -99,8 +99,8 @@ def check_time(time: np.ndarray, *, column: str, allow_gaps: bool = False) -> li
         problems.append(
             Problem(
                 "non_monotonic_time",
-                f"timestamp {time[r - 1]!r} is earlier than the previous row's "
-                f"{time[r - 2]!r} ({back.size} step(s) back in total)",
+                f"timestamp {float(time[r - 1])!r} is earlier than the previous row's "
+                f"{float(time[r - 2])!r} ({back.size} step(s) back in total)",
                 column,
                 r,
             )
@@ -287,9 +287,11 @@ def physics_ratios(inputs: np.ndarray) -> PhysicsRatios:
         k, r = _slope(y[sel], x[sel])
         return k if abs(r) > 0.7 and np.isfinite(k) else None
 
-    lat = slope_if_clear(ay, v * yaw, (np.abs(v) > 2.0) & (np.abs(ay) > 1.0))
+    # 1 m/s (not more): a slow recording whose speeds are all in m/s declared as km/h
+    # (the real sample at 12-36 km/h would read 0.9-2.8 "m/s") must still be tested.
+    lat = slope_if_clear(ay, v * yaw, (np.abs(v) > 1.0) & (np.abs(ay) > 1.0))
     dv = wheels[:, 3] - wheels[:, 2]
-    track = slope_if_clear(dv, yaw, np.abs(dv) > 0.1)
+    track = slope_if_clear(dv, yaw, np.abs(dv) > 0.05)  # 3.6 quantisation steps of 0.05 km/h
     product = same_sign = None
     sel = (np.abs(yaw) > 0.1) & (np.abs(v) > 2.0) & (np.abs(ay) < 4.0)
     if sel.sum() >= MIN_SAMPLES:
@@ -312,10 +314,14 @@ def check_physics(inputs: np.ndarray, *, names: dict[str, str]) -> list[Problem]
     3. a_y against v * yaw rate (steady cornering), slope ~ +1 after the dataset's sign
        flip: ~-1 is a flipped lateral acceleration, ~57 a yaw rate in rad/s declared as
        deg/s, ~3.6 all speeds in m/s declared as km/h;
-    4. rear wheel-speed difference against yaw rate, slope = rear track (~0.8..2.5 m):
-       ~57 x the track is again a yaw rate in rad/s;
+    4. rear wheel-speed difference against yaw rate, slope = rear track (~0.5..2.5 m; in
+       hard cornering the inner wheel's slip shortens it): ~57 x the track is again a yaw
+       rate in rad/s; ~1/3.6 of it, without lateral excitation, wheel speeds in m/s;
     5. v * steering wheel angle / yaw rate = steering ratio x wheelbase (kinematic, low
        a_y), ~15..150 m: below 5 m the steering is in rad where deg is declared.
+
+    Before 3-5: when two of them disagree in sign with the yaw rate, the yaw rate is the
+    flipped channel (it is the one they share).
     """
     stats = physics_ratios(inputs)
     problems: list[Problem] = []
@@ -358,8 +364,39 @@ def check_physics(inputs: np.ndarray, *, names: dict[str, str]) -> list[Problem]
     if any(p.fatal for p in problems):
         return problems  # tests 3-5 need consistent speeds
 
-    # 3. a_y vs v * yaw rate.
     k = stats.lat_acc_over_v_yaw
+    track = stats.rear_track_m
+    product, same_sign = stats.steering_ratio_x_wheelbase_m, stats.steering_same_sign
+    # A flipped yaw rate disagrees with a_y, the wheel speeds AND the steering; each of
+    # those alone disagreeing points to that one channel instead.
+    votes = [
+        k is not None and k < -0.4,
+        track is not None and track < 0,
+        same_sign is not None and same_sign < 0.2,
+    ]
+    if sum(votes) >= 2:
+        add(
+            "wrong_sign",
+            "the yaw rate has the wrong sign: it disagrees with "
+            + " and ".join(
+                what
+                for what, vote in zip(
+                    (
+                        "the lateral acceleration",
+                        "the rear wheel-speed difference",
+                        "the steering wheel angle",
+                    ),
+                    votes,
+                    strict=True,
+                )
+                if vote
+            )
+            + " (all must be positive in a left turn, ISO 8855)",
+            "yaw_rate",
+        )
+        return problems
+
+    # 3. a_y vs v * yaw rate.
     if k is not None:
         fit = f"a_y = {k:.3g} * v * yaw rate (expected ~1)"
         if k < -0.4:
@@ -391,7 +428,6 @@ def check_physics(inputs: np.ndarray, *, names: dict[str, str]) -> list[Problem]
             )
     yaw_flagged = any(p.column == name("yaw_rate") for p in problems)
     # 4. rear wheel-speed difference vs yaw rate = rear track.
-    track = stats.rear_track_m
     if track is not None and not yaw_flagged:
         if 20 < track < 200:
             add(
@@ -407,8 +443,26 @@ def check_physics(inputs: np.ndarray, *, names: dict[str, str]) -> list[Problem]
                 f"left/right wheels swapped (expected about +1.4 m)",
                 "yaw_rate",
             )
+        elif k is None and 0.2 < track < 0.55:
+            # Only without lateral excitation (k is None): then wheel slip is small and the
+            # apparent track is the real 1.2-1.7 m, or 1/3.6 of it with speeds in m/s. In
+            # hard cornering an open differential lets the inner wheel slip and the
+            # apparent track falls legitimately (0.8 m in a simulated 0.7 g step steer).
+            add(
+                "wrong_unit",
+                f"(v_rr - v_rl) = {track:.3g} m * yaw rate (expected the rear track, about "
+                f"1.4 m): the wheel speeds look like m/s where km/h is declared",
+                signals.WHEEL_SPEED_KEYS[2],
+            )
+        elif not 0.5 < track < 2.5:
+            add(
+                "inconsistent",
+                f"(v_rr - v_rl) = {track:.3g} m * yaw rate (expected the rear track, about "
+                f"1.4 m): check the units of the wheel speeds and the yaw rate",
+                "yaw_rate",
+                fatal=False,
+            )
     # 5. steering wheel angle vs kinematic yaw.
-    product, same_sign = stats.steering_ratio_x_wheelbase_m, stats.steering_same_sign
     if product is not None and same_sign is not None and not yaw_flagged:
         if same_sign < 0.2:
             add(
@@ -452,6 +506,8 @@ def check_sample(x: np.ndarray) -> list[Problem]:
         ch = signals.INPUT_CHANNELS[j]
         kind = "nan" if not np.isfinite(x[j]) else "out_of_range"
         problems.append(
-            Problem(kind, f"{ch.key} = {x[j]!r} {ch.si_unit} is not a plausible value", ch.key)
+            Problem(
+                kind, f"{ch.key} = {float(x[j])!r} {ch.si_unit} is not a plausible value", ch.key
+            )
         )
     return problems

@@ -15,6 +15,8 @@ import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
+import numpy as np
+
 from uahl.physics.params import VehicleParams
 
 G = 9.81
@@ -220,6 +222,122 @@ class SensorParams:
         return asdict(self)
 
 
+@dataclass(frozen=True)
+class VehicleVariation:
+    """The drawn state of the car and road in one scenario (nominal: the defaults).
+
+    Applied on top of :class:`SimVehicle` by :class:`uahl.simulate.vehicle.TwoTrackModel`;
+    the defaults reproduce the nominal vehicle on a flat road exactly.
+    """
+
+    stiffness_factor_front: float = 1.0
+    """Multiplies the front axle's cornering stiffness (tyre pressure, temperature, wear)."""
+    stiffness_factor_rear: float = 1.0
+    payload_mass: float = 0.0
+    """kg on top of ``VehicleParams.mass`` (passenger, equipment, fuel)."""
+    payload_x: float = 0.0
+    """m, longitudinal position of the payload relative to the nominal CoG (x forward)."""
+    road_slope: float = 0.0
+    """Gradient of the (planar) test area, 1 (0.02 = 2 %)."""
+    road_slope_direction: float = 0.0
+    """rad, world-frame heading pointing downhill."""
+
+    def __post_init__(self) -> None:
+        _check_positive(self, ("stiffness_factor_front", "stiffness_factor_rear"))
+        if self.payload_mass < 0 or not 0 <= self.road_slope < 0.2:
+            raise ValueError("VehicleVariation: payload_mass ≥ 0 and 0 ≤ road_slope < 0.2")
+
+    @property
+    def is_nominal(self) -> bool:
+        return self == VehicleVariation()
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class VariationParams:
+    """How the real car and test site differ from any fixed-parameter model.
+
+    Drawn per recording (= test session: one tyre set at one pressure/temperature, one
+    load) and per scenario (tyre temperature drift, which part of the site), so that the
+    averaged parameters a user identifies do not fit every scenario — as on a real car.
+    :meth:`nominal` turns everything off (the exact nominal vehicle on a flat road).
+
+    - Cornering stiffness per axle, per session: factor U(1 − a, 1 + a), a = 0.12, front
+      and rear independent. Passenger-car tyres change C_α by ≈ 1–2 % per 0.1 bar of
+      inflation pressure (±0.3 bar between sessions), by 10–30 % between cold and hot
+      tread, and rise with wear (≈ +10 % late in life); front and rear are different
+      sizes on the Smart (165/65 R15, 185/60 R15), inflated and warmed separately.
+    - Tyre temperature within a session: an extra per-scenario factor per axle,
+      log-normal with σ = 4 % (tread warms in hard maneuvers, cools on the way back).
+    - Payload per session: U(0, 120) kg (nothing … passenger plus equipment; the nominal
+      950 kg already hold driver and sensors) at x U(−0.4, 0.3) m from the CoG (passenger
+      seat beside the driver, luggage space behind the seats): m, l_f/l_r, I_z change.
+    - Road: each scenario runs on a planar area with gradient U(0, 2 %) in a random
+      direction (proving-ground dynamics pads and roads have 0.5–2.5 % drainage
+      slope/crossfall). On a circle the bank and grade change with the heading. Gravity
+      enters the body equations; the accelerometer reads the tyre forces, i.e. the
+      kinematic a_y plus g·sin(bank) (with the roll term: ≈ g·sin(roll + bank)).
+    """
+
+    stiffness_session_range: float = 0.12
+    stiffness_scenario_sigma: float = 0.04
+    payload_mass_range: tuple[float, float] = (0.0, 120.0)
+    payload_x_range: tuple[float, float] = (-0.4, 0.3)
+    road_slope_range: tuple[float, float] = (0.0, 0.02)
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.stiffness_session_range < 0.5:
+            raise ValueError("VariationParams.stiffness_session_range must lie in [0, 0.5)")
+        if not 0 <= self.stiffness_scenario_sigma < 0.3:
+            raise ValueError("VariationParams.stiffness_scenario_sigma must lie in [0, 0.3)")
+        for name in ("payload_mass_range", "payload_x_range", "road_slope_range"):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ValueError(f"VariationParams.{name} must be (low, high) with low ≤ high")
+        if self.payload_mass_range[0] < 0 or self.road_slope_range[0] < 0:
+            raise ValueError("VariationParams: payload mass and road slope must be ≥ 0")
+        if self.road_slope_range[1] >= 0.2:
+            raise ValueError("VariationParams.road_slope_range must stay below 20 %")
+
+    @classmethod
+    def nominal(cls) -> VariationParams:
+        """No variation: every scenario drives the nominal :class:`SimVehicle`, flat road."""
+        return cls(stiffness_session_range=0.0, stiffness_scenario_sigma=0.0,
+                   payload_mass_range=(0.0, 0.0), payload_x_range=(0.0, 0.0),
+                   road_slope_range=(0.0, 0.0))
+
+    def draw_session(self, rng: np.random.Generator) -> dict[str, float]:
+        """One test session's tyre state and payload (always 4 draws: reproducible)."""
+        a = self.stiffness_session_range
+        u = rng.uniform(-1.0, 1.0, 2)
+        return {
+            "stiffness_factor_front": float(1.0 + a * u[0]),
+            "stiffness_factor_rear": float(1.0 + a * u[1]),
+            "payload_mass": float(rng.uniform(*self.payload_mass_range)),
+            "payload_x": float(rng.uniform(*self.payload_x_range)),
+        }
+
+    def draw_scenario(self, session: dict[str, float],
+                      rng: np.random.Generator) -> VehicleVariation:
+        """One scenario within ``session`` (always 4 draws: reproducible)."""
+        z = rng.standard_normal(2) * self.stiffness_scenario_sigma
+        slope = rng.uniform(*self.road_slope_range)
+        direction = rng.uniform(-math.pi, math.pi)
+        return VehicleVariation(
+            stiffness_factor_front=session["stiffness_factor_front"] * float(np.exp(z[0])),
+            stiffness_factor_rear=session["stiffness_factor_rear"] * float(np.exp(z[1])),
+            payload_mass=session["payload_mass"],
+            payload_x=session["payload_x"],
+            road_slope=float(slope),
+            road_slope_direction=float(direction) if slope > 0 else 0.0,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
 PRESETS = ("default", "small")
 
 
@@ -259,6 +377,9 @@ class BenchmarkConfig:
     """Unix time of the first sample (the real sample was recorded in May 2024)."""
     vehicle: SimVehicle = field(default_factory=SimVehicle)
     sensors: SensorParams = field(default_factory=SensorParams)
+    variation: VariationParams = field(default_factory=VariationParams)
+    """Per-session / per-scenario tyre, payload and road variation
+    (``VariationParams.nominal()``: the nominal car on a flat road)."""
 
     def __post_init__(self) -> None:
         _check_positive(self, ("hours", "dt", "output_rate_hz", "scenarios_per_recording",
@@ -296,6 +417,7 @@ class BenchmarkConfig:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
         out["vehicle"] = self.vehicle.to_dict()
         out["sensors"] = self.sensors.to_dict()
+        out["variation"] = self.variation.to_dict()
         return out
 
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from uahl.simulate.config import DEG, KMH, G, SimVehicle
+from uahl.simulate.config import DEG, KMH, G, SimVehicle, VehicleVariation
 from uahl.simulate.drivers import DriverProfile
 
 DS = 0.5
@@ -55,6 +55,8 @@ class ScenarioSpec:
     duration: float
     seed: int
     """Entropy of this scenario's own random generator."""
+    variation: VehicleVariation = VehicleVariation()
+    """Tyre state, payload and road of this scenario (default: nominal car, flat road)."""
 
 
 @dataclass
