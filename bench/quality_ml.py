@@ -39,6 +39,7 @@ def main() -> None:
     parser.add_argument("--models", default=",".join(MODEL_NAMES))
     parser.add_argument("--preset", default="compact")
     parser.add_argument("--epochs", type=int, default=None)
+    parser.add_argument("--lr", type=float, default=None, help="override every model's lr")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -51,6 +52,8 @@ def main() -> None:
         overrides = {"seed": args.seed, "progress": False}
         if args.epochs:
             overrides["epochs"] = args.epochs
+        if args.lr:
+            overrides["learning_rate"] = args.lr
         config = TrainConfig.preset(args.preset, model_config, **overrides)
         data = prepare_data(
             recordings,

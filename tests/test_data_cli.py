@@ -107,3 +107,14 @@ def test_inspect_truncated_file_summarises_complete_rows(tmp_path):
     assert result.exit_code == 2
     assert "rows      399" in result.output and "summary covers data rows 1-399" in result.output
     assert "truncated file" in result.output and "Traceback" not in result.output
+
+
+def test_convert_to_an_unwritable_place_is_one_line(tmp_path):
+    src = write_revsted(synthetic_recording(200, seed=4), tmp_path / "r.csv")
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    result = _run("data", "convert", src, blocker / "out.parquet")
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    errors = [ln for ln in result.output.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and f"cannot write {blocker / 'out.parquet'}" in errors[0]
+    assert set(tmp_path.iterdir()) == {src, blocker}  # no temporary file left behind

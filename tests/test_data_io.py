@@ -169,6 +169,17 @@ def test_write_is_atomic_and_leaves_no_temp_files(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv", "b.parquet"]
 
 
+def test_written_files_get_the_umask_permissions_not_mkstemps_0600(tmp_path):
+    import os
+
+    mask = os.umask(0o022)
+    try:
+        path = write_canonical(synthetic_recording(50), tmp_path / "p.parquet")
+    finally:
+        os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o644
+
+
 def test_write_revsted_with_extra_channels(tmp_path):
     rec = synthetic_recording(300)
     rec.extra["vy_true"] = np.full(len(rec), 0.25)

@@ -84,6 +84,15 @@ def test_ambiguous_both_namings(tmp_path, frame):
     assert err.column == "yaw_rate" and "ambiguous" in str(err)
 
 
+def test_a_channel_named_twice_is_refused(tmp_path, rec):
+    def duplicate_yaw(lines):
+        head = lines[0].rstrip("\n")
+        return [head + ",Yawrate_obd\n"] + [ln.rstrip("\n") + ",0.0\n" for ln in lines[1:]]
+
+    err = _error(_lines(tmp_path, rec, duplicate_yaw))
+    assert err.column == "Yawrate_obd" and "twice" in str(err)
+
+
 @pytest.mark.parametrize("cell", ["nan", "NaN", "", "inf", "-inf"])
 def test_nan_inf_and_empty_cells_name_the_row(tmp_path, frame, cell):
     err = _error(_csv(tmp_path, _set(frame, 37, "SW_pos_obd", cell)))

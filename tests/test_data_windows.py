@@ -255,3 +255,20 @@ def test_windows_with_nan_targets_are_skipped(recordings, normalizer):
     assert len(kept) == len(full)
     norm = Normalizer.fit([holed])
     assert np.isfinite(norm.target_mean) and np.isfinite(norm.target_std)
+
+
+def test_recordings_of_different_rates_are_refused(recordings, normalizer):
+    fast = synthetic_recording(600, name="fast", seed=3, rate_hz=100.0)
+    with pytest.raises(DataError, match="sample rate 100 Hz differs from the 50 Hz") as info:
+        WindowDataset([*recordings, fast], normalizer=normalizer)
+    assert info.value.file == "fast" and info.value.column == "time"
+    # Jitter (±20 % per step, the median is what counts) is one rate.
+    rec = recordings[1]
+    rng = np.random.default_rng(0)
+    jittered = Recording(
+        name="j",
+        time=rec.time + rng.uniform(-0.004, 0.004, len(rec)),
+        inputs=rec.inputs,
+        target=rec.target,
+    )
+    assert len(WindowDataset([recordings[0], jittered], normalizer=normalizer)) > 0

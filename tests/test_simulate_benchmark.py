@@ -84,13 +84,14 @@ def test_lateral_acceleration_is_v_times_beta_dot_plus_yaw_rate(small):
             inner = slice(5, -5)
             err = (ay - kin)[inner]
             assert np.sqrt(np.mean(err**2)) < 0.05 * max(np.abs(ay).max(), 1.0) + 0.05
-            # Sensor = CoG a_y + roll/gravity term g sin φ (+ small lever-arm terms, bias,
-            # noise, quantisation, 25 Hz bandwidth and CAN age).
+            # Sensor = CoG a_y + roll/gravity term g sin(φ + bank) (+ small lever-arm terms,
+            # bias, noise, quantisation, 25 Hz bandwidth and CAN age).
             meas = rec.channel("lateral_acceleration")[s]
             roll = rec.extra["sim_roll"][s]
+            bank = rec.extra["sim_bank"][s]
             if np.abs(ay).max() > 2:
                 assert np.corrcoef(roll, ay)[0, 1] > 0.9  # rolls outward (positive, left turn)
-            resid = meas - (ay + 9.81 * np.sin(roll))
+            resid = meas - (ay + 9.81 * np.sin(roll + bank))
             resid -= np.mean(resid)  # the per-scenario bias
             assert np.sqrt(np.mean(resid**2)) < 0.08 + 0.03 * np.abs(ay).max()
             if np.abs(ay).max() > 3.0:
@@ -162,9 +163,12 @@ def test_sign_conventions_are_iso(small):
 
 
 def test_deterministic_for_a_seed_and_different_for_another():
-    a = generate_benchmark(_tiny(seed=3))
-    b = generate_benchmark(_tiny(seed=3))
-    c = generate_benchmark(_tiny(seed=4))
+    # One open-loop and one closed-loop scenario of 10.8 s each: cheap, both paths.
+    cfg = _tiny(seed=3, hours=0.006, maneuver_mix={"step_steer": 1.0, "track": 1.0})
+    a = generate_benchmark(cfg)
+    b = generate_benchmark(cfg)
+    c = generate_benchmark(replace(cfg, seed=4))
+    assert {sc.maneuver for r in a for sc in r.scenarios} == {"step_steer", "track"}
     assert len(a) == len(b)
     for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x.inputs, y.inputs)
@@ -195,6 +199,30 @@ def test_files_and_manifest_round_trip_with_the_dataset_sign(tmp_path, small):
     left = subset.recordings[0].extra["sim_lat_acc_cog"] > 2.0
     if left.any():
         assert np.all(frame["LatAcc_obd"].to_numpy()[left] < 0)  # dataset sign
+
+
+def test_a_rewrite_that_fails_midway_leaves_no_stale_manifest(tmp_path, small, monkeypatch):
+    import uahl.data.io
+    from uahl.data.manifest import MANIFEST_NAME
+    from uahl.simulate.benchmark import write_benchmark
+
+    subset = replace(small, recordings=small.recordings[:2])
+    write_benchmark(subset, tmp_path)
+    assert (tmp_path / MANIFEST_NAME).is_file()
+    calls = []
+    original = uahl.data.io.write_revsted
+
+    def fail_second(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device")
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(uahl.data.io, "write_revsted", fail_second)
+    with pytest.raises(OSError):
+        write_benchmark(subset, tmp_path)
+    # The first file is new, the second old: without a manifest nobody pairs them.
+    assert not (tmp_path / MANIFEST_NAME).exists()
 
 
 def test_raw_streams_sync_back_to_the_50hz_rows():
@@ -257,3 +285,11 @@ def test_default_benchmark_meets_the_issue_targets():
     norm = sum(cfg.maneuver_mix.values())
     for m, w in cfg.maneuver_mix.items():
         assert share[m] / total == pytest.approx(w / norm, abs=0.01)
+
+
+def test_can_messages_older_than_the_ring_buffer_are_refused_not_clipped():
+    from uahl.simulate.config import SensorParams
+
+    slow = SensorParams(can_periods={**SensorParams().can_periods, "speedometer": 0.1})
+    with pytest.raises(ValueError, match="ring buffer"):
+        generate_benchmark(_tiny(hours=0.003, maneuver_mix={"step_steer": 1.0}, sensors=slow))

@@ -39,3 +39,13 @@ def test_simulate_rejects_a_bad_preset(tmp_path):
     result = CliRunner().invoke(main, ["simulate", "--preset", "huge", "--out", str(tmp_path)])
     assert result.exit_code != 0
     assert "huge" in result.output
+
+
+def test_simulate_unwritable_output_fails_fast_in_one_line(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    result = CliRunner().invoke(
+        main, ["simulate", "--preset", "small", "--out", str(blocker / "sub")])
+    assert result.exit_code == 2
+    assert "cannot create the output folder" in result.output
+    assert "Traceback" not in result.output and "simulate 1" not in result.output

@@ -9,6 +9,7 @@ import click
 from uahl.data import io
 from uahl.data.inspect import inspect_file
 from uahl.data.splits import split_scenarios, write_split
+from uahl.errors import UahlError
 
 
 @click.group("data")
@@ -51,7 +52,10 @@ def convert_cmd(source: Path, target: Path, fill_gaps: bool, schema: str) -> Non
     """
     rec = io.read_recording(source, fill_gaps=fill_gaps)
     writer = io.write_canonical if schema == "canonical" else io.write_revsted
-    writer(rec, target)
+    try:
+        writer(rec, target)
+    except OSError as exc:
+        raise UahlError(f"cannot write {target}: {exc.strerror or exc}") from exc
     filled = int(rec.extra["gap_filled"].sum()) if "gap_filled" in rec.extra else 0
     note = f", {filled} gap row(s) interpolated" if filled else ""
     click.echo(f"wrote {target} ({len(rec)} rows, {schema} schema{note})")
@@ -65,7 +69,10 @@ def split_cmd(dataset: Path, output: Path, seed: int) -> None:
     """Split the scenarios of DATASET 70/10/20 by duration and write the OUTPUT manifest."""
     recordings = io.load_dataset(dataset)
     split = split_scenarios(recordings, seed=seed)
-    write_split(output, split)
+    try:
+        write_split(output, split)
+    except OSError as exc:
+        raise UahlError(f"cannot write {output}: {exc.strerror or exc}") from exc
     total = sum(split.durations.values())
     parts = ", ".join(
         f"{name} {len(getattr(split, name))} ({split.duration(name) / total:.1%})"

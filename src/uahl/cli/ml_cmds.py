@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import click
@@ -120,6 +121,8 @@ def train_cmd(
         )
     except ValueError as exc:
         raise UahlError(str(exc)) from exc
+    if int(os.environ.get("RANK", "0")) != 0:
+        return  # under torchrun, one summary
     best = result.history[result.best_epoch - 1] if result.history else None
     click.echo(
         f"{model}: {len(result.history)} epoch(s) in {result.train_seconds:.1f} s; best epoch "

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
 
 import click
 
@@ -40,6 +41,11 @@ def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_tru
         config = BenchmarkConfig.preset(preset, **overrides)
     except ValueError as exc:
         raise UahlError(str(exc)) from exc
+    # Fail before minutes of simulation, not after, when the folder cannot be written.
+    try:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UahlError(f"cannot create the output folder {out_dir}: {exc.strerror}") from exc
     n = len(plan_scenarios(config))
     start = time.perf_counter()
     with tqdm(total=100.0, desc=f"simulate {n} scenarios", unit="%",
@@ -48,7 +54,10 @@ def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_tru
                                         on_progress=lambda f: bar.update(100.0 * f))
         bar.update(bar.total - bar.n)  # the last partial second of each batch
     simulated = time.perf_counter() - start
-    write_benchmark(bench, out_dir, file_format=file_format, include_truth=include_truth)
+    try:
+        write_benchmark(bench, out_dir, file_format=file_format, include_truth=include_truth)
+    except OSError as exc:
+        raise UahlError(f"cannot write the dataset to {out_dir}: {exc.strerror or exc}") from exc
     rows = sum(len(r) for r in bench.recordings)
     click.echo(
         f"wrote {len(bench.recordings)} recordings, {n} scenarios, {rows} rows "

@@ -23,6 +23,7 @@ float64 round trip); ReV-StED CSV writes time that way and the channels in file 
 
 from __future__ import annotations
 
+import csv
 import io as _io
 import os
 import warnings
@@ -107,6 +108,18 @@ def _check_csv_structure(data: bytes, n_fields: int, file: str) -> None:
         )
 
 
+def _check_unique_header(header_line: str, file: str) -> None:
+    """A channel named twice is ambiguous (pandas would rename the second ``name.1`` and
+    silently use the first)."""
+    names = [n.strip() for n in next(csv.reader([header_line.rstrip("\r")]))]
+    known = {n for ch in signals.ALL_CHANNELS for n in (ch.key, *ch.revsted_names)}
+    seen: set[str] = set()
+    for name in names:
+        if name in seen and name in known:
+            raise DataError("the column appears twice in the header", file=file, column=name)
+        seen.add(name)
+
+
 def read_table(path: Path) -> tuple[pd.DataFrame, int | None]:
     """The raw table (structure checked, values unconverted) and the data-row -> file-line
     offset (1 for CSV, None for Parquet)."""
@@ -135,6 +148,7 @@ def read_table(path: Path) -> tuple[pd.DataFrame, int | None]:
     except (pd.errors.ParserError, UnicodeDecodeError) as exc:
         raise DataError(f"unreadable CSV header: {exc}", file=file) from exc
     _check_csv_structure(data, frame.shape[1], file)
+    _check_unique_header(data[:header_end].decode(errors="replace"), file)
     try:
         frame = pd.read_csv(_io.BytesIO(data), low_memory=False)
     except pd.errors.ParserError as exc:

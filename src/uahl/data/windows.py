@@ -68,6 +68,27 @@ def _selected_segments(
     return segments
 
 
+RATE_TOLERANCE = 0.01
+"""Relative spread of sample rates allowed among the recordings of one dataset."""
+
+
+def _check_common_rate(recordings: Sequence[Recording]) -> None:
+    """Windows count samples, so L = 100 is 2 s only at 50 Hz: refuse mixed rates."""
+    rates = [(r.sample_rate, r) for r in recordings if len(r) > 1]
+    if not rates:
+        return
+    reference = rates[0][0]
+    for rate, rec in rates:
+        if abs(rate / reference - 1) > RATE_TOLERANCE:
+            raise DataError(
+                f"sample rate {rate:.4g} Hz differs from the {reference:.4g} Hz of "
+                f"{rates[0][1].name!r}: a window of a fixed number of samples would span "
+                f"different times; resample the recordings to one rate",
+                file=rec.source or rec.name,
+                column="time",
+            )
+
+
 @dataclass
 class Normalizer:
     """Per-channel mean and standard deviation of the 9 inputs and of the target (SI)."""
@@ -228,6 +249,7 @@ class WindowDataset(Dataset):
         self.recordings = list(recordings)
         segments = _selected_segments(self.recordings, scenario_ids)
         self.scenario_ids: list[str] = [seg[3] for seg in segments]
+        _check_common_rate([self.recordings[i] for i in sorted({seg[0] for seg in segments})])
 
         total = sum(b - a for _, a, b, _ in segments)
         inputs = np.empty((total, signals.N_INPUTS), dtype=np.float32)

@@ -104,7 +104,37 @@ def plan_scenarios(config: BenchmarkConfig) -> list[ScenarioSpec]:
             duration=duration,
             seed=int(rng.integers(0, 2**62)),
         ))
+    return _with_variations(out, config)
+
+
+def session_groups(items: list, config: BenchmarkConfig, spec_of=lambda x: x
+                   ) -> list[tuple[str, list]]:
+    """Recordings (= test sessions) in order: one driver and one road condition each,
+    ``config.scenarios_per_recording`` scenarios in plan order; ``(name, members)``."""
+    groups: dict[tuple[str, bool], list] = {}
+    for item in items:
+        spec = spec_of(item)
+        groups.setdefault((spec.driver, spec.wet), []).append(item)
+    k = config.scenarios_per_recording
+    out = []
+    for (driver, wet), members in sorted(groups.items()):
+        for c in range(0, len(members), k):
+            out.append((f"sim_{len(out):03d}_{driver}_{'wet' if wet else 'dry'}",
+                        members[c:c + k]))
     return out
+
+
+def _with_variations(specs: list[ScenarioSpec], config: BenchmarkConfig) -> list[ScenarioSpec]:
+    """Draw each session's tyre state and payload, then each scenario's tyre temperature
+    drift and road slope (:class:`VariationParams`), from their own seed stream (so the
+    plan itself does not depend on the variation settings)."""
+    rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(3)[2])
+    variation = {}
+    for _, members in session_groups(specs, config):
+        session = config.variation.draw_session(rng)
+        for spec in members:
+            variation[spec.scenario_id] = config.variation.draw_scenario(session, rng)
+    return [replace(s, variation=variation[s.scenario_id]) for s in specs]
 
 
 def _scenario_rngs(spec: ScenarioSpec) -> list[np.random.Generator]:
@@ -277,38 +307,31 @@ def simulate_scenarios(
 
 def _assemble(simulated: list[SimulatedScenario], config: BenchmarkConfig) -> list[Recording]:
     """Group scenarios into recordings: one driver and one road condition per session."""
-    groups: dict[tuple[str, bool], list[SimulatedScenario]] = {}
-    for sc in simulated:
-        groups.setdefault((sc.spec.driver, sc.spec.wet), []).append(sc)
     recordings = []
     start = config.start_time
     row_dt = 1.0 / config.output_rate_hz
-    k = config.scenarios_per_recording
-    for (driver, wet), members in sorted(groups.items()):
-        for c in range(0, len(members), k):
-            chunk = members[c:c + k]
-            name = f"sim_{len(recordings):03d}_{driver}_{'wet' if wet else 'dry'}"
-            n = sum(len(s.target) for s in chunk)
-            scenarios, row = [], 0
-            for s in chunk:
-                scenarios.append(Scenario(
-                    scenario_id=s.spec.scenario_id, start=row, stop=row + len(s.target),
-                    maneuver=s.spec.maneuver, driver=s.spec.driver,
-                    friction=s.spec.friction, wet=s.spec.wet, seed=s.spec.seed,
-                ))
-                row += len(s.target)
-            extra = {key: np.concatenate([s.truth[key] for s in chunk]) for key in chunk[0].truth}
-            rec = Recording(
-                name=name,
-                time=start + np.arange(n) * row_dt,
-                inputs=np.concatenate([s.inputs for s in chunk]),
-                target=np.concatenate([s.target for s in chunk]),
-                scenarios=tuple(scenarios),
-                source=f"uahl.simulate seed={config.seed}",
-                extra=extra,
-            )
-            recordings.append(rec)
-            start += n * row_dt + SESSION_GAP
+    for name, chunk in session_groups(simulated, config, lambda sc: sc.spec):
+        n = sum(len(s.target) for s in chunk)
+        scenarios, row = [], 0
+        for s in chunk:
+            scenarios.append(Scenario(
+                scenario_id=s.spec.scenario_id, start=row, stop=row + len(s.target),
+                maneuver=s.spec.maneuver, driver=s.spec.driver,
+                friction=s.spec.friction, wet=s.spec.wet, seed=s.spec.seed,
+            ))
+            row += len(s.target)
+        extra = {key: np.concatenate([s.truth[key] for s in chunk]) for key in chunk[0].truth}
+        rec = Recording(
+            name=name,
+            time=start + np.arange(n) * row_dt,
+            inputs=np.concatenate([s.inputs for s in chunk]),
+            target=np.concatenate([s.target for s in chunk]),
+            scenarios=tuple(scenarios),
+            source=f"uahl.simulate seed={config.seed}",
+            extra=extra,
+        )
+        recordings.append(rec)
+        start += n * row_dt + SESSION_GAP
     return recordings
 
 
@@ -376,14 +399,18 @@ def generate_benchmark(
 
 def write_benchmark(bench: Benchmark, out_dir: str | os.PathLike, *, file_format: str = "csv",
                     include_truth: bool = False) -> Path:
-    """One ReV-StED file per recording, ``manifest.json``, raw streams under ``raw/``."""
+    """One ReV-StED file per recording, ``manifest.json`` (written last), raw streams under
+    ``raw/``."""
     from uahl.data.io import write_revsted
-    from uahl.data.manifest import DatasetManifest, RecordingEntry, write_manifest
+    from uahl.data.manifest import MANIFEST_NAME, DatasetManifest, RecordingEntry, write_manifest
 
     if file_format not in ("csv", "parquet"):
         raise ValueError(f"file_format must be 'csv' or 'parquet', got {file_format!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    # Each file is atomic; the manifest goes first and comes back last, so a run that
+    # dies while overwriting a dataset never leaves an old manifest over new files.
+    (out / MANIFEST_NAME).unlink(missing_ok=True)
     entries = []
     for rec in bench.recordings:
         file = f"{rec.name}.{file_format}"
@@ -391,7 +418,9 @@ def write_benchmark(bench: Benchmark, out_dir: str | os.PathLike, *, file_format
         entries.append(RecordingEntry(file=file, scenarios=list(rec.scenarios)))
         if bench.config.raw_streams:
             _write_raw(raw_streams_of(rec, bench.simulated), out / "raw" / rec.name)
-    info = {s.spec.scenario_id: _jsonable(s.info) for s in bench.simulated}
+    info = {s.spec.scenario_id: _jsonable({**s.info,
+                                           "vehicle_variation": s.spec.variation.to_dict()})
+            for s in bench.simulated}
     manifest = DatasetManifest(
         recordings=entries,
         seed=bench.config.seed,

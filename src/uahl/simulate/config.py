@@ -18,10 +18,9 @@ from typing import Any
 import numpy as np
 
 from uahl.physics.params import VehicleParams
+from uahl.signals import DEG, KMH
 
 G = 9.81
-DEG = math.pi / 180.0
-KMH = 1.0 / 3.6
 
 
 def _check_positive(obj: Any, names: tuple[str, ...]) -> None:
@@ -241,9 +240,14 @@ class VehicleVariation:
     """Gradient of the (planar) test area, 1 (0.02 = 2 %)."""
     road_slope_direction: float = 0.0
     """rad, world-frame heading pointing downhill."""
+    rear_steer_offset: float = 0.0
+    """rad, steer angle of both rear wheels (thrust angle + the tyres' ply steer), positive
+    left: the car crabs, β = this angle when driving straight."""
 
     def __post_init__(self) -> None:
         _check_positive(self, ("stiffness_factor_front", "stiffness_factor_rear"))
+        if abs(self.rear_steer_offset) > 2.0 * DEG:
+            raise ValueError("VehicleVariation.rear_steer_offset must stay within ±2°")
         if self.payload_mass < 0 or not 0 <= self.road_slope < 0.2:
             raise ValueError("VehicleVariation: payload_mass ≥ 0 and 0 ≤ road_slope < 0.2")
 
@@ -279,6 +283,11 @@ class VariationParams:
       slope/crossfall). On a circle the bank and grade change with the heading. Gravity
       enters the body equations; the accelerometer reads the tyre forces, i.e. the
       kinematic a_y plus g·sin(bank) (with the roll term: ≈ g·sin(roll + bank)).
+    - Rear-axle alignment: the test car's thrust angle, fixed at 0.1° (inside the usual
+      production/alignment tolerance of ±0.15–0.17°), plus the ply steer of each
+      session's rear tyre set, U(±0.08°) (ply steer / conicity residual of ≈ 0.05–0.1°
+      equivalent slip angle). The rear wheels point by that angle, so the car crabs:
+      straight-line β equals it; a model without this offset is wrong by it everywhere.
     """
 
     stiffness_session_range: float = 0.12
@@ -286,8 +295,16 @@ class VariationParams:
     payload_mass_range: tuple[float, float] = (0.0, 120.0)
     payload_x_range: tuple[float, float] = (-0.4, 0.3)
     road_slope_range: tuple[float, float] = (0.0, 0.02)
+    rear_thrust_angle: float = 0.1 * DEG
+    """rad, the car's rear-axle thrust angle (positive: rear wheels point left)."""
+    ply_steer_session_range: float = 0.08 * DEG
+    """rad, half-width of the per-session rear tyre-set ply steer."""
 
     def __post_init__(self) -> None:
+        if abs(self.rear_thrust_angle) + self.ply_steer_session_range > 2.0 * DEG or (
+                self.ply_steer_session_range < 0):
+            raise ValueError("VariationParams: |rear_thrust_angle| + ply_steer_session_range "
+                             "must stay within 2° (and the range ≥ 0)")
         if not 0 <= self.stiffness_session_range < 0.5:
             raise ValueError("VariationParams.stiffness_session_range must lie in [0, 0.5)")
         if not 0 <= self.stiffness_scenario_sigma < 0.3:
@@ -306,10 +323,11 @@ class VariationParams:
         """No variation: every scenario drives the nominal :class:`SimVehicle`, flat road."""
         return cls(stiffness_session_range=0.0, stiffness_scenario_sigma=0.0,
                    payload_mass_range=(0.0, 0.0), payload_x_range=(0.0, 0.0),
-                   road_slope_range=(0.0, 0.0))
+                   road_slope_range=(0.0, 0.0), rear_thrust_angle=0.0,
+                   ply_steer_session_range=0.0)
 
     def draw_session(self, rng: np.random.Generator) -> dict[str, float]:
-        """One test session's tyre state and payload (always 4 draws: reproducible)."""
+        """One test session's tyre state and payload (always 5 draws: reproducible)."""
         a = self.stiffness_session_range
         u = rng.uniform(-1.0, 1.0, 2)
         return {
@@ -317,6 +335,8 @@ class VariationParams:
             "stiffness_factor_rear": float(1.0 + a * u[1]),
             "payload_mass": float(rng.uniform(*self.payload_mass_range)),
             "payload_x": float(rng.uniform(*self.payload_x_range)),
+            "rear_steer_offset": float(self.rear_thrust_angle + self.ply_steer_session_range
+                                       * rng.uniform(-1.0, 1.0)),
         }
 
     def draw_scenario(self, session: dict[str, float],
@@ -332,6 +352,7 @@ class VariationParams:
             payload_x=session["payload_x"],
             road_slope=float(slope),
             road_slope_direction=float(direction) if slope > 0 else 0.0,
+            rear_steer_offset=session["rear_steer_offset"],
         )
 
     def to_dict(self) -> dict[str, Any]:

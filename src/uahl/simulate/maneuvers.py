@@ -11,7 +11,7 @@ free track driving with braking). Facts: ``../shared/docs/vehicle-facts.md``.
   at 60–100 km/h (80 km/h typical).
 - ``sine_with_dwell`` (FMVSS 126): 0.7 Hz sine, 0.5 s dwell at the second peak; A from the
   0.3 g steer of linear theory (the standard's slowly increasing steer test), amplitude
-  series 1.5 A, 2 A, … up to min(6.5 A, 270°), capped at 300°; at 80 km/h (wet: 60).
+  series 1.5 A, 2 A, … up to max(6.5 A, 270°), capped at 300°; at 80 km/h (wet: 60).
 - ``double_lane_change`` (ISO 3888-1): sections 15/30/25/25/15 m, offset 3.5 m,
   cosine transitions; repeated with straights in between, alternating sides.
 - ``slalom``: cones every 18 m, path amplitude 0.8–1.4 m, speed from the driver's target
@@ -212,8 +212,10 @@ def step_steer(spec, driver, vehicle, rng) -> ScenarioPlan:
 def sine_with_dwell(spec, driver, vehicle, rng) -> ScenarioPlan:
     speed = (60.0 if spec.wet else 80.0) * KMH
     a = steer_for_lateral_acceleration(speed, 0.3 * G, vehicle)
-    series = np.arange(1.5, 6.5 + 1e-9, 0.5) * a
-    series = np.minimum(series[series <= max(6.5 * a, 270 * DEG) + 1e-9], 300 * DEG)
+    # FMVSS 126 S7.5.1: 1.5 A, 2 A, ... up to the greater of 6.5 A and 270°, never
+    # above 300°.
+    top = min(max(6.5 * a, 270 * DEG), 300 * DEG)
+    series = np.minimum(np.arange(1.5, top / a + 0.5, 0.5) * a, top)
     first = int(rng.integers(0, len(series)))
     t = np.arange(_n_driver_steps(spec.duration)) / DRIVER_RATE_HZ
     program = np.zeros_like(t)

@@ -168,15 +168,22 @@ def simulate_batch(
         a = t.age_steps[:n_rows]
         ages[: len(a), :, i] = a[:, group_of]
         ages[len(a):, :, i] = a[-1, group_of]
-    np.clip(ages, 0, RING - 1, out=ages)
     corr_step, imu_index, imu_every = correvit_row_steps(n_rows, sub, dt, sensors)
     row_steps = np.arange(n_rows) * sub
     corr_age = row_steps - corr_step
     imu_age = row_steps - imu_index * imu_every
+    oldest = max(int(ages.max(initial=0)), int(corr_age.max(initial=0)),
+                 int(imu_age.max(initial=0)))
+    if oldest >= RING:  # the ring buffer would silently hand out a newer value
+        raise ValueError(
+            f"sensor messages up to {oldest * dt * 1e3:.0f} ms old exceed the {RING}-step "
+            f"({RING * dt * 1e3:.0f} ms) ring buffer: shorten SensorParams.can_periods or "
+            f"the latencies"
+        )
     cx, cy, _ = sensors.correvit_position
     ref_phases = {int(a) % sub for a in np.concatenate([-corr_age[1:], -imu_age[1:]])}
 
-    model = TwoTrackModel(vehicle, n)
+    model = TwoTrackModel(vehicle, n, [sp.variation for sp in specs])
     v0 = np.array([pl.initial_speed for pl in plans])
     heading0 = np.arctan2(path_y[:, 1] - path_y[:, 0], path_x[:, 1] - path_x[:, 0])
     s = model.initial_state(v0, x=path_x[:, 0], y=path_y[:, 0], psi=heading0)
@@ -205,7 +212,7 @@ def simulate_batch(
     chan_rows = np.arange(len(RING_CHANNELS))[:, None]
     can_out = np.zeros((n_rows, len(RING_CHANNELS), n))
     truth_keys = ("beta", "vx", "vy", "yaw_rate", "lat_acc_cog", "long_acc", "roll", "x",
-                  "y", "psi", "steering_wheel_angle", "speed")
+                  "y", "psi", "steering_wheel_angle", "speed", "bank")
     truth = {k: np.zeros((n_rows, n)) for k in truth_keys}
     corr = {k: np.zeros((n_rows, n)) for k in ("vx_poi", "vy_poi", "imu_yaw_rate")}
     raw = config.raw_streams
@@ -217,6 +224,8 @@ def simulate_batch(
         imu = {k: np.zeros((n_imu, n)) for k in ("acc_x", "acc_y", "acc_z", "roll_rate",
                                                     "yaw_rate")}
     last_ax = np.zeros(n)
+    last_ax_spec = np.zeros(n)
+    last_ay_spec = np.zeros(n)
     esc_torque = np.zeros((4, n))
 
     report_every = int(config.output_rate_hz)  # rows (1 s of data)
@@ -242,8 +251,9 @@ def simulate_batch(
             if j % imu_every == 0:
                 q = j // imu_every
                 # Specific force at the IMU in the (rolled) body frame.
-                imu["acc_x"][q] = last_ax - last_yaw_acc * iy - s.r**2 * ix
-                imu["acc_y"][q] = last_ay + last_yaw_acc * ix - s.r**2 * iy + G * np.sin(s.roll)
+                imu["acc_x"][q] = last_ax_spec - last_yaw_acc * iy - s.r**2 * ix
+                imu["acc_y"][q] = (last_ay_spec + last_yaw_acc * ix - s.r**2 * iy
+                                   + G * np.sin(s.roll))
                 imu["acc_z"][q] = G * np.cos(s.roll)
                 imu["roll_rate"][q] = s.roll_rate
                 imu["yaw_rate"][q] = s.r
@@ -268,6 +278,8 @@ def simulate_batch(
             tr["psi"][k] = s.psi
             tr["steering_wheel_angle"][k] = theta
             tr["speed"][k] = s.speed
+            if model.slope_x is not None:
+                tr["bank"][k] = model.bank(s.psi)
 
             # Driver: steering.
             delta_pp, path_index = pure_pursuit(
@@ -301,10 +313,12 @@ def simulate_batch(
             esc_torque, esc_active = stability_control(s, theta, mu, model, esc_torque)
         out = model.step(s, theta, np.where(esc_active, 0.0, drive), brake, mu, dt, esc_torque)
         last_ax, last_ay = out.ax, out.ay
+        last_ax_spec, last_ay_spec = out.ax_specific, out.ay_specific
         last_yaw_acc = out.yaw_acc
-        # Accelerometer at the ESC cluster: lever arm, roll/gravity, roll acceleration.
+        # Accelerometer at the ESC cluster: specific force (tyre forces / m, i.e. the CoG
+        # a_y + g sin(bank)), lever arm, roll/gravity, roll acceleration.
         ay_sensor = (
-            out.ay + out.yaw_acc * xs - r_before**2 * ys + G * np.sin(s.roll)
+            out.ay_specific + out.yaw_acc * xs - r_before**2 * ys + G * np.sin(s.roll)
             - zs * out.roll_acc
         )
         yaw_f = yaw_f + k_yaw * (s.r - yaw_f)

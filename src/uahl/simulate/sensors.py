@@ -36,6 +36,7 @@ import numpy as np
 from scipy.signal import lfilter
 
 from uahl import signals
+from uahl.data.sync import correvit_to_cog, lever_arm, sideslip_from_velocity
 from uahl.simulate.config import KMH, SensorParams, SimVehicle
 
 CAN_GROUPS: tuple[str, ...] = (
@@ -76,8 +77,6 @@ class ScenarioTiming:
     """(n_rows, n_groups) index of each row's message within its group."""
     receive_time: list[np.ndarray]
     """Per group: receive time of every message, s."""
-    sample_step: list[np.ndarray]
-    """Per group: integration step at which every message's value was sampled."""
 
 
 def can_message_timing(n_rows: int, sensors: SensorParams, rng: np.random.Generator,
@@ -86,7 +85,7 @@ def can_message_timing(n_rows: int, sensors: SensorParams, rng: np.random.Genera
     t_rows = np.arange(n_rows) * row_dt
     ages = np.zeros((n_rows, len(CAN_GROUPS)), dtype=np.int64)
     index = np.zeros_like(ages)
-    receive, sample = [], []
+    receive = []
     horizon = n_rows * row_dt
     for g, name in enumerate(CAN_GROUPS):
         period = sensors.can_periods[name]
@@ -106,9 +105,7 @@ def can_message_timing(n_rows: int, sensors: SensorParams, rng: np.random.Genera
         index[:, g] = m
         ages[:, g] = np.maximum(np.round(t_rows / dt).astype(np.int64) - step[m], 0)
         receive.append(recv)
-        sample.append(step)
-    return ScenarioTiming(age_steps=ages, message_index=index, receive_time=receive,
-                          sample_step=sample)
+    return ScenarioTiming(age_steps=ages, message_index=index, receive_time=receive)
 
 
 @dataclass(frozen=True)
@@ -258,7 +255,8 @@ def correvit_row_steps(n_rows: int, sub: int, dt: float, sensors: SensorParams) 
 
 def reference_sideslip(vx_poi: np.ndarray, vy_poi: np.ndarray, yaw_rate: np.ndarray,
                        sensors: SensorParams) -> np.ndarray:
-    """Eq. 16 at the rows: ``v_CoG = v_PoI + ω × (p_CoG − p_PoI)``, β = atan2(v_y, v_x)."""
-    cx, cy, _ = sensors.correvit_position
-    # ω × r with ω = (0, 0, ψ̇) and r = (−c_x, −c_y): (ψ̇ c_y, −ψ̇ c_x).
-    return np.arctan2(vy_poi - yaw_rate * cx, vx_poi + yaw_rate * cy)
+    """Eq. 16 at the rows: ``v_CoG = v_PoI + ω × (p_CoG − p_PoI)``, β = atan2(v_y, v_x),
+    by the dataset builder's own functions (:mod:`uahl.data.sync`)."""
+    r = lever_arm(position_poi=sensors.correvit_position, position_cog=(0.0, 0.0, 0.0))
+    v_cog = correvit_to_cog(np.column_stack([vx_poi, vy_poi]), yaw_rate, r)
+    return sideslip_from_velocity(v_cog)

@@ -56,11 +56,8 @@ def combined_forces(
     ``alpha`` is the (relaxed) slip angle, positive giving a positive (leftward) force;
     ``kappa`` the longitudinal slip (ωR − v)/v.
     """
-    # Same as effective_friction / cornering_stiffness, sharing f = F_z / F_z0.
-    f_minus_1 = fz / fz0 - 1.0
-    peak = mu * (1.0 - tyre.load_sensitivity_mu * f_minus_1) * fz
-    k_y = c_alpha0 * np.maximum(
-        (f_minus_1 + 1.0) * (1.0 - tyre.load_sensitivity_stiffness * f_minus_1), 0.0)
+    peak = effective_friction(mu, fz, fz0, tyre) * fz
+    k_y = cornering_stiffness(c_alpha0, fz, fz0, tyre)
     fy0 = magic_formula(alpha, k_y, peak, tyre.c_lat, tyre.e_lat)
     fx0 = magic_formula(kappa, tyre.long_stiffness_per_load * fz, peak,
                         tyre.c_long, tyre.e_long)

@@ -26,8 +26,18 @@ Physics (facts file, ``../shared/docs/vehicle-facts.md``):
   open differential (equal torque left/right). Integrated linearly-implicitly (the
   tyre's slip stiffness enters the denominator), so the stiff wheel mode (time constant
   ``J v / (K_x R²)``, a few ms at low speed) is stable at the 2 ms step.
-- Body: ``m (v̇x − r vy) = ΣF_x − ½ρ c_d A vx|vx|``, ``m (v̇y + r vx) = ΣF_y``,
-  ``I_z ṙ = Σ(x_i F_y,i − y_i F_x,i)``; semi-implicit (symplectic) Euler at 500 Hz.
+- Body: ``m (v̇x − r vy) = ΣF_x − ½ρ c_d A vx|vx| + m g_x``, ``m (v̇y + r vx) = ΣF_y +
+  m g_y``, ``I_z ṙ = Σ(x_i F_y,i − y_i F_x,i)``; semi-implicit (symplectic) Euler at 500 Hz.
+- Variation per scenario (:class:`~uahl.simulate.config.VehicleVariation`): cornering
+  stiffness factors per axle; a payload ``m_p`` at ``x_p`` gives ``m = m_0 + m_p``, the CoG
+  moves forward by ``Δx = m_p x_p / m`` (``l_f − Δx``, ``l_r + Δx``), ``I_z = I_z0 + m_0 Δx² +
+  m_p (x_p − Δx)²``; the springs (roll stiffness) and the tyres' rated load ``F_z0`` (load
+  sensitivity) stay nominal. A rear steer offset (thrust angle, ply steer) turns both rear
+  wheels' frames by a fixed angle. Road: a plane with gradient ``s`` downhill towards heading
+  ``χ``: ``g_x = g s' cos(ψ − χ)``, ``g_y = g s' sin(χ − ψ)``, ``s' = sin(atan s)`` (bank
+  ``= asin(−g_y/g)``, positive right side down like the roll angle). Roll and load
+  transfer are driven by the specific force (tyre forces / m), which is also what an
+  accelerometer reads; the normal load's ``cos`` of the slope (≥ 0.9998) is neglected.
 """
 
 from __future__ import annotations
@@ -36,7 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uahl.simulate.config import G, SimVehicle
+from uahl.simulate.config import G, SimVehicle, VehicleVariation
 from uahl.simulate.tyres import combined_forces, relax
 
 V_FLOOR = 1.0
@@ -81,6 +91,10 @@ class StepOutputs:
     """Longitudinal acceleration of the CoG in the body frame (v̇x − r vy), m/s²."""
     ay: np.ndarray
     """Lateral acceleration of the CoG in the body frame (v̇y + r vx), m/s²."""
+    ax_specific: np.ndarray
+    """Specific force (what an accelerometer at the CoG reads, before roll), x: ax − g_x."""
+    ay_specific: np.ndarray
+    """Specific force, y: ay − g_y = ay + g sin(bank)."""
     yaw_acc: np.ndarray
     roll_acc: np.ndarray
     fz: np.ndarray
@@ -89,26 +103,58 @@ class StepOutputs:
 
 
 class TwoTrackModel:
-    """The vehicle of :class:`SimVehicle` for ``n`` scenarios in parallel."""
+    """The vehicle of :class:`SimVehicle` for ``n`` scenarios in parallel.
 
-    def __init__(self, vehicle: SimVehicle, n: int) -> None:
+    ``variations``: one :class:`VehicleVariation` per scenario (``None``: all nominal, flat
+    road; then every parameter is the scalar of :class:`SimVehicle`, as before).
+    """
+
+    def __init__(self, vehicle: SimVehicle, n: int,
+                 variations: list[VehicleVariation] | None = None) -> None:
         self.vehicle = vehicle
         self.n = n
         p = vehicle.params
-        self.m, self.iz = p.mass, p.yaw_inertia
-        self.l, self.lf, self.lr = p.wheelbase, p.lf, p.lr
+        self.l = p.wheelbase
         self.tf, self.tr = p.track_front, p.track_rear
         self.h = p.cog_height
         self.radius = p.wheel_radius
         col = np.ones((4, 1))
-        self.xw = np.array([[self.lf], [self.lf], [-self.lr], [-self.lr]])
         self.yw = np.array([[self.tf / 2], [-self.tf / 2], [self.tr / 2], [-self.tr / 2]])
-        fz_front = self.m * G * self.lr / (2 * self.l)
-        fz_rear = self.m * G * self.lf / (2 * self.l)
-        self.fz_static = np.array([[fz_front]] * 2 + [[fz_rear]] * 2)
-        self.c_alpha0 = np.array(
+        fz0 = np.array([[p.mass * G * p.lr / (2 * self.l)]] * 2
+                       + [[p.mass * G * p.lf / (2 * self.l)]] * 2)
+        self.fz_rated = fz0
+        """Tyres' nominal load F_z0 (the load-sensitivity reference), N."""
+        c_alpha0 = np.array(
             [[p.cornering_stiffness_front / 2]] * 2 + [[p.cornering_stiffness_rear / 2]] * 2
         )
+        self.slope_x = self.slope_y = None
+        if variations is None or all(v.is_nominal for v in variations):
+            self.m, self.iz = p.mass, p.yaw_inertia
+            self.lf, self.lr = p.lf, p.lr
+            self.xw = np.array([[self.lf], [self.lf], [-self.lr], [-self.lr]])
+            self.fz_static = fz0
+            self.c_alpha0 = c_alpha0
+        else:
+            if len(variations) != n:
+                raise ValueError(f"TwoTrackModel: {len(variations)} variations for n = {n}")
+            mp = np.array([v.payload_mass for v in variations])
+            xp = np.array([v.payload_x for v in variations])
+            self.m = p.mass + mp
+            dx = mp * xp / self.m
+            self.iz = p.yaw_inertia + p.mass * dx**2 + mp * (xp - dx) ** 2
+            self.lf, self.lr = p.lf - dx, p.lr + dx
+            self.xw = np.stack([self.lf, self.lf, -self.lr, -self.lr])
+            self.fz_static = np.stack([self.m * G * self.lr / (2 * self.l)] * 2
+                                      + [self.m * G * self.lf / (2 * self.l)] * 2)
+            factors = np.array([[v.stiffness_factor_front] * 2 + [v.stiffness_factor_rear] * 2
+                                for v in variations]).T
+            self.c_alpha0 = c_alpha0 * factors
+            slope = np.array([v.road_slope for v in variations])
+            if np.any(slope > 0):
+                s_eff = G * np.sin(np.arctan(slope))
+                chi = np.array([v.road_slope_direction for v in variations])
+                # g_x = g s' cos(ψ − χ) = A cos ψ + B sin ψ, g_y = B cos ψ − A sin ψ
+                self.slope_x, self.slope_y = s_eff * np.cos(chi), s_eff * np.sin(chi)
         self.inertia = np.array(
             [[vehicle.wheel_inertia_front]] * 2 + [[vehicle.wheel_inertia_rear]] * 2
         )
@@ -118,12 +164,29 @@ class TwoTrackModel:
         self.drive_share = np.array([[0.0], [0.0], [0.5], [0.5]])
         self._cos = np.ones((4, n)) * col
         self._sin = np.zeros((4, n))
+        if variations is not None and any(v.rear_steer_offset != 0 for v in variations):
+            # Rear wheels' fixed steer (thrust angle, ply steer): set once, never changes.
+            toe = np.array([v.rear_steer_offset for v in variations])
+            self._cos[2:] = np.cos(toe)
+            self._sin[2:] = np.sin(toe)
         self.k_roll = vehicle.roll_stiffness
         self.d_roll = vehicle.roll_damping
         self.h_roll = vehicle.roll_lever
         self.h_rc = vehicle.roll_axis_height
         self.chi_f = vehicle.roll_stiffness_share_front
         self.drag = 0.5 * vehicle.air_density * vehicle.drag_area
+
+    def gravity(self, psi: np.ndarray) -> tuple[np.ndarray | float, np.ndarray | float]:
+        """Body-frame gravity components ``(g_x, g_y)`` on the sloped road at heading ψ, m/s²."""
+        if self.slope_x is None:
+            return 0.0, 0.0
+        c, s = np.cos(psi), np.sin(psi)
+        return self.slope_x * c + self.slope_y * s, self.slope_y * c - self.slope_x * s
+
+    def bank(self, psi: np.ndarray) -> np.ndarray:
+        """Road bank angle at heading ψ (positive: right side down, like the roll), rad."""
+        _, gy = self.gravity(psi)
+        return np.arcsin(np.clip(-np.asarray(gy) / G, -1.0, 1.0)) * np.ones(self.n)
 
     def initial_state(self, speed: np.ndarray, x: np.ndarray | None = None,
                       y: np.ndarray | None = None, psi: np.ndarray | None = None) -> VehicleState:
@@ -195,13 +258,14 @@ class TwoTrackModel:
         dfz_r = (may * (self.lf / self.l) + (1.0 - self.chi_f) * roll_moment) / self.tr
         dfz_x = self.m * s.ax_filt * self.h / (2.0 * self.l)
         fz = np.empty((4, self.n))
-        fz[0] = self.fz_static[0, 0] - dfz_x - dfz_f
-        fz[1] = self.fz_static[1, 0] - dfz_x + dfz_f
-        fz[2] = self.fz_static[2, 0] + dfz_x - dfz_r
-        fz[3] = self.fz_static[3, 0] + dfz_x + dfz_r
+        fs = self.fz_static
+        fz[0] = fs[0] - dfz_x - dfz_f
+        fz[1] = fs[1] - dfz_x + dfz_f
+        fz[2] = fs[2] + dfz_x - dfz_r
+        fz[3] = fs[3] + dfz_x + dfz_r
         np.maximum(fz, 1.0, out=fz)
 
-        fx, fy, _ = combined_forces(s.alpha, kappa, fz, mu, self.c_alpha0, self.fz_static, tyre)
+        fx, fy, _ = combined_forces(s.alpha, kappa, fz, mu, self.c_alpha0, self.fz_rated, tyre)
 
         # Wheel spin, linearly implicit in the slip stiffness.
         torque = (
@@ -220,11 +284,14 @@ class TwoTrackModel:
         fx_tot = fxb.sum(axis=0) - self.drag * s.vx * np.abs(s.vx)
         fy_tot = fyb.sum(axis=0)
         mz = (self.xw * fyb - self.yw * fxb).sum(axis=0)
-        ax = fx_tot / self.m
-        ay = fy_tot / self.m
+        ax_spec = fx_tot / self.m
+        ay_spec = fy_tot / self.m
+        gx, gy = self.gravity(s.psi)
+        ax = ax_spec + gx
+        ay = ay_spec + gy
         yaw_acc = mz / self.iz
         roll_acc = (
-            self.m * self.h_roll * (ay * np.cos(s.roll) + G * np.sin(s.roll)) - roll_moment
+            self.m * self.h_roll * (ay_spec * np.cos(s.roll) + G * np.sin(s.roll)) - roll_moment
         ) / veh.roll_inertia
 
         s.vx = s.vx + dt * (ax + s.r * s.vy)
@@ -237,7 +304,7 @@ class TwoTrackModel:
         s.x = s.x + dt * (s.vx * c - s.vy * si)
         s.y = s.y + dt * (s.vx * si + s.vy * c)
         k = dt / LOAD_TRANSFER_TIME_CONSTANT
-        s.ax_filt = s.ax_filt + k * (ax - s.ax_filt)
-        s.ay_filt = s.ay_filt + k * (ay - s.ay_filt)
-        return StepOutputs(ax=ax, ay=ay, yaw_acc=yaw_acc, roll_acc=roll_acc, fz=fz,
-                           delta=delta)
+        s.ax_filt = s.ax_filt + k * (ax_spec - s.ax_filt)
+        s.ay_filt = s.ay_filt + k * (ay_spec - s.ay_filt)
+        return StepOutputs(ax=ax, ay=ay, ax_specific=ax_spec, ay_specific=ay_spec,
+                           yaw_acc=yaw_acc, roll_acc=roll_acc, fz=fz, delta=delta)
