@@ -2,6 +2,7 @@
 
 import numpy as np
 import pandas as pd
+import pytest
 from click.testing import CliRunner
 
 from uahl.cli import main
@@ -118,3 +119,16 @@ def test_convert_to_an_unwritable_place_is_one_line(tmp_path):
     errors = [ln for ln in result.output.splitlines() if ln.startswith("error:")]
     assert len(errors) == 1 and f"cannot write {blocker / 'out.parquet'}" in errors[0]
     assert set(tmp_path.iterdir()) == {src, blocker}  # no temporary file left behind
+
+
+def test_inspect_shows_the_ratios_behind_a_unit_verdict(tmp_path):
+    frame = revsted_frame(synthetic_recording(800, seed=5))
+    frame["Yawrate_obd"] = np.deg2rad(frame["Yawrate_obd"])
+    path = tmp_path / "rad.csv"
+    frame.to_csv(path, index=False)
+    result = _run("data", "inspect", path)
+    assert result.exit_code == 2
+    physics = next(ln for ln in result.output.splitlines() if ln.startswith("physics"))
+    k = float(physics.split("a_y/(v*yaw) ")[1].split(",")[0])
+    assert k == pytest.approx(180 / np.pi, rel=0.05)  # the factor 57 the error names
+    assert "rad/s where deg/s" in result.output

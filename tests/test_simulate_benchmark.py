@@ -293,3 +293,19 @@ def test_can_messages_older_than_the_ring_buffer_are_refused_not_clipped():
     slow = SensorParams(can_periods={**SensorParams().can_periods, "speedometer": 0.1})
     with pytest.raises(ValueError, match="ring buffer"):
         generate_benchmark(_tiny(hours=0.003, maneuver_mix={"step_steer": 1.0}, sensors=slow))
+
+
+@pytest.mark.slow
+def test_results_do_not_depend_on_the_number_of_worker_processes():
+    """32 scenarios make two batches, so two processes really share the work (≈ 15 s)."""
+    cfg = _tiny(seed=9, hours=0.08, maneuver_mix={"slalom": 1.0, "step_steer": 1.0},
+                max_scenario_duration=10.0)
+    specs = plan_scenarios(cfg)
+    assert len(specs) >= 32
+    one = generate_benchmark_full(cfg, workers=1).recordings
+    two = generate_benchmark_full(cfg, workers=2).recordings
+    assert [r.name for r in one] == [r.name for r in two]
+    for x, y in zip(one, two, strict=True):
+        np.testing.assert_array_equal(x.inputs, y.inputs)
+        np.testing.assert_array_equal(x.target, y.target)
+        assert x.scenarios == y.scenarios

@@ -43,7 +43,8 @@ class FileInspection:
     """(1-based data row after the gap, gap length s)."""
     problems: list[str] = field(default_factory=list)
     consistency: validate.PhysicsRatios | None = None
-    """The physics-check statistics (only for a file that loads)."""
+    """The physics-check statistics (for a file that loads, or that only a unit/sign test
+    refuses)."""
     error: DataError | None = None
     """Why :func:`uahl.data.io.read_recording` refuses the file as it is (None: it loads)."""
 
@@ -113,6 +114,12 @@ def inspect_file(path: str | os.PathLike) -> FileInspection:
             rec = io.read_recording(path)
     except DataError as exc:
         report.error = exc
+        try:  # refused by a unit/sign test: still show the ratios behind the verdict
+            report.consistency = validate.physics_ratios(
+                io.read_recording(path, physics_checks=False).inputs
+            )
+        except DataError:
+            pass
         return report
     report.consistency = validate.physics_ratios(rec.inputs)
     names = {k: v for k, v in mapping.items() if v is not None}

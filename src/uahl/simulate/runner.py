@@ -65,6 +65,11 @@ ESC_DEADBAND_SHARE = 0.15
 ESC_GAIN = 6000.0
 """N m of brake torque per rad/s of excess yaw rate."""
 ESC_MAX_TORQUE = 1500.0
+ESC_REAR_SLIP = 6.0 * np.pi / 180.0
+"""rad: rear-axle slip angle beyond which the ESC intervenes whatever the yaw rate (the
+rear tyres' peak is at 6–9°; production ESCs watch the sideslip and its rate as well)."""
+ESC_SLIP_GAIN = 30_000.0
+"""N m of brake torque per rad of rear slip beyond ESC_REAR_SLIP (full torque at +3°)."""
 
 
 def stability_control(s, theta: np.ndarray, mu: np.ndarray, model: TwoTrackModel,
@@ -74,7 +79,11 @@ def stability_control(s, theta: np.ndarray, mu: np.ndarray, model: TwoTrackModel
     Reference yaw rate of the linear single-track model, limited to 0.85 μ g / v; when the
     yaw rate exceeds it by more than 0.07 rad/s + 15 % (oversteer), the outer front wheel is
     braked in proportion (yaw moment against the excess) and the engine torque is cut.
-    Understeer is left to the driver, as in most production ESC tunings of small cars.
+    The yaw-rate criterion alone misses a slow drift-out (wet power oversteer at the yaw
+    limit: the yaw rate stays near its reference while β grows), so the ESC also acts
+    when the rear axle's slip angle ``atan((v_y − l_r r)/v_x)`` exceeds 6°, braking the
+    front wheel that yaws the car against the slide. Understeer is left to the driver, as
+    in most production ESC tunings of small cars.
     """
     p = model.vehicle.params
     v = np.maximum(s.vx, 1.0)
@@ -85,11 +94,20 @@ def stability_control(s, theta: np.ndarray, mu: np.ndarray, model: TwoTrackModel
     same = np.sign(s.r) == np.sign(r_ref)
     tolerated = ESC_DEADBAND + ESC_DEADBAND_SHARE * np.abs(r_ref)
     excess = np.abs(s.r) - np.where(same, np.abs(r_ref), 0.0) - tolerated
-    active = (excess > 0) & (s.vx > ESC_MIN_SPEED)
+    fast = s.vx > ESC_MIN_SPEED
+    active = (excess > 0) & fast
     amount = np.where(active, np.minimum(ESC_GAIN * excess, ESC_MAX_TORQUE), 0.0)
-    torque[0] = np.where(s.r < 0, amount, 0.0)  # turning right: the outer wheel is FL
-    torque[1] = np.where(s.r >= 0, amount, 0.0)
-    return torque, active
+    rear_lateral = s.vy - p.lr * s.r
+    slip_excess = np.abs(np.arctan(rear_lateral / v)) - ESC_REAR_SLIP
+    sliding = (slip_excess > 0) & fast
+    slip_amount = np.where(sliding, np.minimum(ESC_SLIP_GAIN * slip_excess, ESC_MAX_TORQUE),
+                           0.0)
+    # Yaw excess turning right (r < 0) or the rear sliding left: brake FL (moment +z).
+    torque[0] = np.maximum(np.where(s.r < 0, amount, 0.0),
+                           np.where(rear_lateral > 0, slip_amount, 0.0))
+    torque[1] = np.maximum(np.where(s.r >= 0, amount, 0.0),
+                           np.where(rear_lateral <= 0, slip_amount, 0.0))
+    return torque, active | sliding
 
 
 def _pad(rows: list[np.ndarray], width: int) -> np.ndarray:
