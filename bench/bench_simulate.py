@@ -35,11 +35,13 @@ def _peak_mb() -> tuple[float, float]:
     return own, children
 
 
-def step_cost(batch_sizes=(1, 64, 156, 312), steps=1000) -> dict[int, float]:
+def step_cost(batch_sizes=(1, 64, 156, 312), steps=1000) -> dict[int, tuple[float, float]]:
     """µs per integration step of :func:`simulate_batch` (vehicle, driver, ESC, sensor
-    filters, CAN ring buffer) for a batch of n scenarios; plans are built beforehand."""
+    filters, CAN ring buffer) for a batch of n scenarios; plans are built beforehand.
+    Per n: (with the default tyre/payload/road variation, nominal car on a flat road),
+    the two measured alternately in each repeat."""
     from uahl.simulate.benchmark import _scenario_rngs, plan_scenarios
-    from uahl.simulate.config import BenchmarkConfig
+    from uahl.simulate.config import BenchmarkConfig, VehicleVariation
     from uahl.simulate.drivers import DRIVERS
     from uahl.simulate.maneuvers import build_plan
     from uahl.simulate.runner import simulate_batch
@@ -55,12 +57,14 @@ def step_cost(batch_sizes=(1, 64, 156, 312), steps=1000) -> dict[int, float]:
                  for s, r in zip(batch, rngs, strict=True)]
         timings = [can_message_timing(int(round(s.duration * 50)), cfg.sensors, r[1], cfg.dt,
                                       0.02) for s, r in zip(batch, rngs, strict=True)]
-        best = []
+        flat = [replace(s, variation=VehicleVariation()) for s in batch]
+        best: dict[bool, list[float]] = {True: [], False: []}
         for _ in range(3):
-            t0 = time.perf_counter()
-            simulate_batch(batch, plans, timings, [r[2] for r in rngs], cfg)
-            best.append(time.perf_counter() - t0)
-        out[n] = statistics.median(best) / steps * 1e6
+            for varied, specs in ((True, batch), (False, flat)):
+                t0 = time.perf_counter()
+                simulate_batch(specs, plans, timings, [r[2] for r in rngs], cfg)
+                best[varied].append(time.perf_counter() - t0)
+        out[n] = tuple(statistics.median(best[k]) / steps * 1e6 for k in (True, False))
     return out
 
 
@@ -88,7 +92,28 @@ def stats(recordings) -> dict:
         "frac_abs_beta_gt_2deg": float(np.mean(np.abs(np.rad2deg(beta)) > 2.0)),
         "max_abs_beta_deg": float(np.abs(np.rad2deg(beta)).max()),
         "max_abs_ay": float(np.abs(ay).max()),
+        "max_abs_beta_truth_deg": float(np.rad2deg(max(
+            np.abs(r.extra["sim_beta"]).max() for r in recordings))),
+        "min_vx_truth": float(min(r.extra["sim_vx"].min() for r in recordings)),
         "mix": {k: {n: v / total for n, v in sorted(c.items())} for k, c in dur_by.items()},
+    }
+
+
+def variation_summary(specs) -> dict:
+    """Spread of the drawn tyre state, payload, road slope and rear steer offset."""
+    v = [s.variation for s in specs]
+
+    def span(values, scale=1.0, fmt="{:.3f}"):
+        a = np.asarray(values) * scale
+        return f"{fmt.format(a.min())} … {fmt.format(a.max())} (mean {fmt.format(a.mean())})"
+
+    return {
+        "stiffness_factor_front": span([x.stiffness_factor_front for x in v]),
+        "stiffness_factor_rear": span([x.stiffness_factor_rear for x in v]),
+        "payload_mass_kg": span([x.payload_mass for x in v], fmt="{:.0f}"),
+        "payload_x_m": span([x.payload_x for x in v], fmt="{:.2f}"),
+        "road_slope_percent": span([x.road_slope for x in v], 100.0, "{:.2f}"),
+        "rear_steer_offset_deg": span([x.rear_steer_offset for x in v], 180 / np.pi),
     }
 
 
@@ -171,6 +196,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("/tmp/uahl_bench"))
     ap.add_argument("--figure", type=Path, default=None)
     ap.add_argument("--no-step-cost", action="store_true")
+    ap.add_argument("--nominal", action="store_true",
+                    help="VariationParams.nominal(): the nominal car on a flat road")
     ap.add_argument("--replay-figure", type=Path, default=None,
                     help="also replay the real sample and plot it here")
     ap.add_argument("--sample", type=Path, default=Path(__file__).resolve().parents[2]
@@ -178,9 +205,10 @@ def main() -> None:
     args = ap.parse_args()
 
     from uahl.simulate.benchmark import generate_benchmark_full, write_benchmark
-    from uahl.simulate.config import BenchmarkConfig
+    from uahl.simulate.config import BenchmarkConfig, VariationParams
 
-    cfg = BenchmarkConfig.preset("default", hours=args.hours)
+    extra = {"variation": VariationParams.nominal()} if args.nominal else {}
+    cfg = BenchmarkConfig.preset("default", hours=args.hours, **extra)
     times = []
     bench = None
     cpu = []
@@ -202,6 +230,8 @@ def main() -> None:
     print(f"peak RSS: main process {own:.0f} MB, largest worker {children:.0f} MB")
     for key, value in stats(bench.recordings).items():
         print(f"{key}: {value}")
+    for key, value in variation_summary(bench.specs).items():
+        print(f"variation {key}: {value}")
     if args.figure:
         figure(bench.recordings, args.figure)
         print(f"figure: {args.figure} ({args.figure.stat().st_size / 1024:.0f} KB)")
@@ -210,9 +240,10 @@ def main() -> None:
             print(f"replay {key}: {value:.3f}")
         print(f"figure: {args.replay_figure}")
     if not args.no_step_cost:
-        for n, us in step_cost().items():
+        for n, (us, us_flat) in step_cost().items():
             print(f"step cost (median of 3), batch of {n:4d} scenarios: {us:7.1f} µs/step "
-                  f"({us / n:6.2f} µs per scenario-step)")
+                  f"({us / n:6.2f} µs per scenario-step); nominal car, flat road: "
+                  f"{us_flat:7.1f} µs/step (ratio {us / us_flat:.3f})")
 
 
 if __name__ == "__main__":
