@@ -221,3 +221,27 @@ def test_accelerometer_reads_g_sin_roll_plus_bank_on_a_sloped_circle():
     without = meas[inner] - x[:, [0, 2]] @ np.linalg.lstsq(x[:, [0, 2]], meas[inner],
                                                            rcond=None)[0]
     assert np.std(with_bank) < 0.6 * np.std(without)
+
+
+def test_manifest_records_every_scenarios_drawn_variation(tmp_path):
+    import json
+
+    from uahl.simulate.benchmark import generate_benchmark_full, write_benchmark
+
+    cfg = BenchmarkConfig.preset("small", hours=0.01, scenarios_per_recording=2)
+    bench = generate_benchmark_full(cfg)
+    write_benchmark(bench, tmp_path)
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    info = manifest["simulator"]["scenario_info"]
+    saved = manifest["simulator"]["config"]["variation"]
+    assert VariationParams(**{k: tuple(v) if isinstance(v, list) else v
+                              for k, v in saved.items()}) == cfg.variation
+    for spec in bench.specs:
+        assert VehicleVariation(**info[spec.scenario_id]["vehicle_variation"]) == spec.variation
+    for entry in manifest["recordings"]:
+        loads = {tuple(info[sc["scenario_id"]]["vehicle_variation"][k]
+                       for k in ("payload_mass", "payload_x", "rear_steer_offset"))
+                 for sc in entry["scenarios"]}
+        assert len(loads) == 1  # one session: one payload, one rear tyre set
+    # Recording names follow the same session grouping as the draws.
+    assert [r.name for r in bench.recordings] == [n for n, _ in session_groups(bench.specs, cfg)]

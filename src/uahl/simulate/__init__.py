@@ -6,7 +6,14 @@
 """
 
 from uahl.simulate.benchmark import generate_benchmark, generate_benchmark_full, write_benchmark
-from uahl.simulate.config import BenchmarkConfig, SensorParams, SimVehicle, TyreParams
+from uahl.simulate.config import (
+    BenchmarkConfig,
+    SensorParams,
+    SimVehicle,
+    TyreParams,
+    VariationParams,
+    VehicleVariation,
+)
 from uahl.simulate.replay import replay
 
 __all__ = [
@@ -14,6 +21,8 @@ __all__ = [
     "SensorParams",
     "SimVehicle",
     "TyreParams",
+    "VariationParams",
+    "VehicleVariation",
     "generate_benchmark",
     "generate_benchmark_full",
     "replay",
