@@ -20,9 +20,11 @@ import numpy as np
 import torch
 
 from uahl.data.io import load_dataset
+from uahl.data.splits import write_split
 from uahl.data.windows import WindowDataset
 from uahl.ml.checkpoint import load_model
 from uahl.ml.pipeline import (
+    SPLIT_FILE,
     nll_and_coverage,
     point_metrics_deg,
     predict_windows,
@@ -62,6 +64,7 @@ def main() -> None:
             train_stride=config.train_stride,
             val_stride=config.val_stride,
         )
+        write_split(args.out / name / SPLIT_FILE, data.split)  # for `uahl predict --scenarios`
         start = time.perf_counter()
         result = train(
             name,

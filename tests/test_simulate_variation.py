@@ -245,3 +245,29 @@ def test_manifest_records_every_scenarios_drawn_variation(tmp_path):
         assert len(loads) == 1  # one session: one payload, one rear tyre set
     # Recording names follow the same session grouping as the draws.
     assert [r.name for r in bench.recordings] == [n for n, _ in session_groups(bench.specs, cfg)]
+
+
+def test_esc_brakes_against_a_slow_rear_drift_the_yaw_criterion_misses():
+    """Wet power oversteer at the yaw limit (the spun racer scenarios): yaw rate within the
+    dead band of its reference, but the rear axle slides at 10°."""
+    from uahl.simulate.runner import ESC_MAX_TORQUE, ESC_REAR_SLIP, ESC_SLIP_GAIN, stability_control
+
+    model = TwoTrackModel(VEH, 3)
+    s = model.initial_state(np.full(3, 12.7))
+    r = -0.45  # right turn at the 0.85 μ g / v limit of μ = 0.65
+    slip = np.array([10.0, -10.0, 3.0]) * DEG  # rear sliding left, mirrored, gripping
+    s.r = np.array([r, -r, r])
+    s.vy = s.vx * np.tan(slip) + P.lr * s.r  # rear lateral velocity v_x tan(slip)
+    theta = np.array([-1.0, 1.0, -1.0]) * 0.45 * (P.wheelbase / 12.7) * P.steering_ratio * 1.3
+    torque, active = stability_control(s, theta, np.full(3, 0.65), model, np.zeros((4, 3)))
+    v = s.vx
+    r_ref = np.clip(v * theta / P.steering_ratio / (P.wheelbase + P.understeer_gradient() * v**2),
+                    -0.85 * 0.65 * G / v, 0.85 * 0.65 * G / v)
+    assert np.all(np.abs(s.r) - np.abs(r_ref) < 0.07)  # inside the yaw-rate dead band
+    assert active.tolist() == [True, True, False]
+    expected = min(ESC_SLIP_GAIN * (10 * DEG - ESC_REAR_SLIP), ESC_MAX_TORQUE)
+    rear_slip = np.abs(np.arctan((s.vy - P.lr * s.r) / s.vx))
+    assert rear_slip[:2] == pytest.approx([10 * DEG] * 2, rel=1e-9)
+    assert torque[0, 0] == pytest.approx(expected) and torque[1, 0] == 0.0  # FL: moment +z
+    assert torque[1, 1] == pytest.approx(expected) and torque[0, 1] == 0.0  # mirrored: FR
+    assert torque[:, 2].tolist() == [0.0] * 4

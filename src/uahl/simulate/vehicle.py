@@ -128,6 +128,8 @@ class TwoTrackModel:
             [[p.cornering_stiffness_front / 2]] * 2 + [[p.cornering_stiffness_rear / 2]] * 2
         )
         self.slope_x = self.slope_y = None
+        if variations is not None and len(variations) != n:
+            raise ValueError(f"TwoTrackModel: {len(variations)} variations for n = {n}")
         if variations is None or all(v.is_nominal for v in variations):
             self.m, self.iz = p.mass, p.yaw_inertia
             self.lf, self.lr = p.lf, p.lr
@@ -135,8 +137,6 @@ class TwoTrackModel:
             self.fz_static = fz0
             self.c_alpha0 = c_alpha0
         else:
-            if len(variations) != n:
-                raise ValueError(f"TwoTrackModel: {len(variations)} variations for n = {n}")
             mp = np.array([v.payload_mass for v in variations])
             xp = np.array([v.payload_x for v in variations])
             self.m = p.mass + mp
