@@ -99,7 +99,11 @@ def main() -> None:
     train, val, test = (
         scenario_recordings(recordings, ids) for ids in (split.train, split.validation, split.test)
     )
-    label = f"simulated benchmark ({args.hours} h, seed {args.seed})"
+    label = (
+        f"dataset {args.data} (split seed {args.seed})"
+        if args.data
+        else f"simulated benchmark ({args.hours} h, seed {args.seed})"
+    )
     evaluate(train, val, test, label + ", all test scenarios")
     train, val, test = (
         drop_spun(r, n) for r, n in ((train, "train"), (val, "val"), (test, "test"))

@@ -69,6 +69,9 @@ def test_train_then_predict(dataset, tmp_path):
     # 400 rows per file, L + F = 105 → 296 windows per test scenario; rows are t = L.
     assert len(frame) == 296 * len(split["test"]) and frame["row"].min() == 99
     assert np.isfinite(frame["beta_ml_deg"]).all()
+    rec = synthetic_recording(400, name="rec00", seed=0, noise=0.005)
+    first = frame[frame["recording"] == frame["recording"].iloc[0]].iloc[0]
+    assert first["time"] == pytest.approx(rec.time[int(first["row"])], abs=1e-3)  # full precision
 
 
 def test_predict_student_t_writes_delta_in_square_degrees(dataset, tmp_path):

@@ -92,11 +92,18 @@ def vmm2_fit(
     train, val, how = split_for_fit(recordings, train_ids, val_ids, seed=seed)
     fit = fit_vmm2(_params(params_file), train, val, objective=objective)
     for name, mae in fit.validation_mae_deg.items():
-        click.echo(f"validation MAE {name:<13} {mae:.4f} deg")
+        n = fit.variants[name].noise
+        click.echo(f"validation MAE {name:<13} {mae:.4f} deg  (q_beta {n.q[0]:.3g}, "
+                   f"R_beta {n.r[0]:.3g} rad²)")  # fmt: skip
     click.echo(f"chosen measurement: {fit.model.config.measurement} ({how})")
     noise = fit.model.noise
     click.echo(f"Q = diag({noise.q[0]:.3g}, {noise.q[2]:.3g}), R = diag({noise.r[0]:.3g}, "
                f"{noise.r[2]:.3g}) (SI, per step)")  # fmt: skip
+    if "q_beta" in noise.procedure.get("at_lower_bound", []):
+        click.echo(
+            "note: q_beta is at its search's lower bound: the filter trusts the model and "
+            "all but ignores the β̃ measurement (both variants then give almost the same β)"
+        )
     fit.model.save(out)
     click.echo(f"wrote {out}")
 

@@ -183,8 +183,10 @@ def predict_folder(
     target = dataset.get_batch(np.arange(len(dataset)))["y"][:, 0].double().numpy()
     if not np.all(np.isnan(target)):
         frame["beta_true_deg"] = target / DEG
+    # Unix times need more digits than the predictions: format them apart.
+    written = frame.assign(time=frame["time"].map(lambda t: f"{t:.4f}"))
     with atomic_path(out_file) as tmp:
-        frame.to_csv(tmp, index=False, float_format="%.7g")
+        written.to_csv(tmp, index=False, float_format="%.7g")
     return frame
 
 

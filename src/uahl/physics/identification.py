@@ -174,19 +174,26 @@ def _yaw_accel(recordings: Sequence[Recording]) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- the steps
+def _quasi_steady_cornering(
+    inputs: np.ndarray, v: np.ndarray, yaw_accel: np.ndarray, cfg: IdentificationConfig
+) -> np.ndarray:
+    """Indices of quasi-steady cornering samples (steps 1 and 2 use the same selection)."""
+    return np.flatnonzero(
+        wheel_speeds_consistent(inputs)
+        & (v >= cfg.min_speed)
+        & (np.abs(inputs[:, _AY]) <= cfg.max_lat_acc)
+        & (np.abs(inputs[:, _YAW]) >= cfg.min_yaw_rate)
+        & (np.abs(yaw_accel) <= cfg.max_yaw_accel)
+    )
+
+
 def identify_steering_ratio(
     inputs: np.ndarray, yaw_accel: np.ndarray, params: VehicleParams, cfg: IdentificationConfig
 ) -> tuple[dict[str, Estimate], list[str]]:
     """Step 1 (onboard only): r_s, and K_us and the steering offset where separable."""
     v = vehicle_speed(inputs)
     yaw, ay, sw = inputs[:, _YAW], inputs[:, _AY], inputs[:, _SW]
-    sel = np.flatnonzero(
-        wheel_speeds_consistent(inputs)
-        & (v >= cfg.min_speed)
-        & (np.abs(ay) <= cfg.max_lat_acc)
-        & (np.abs(yaw) >= cfg.min_yaw_rate)
-        & (np.abs(yaw_accel) <= cfg.max_yaw_accel)
-    )
+    sel = _quasi_steady_cornering(inputs, v, yaw_accel, cfg)
     if sel.size < cfg.min_samples:
         raise DataError(
             f"steering ratio: only {sel.size} quasi-steady cornering samples "
@@ -241,13 +248,7 @@ def identify_lr(
     """Step 2 (needs β): l_r from the steady-state relation β = l_r ψ̇/v − c a_y + β_0."""
     v = vehicle_speed(inputs)
     yaw, ay = inputs[:, _YAW], inputs[:, _AY]
-    sel = np.flatnonzero(
-        wheel_speeds_consistent(inputs)
-        & (v >= cfg.min_speed)
-        & (np.abs(ay) <= cfg.max_lat_acc)
-        & (np.abs(yaw) >= cfg.min_yaw_rate)
-        & (np.abs(yaw_accel) <= cfg.max_yaw_accel)
-    )
+    sel = _quasi_steady_cornering(inputs, v, yaw_accel, cfg)
     if sel.size < cfg.min_samples:
         raise DataError(f"l_r: only {sel.size} quasi-steady cornering samples", column="sideslip")
     sel = _thin(sel, cfg.max_samples)
