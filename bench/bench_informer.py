@@ -15,6 +15,7 @@ that the ratios are side by side on the same (shared) machine.
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import sys
 import time
@@ -79,10 +80,30 @@ def flops(fn: Callable[[], object]) -> int:
     return counter.get_total_flops()
 
 
+def unfused_layer_forward(
+    layer: AttentionLayer, x_q: torch.Tensor, x_kv: torch.Tensor, *, keep_last: int | None = None
+) -> torch.Tensor:
+    """The attention layer without its two FLOP cuts (lazy rows projected once, K/V folded
+    into few queries): Q, K, V and the output projection for every row. For the
+    before/after comparison; the values are the same (tests/test_ml_model.py)."""
+    n, l_q, d_model = x_q.shape
+    h = layer.n_heads
+    q = layer.query(x_q).view(n, l_q, h, -1).transpose(1, 2)
+    k, v = layer.key_value(x_kv).view(n, x_kv.shape[1], 2, h, -1).permute(2, 0, 3, 1, 4).unbind(0)
+    context = layer.inner(q, k, v)
+    if keep_last is not None:
+        context = context[:, :, l_q - keep_last :]
+    return layer.out(context.transpose(1, 2).reshape(n, context.shape[2], d_model))
+
+
 class Ours:
-    def __init__(self, attention: str) -> None:
+    def __init__(self, attention: str, *, unfused: bool = False) -> None:
         torch.manual_seed(0)
         self.model = Informer(InformerConfig(attention=attention))
+        if unfused:  # same weights (same seed), the layers as before the FLOP cuts
+            for module in self.model.modules():
+                if isinstance(module, AttentionLayer):
+                    module.forward = functools.partial(unfused_layer_forward, module)
         self.opt = torch.optim.Adam(self.model.parameters(), lr=1e-4, foreach=True)
 
     def predict(self, b: dict[str, torch.Tensor]) -> object:
@@ -191,6 +212,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=15, help="repeats of the fast timings")
     parser.add_argument("--train-repeats", type=int, default=3, help="repeats at batch 128")
     parser.add_argument("--profile", action="store_true", help="op breakdown of a step")
+    parser.add_argument(
+        "--unfused", action="store_true", help="also time the layers without the FLOP cuts"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
 
@@ -200,6 +224,8 @@ def main() -> None:
     peak = peaks[0]
 
     models: dict[str, Ours | Reference] = {"ours_prob": Ours("prob"), "ours_full": Ours("full")}
+    if args.unfused:
+        models["ours_unfused"] = Ours("prob", unfused=True)
     if args.reference:
         models["official"] = Reference(args.reference)
     n_params = sum(p.numel() for p in models["ours_prob"].model.parameters())
@@ -261,7 +287,7 @@ def main() -> None:
         )
     if "official" in models:
         print("\nratios ours / official (same machine, interleaved):")
-        for k in ("ours_prob", "ours_full"):
+        for k in (k for k in models if k != "official"):
             print(
                 f"  {k}: prediction b1 {t1[k] / t1['official']:.3f}, forward b128 "
                 f"{tf128[k] / tf128['official']:.3f}, training step b128 "

@@ -1,6 +1,7 @@
 """VMM-1 / VMM-2 quality on a simulated benchmark (test split) and on the real sample.
 
     .venv/bin/python bench/eval_vmm_quality.py [--hours 1.0] [--seed 0] [--data DIR]
+        [--figure docs/figures/physics_hypothesis1.png]
 
 Procedure (what a user without the true parameters would do): seeded scenario split
 70:10:20 (uahl.data.splits); identify r_s, l_r, C_f, C_r on the training scenarios;
@@ -20,7 +21,7 @@ import numpy as np
 from uahl.data.io import load_dataset, read_recording
 from uahl.data.splits import split_scenarios
 from uahl.physics.api import vmm_outputs, vmm_quality
-from uahl.physics.hypothesis import hypothesis1, vmm1_residuals
+from uahl.physics.hypothesis import hypothesis1, hypothesis1_figure, vmm1_residuals
 from uahl.physics.identification import IdentificationConfig, identify
 from uahl.physics.noise import fit_vmm2
 from uahl.physics.quality import errors_deg, format_table
@@ -48,7 +49,7 @@ def drop_spun(recs, label: str):
     return kept
 
 
-def evaluate(train, val, test, label: str) -> None:
+def evaluate(train, val, test, label: str, figure: str | None = None) -> None:
     t0 = time.perf_counter()
     ident = identify(train, config=IdentificationConfig(n_boot=50))
     print(f"\n== {label}: identification on {sum(len(r) for r in train)} training samples")
@@ -59,6 +60,14 @@ def evaluate(train, val, test, label: str) -> None:
           f"{fit.model.config.measurement}")  # fmt: skip
     results = {}
     for name, model in fit.variants.items():
+        n = model.noise
+        # posterior weight on β̃: K_ββ = (P R⁻¹)_ββ = P_ββ / R_ββ for H = I and diagonal R
+        gain = np.median(np.concatenate([o.var_beta for o in model.run_batch(
+            [r.inputs for r in val])])) / n.r[0]  # fmt: skip
+        bound = n.procedure.get("at_lower_bound") or "none"
+        print(f"  {name:<13} R = diag({n.r[0]:.3g}, {n.r[2]:.3g}), Q = diag({n.q[0]:.3g}, "
+              f"{n.q[2]:.3g}) (SI, per step); at lower bound: {bound}; "
+              f"median gain on β̃ {gain:.2g}")  # fmt: skip
         outs = vmm_outputs(test, params, model)
         q = vmm_quality(test, outs)
         if not results:
@@ -76,6 +85,9 @@ def evaluate(train, val, test, label: str) -> None:
         segments=[len(r) for r in test],
     )
     print(h.summary())
+    if figure:
+        e_yaw, e_beta = (np.concatenate([p[i] for p in parts]) for i in (0, 1))
+        print(f"wrote {hypothesis1_figure(e_yaw, e_beta, h, figure)}")
     print(f"({time.perf_counter() - t0:.1f} s)")
 
 
@@ -84,6 +96,7 @@ def main() -> None:
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--data", type=str, default=None, help="a dataset folder instead")
+    ap.add_argument("--figure", type=str, default=None, help="Hypothesis 1 figure (PNG)")
     args = ap.parse_args()
     if args.data:
         recordings = load_dataset(args.data)
@@ -104,11 +117,12 @@ def main() -> None:
         if args.data
         else f"simulated benchmark ({args.hours} h, seed {args.seed})"
     )
-    evaluate(train, val, test, label + ", all test scenarios")
-    train, val, test = (
-        drop_spun(r, n) for r, n in ((train, "train"), (val, "val"), (test, "test"))
-    )
-    evaluate(train, val, test, label + ", spun scenarios left out")
+    evaluate(train, val, test, label + ", all test scenarios", args.figure)
+    kept = [drop_spun(r, n) for r, n in ((train, "train"), (val, "val"), (test, "test"))]
+    if any(len(k) < len(r) for k, r in zip(kept, (train, val, test), strict=True)):
+        evaluate(*kept, label + ", spun scenarios left out")
+    else:
+        print("\n(no scenario with reference |β| > 45°: nothing to leave out)")
     if SAMPLE.exists():
         rec = read_recording(SAMPLE)
         ident = identify([rec], config=IdentificationConfig(n_boot=50))

@@ -18,20 +18,36 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy import stats
 
 from uahl.data.io import load_dataset
 from uahl.data.splits import write_split
 from uahl.data.windows import WindowDataset
+from uahl.metrics import interval_coverage, point_metrics, student_t_nll
 from uahl.ml.checkpoint import load_model
-from uahl.ml.pipeline import (
-    SPLIT_FILE,
-    nll_and_coverage,
-    point_metrics_deg,
-    predict_windows,
-    prepare_data,
-)
+from uahl.ml.pipeline import SPLIT_FILE, predict_windows, prepare_data
 from uahl.ml.registry import MODEL_NAMES, make_config
 from uahl.ml.trainer import TrainConfig, train
+
+DEG = np.pi / 180
+
+
+def _point_row(beta_pred: np.ndarray, beta_true: np.ndarray) -> dict[str, float]:
+    """MAE (deg), MSE (deg²), MaxE (deg) at t = L, from ``uahl.metrics``."""
+    m = point_metrics(beta_pred, beta_true)
+    return {"mae_deg": m.mae_deg, "mse_deg2": m.mse_deg2, "maxe_deg": m.maxe_deg, "n": m.n}
+
+
+def _uncertainty_row(
+    beta_true: np.ndarray, mu: np.ndarray, sigma: np.ndarray, nu: np.ndarray
+) -> dict[str, float]:
+    """Student-t NLL with β in degrees and the 90 % central-interval coverage (inputs rad)."""
+    y, m, s = (np.asarray(a, dtype=np.float64) / DEG for a in (beta_true, mu, sigma))
+    half = s * stats.t.ppf(0.95, nu)
+    return {
+        "nll_deg": student_t_nll(m, s, nu, y),
+        "coverage_90": interval_coverage(m - half, m + half, y),
+    }
 
 
 def main() -> None:
@@ -90,7 +106,7 @@ def main() -> None:
         y = test.get_batch(np.arange(len(test)))["y"][:, 0].double().numpy()
         row = {
             "model": name,
-            **point_metrics_deg(pred["beta"], y),
+            **_point_row(pred["beta"], y),
             "train_windows": len(data.train),
             "epochs": len(result.history),
             "best_epoch": result.best_epoch,
@@ -98,8 +114,8 @@ def main() -> None:
             "parameters": sum(p.numel() for p in model.parameters()),
         }
         if "sigma" in pred:
-            row.update(nll_and_coverage(y, pred["beta"], pred["sigma"], pred["nu"]))
-            row["mean_delta_deg2"] = float(np.mean(pred["delta"]) / (np.pi / 180) ** 2)
+            row.update(_uncertainty_row(y, pred["beta"], pred["sigma"], pred["nu"]))
+            row["mean_delta_deg2"] = float(np.mean(pred["delta"]) / DEG**2)
         rows.append(row)
         print(json.dumps(row), flush=True)
 

@@ -33,27 +33,18 @@ def dataset(tmp_path):
     return folder
 
 
+def _train(runner, dataset, out, model, *options):
+    """``uahl train DATASET --model MODEL --out OUT OPTIONS… --no-progress``."""
+    return runner.invoke(
+        main,
+        ["train", str(dataset), "--model", model, "--out", str(out), *options, "--no-progress"],
+    )
+
+
 def test_train_then_predict(dataset, tmp_path):
     runner = CliRunner()
     out = tmp_path / "ckpt"
-    result = runner.invoke(
-        main,
-        [
-            "train",
-            str(dataset),
-            "--model",
-            "dnn",
-            "--out",
-            str(out),
-            "--epochs",
-            "2",
-            "--stride",
-            "3",
-            "--seed",
-            "3",
-            "--no-progress",
-        ],
-    )
+    result = _train(runner, dataset, out, "dnn", "--epochs", "2", "--stride", "3", "--seed", "3")
     assert result.exit_code == 0, result.output
     assert "dnn: 2 epoch(s)" in result.output
     split = json.loads((out / "split.json").read_text())
@@ -72,27 +63,17 @@ def test_train_then_predict(dataset, tmp_path):
     rec = synthetic_recording(400, name="rec00", seed=0, noise=0.005)
     first = frame[frame["recording"] == frame["recording"].iloc[0]].iloc[0]
     assert first["time"] == pytest.approx(rec.time[int(first["row"])], abs=1e-3)  # full precision
+    # A corrupt weights file is one clear line naming it, exit 2, no traceback.
+    (out / "model.safetensors").write_bytes(b"garbage")
+    result = runner.invoke(main, ["predict", str(out), str(dataset), "--out", str(pred_file)])
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert f"{out / 'model.safetensors'}: not a readable safetensors file" in result.output
 
 
 def test_predict_student_t_writes_delta_in_square_degrees(dataset, tmp_path):
     runner = CliRunner()
     out = tmp_path / "ckpt"
-    result = runner.invoke(
-        main,
-        [
-            "train",
-            str(dataset),
-            "--model",
-            "informer_star",
-            "--out",
-            str(out),
-            "--epochs",
-            "1",
-            "--stride",
-            "20",
-            "--no-progress",
-        ],
-    )
+    result = _train(runner, dataset, out, "informer_star", "--epochs", "1", "--stride", "20")
     assert result.exit_code == 0, result.output
     pred_file = tmp_path / "pred.csv"
     assert (

@@ -346,12 +346,32 @@ def test_no_model_sees_beta(name):
         model({**batch, "x_enc": with_beta})
 
 
-def test_outputs_at_t_L_depend_on_no_future_input():
-    """x_dec's future rows are zero by construction; the model never reads x_{t>L}."""
-    cfg = InformerConfig(**TINY)
+def test_outputs_at_t_L_depend_on_no_future_input_and_no_beta():
+    """From a recording: changing every input after t = L and β everywhere leaves the
+    estimate of window 0 bit-identical (its x_dec future rows are zeros); windows that
+    contain the changed rows do change (the perturbation is seen where it may be)."""
+    import dataclasses
+
+    from uahl.data.synthetic import synthetic_recording
+    from uahl.data.windows import Normalizer, WindowDataset
+
+    cfg = InformerConfig(**{**TINY, "encoder_length": 20, "context_length": 5})
+    rec = synthetic_recording(60, seed=0, noise=0.01)
+    ids = [s.scenario_id for s in rec.scenarios]
+    norm = Normalizer.fit([rec], ids)
+    kw = {"encoder_length": 20, "context_length": 5, "forecast_length": 5, "normalizer": norm}
+    row_t = int(WindowDataset([rec], **kw).window_table()["row_t"][0])
+    inputs = rec.inputs.copy()
+    inputs[row_t + 1 :] += 5.0
+    changed = dataclasses.replace(rec, inputs=inputs, target=rec.target + 0.1)
+    torch.manual_seed(0)
     model = Informer(cfg).eval()
-    batch = _batch(cfg=cfg)
-    assert model(batch)["mu"].shape == (3, 6)
+    outs = []
+    for r in (rec, changed):
+        ds = WindowDataset([r], **kw)
+        outs.append(model(ds.get_batch(np.arange(len(ds))))["mu"])
+    assert torch.equal(outs[0][0], outs[1][0])
+    assert not torch.equal(outs[0][1], outs[1][1])
 
 
 def test_paper_preset_size_and_compact_preset_changes_only_width():
@@ -433,3 +453,69 @@ def test_eval_model_exports_to_onnx_and_matches_onnxruntime():
         want = wrapper(other["x_enc"], other["x_dec"])
     for g, w in zip(got, want, strict=True):
         np.testing.assert_allclose(g, w.numpy(), rtol=1e-5, atol=1e-6)
+
+
+def _unfused_layer_forward(self, x_q, x_kv, *, keep_last=None):
+    """AttentionLayer as written from the equations: project Q, K, V for every row, attend,
+    project every context row (the layer's own forward re-associates this)."""
+    n, l_q, d_model = x_q.shape
+    h = self.n_heads
+    q = self.query(x_q).view(n, l_q, h, -1).transpose(1, 2)
+    k, v = self.key_value(x_kv).view(n, x_kv.shape[1], 2, h, -1).permute(2, 0, 3, 1, 4).unbind(0)
+    context = self.inner(q, k, v)
+    if keep_last is not None:
+        context = context[:, :, l_q - keep_last :]
+    return self.out(context.transpose(1, 2).reshape(n, context.shape[2], d_model))
+
+
+@pytest.mark.parametrize(
+    ("kind", "l_q", "l_k"), [("prob", 100, 100), ("prob", 50, 50), ("full", 6, 50)]
+)
+def test_lazy_row_and_folded_kv_projections_equal_the_unfused_layer(kind, l_q, l_k):
+    """Encoder ProbSparse (lazy rows projected once) and the decoder's cross-attention
+    (K/V folded into 6 queries) give the unfused values and gradients, float64."""
+    torch.manual_seed(0)
+    layer = AttentionLayer(64, 8, kind=kind).double().eval()
+    x_q = torch.randn(2, l_q, 64, dtype=torch.float64, requires_grad=True)
+    x_kv = x_q if kind == "prob" else torch.randn(2, l_k, 64, dtype=torch.float64)
+    if kind == "full":
+        assert layer._folds(l_q, l_k, 64)
+    else:
+        assert not layer.inner.all_active(l_q)
+    got = layer(x_q, x_kv)
+    want = _unfused_layer_forward(layer, x_q, x_kv)
+    torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)
+    params = [x_q, *layer.parameters()]
+    g_got = torch.autograd.grad(got.square().sum(), params)
+    g_want = torch.autograd.grad(want.square().sum(), params)
+    for a, b in zip(g_got, g_want, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+
+
+def test_paper_width_informer_equals_the_unfused_layers(monkeypatch):
+    """The whole Informer* at the paper width (d=512, H=8, L=100): same weights, same μ, σ, ν
+    to float32 tolerance before and after the FLOP cuts, in eval and in a training step."""
+    torch.manual_seed(0)
+    cfg = InformerConfig(dropout=0.0)
+    model = Informer(cfg)
+    batch = _batch(2, cfg)
+    initial = {k: v.clone() for k, v in model.state_dict().items()}
+
+    def run():
+        model.load_state_dict(initial)  # the training pass moves the BatchNorm statistics
+        with torch.no_grad():
+            out = model.eval()(batch)
+        model.train()  # random key sample from the global RNG, BatchNorm batch statistics
+        torch.manual_seed(1)
+        loss = model.loss(model(batch), batch["y"])
+        return out, loss, torch.autograd.grad(loss, list(model.parameters()), allow_unused=True)
+
+    got, loss_got, grads_got = run()
+    monkeypatch.setattr(AttentionLayer, "forward", _unfused_layer_forward)
+    want, loss_want, grads_want = run()
+    for key in ("mu", "sigma", "nu"):
+        torch.testing.assert_close(got[key], want[key], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(loss_got, loss_want, rtol=1e-4, atol=1e-5)
+    for a, b in zip(grads_got, grads_want, strict=True):
+        if a is not None:
+            torch.testing.assert_close(a, b, rtol=2e-3, atol=1e-5)

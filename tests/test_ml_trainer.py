@@ -114,13 +114,35 @@ def test_interrupt_mid_epoch_loses_nothing(tmp_path):
     _equal_states(straight.final_state, resumed.final_state)
 
 
-def test_checkpoint_files_load_without_pickle(tmp_path):
+class _Payload:
+    """Unpickling this creates a marker file: proof that a loader unpickled."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def test_checkpoint_files_load_without_pickle(tmp_path, monkeypatch):
+    import pickle
+
     result = _run(tmp_path / "run", epochs=1)
     out = result.out_dir
     for f in ("model.safetensors", "config.json", "normalizer.json", "train_log.csv"):
         assert (out / f).is_file()
     for f in ("optimizer.safetensors", "rng.safetensors", "state.json"):
         assert (out / "last" / f).is_file()
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a checkpoint loader unpickled")
+
+    with monkeypatch.context() as m:  # loading the model and the resume state: no pickle
+        for name in ("load", "loads", "Unpickler"):
+            m.setattr(pickle, name, refuse)
+        m.setattr(torch, "load", refuse)
+        ckpt.load_model(out)
+        ckpt.load_training_state(out / "last")
     model, norm, meta = ckpt.load_model(out)
     assert meta["model"] == "informer_star" and meta["config"]["d_model"] == 16
     assert float(model.target_scale) == pytest.approx(norm.target_std)
@@ -128,6 +150,11 @@ def test_checkpoint_files_load_without_pickle(tmp_path):
     (out / "model.safetensors").write_bytes(b"\x80\x04not a safetensors file")
     with pytest.raises(Exception):  # noqa: B017 (safetensors raises its own error type)
         ckpt.load_model(out)
+    marker = tmp_path / "unpickled"
+    (out / "model.safetensors").write_bytes(pickle.dumps(_Payload(marker)))
+    with pytest.raises(Exception):  # noqa: B017
+        ckpt.load_model(out)
+    assert not marker.exists()
 
 
 def test_optimizer_state_round_trip():

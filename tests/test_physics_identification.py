@@ -138,6 +138,15 @@ def test_fit_vmm2_estimates_r_and_q_and_saves_them(simulated, tmp_path):
     saved = json.loads((tmp_path / "m.json").read_text())
     assert saved["noise"]["q"] == list(model.noise.q)
     assert saved["noise"]["procedure"]["measurement_choice"]["chosen"] == best
+    # a q within a decade of the search's lower edge is flagged (the filter then ignores that z)
+    for variant in fit.variants.values():
+        proc = variant.noise.procedure
+        low = proc["log10_q_bounds"][0]
+        named = (("q_beta", variant.noise.q[0]), ("q_yaw_rate", variant.noise.q[2]))
+        assert set(proc["at_lower_bound"]) == {n for n, q in named if math.log10(q) <= low + 1.0}
+    # exact linear model: the paper's β̃ (≈ atan(ψ̇·track/v), no sideslip in it) carries nothing the
+    # model lacks, so its q_β goes to the bound
+    assert "q_beta" in fit.variants["paper"].noise.procedure["at_lower_bound"]
 
 
 # ---------------------------------------------------------------------------- Hypothesis 1

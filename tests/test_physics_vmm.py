@@ -244,6 +244,28 @@ def test_low_speed_holds_kinematic_relation():
     assert np.all(np.isfinite(out.beta)) and np.all(np.isfinite(out.var_beta))
 
 
+def test_standstill_and_signed_reverse_wheel_speeds():
+    """Standstill and reversing (signed wheel speeds < 0) take the kinematic hold: finite,
+    no division by v; VMM-1's ψ̇ follows the sign of v (a left steer in reverse yaws right)."""
+    model = Vmm2(P, NOISE)
+    n = 200
+    x = np.zeros((n, 9))
+    x[:, IDX["steering_wheel_angle"]] = 2.0  # rad at the wheel rim: θ_A ≈ 5.6°, left
+    speed = np.concatenate([np.zeros(50), -np.linspace(0.0, 1.5, n - 50)])  # stop, reverse
+    for key in ("fl", "fr", "rl", "rr"):
+        x[:, IDX[f"wheel_speed_{key}"]] = speed
+    kin = vmm1(x, P)
+    assert np.all(kin.yaw_rate[:50] == 0.0) and np.all(kin.yaw_rate[51:] < 0.0)
+    out = model.run(x)
+    assert np.all(np.isfinite(out.beta)) and np.all(np.isfinite(out.var_beta))
+    f11, f12, f21, f22, u1, u2 = model.transition(x)
+    assert np.all(np.array([f11, f12, f21, f22]) == 0.0)
+    np.testing.assert_allclose(u2, kin.yaw_rate, rtol=1e-14, atol=1e-18)
+    stream = model.stream()
+    streamed = np.array([stream.update(tuple(r))[0] for r in x])
+    np.testing.assert_allclose(streamed, out.beta, rtol=1e-11, atol=1e-15)
+
+
 def test_filter_tracks_linear_model_truth():
     x, beta, _ = random_drive(P, 3000, seed=5)
     for measurement, limit in (("steady_state", 0.05), ("paper", 0.1)):

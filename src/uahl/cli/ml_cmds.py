@@ -87,7 +87,7 @@ def train_cmd(
 ):
     """Train MODEL on the dataset folder DATA (a manifest.json folder or CSV/Parquet files).
 
-    Data-parallel: torchrun --nproc_per_node 2 -m uahl.cli train DATA --out DIR …
+    Data-parallel: torchrun --nproc_per_node 2 --no-python uahl train DATA --out DIR …
     """
     from uahl.ml.pipeline import train_on_folder
 

@@ -47,7 +47,7 @@ def sparse_budget(factor: int, length: int) -> int:
     return max(1, min(length, factor * math.ceil(math.log(length))))
 
 
-def prob_sparse_attention(
+def prob_sparse_active(
     q: Tensor,
     k: Tensor,
     v: Tensor,
@@ -57,12 +57,11 @@ def prob_sparse_attention(
     causal: bool,
     dropout_p: float = 0.0,
     scale: float | None = None,
-) -> Tensor:
-    """ProbSparse attention for given budgets; returns the context ``(N, H, L_Q, D)``.
+) -> tuple[Tensor, Tensor]:
+    """The active queries of ProbSparse: ``(context (N, H, u, D), indices (N, H, u))``.
 
-    ``q``: (N, H, L_Q, D); ``k``, ``v``: (N, H, L_K, D); ``key_sample``: (L_Q, U) key indices
-    (shared by batch and heads); ``n_top``: number ``u`` of active queries. ``causal``
-    requires ``L_Q == L_K`` (decoder self-attention).
+    The lazy rows are left to the caller (:func:`prob_sparse_attention` fills them in;
+    :class:`AttentionLayer` projects their common value once instead of row by row).
     """
     n, h, l_q, d = q.shape
     l_k = k.shape[2]
@@ -82,9 +81,39 @@ def prob_sparse_attention(
     weights = torch.softmax(rows, dim=-1)
     if dropout_p > 0.0:
         weights = dropout(weights, dropout_p, training=True)
-    active = torch.matmul(weights, v)  # (N, H, u, D)
+    return torch.matmul(weights, v), top  # (N, H, u, D), (N, H, u)
+
+
+def prob_sparse_attention(
+    q: Tensor,
+    k: Tensor,
+    v: Tensor,
+    *,
+    n_top: int,
+    key_sample: Tensor,
+    causal: bool,
+    dropout_p: float = 0.0,
+    scale: float | None = None,
+) -> Tensor:
+    """ProbSparse attention for given budgets; returns the context ``(N, H, L_Q, D)``.
+
+    ``q``: (N, H, L_Q, D); ``k``, ``v``: (N, H, L_K, D); ``key_sample``: (L_Q, U) key indices
+    (shared by batch and heads); ``n_top``: number ``u`` of active queries. ``causal``
+    requires ``L_Q == L_K`` (decoder self-attention).
+    """
+    n, h, l_q, d = q.shape
+    active, top = prob_sparse_active(
+        q,
+        k,
+        v,
+        n_top=n_top,
+        key_sample=key_sample,
+        causal=causal,
+        dropout_p=dropout_p,
+        scale=scale,
+    )
     if causal:  # lazy query i gets mean(v_0..v_i): the running MEAN, not the running sum
-        counts = torch.arange(1, l_k + 1, device=v.device, dtype=v.dtype).unsqueeze(-1)
+        counts = torch.arange(1, l_q + 1, device=v.device, dtype=v.dtype).unsqueeze(-1)
         context = v.cumsum(dim=2) / counts  # (N, H, L_Q, D)
     else:
         context = v.mean(dim=2, keepdim=True).expand(n, h, l_q, d)  # (N, H, L_Q, D)
@@ -132,6 +161,23 @@ class ProbAttention(nn.Module):
             uniform = uniform[rows][:, cols]
         idx = (uniform[:l_q, :u_keys] * l_k).long().clamp_(max=l_k - 1)
         return idx.to(device)
+
+    def all_active(self, l_q: int) -> bool:
+        """True when ``u ≥ L_Q``: every query is active and the layer is full attention."""
+        return sparse_budget(self.factor, l_q) >= l_q
+
+    def active(self, q: Tensor, k: Tensor, v: Tensor) -> tuple[Tensor, Tensor]:
+        """Context and indices of the active queries (see :func:`prob_sparse_active`)."""
+        l_q, l_k = q.shape[2], k.shape[2]
+        return prob_sparse_active(
+            q,
+            k,
+            v,
+            n_top=sparse_budget(self.factor, l_q),
+            key_sample=self.key_sample(l_q, l_k, q.device),
+            causal=self.causal,
+            dropout_p=self.dropout if self.training else 0.0,
+        )
 
     def forward(self, q: Tensor, k: Tensor, v: Tensor) -> Tensor:
         """q (N,H,L_Q,D), k/v (N,H,L_K,D) → context (N,H,L_Q,D)."""
@@ -215,14 +261,79 @@ class AttentionLayer(nn.Module):
 
         ``keep_last`` projects only the last rows: all queries still take part in the
         ProbSparse selection, but the output projection (position-wise) skips the rest.
+
+        Two re-associations give the same values with fewer FLOPs: unmasked ProbSparse
+        projects the lazy rows' common mean(V) once (:meth:`_sparse_output`), and full
+        attention with few queries folds the K/V projections into the queries
+        (:meth:`_folded_attention`, the decoder's cross-attention: 6 queries, 50 keys).
         """
         n, l_q, d_model = x_q.shape
         l_k = x_kv.shape[1]
         h = self.n_heads
         q = self.query(x_q).view(n, l_q, h, -1).transpose(1, 2)  # (N, H, L_Q, D)
-        k, v = self.key_value(x_kv).view(n, l_k, 2, h, -1).permute(2, 0, 3, 1, 4).unbind(0)
-        context = self.inner(q, k, v)  # (N, H, L_Q, D)
+        if keep_last is None and self._folds(l_q, l_k, d_model):
+            context = self._folded_attention(q, x_kv)
+        else:
+            k, v = self.key_value(x_kv).view(n, l_k, 2, h, -1).permute(2, 0, 3, 1, 4).unbind(0)
+            inner = self.inner
+            if (
+                keep_last is None
+                and isinstance(inner, ProbAttention)
+                and not inner.causal
+                and not inner.all_active(l_q)
+            ):
+                return self._sparse_output(*inner.active(q, k, v), v, l_q)
+            context = inner(q, k, v)  # (N, H, L_Q, D)
         if keep_last is not None:
             context = context[:, :, l_q - keep_last :]
         context = context.transpose(1, 2).reshape(n, context.shape[2], d_model)
         return self.out(context)
+
+    def _folds(self, l_q: int, l_k: int, d_model: int) -> bool:
+        """Fold K/V into the queries when it costs fewer FLOPs (unmasked full attention).
+
+        Per sample and head-sum: unfolded ≈ 2·L_K·d² (K, V) + 2·L_Q·L_K·d; folded ≈
+        2·L_Q·d² (q·W_k, pooled·W_vᵀ) + 2·H·L_Q·L_K·d (scores and pooling in model space).
+        """
+        inner = self.inner
+        if not isinstance(inner, FullAttention) or inner.causal:
+            return False
+        return l_q * (d_model + self.n_heads * l_k) < l_k * (d_model + l_q)
+
+    def _folded_attention(self, q: Tensor, x_kv: Tensor) -> Tensor:
+        """Full attention with K = x W_kᵀ + b_k and V = x W_vᵀ + b_v never formed.
+
+        q·k_j = (q W_k)·x_j + q·b_k, and the last term is the same for every key, so the
+        softmax drops it; Σ_j w_j v_j = (Σ_j w_j x_j) W_vᵀ + (Σ_j w_j) b_v.
+        Returns the context (N, H, L_Q, D).
+        """
+        h, dh = q.shape[1], q.shape[3]
+        d_model = h * dh
+        weight, bias = self.key_value.weight, self.key_value.bias
+        w_k = weight[:d_model].view(h, dh, d_model)  # rows of K for head h
+        w_v = weight[d_model:].view(h, dh, d_model)
+        memory = x_kv.unsqueeze(1)  # (N, 1, L_K, d)
+        q_model = torch.matmul(q, w_k)  # (N, H, L_Q, d)
+        scores = torch.matmul(q_model, memory.transpose(-2, -1)) / math.sqrt(dh)
+        weights = torch.softmax(scores, dim=-1)  # (N, H, L_Q, L_K)
+        if self.training and self.inner.dropout > 0.0:
+            weights = dropout(weights, self.inner.dropout, training=True)
+        pooled = torch.matmul(weights, memory)  # (N, H, L_Q, d)
+        context = torch.matmul(pooled, w_v.transpose(-2, -1))  # (N, H, L_Q, D)
+        return context + weights.sum(-1, keepdim=True) * bias[d_model:].view(h, 1, dh)
+
+    def _sparse_output(self, active: Tensor, top: Tensor, v: Tensor, l_q: int) -> Tensor:
+        """Output projection of unmasked ProbSparse without projecting the lazy rows.
+
+        Every lazy (row, head) holds mean(V), so every row's output is out(mean V) plus,
+        for each head where it is active, (active − mean V)·W_outᵀ of that head.
+        active (N, H, u, D), top (N, H, u), v (N, H, L_K, D) → (N, L_Q, d).
+        """
+        n, h, u, dh = active.shape
+        d_model = h * dh
+        mean_v = v.mean(dim=2)  # (N, H, D)
+        base = self.out(mean_v.reshape(n, 1, d_model))  # (N, 1, d), with the bias
+        w_out = self.out.weight.view(d_model, h, dh).permute(1, 2, 0)  # (H, D, d)
+        extra = torch.matmul(active - mean_v.unsqueeze(2), w_out)  # (N, H, u, d)
+        rows = top.reshape(n, h * u, 1).expand(n, h * u, d_model)
+        return base.expand(n, l_q, d_model).scatter_add(1, rows, extra.reshape(n, h * u, d_model))

@@ -19,94 +19,84 @@ from uahl.ml.interface import SideslipModel, WindowSpec
 from uahl.signals import N_INPUTS
 
 
-def _validate(name: str, checks: dict[str, bool], obj: object) -> None:
-    bad = [k for k, ok in checks.items() if not ok]
-    if bad:
-        raise ValueError(f"invalid {name}: " + ", ".join(f"{k}={getattr(obj, k)!r}" for k in bad))
+@dataclass(frozen=True)
+class PointModelConfig(WindowSpec):
+    """What the three baselines share: training defaults (lr 1e-3; their papers give
+    none) and the validation of their size fields."""
+
+    learning_rate: float = 1e-3
+    batch_size: int = 128
+    epochs: int = 20
+
+    def _check(self, checks: dict[str, bool]) -> None:
+        """Raise one ValueError naming every field whose check is False."""
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            fields = ", ".join(f"{k}={getattr(self, k)!r}" for k in bad)
+            raise ValueError(f"invalid {type(self).__name__}: {fields}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
 
 
 @dataclass(frozen=True)
-class DNNConfig(WindowSpec):
+class DNNConfig(PointModelConfig):
     """Dynamic Neural Network: FFN on a tapped delay line of the last ``taps`` steps."""
 
     taps: int = 10
     hidden: tuple[int, ...] = (64, 64)
     dropout: float = 0.0
-    learning_rate: float = 1e-3
-    batch_size: int = 128
-    epochs: int = 20
 
     def __post_init__(self) -> None:
         super().__post_init__()
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-        _validate(
-            "DNNConfig",
+        self._check(
             {
                 "taps": 1 <= self.taps <= self.encoder_length,
                 "hidden": len(self.hidden) == 2 and all(h >= 1 for h in self.hidden),
                 "dropout": 0.0 <= self.dropout < 1.0,
-            },
-            self,
+            }
         )
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 @dataclass(frozen=True)
-class ANNSSEConfig(WindowSpec):
+class ANNSSEConfig(PointModelConfig):
     """ANN-SSE: 2-layer LSTM over the window, last hidden state → β."""
 
     hidden: int = 64
     layers: int = 2
     dropout: float = 0.0
-    learning_rate: float = 1e-3
-    batch_size: int = 128
-    epochs: int = 20
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _validate(
-            "ANNSSEConfig",
+        self._check(
             {
                 "hidden": self.hidden >= 1,
                 "layers": self.layers >= 1,
                 "dropout": 0.0 <= self.dropout < 1.0,
-            },
-            self,
+            }
         )
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 @dataclass(frozen=True)
-class RANNConfig(WindowSpec):
+class RANNConfig(PointModelConfig):
     """RANN: input projection → GRU over the window → MLP head on the last state."""
 
     projection: int = 32
     hidden: int = 64
     head_hidden: int = 32
     layers: int = 1
-    learning_rate: float = 1e-3
-    batch_size: int = 128
-    epochs: int = 20
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _validate(
-            "RANNConfig",
+        self._check(
             {
                 "projection": self.projection >= 1,
                 "hidden": self.hidden >= 1,
                 "head_hidden": self.head_hidden >= 1,
                 "layers": self.layers >= 1,
-            },
-            self,
+            }
         )
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 class DynamicNN(SideslipModel):

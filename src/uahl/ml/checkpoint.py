@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from uahl.atomic import atomic_path, write_text_atomic
@@ -34,6 +35,16 @@ OPTIMIZER_FILE, RNG_FILE, STATE_FILE = "optimizer.safetensors", "rng.safetensors
 def _save_tensors(path: Path, tensors: dict[str, torch.Tensor], meta: dict[str, str]) -> None:
     with atomic_path(path) as tmp:
         save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, tmp, meta)
+
+
+def _read_tensors(path: Path, device: str = "cpu") -> dict[str, torch.Tensor]:
+    """safetensors file → tensors; a missing or corrupt file is a DataError naming it."""
+    if not path.is_file():
+        raise DataError("missing checkpoint file", file=str(path))
+    try:
+        return load_file(path, device=device)
+    except (SafetensorError, OSError) as exc:
+        raise DataError(f"not a readable safetensors file: {exc}", file=str(path)) from exc
 
 
 def save_model(
@@ -86,9 +97,7 @@ def load_model(
         raise DataError(f"bad model config: {exc}", file=str(directory / CONFIG_FILE)) from exc
     model = build_model(data["model"], config)
     weights_path = directory / MODEL_FILE
-    if not weights_path.is_file():
-        raise DataError("missing model weights", file=str(weights_path))
-    state = load_file(weights_path, device=str(map_location))
+    state = _read_tensors(weights_path, device=str(map_location))
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as exc:
@@ -183,8 +192,8 @@ def load_training_state(
     except (OSError, json.JSONDecodeError) as exc:
         raise DataError(f"cannot read training state: {exc}", file=str(directory)) from exc
     return (
-        load_file(directory / MODEL_FILE),
-        load_file(directory / OPTIMIZER_FILE),
-        load_file(directory / RNG_FILE),
+        _read_tensors(directory / MODEL_FILE),
+        _read_tensors(directory / OPTIMIZER_FILE),
+        _read_tensors(directory / RNG_FILE),
         state,
     )

@@ -11,12 +11,15 @@ from __future__ import annotations
 from torch import Tensor, nn
 
 from uahl.ml.attention import AttentionKind, AttentionLayer
-from uahl.ml.dropout import Dropout
-from uahl.ml.encoder import FeedForward
+from uahl.ml.encoder import EncoderLayer
 
 
-class DecoderLayer(nn.Module):
-    """x = LN(x + Drop(masked A_s(x))); x = LN(x + Drop(A(x, F_enc))); x = LN(x + FFN(x))."""
+class DecoderLayer(EncoderLayer):
+    """x = LN(x + Drop(masked A_s(x))); x = LN(x + Drop(A(x, F_enc))); x = LN(x + FFN(x)).
+
+    The encoder layer with a causal self-attention (``attention``, ``norm1``), a full
+    cross-attention (``cross_attention``, ``norm2``) and the feed-forward (``norm3``).
+    """
 
     def __init__(
         self,
@@ -30,25 +33,21 @@ class DecoderLayer(nn.Module):
         max_len: int,
         sample_seed: int,
     ) -> None:
-        super().__init__()
-        self.self_attention = AttentionLayer(
+        super().__init__(
             d_model,
             n_heads,
-            kind=attention,
-            causal=True,
+            d_ff,
+            attention=attention,
             factor=factor,
             dropout=dropout,
             max_len=max_len,
             sample_seed=sample_seed,
+            causal=True,
         )
         self.cross_attention = AttentionLayer(
             d_model, n_heads, kind="full", causal=False, dropout=dropout
         )
-        self.feed_forward = FeedForward(d_model, d_ff, dropout)
-        self.norm1 = nn.LayerNorm(d_model)
-        self.norm2 = nn.LayerNorm(d_model)
         self.norm3 = nn.LayerNorm(d_model)
-        self.dropout = Dropout(dropout)
 
     def forward(self, x: Tensor, memory: Tensor, *, keep_last: int | None = None) -> Tensor:
         """x (N, L_dec, d), memory (N, L_enc, d) → (N, L_dec or keep_last, d).
@@ -56,7 +55,7 @@ class DecoderLayer(nn.Module):
         Everything after the self-attention is position-wise in the queries, so with
         ``keep_last`` only the rows that are returned are computed (same values).
         """
-        attended = self.self_attention(x, x, keep_last=keep_last)
+        attended = self.attention(x, x, keep_last=keep_last)
         if keep_last is not None:
             x = x[:, x.shape[1] - keep_last :]
         x = self.norm1(x + self.dropout(attended))

@@ -28,7 +28,10 @@ class FeedForward(nn.Module):
 
 
 class EncoderLayer(nn.Module):
-    """x = LN(x + Drop(A_s(x))); x = LN(x + FFN(x)); (N, L, d) → (N, L, d)."""
+    """x = LN(x + Drop(A_s(x))); x = LN(x + FFN(x)); (N, L, d) → (N, L, d).
+
+    ``causal=True`` masks the self-attention (the decoder layer builds on this one).
+    """
 
     def __init__(
         self,
@@ -41,13 +44,14 @@ class EncoderLayer(nn.Module):
         dropout: float,
         max_len: int,
         sample_seed: int,
+        causal: bool = False,
     ) -> None:
         super().__init__()
         self.attention = AttentionLayer(
             d_model,
             n_heads,
             kind=attention,
-            causal=False,
+            causal=causal,
             factor=factor,
             dropout=dropout,
             max_len=max_len,

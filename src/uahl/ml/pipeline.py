@@ -190,35 +190,8 @@ def predict_folder(
     return frame
 
 
-def point_metrics_deg(beta_pred: np.ndarray, beta_true: np.ndarray) -> dict[str, float]:
-    """MAE (deg), MSE (deg²), MaxE (deg) at t = L (paper "Evaluation metrics")."""
-    err = (np.asarray(beta_pred) - np.asarray(beta_true)) / DEG
-    return {
-        "mae_deg": float(np.mean(np.abs(err))),
-        "mse_deg2": float(np.mean(err**2)),
-        "maxe_deg": float(np.max(np.abs(err))),
-        "n": int(err.size),
-    }
-
-
-def nll_and_coverage(
-    beta_true: np.ndarray, mu: np.ndarray, sigma: np.ndarray, nu: np.ndarray, level: float = 0.9
-) -> dict[str, float]:
-    """Mean Student-t NLL of β measured in deg, and the share of β inside the central
-    ``level`` interval (inputs in rad)."""
-    from scipy import stats
-
-    y, m, s = (np.asarray(a, dtype=np.float64) / DEG for a in (beta_true, mu, sigma))
-    nll = -stats.t.logpdf(y, np.asarray(nu), loc=m, scale=s)
-    half = s * stats.t.ppf(0.5 + level / 2, np.asarray(nu))
-    inside = np.abs(y - m) <= half
-    return {"nll_deg": float(np.mean(nll)), f"coverage_{int(level * 100)}": float(inside.mean())}
-
-
 __all__ = [
     "PreparedData",
-    "point_metrics_deg",
-    "nll_and_coverage",
     "predict_folder",
     "predict_windows",
     "prepare_data",

@@ -243,6 +243,8 @@ def train(
     if len(train_data) == 0 or len(val_data) == 0:
         raise ValueError(
             f"need training and validation windows, got {len(train_data)} and {len(val_data)}"
+            f" (a window needs L + F = {model_config.encoder_length + model_config.forecast_length}"
+            " consecutive rows inside one scenario)"
         )
 
     torch.manual_seed(config.seed)  # identical initial weights on every rank

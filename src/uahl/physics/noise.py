@@ -147,10 +147,10 @@ def fit_q(
         if res.fun <= min(values):
             best = res.x
     q = (float(10.0 ** best[0]), 0.0, float(10.0 ** best[1]))
-    # A q at the search's lower edge means "trust the model": the filter then all but
-    # ignores that measurement (gain ~ P/R → 0), so measurement variants give ~equal β.
+    # A q within a decade of the search's lower edge means "trust the model": the filter
+    # then all but ignores that measurement (gain P/R → 0); variants then give ~equal β.
     at_lower = [name for name, x in zip(("q_beta", "q_yaw_rate"), best, strict=True)
-                if x <= lo + 0.5]  # fmt: skip
+                if x <= lo + 1.0]  # fmt: skip
     info = {
         "Q": f"diag(q_beta, q_yaw_rate) minimising validation {objective} "
         "(log10 grid, then Nelder-Mead)",
