@@ -31,8 +31,9 @@ COMMANDS: list[click.Command] = []
 @click.option(
     "--epochs",
     type=click.IntRange(1),
-    default=None,
-    help="Override the compact ML preset's epochs.",
+    default=3,
+    show_default=True,
+    help="Epochs of the compact ML training (about 2 min each on 2 idle cores).",
 )
 @click.option("--no-progress", is_flag=True, help="No progress bars.")
 def demo(
