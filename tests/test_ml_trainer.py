@@ -183,7 +183,8 @@ def _free_port() -> int:
 
 
 def _global_batch_gradients(model_cfg, batch, info):
-    """Gradients of the global batch mean loss, computed the way the trainer does."""
+    """Gradients of the global batch mean loss, computed the way the trainer does, in
+    float64 so that the comparison tests the algebra, not float32 summation order."""
     from uahl.ml.distributed import convert_global_batchnorm, shard
     from uahl.ml.registry import build_model
 
@@ -191,6 +192,8 @@ def _global_batch_gradients(model_cfg, batch, info):
     model = build_model("informer_star", model_cfg)
     model.set_target_scaling(0.0, 0.02)
     model.set_key_generator(torch.Generator().manual_seed(1))
+    model = model.double()
+    batch = {k: v.double() if v.is_floating_point() else v for k, v in batch.items()}
     net = model
     if info.active:
         model = convert_global_batchnorm(model)

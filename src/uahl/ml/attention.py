@@ -307,20 +307,25 @@ class AttentionLayer(nn.Module):
         softmax drops it; Σ_j w_j v_j = (Σ_j w_j x_j) W_vᵀ + (Σ_j w_j) b_v.
         Returns the context (N, H, L_Q, D).
         """
-        h, dh = q.shape[1], q.shape[3]
+        n, h, l_q, dh = q.shape
         d_model = h * dh
         weight, bias = self.key_value.weight, self.key_value.bias
         w_k = weight[:d_model].view(h, dh, d_model)  # rows of K for head h
         w_v = weight[d_model:].view(h, dh, d_model)
-        memory = x_kv.unsqueeze(1)  # (N, 1, L_K, d)
-        q_model = torch.matmul(q, w_k)  # (N, H, L_Q, d)
-        scores = torch.matmul(q_model, memory.transpose(-2, -1)) / math.sqrt(dh)
-        weights = torch.softmax(scores, dim=-1)  # (N, H, L_Q, L_K)
+        # Heads as the bmm batch (no copy of the weights per sample), then heads × queries
+        # as the rows of one (N, H·L_Q, d) matrix against the shared memory.
+        q_heads = q.transpose(0, 1).reshape(h, n * l_q, dh)
+        q_model = torch.bmm(q_heads, w_k).view(h, n, l_q, d_model).transpose(0, 1)
+        q_model = q_model.reshape(n, h * l_q, d_model)
+        scores = torch.bmm(q_model, x_kv.transpose(1, 2)) / math.sqrt(dh)  # (N, H·L_Q, L_K)
+        weights = torch.softmax(scores, dim=-1)
         if self.training and self.inner.dropout > 0.0:
             weights = dropout(weights, self.inner.dropout, training=True)
-        pooled = torch.matmul(weights, memory)  # (N, H, L_Q, d)
-        context = torch.matmul(pooled, w_v.transpose(-2, -1))  # (N, H, L_Q, D)
-        return context + weights.sum(-1, keepdim=True) * bias[d_model:].view(h, 1, dh)
+        pooled = torch.bmm(weights, x_kv)  # (N, H·L_Q, d)
+        pooled = pooled.view(n, h, l_q, d_model).transpose(0, 1).reshape(h, n * l_q, d_model)
+        context = torch.bmm(pooled, w_v.transpose(1, 2)).view(h, n, l_q, dh).transpose(0, 1)
+        mass = weights.sum(-1).view(n, h, l_q, 1)  # 1 without dropout
+        return context + mass * bias[d_model:].view(h, 1, dh)  # (N, H, L_Q, D)
 
     def _sparse_output(self, active: Tensor, top: Tensor, v: Tensor, l_q: int) -> Tensor:
         """Output projection of unmasked ProbSparse without projecting the lazy rows.
@@ -334,6 +339,13 @@ class AttentionLayer(nn.Module):
         mean_v = v.mean(dim=2)  # (N, H, D)
         base = self.out(mean_v.reshape(n, 1, d_model))  # (N, 1, d), with the bias
         w_out = self.out.weight.view(d_model, h, dh).permute(1, 2, 0)  # (H, D, d)
-        extra = torch.matmul(active - mean_v.unsqueeze(2), w_out)  # (N, H, u, d)
-        rows = top.reshape(n, h * u, 1).expand(n, h * u, d_model)
-        return base.expand(n, l_q, d_model).scatter_add(1, rows, extra.reshape(n, h * u, d_model))
+        # Heads as the bmm batch: (H, N·u, D) @ (H, D, d); no per-sample copy of W_out.
+        delta = (active - mean_v.unsqueeze(2)).transpose(0, 1).reshape(h, n * u, dh)
+        extra = torch.bmm(delta, w_out).reshape(h * n * u, d_model)
+        sample = torch.arange(n, device=top.device).view(1, n, 1) * l_q
+        rows = (top.transpose(0, 1) + sample).reshape(-1)  # flat (sample, row) of each extra
+        flat = base.expand(n, l_q, d_model).reshape(n * l_q, d_model)
+        # scatter_add, not index_add: the ONNX export of index_add drops repeated rows (a row
+        # active in several heads); ScatterElements with reduction "add" sums them.
+        index = rows.unsqueeze(1).expand(rows.shape[0], d_model)
+        return flat.scatter_add(0, index, extra).view(n, l_q, d_model)

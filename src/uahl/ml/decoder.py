@@ -21,29 +21,9 @@ class DecoderLayer(EncoderLayer):
     cross-attention (``cross_attention``, ``norm2``) and the feed-forward (``norm3``).
     """
 
-    def __init__(
-        self,
-        d_model: int,
-        n_heads: int,
-        d_ff: int,
-        *,
-        attention: AttentionKind,
-        factor: int,
-        dropout: float,
-        max_len: int,
-        sample_seed: int,
-    ) -> None:
-        super().__init__(
-            d_model,
-            n_heads,
-            d_ff,
-            attention=attention,
-            factor=factor,
-            dropout=dropout,
-            max_len=max_len,
-            sample_seed=sample_seed,
-            causal=True,
-        )
+    causal = True
+
+    def _add_blocks(self, d_model: int, n_heads: int, dropout: float) -> None:
         self.cross_attention = AttentionLayer(
             d_model, n_heads, kind="full", causal=False, dropout=dropout
         )

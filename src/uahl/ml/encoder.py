@@ -30,8 +30,11 @@ class FeedForward(nn.Module):
 class EncoderLayer(nn.Module):
     """x = LN(x + Drop(A_s(x))); x = LN(x + FFN(x)); (N, L, d) → (N, L, d).
 
-    ``causal=True`` masks the self-attention (the decoder layer builds on this one).
+    The decoder layer builds on this one: it sets ``causal`` (masked self-attention) and
+    adds its blocks in :meth:`_add_blocks`.
     """
+
+    causal: bool = False
 
     def __init__(
         self,
@@ -44,14 +47,13 @@ class EncoderLayer(nn.Module):
         dropout: float,
         max_len: int,
         sample_seed: int,
-        causal: bool = False,
     ) -> None:
         super().__init__()
         self.attention = AttentionLayer(
             d_model,
             n_heads,
             kind=attention,
-            causal=causal,
+            causal=self.causal,
             factor=factor,
             dropout=dropout,
             max_len=max_len,
@@ -61,6 +63,10 @@ class EncoderLayer(nn.Module):
         self.norm1 = nn.LayerNorm(d_model)
         self.norm2 = nn.LayerNorm(d_model)
         self.dropout = Dropout(dropout)
+        self._add_blocks(d_model, n_heads, dropout)
+
+    def _add_blocks(self, d_model: int, n_heads: int, dropout: float) -> None:
+        """Extra blocks of a subclass (none here)."""
 
     def forward(self, x: Tensor) -> Tensor:
         x = self.norm1(x + self.dropout(self.attention(x, x)))
@@ -124,6 +130,11 @@ class Encoder(nn.Module):
         self.distilling = nn.ModuleList(
             DistillingLayer(d_model) for _ in range(n_layers - 1 if distil else 0)
         )
+        for layer in self.layers[: len(self.distilling)]:
+            # Conv → BatchNorm follows: a per-channel constant (this LayerNorm's bias) is
+            # removed exactly, so the bias would get a round-off gradient that Adam turns
+            # into ±lr steps. Same outputs without it.
+            layer.norm2 = nn.LayerNorm(d_model, bias=False)
         self.norm = nn.LayerNorm(d_model)
 
     def forward(self, x: Tensor) -> Tensor:
