@@ -6,10 +6,12 @@ A crash or a full disk never leaves a half-written result under the final name.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 
 def _umask() -> int:
@@ -39,3 +41,14 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(text)
+
+
+def read_json(path: str | os.PathLike, *, what: str) -> Any:
+    """Parse a JSON file; an unreadable or invalid file is a DataError naming it."""
+    from uahl.errors import DataError
+
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise DataError(f"cannot read {what}: {exc}", file=str(path)) from exc

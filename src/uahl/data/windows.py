@@ -25,7 +25,6 @@ import math
 import os
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -33,7 +32,7 @@ import torch
 from torch.utils.data import Dataset
 
 from uahl import signals
-from uahl.atomic import write_text_atomic
+from uahl.atomic import read_json, write_text_atomic
 from uahl.data.recording import Recording
 from uahl.errors import DataError
 
@@ -202,12 +201,7 @@ class Normalizer:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Normalizer:
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise DataError(f"cannot read normaliser: {exc}", file=str(path)) from exc
-        return cls.from_dict(data, source=str(path))
+        return cls.from_dict(read_json(path, what="normaliser"), source=str(path))
 
 
 class WindowDataset(Dataset):

@@ -10,9 +10,8 @@ import json
 import math
 import os
 from dataclasses import asdict, dataclass, fields, replace
-from pathlib import Path
 
-from uahl.atomic import write_text_atomic
+from uahl.atomic import read_json, write_text_atomic
 
 
 @dataclass(frozen=True)
@@ -86,11 +85,7 @@ class VehicleParams:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> VehicleParams:
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{path}: cannot read vehicle parameters: {exc}") from exc
+        data = read_json(path, what="vehicle parameters")
         return cls.from_dict(data.get("vehicle_params", data), source=str(path))
 
 

@@ -45,12 +45,11 @@ import math
 import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
-from uahl.atomic import write_text_atomic
+from uahl.atomic import read_json, write_text_atomic
 from uahl.errors import UahlError
 from uahl.physics.params import VehicleParams
 from uahl.physics.vmm1 import _AY, _FL, _FR, _RL, _RR, _SW, _YAW, vehicle_speed
@@ -798,12 +797,7 @@ class Vmm2:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Vmm2:
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise UahlError(f"{path}: cannot read VMM-2 model: {exc}") from exc
-        return cls.from_dict(data, source=str(path))
+        return cls.from_dict(read_json(path, what="VMM-2 model"), source=str(path))
 
 
 class Vmm2Stream:
