@@ -44,9 +44,8 @@ class DemoConfig:
     workers: int = 2
     model: str = "informer_star"
     ml_preset: str = "compact"
-    epochs: int | None = 3
-    """ML epochs (None: the preset's 5). Three keep the default demo near ten minutes on
-    two CPU cores; the compact preset's early stopping still applies."""
+    epochs: int | None = None
+    """Override the ML preset's epoch count (None: the compact preset's 5, early stopping)."""
     progress: bool = True
 
     def __post_init__(self) -> None:

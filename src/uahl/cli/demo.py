@@ -31,9 +31,8 @@ COMMANDS: list[click.Command] = []
 @click.option(
     "--epochs",
     type=click.IntRange(1),
-    default=3,
-    show_default=True,
-    help="Epochs of the compact ML training (about 2 min each on 2 idle cores).",
+    default=None,
+    help="Override the compact preset's 5 ML epochs (about 30 s each on 2 idle cores).",
 )
 @click.option("--no-progress", is_flag=True, help="No progress bars.")
 def demo(
