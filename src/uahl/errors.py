@@ -29,3 +29,7 @@ class DataError(UahlError, ValueError):
             if part
         )
         super().__init__(f"{where}: {message}" if where else message)
+
+
+class ConfigError(UahlError, ValueError):
+    """A configuration value (an option, a JSON config, a preset name) that is not allowed."""
