@@ -15,6 +15,7 @@ from dataclasses import dataclass
 KMH = 1.0 / 3.6  # m/s per km/h
 DEG = math.pi / 180.0  # rad per deg
 SAMPLE_RATE_HZ = 50.0  # ReV-StED onboard rate
+G = 9.80665  # m/s^2, standard gravity (ISO 80000-3); the only value of g in the package
 
 
 @dataclass(frozen=True)
@@ -161,6 +162,18 @@ INPUT_KEYS: tuple[str, ...] = tuple(c.key for c in INPUT_CHANNELS)
 
 #: Column index of each input channel, e.g. ``IDX["yaw_rate"] == 2``.
 IDX: dict[str, int] = {c.key: i for i, c in enumerate(INPUT_CHANNELS)}
+#: Public column indices of x_t, for code that indexes input arrays directly.
+I_SPEEDOMETER = IDX["speedometer"]
+I_STEERING = IDX["steering_wheel_angle"]
+I_YAW_RATE = IDX["yaw_rate"]
+I_LAT_ACC = IDX["lateral_acceleration"]
+I_BRAKE = IDX["brake_pressure"]
+I_WHEEL_FL = IDX["wheel_speed_fl"]
+I_WHEEL_FR = IDX["wheel_speed_fr"]
+I_WHEEL_RL = IDX["wheel_speed_rl"]
+I_WHEEL_RR = IDX["wheel_speed_rr"]
+I_WHEELS: tuple[int, int, int, int] = (I_WHEEL_FL, I_WHEEL_FR, I_WHEEL_RL, I_WHEEL_RR)
+
 WHEEL_SPEED_KEYS: tuple[str, ...] = (
     WHEEL_SPEED_FL.key,
     WHEEL_SPEED_FR.key,
