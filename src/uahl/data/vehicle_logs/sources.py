@@ -1,0 +1,337 @@
+"""Logged signals out of MDF4 files (asammdf) and CAN logs (python-can + a cantools DBC).
+
+Each signal keeps its own timestamps (absolute seconds, Unix epoch): MDF channel times are
+relative to the measurement's start time in the file header; BLF and ASC frames carry
+their own. Nothing is resampled here (see :mod:`uahl.data.vehicle_logs.build`).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from uahl.data.vehicle_logs._extra import require
+from uahl.data.vehicle_logs.channel_map import MapEntry
+from uahl.errors import DataError
+
+MDF_SUFFIXES = (".mf4", ".mdf")
+CAN_SUFFIXES = (".blf", ".asc")
+LOG_SUFFIXES = MDF_SUFFIXES + CAN_SUFFIXES
+
+
+@dataclass
+class RawSignal:
+    """One logged signal as the file holds it (file units, the file's sign)."""
+
+    name: str
+    time: np.ndarray
+    values: np.ndarray
+    unit: str
+    origin: str
+    """Where it came from, for messages: ``MDF group 3`` or ``CAN 0x1A0 ESP_21 (bus 0)``."""
+
+
+@dataclass
+class LogContents:
+    """What a log holds: its signals by name and, for CAN logs, frame statistics."""
+
+    signals: dict[str, list[RawSignal]]
+    n_frames: int = 0
+    n_error_frames: int = 0
+    error_frame_times: list[float] = field(default_factory=list)
+    unknown_ids: dict[int, int] = field(default_factory=dict)
+    """Frame ID -> number of frames, for IDs the DBC does not define."""
+
+
+def is_vehicle_log(path: str | os.PathLike) -> bool:
+    return Path(path).suffix.lower() in LOG_SUFFIXES
+
+
+# --------------------------------------------------------------------------- MDF4
+
+
+def _open_mdf(path: Path):
+    asammdf = require("asammdf", "reading MDF4 files")
+    if not path.is_file():
+        raise DataError("file does not exist", file=str(path))
+    try:
+        return asammdf.MDF(path)
+    except Exception as exc:  # asammdf raises many unrelated types for a broken file
+        raise DataError(f"not a readable MDF file: {exc}", file=str(path)) from exc
+
+
+def _mdf_start(mdf) -> float:
+    return float(mdf.header.start_time.timestamp())
+
+
+def _mdf_signal(mdf, path: Path, name: str, group: int, index: int, t0: float) -> RawSignal:
+    try:
+        sig = mdf.get(name, group=group, index=index)
+    except Exception as exc:
+        raise DataError(f"channel {name!r} cannot be read: {exc}", file=str(path)) from exc
+    values = np.asarray(sig.samples)
+    if values.dtype.kind not in "iufb" or values.ndim != 1:
+        raise DataError(f"channel {name!r} is not a numeric scalar signal", file=str(path))
+    unit = sig.unit if isinstance(sig.unit, str) else ""
+    return RawSignal(name, t0 + np.asarray(sig.timestamps, dtype=np.float64),
+                     values.astype(np.float64), unit, f"MDF group {group}")  # fmt: skip
+
+
+def _mdf_occurrences(mdf, name: str) -> list[tuple[int, int]]:
+    masters = {(g, i) for g, grp in enumerate(mdf.groups) for i, ch in enumerate(grp.channels)
+               if getattr(ch, "channel_type", 0) in (2, 3)}  # fmt: skip
+    return [occ for occ in mdf.channels_db.get(name, ()) if tuple(occ) not in masters]
+
+
+def _group_name(mdf, group: int) -> str:
+    cg = mdf.groups[group].channel_group
+    return str(getattr(cg, "acq_name", "") or "")
+
+
+def read_mdf_signals(path: Path, entries: Iterable[MapEntry]) -> LogContents:
+    """The mapped channels of an MDF4 file; a channel not in the file is a DataError."""
+    with _open_mdf(path) as mdf:
+        t0 = _mdf_start(mdf)
+        found: dict[str, list[RawSignal]] = {}
+        for entry in entries:
+            occ = _mdf_occurrences(mdf, entry.signal)
+            if entry.message is not None:
+                occ = [o for o in occ if _group_name(mdf, o[0]) == entry.message]
+            if not occ:
+                raise DataError(
+                    f"{entry.label}: the file has no channel {entry.signal!r}"
+                    + (f" in group {entry.message!r}" if entry.message else "")
+                    + "; `uahl data map-template` lists its channels",
+                    file=str(path),
+                )
+            if len(occ) > 1:
+                groups = ", ".join(f"{o[0]} ({_group_name(mdf, o[0]) or 'unnamed'})" for o in occ)
+                raise DataError(
+                    f"{entry.label}: channel {entry.signal!r} occurs in groups {groups}; "
+                    f"name the group with message = \"...\"",
+                    file=str(path),
+                )
+            found[entry.signal] = [_mdf_signal(mdf, path, entry.signal, *occ[0], t0)]
+        return LogContents(found)
+
+
+def list_mdf_signals(path: Path) -> LogContents:
+    """Every numeric scalar channel of an MDF4 file (for map templates)."""
+    with _open_mdf(path) as mdf:
+        t0 = _mdf_start(mdf)
+        found: dict[str, list[RawSignal]] = {}
+        for name in mdf.channels_db:
+            for group, index in _mdf_occurrences(mdf, name):
+                try:
+                    sig = _mdf_signal(mdf, path, name, group, index, t0)
+                except DataError:
+                    continue
+                found.setdefault(name, []).append(sig)
+        return LogContents(found)
+
+
+# --------------------------------------------------------------------------- CAN
+
+
+def load_dbc(path: str | os.PathLike):
+    cantools = require("cantools", "decoding CAN logs")
+    path = Path(path)
+    if not path.is_file():
+        raise DataError("DBC file does not exist", file=str(path))
+    try:
+        return cantools.database.load_file(str(path), strict=False)
+    except Exception as exc:  # cantools raises parser-specific types
+        raise DataError(f"not a readable DBC file: {exc}", file=str(path)) from exc
+
+
+@dataclass
+class _Frames:
+    times: dict[tuple[int, int], list[float]]
+    data: dict[tuple[int, int], list[bytes]]
+    n_frames: int
+    error_times: list[float]
+
+
+def _read_frames(path: Path) -> _Frames:
+    can = require("can", "reading BLF/ASC CAN logs")
+    if not path.is_file():
+        raise DataError("file does not exist", file=str(path))
+    kind = path.suffix.lower()[1:].upper()
+    times: dict[tuple[int, int], list[float]] = {}
+    data: dict[tuple[int, int], list[bytes]] = {}
+    errors: list[float] = []
+    n = 0
+    try:
+        reader = (
+            can.BLFReader(str(path))
+            if kind == "BLF"
+            else can.ASCReader(str(path), relative_timestamp=False)
+        )
+        with reader:
+            for msg in reader:
+                n += 1
+                if msg.is_error_frame:
+                    errors.append(float(msg.timestamp))
+                    continue
+                if msg.is_remote_frame:
+                    continue
+                bus = msg.channel if isinstance(msg.channel, int) else 0
+                k = (bus, int(msg.arbitration_id))
+                times.setdefault(k, []).append(float(msg.timestamp))
+                data.setdefault(k, []).append(bytes(msg.data))
+            expected = getattr(reader, "object_count", None)
+    except Exception as exc:  # python-can raises parser-specific types
+        raise DataError(f"not a readable {kind} file: {exc}", file=str(path)) from exc
+    if kind == "BLF":
+        header_size = getattr(reader, "file_size", 0)
+        if expected and n < expected or header_size and path.stat().st_size < header_size:
+            raise DataError(
+                f"truncated BLF file: {n} of the {expected} logged objects could be read "
+                f"({path.stat().st_size} of {header_size} bytes)",
+                file=str(path),
+            )
+    if n == 0:
+        raise DataError(f"no CAN frames in the {kind} file", file=str(path))
+    return _Frames(times, data, n, errors)
+
+
+def _find_dbc_signal(db, entry: MapEntry, dbc_name: str):
+    hits = [(m, s) for m in db.messages for s in m.signals if s.name == entry.signal
+            and (entry.message is None or m.name == entry.message)]  # fmt: skip
+    if not hits:
+        raise DataError(
+            f"{entry.label}: the DBC {dbc_name} defines no signal {entry.signal!r}"
+            + (f" in message {entry.message!r}" if entry.message else ""),
+        )
+    if len(hits) > 1:
+        names = ", ".join(m.name for m, _ in hits)
+        raise DataError(
+            f"{entry.label}: signal {entry.signal!r} is in messages {names} of {dbc_name}; "
+            f"name one with message = \"...\""
+        )
+    return hits[0]
+
+
+def _decode(message, keys: list[tuple[int, int]], frames: _Frames, file: str) -> dict:
+    """Decode every frame of ``message`` on the chosen buses: signal -> (times, values)."""
+    out: dict[str, tuple[list[float], list[float]]] = {}
+    for k in keys:
+        for t, payload in zip(frames.times[k], frames.data[k], strict=True):
+            try:
+                decoded = message.decode(payload, decode_choices=False, scaling=True)
+            except Exception as exc:
+                raise DataError(
+                    f"frame of message {message.name} (0x{message.frame_id:X}) at t = {t:.6f} "
+                    f"does not decode: {exc}",
+                    file=file,
+                ) from exc
+            for name, value in decoded.items():
+                ts, vs = out.setdefault(name, ([], []))
+                ts.append(t)
+                vs.append(float(value))
+    return out
+
+
+def _bus_keys(frames: _Frames, frame_id: int, bus: int | None) -> list[tuple[int, int]]:
+    return [k for k in frames.times if k[1] == frame_id and (bus is None or k[0] == bus)]
+
+
+def read_can_signals(
+    path: Path, dbc: str | os.PathLike, entries: Iterable[MapEntry]
+) -> LogContents:
+    """The mapped signals of a BLF/ASC log decoded through ``dbc``."""
+    db = load_dbc(dbc)
+    frames = _read_frames(path)
+    file, dbc_name = str(path), Path(dbc).name
+    found: dict[str, list[RawSignal]] = {}
+    decoded_cache: dict[tuple, dict] = {}
+    for entry in entries:
+        try:
+            message, sig = _find_dbc_signal(db, entry, dbc_name)
+        except DataError as exc:
+            raise DataError(str(exc), file=file) from None
+        keys = _bus_keys(frames, message.frame_id, entry.channel)
+        if not keys:
+            ids = ", ".join(f"0x{i:X}" for i in sorted({k[1] for k in frames.times})[:20])
+            raise DataError(
+                f"{entry.label}: the log has no frame of DBC message {message.name} "
+                f"(0x{message.frame_id:X})"
+                + (f" on bus {entry.channel}" if entry.channel is not None else "")
+                + f"; its frame IDs are {ids}",
+                file=file,
+            )
+        if len(keys) > 1:
+            raise DataError(
+                f"{entry.label}: message {message.name} (0x{message.frame_id:X}) is on buses "
+                f"{sorted(k[0] for k in keys)}; name one with channel = N",
+                file=file,
+            )
+        cache_key = (message.frame_id, tuple(keys))
+        if cache_key not in decoded_cache:
+            decoded_cache[cache_key] = _decode(message, keys, frames, file)
+        ts, vs = decoded_cache[cache_key].get(sig.name, ([], []))
+        if not ts:
+            raise DataError(f"{entry.label}: no frame carries the signal (multiplexed?)",
+                            file=file)  # fmt: skip
+        origin = f"CAN 0x{message.frame_id:X} {message.name} (bus {keys[0][0]})"
+        found[entry.signal] = [RawSignal(sig.name, np.asarray(ts), np.asarray(vs),
+                                         sig.unit or "", origin)]  # fmt: skip
+    return _contents(found, frames, db)
+
+
+def _contents(found: dict, frames: _Frames, db) -> LogContents:
+    known = {m.frame_id for m in db.messages}
+    unknown: dict[int, int] = {}
+    for (_, fid), ts in frames.times.items():
+        if fid not in known:
+            unknown[fid] = unknown.get(fid, 0) + len(ts)
+    return LogContents(found, frames.n_frames, len(frames.error_times),
+                       frames.error_times, unknown)  # fmt: skip
+
+
+def list_can_signals(path: Path, dbc: str | os.PathLike) -> LogContents:
+    """Every DBC signal the log carries (for map templates)."""
+    db = load_dbc(dbc)
+    frames = _read_frames(path)
+    found: dict[str, list[RawSignal]] = {}
+    for message in db.messages:
+        for bus in sorted({k[0] for k in frames.times if k[1] == message.frame_id}):
+            keys = [(bus, message.frame_id)]
+            for name, (ts, vs) in _decode(message, keys, frames, str(path)).items():
+                unit = message.get_signal_by_name(name).unit or ""
+                origin = f"CAN 0x{message.frame_id:X} {message.name} (bus {bus})"
+                found.setdefault(name, []).append(
+                    RawSignal(name, np.asarray(ts), np.asarray(vs), unit, origin)
+                )
+    return _contents(found, frames, db)
+
+
+def read_log_signals(
+    path: str | os.PathLike, entries: Iterable[MapEntry], dbc: str | os.PathLike | None
+) -> LogContents:
+    """Dispatch on the suffix: MDF4 by channel name, BLF/ASC through the DBC."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix in MDF_SUFFIXES:
+        return read_mdf_signals(path, entries)
+    if suffix in CAN_SUFFIXES:
+        if dbc is None:
+            raise DataError("a CAN log needs the car's DBC file (--dbc car.dbc)", file=str(path))
+        return read_can_signals(path, dbc, entries)
+    raise DataError(f"not a vehicle log: use {', '.join(LOG_SUFFIXES)}", file=str(path))
+
+
+def list_log_signals(path: str | os.PathLike, dbc: str | os.PathLike | None) -> LogContents:
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix in MDF_SUFFIXES:
+        return list_mdf_signals(path)
+    if suffix in CAN_SUFFIXES:
+        if dbc is None:
+            raise DataError("a CAN log needs the car's DBC file (--dbc car.dbc)", file=str(path))
+        return list_can_signals(path, dbc)
+    raise DataError(f"not a vehicle log: use {', '.join(LOG_SUFFIXES)}", file=str(path))
