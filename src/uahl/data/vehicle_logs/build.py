@@ -169,8 +169,12 @@ def build_recording(
     name: str,
     gaps: GapPolicy = "error",
     start: float | None = None,
+    checks: bool = True,
 ) -> tuple[Recording, SyncReport]:
-    """Synchronise the mapped signals onto the grid; see the module docstring."""
+    """Synchronise the mapped signals onto the grid; see the module docstring.
+
+    ``checks=False`` skips the value and unit/sign checks (map templates run their own
+    plausibility tests on the unchecked recording)."""
     if gaps not in ("error", "split"):
         raise DataError(f"gaps must be 'error' or 'split', got {gaps!r}")
     entries = channel_map.entries
@@ -209,7 +213,11 @@ def build_recording(
         report.cut.append((float(ticks[a] - ticks[0]), float(ticks[b - 1] - ticks[0]), keys))
     if report.cut and gaps == "error":
         a, b, keys = report.cut[0]
-        labels = ", ".join(entries[k].label for k in keys)
+        labels = (
+            "every mapped signal"
+            if len(keys) == len(entries)
+            else ", ".join(entries[k].label for k in keys)
+        )
         raise DataError(
             f"{labels}: no current sample from t = {a:.3f} to {b:.3f} s after the log's start "
             f"({len(report.cut)} such gap(s); a bus-off or logger dropout); read with "
@@ -224,7 +232,8 @@ def build_recording(
     inputs = np.column_stack([synced[k][keep] for k in signals.INPUT_KEYS])
     target = synced[signals.TARGET.key][keep] if signals.TARGET.key in synced else None
     scenarios = _scenarios(name, keep)
-    _check_values(inputs, target, channel_map, file, report)
+    if checks:
+        _check_values(inputs, target, channel_map, file, report)
     rec = Recording(name=name, time=ticks[keep], inputs=inputs, target=target,
                     scenarios=scenarios, source=file)  # fmt: skip
     return rec, report

@@ -7,7 +7,9 @@ their own. Nothing is resampled here (see :mod:`uahl.data.vehicle_logs.build`).
 
 from __future__ import annotations
 
+import gc
 import os
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,10 +60,18 @@ def _open_mdf(path: Path):
     asammdf = require("asammdf", "reading MDF4 files")
     if not path.is_file():
         raise DataError("file does not exist", file=str(path))
+    message = None
+    # asammdf's half-built object fails again in __del__ for a broken file: that second
+    # report ("Exception ignored in ...") is noise beside the error raised here.
+    hook, sys.unraisablehook = sys.unraisablehook, lambda _: None
     try:
         return asammdf.MDF(path)
     except Exception as exc:  # asammdf raises many unrelated types for a broken file
-        raise DataError(f"not a readable MDF file: {exc}", file=str(path)) from exc
+        message = f"not a readable MDF file: {exc}"
+    finally:
+        gc.collect()
+        sys.unraisablehook = hook
+    raise DataError(message, file=str(path))
 
 
 def _mdf_start(mdf) -> float:
