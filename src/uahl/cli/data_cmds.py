@@ -6,6 +6,13 @@ from pathlib import Path
 
 import click
 
+from uahl.cli.vehicle_log_cmds import (
+    VEHICLE_LOG_COMMANDS,
+    inspect_vehicle_log,
+    is_vehicle_log,
+    read_input,
+    vehicle_log_options,
+)
 from uahl.data import io
 from uahl.data.inspect import inspect_file
 from uahl.data.splits import split_scenarios, write_split
@@ -19,11 +26,14 @@ def data() -> None:
 
 @data.command("inspect")
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
-def inspect_cmd(file: Path) -> None:
+@vehicle_log_options
+def inspect_cmd(file: Path, channel_map: Path | None, dbc: Path | None, gaps: str) -> None:
     """Print duration, rate, channel ranges, gaps and problems of FILE.
 
     Exits with status 2 and a one-line error when the file would not load as it is.
     """
+    if channel_map is not None or is_vehicle_log(file):  # docs/vehicle-logs.md
+        return inspect_vehicle_log(file, channel_map, dbc, gaps)
     report = inspect_file(file)
     click.echo(report.to_text())
     if report.error is not None:
@@ -45,12 +55,16 @@ def inspect_cmd(file: Path) -> None:
     show_default=True,
     help="canonical: SI columns named by the signal keys; revsted: dataset names and units.",
 )
-def convert_cmd(source: Path, target: Path, fill_gaps: bool, schema: str) -> None:
+@vehicle_log_options
+def convert_cmd(
+    source: Path, target: Path, fill_gaps: bool, schema: str, channel_map, dbc, gaps
+) -> None:
     """Read SOURCE (ReV-StED or canonical, CSV or Parquet) and write TARGET.
 
     The output format follows TARGET's suffix (.csv or .parquet); written atomically.
+    SOURCE may be an MDF4/BLF/ASC vehicle log read through --map (and --dbc).
     """
-    rec = io.read_recording(source, fill_gaps=fill_gaps)
+    rec = read_input(source, channel_map, dbc, gaps, fill_gaps=fill_gaps)
     writer = io.write_canonical if schema == "canonical" else io.write_revsted
     try:
         writer(rec, target)
@@ -80,5 +94,8 @@ def split_cmd(dataset: Path, output: Path, seed: int) -> None:
     )
     click.echo(f"wrote {output}: {parts} of {total:.1f} s")
 
+
+for _command in VEHICLE_LOG_COMMANDS:
+    data.add_command(_command)
 
 COMMANDS: list[click.Command] = [data]

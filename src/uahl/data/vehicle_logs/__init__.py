@@ -91,6 +91,12 @@ def load_recording(
                 "`uahl data map-template` writes a first one",
                 file=str(path),
             )
+        if read_kwargs.get("fill_gaps"):
+            raise DataError(
+                "gap filling applies to CSV/Parquet files; a vehicle log's gaps are cut "
+                "out with gaps='split' (--gaps split)",
+                file=str(path),
+            )
         return read_vehicle_log(path, channel_map=channel_map, dbc=dbc, gaps=gaps)[0]
     if channel_map is not None or dbc is not None:
         raise DataError(
