@@ -82,7 +82,7 @@ def test_round_trip_gives_the_50hz_recording_within_resolution(logs, original, f
     rates = {s.key: s.rate_hz for s in report.signals}
     for m in ex.MESSAGES:
         for s in m.signals:
-            assert rates[s.key] == pytest.approx(m.rate_hz, rel=0.01), s.key
+            assert rates[s.key] == pytest.approx(m.rate_hz, rel=1e-3), s.key
     tol = 1.1e-3 if fmt == "asc" else 2e-4  # ASC's header keeps the start time in ms
     for s in report.signals:
         assert s.gaps == [] and s.n_duplicates == 0

@@ -148,6 +148,13 @@ def _grid(streams: dict[str, tuple[np.ndarray, np.ndarray]], rate_hz: float,
     return (k0 + np.arange(n)) / rate_hz if k0 is not None else t0 + np.arange(n) * period
 
 
+def measured_rate(t: np.ndarray) -> float:
+    """Samples per second over the intervals that are not gaps (jitter averages out)."""
+    dt = np.diff(t)
+    normal = dt[dt <= validate.GAP_FACTOR * validate.median_period(t)]
+    return float(normal.size / normal.sum()) if normal.size else math.nan
+
+
 def _signal_gaps(t: np.ndarray, t_ref: float) -> tuple[float, list[tuple[float, float]]]:
     period = validate.median_period(t)
     dt = np.diff(t)
@@ -204,7 +211,7 @@ def build_recording(
         stale |= dead
         live = age[~dead]
         report.signals.append(SignalSync(
-            key, entries[key].signal, raw.origin, entries[key].unit, t.size, 1.0 / period,
+            key, entries[key].signal, raw.origin, entries[key].unit, t.size, measured_rate(t),
             float(t[0]), float(t[-1]), sig_gaps,
             float(live.mean()) if live.size else math.nan,
             float(live.max()) if live.size else math.nan, dups[key]))  # fmt: skip

@@ -20,10 +20,12 @@ import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import numpy as np
+
 from uahl import signals
 from uahl.data import validate
 from uahl.data.vehicle_logs import units
-from uahl.data.vehicle_logs.build import build_recording
+from uahl.data.vehicle_logs.build import build_recording, measured_rate
 from uahl.data.vehicle_logs.channel_map import MAP_KEYS, ChannelMap, MapEntry, entry_toml
 from uahl.data.vehicle_logs.sources import LogContents, RawSignal, list_log_signals
 from uahl.errors import DataError
@@ -89,8 +91,7 @@ class MapTemplate:
 
 
 def _rate(s: RawSignal) -> float:
-    period = validate.median_period(s.time) if s.time.size > 1 else float("nan")
-    return 1.0 / period if period > 0 else float("nan")
+    return measured_rate(np.sort(s.time)) if s.time.size > 1 else float("nan")
 
 
 def _candidates(key: str, contents: LogContents, used: set[str]) -> list[RawSignal]:

@@ -1,0 +1,150 @@
+"""``uahl data inspect/convert --map --dbc``, ``data map-template`` and ``data log-example``."""
+
+from __future__ import annotations
+
+import tomllib
+from datetime import UTC, datetime
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+asammdf = pytest.importorskip("asammdf")
+pytest.importorskip("can")
+pytest.importorskip("cantools")
+
+from uahl import signals  # noqa: E402
+from uahl.cli import main  # noqa: E402
+from uahl.data.io import read_recording  # noqa: E402
+from uahl.data.vehicle_logs import example as ex  # noqa: E402
+from uahl.data.vehicle_logs import read_vehicle_log  # noqa: E402
+from uahl.errors import DataError  # noqa: E402
+
+
+def _run(*args):
+    return CliRunner().invoke(main, list(map(str, args)))
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli")
+    result = _run("data", "log-example", out, "--seconds", 12, "--seed", 1)
+    assert result.exit_code == 0, result.output
+    return {p.name: p for p in out.iterdir()}
+
+
+def test_log_example_writes_the_five_files(logs):
+    assert {"car.dbc", "car.toml", "drive.mf4", "drive.blf", "drive.asc"} <= set(logs)
+
+
+@pytest.mark.parametrize("log", ["drive.blf", "drive.mf4"])
+def test_map_template_guesses_the_example_map(logs, log, tmp_path):
+    out = tmp_path / "guess.toml"
+    result = _run("data", "map-template", logs[log], "--dbc", logs["car.dbc"], "--out", out)
+    assert result.exit_code == 0, result.output
+    assert "ESP_Gierrate" in result.output and "deg/s" in result.output
+    guessed = tomllib.loads(out.read_text())["signals"]
+    assert guessed == ex.example_map()["signals"]  # yaw rate's sign -1 found by physics
+
+
+def test_map_template_fixes_undeclared_units_and_signs(original_mdf, tmp_path):
+    result = _run("data", "map-template", original_mdf)
+    assert result.exit_code == 0, result.output
+    text = result.output[result.output.index("# Channel map"):]
+    guessed = tomllib.loads(text)["signals"]
+    assert {k: v["signal"] for k, v in guessed.items()} == ENGLISH_NAMES
+    for key in signals.WHEEL_SPEED_KEYS:
+        assert guessed[key]["unit"] == "m/s", key  # speedometer / wheels was 3.6
+    assert guessed["yaw_rate"]["sign"] == 1
+    assert guessed["lateral_acceleration"]["sign"] == -1  # a_y / (v yaw rate) was -1
+    assert guessed["steering_wheel_angle"]["sign"] == 1
+
+
+ENGLISH_NAMES = {
+    "speedometer": "VehicleSpeed", "steering_wheel_angle": "SteeringWheelAngle",
+    "yaw_rate": "YawRate", "lateral_acceleration": "LatAccel",
+    "brake_pressure": "BrakePressure", "wheel_speed_fl": "WheelSpeed_FL",
+    "wheel_speed_fr": "WheelSpeed_FR", "wheel_speed_rl": "WheelSpeed_RL",
+    "wheel_speed_rr": "WheelSpeed_RR", "sideslip": "SideSlipAngle",
+}  # fmt: skip
+
+
+@pytest.fixture
+def original_mdf(tmp_path):
+    """An MDF4 with English names, wheel speeds in m/s without a declared unit, the lateral
+    acceleration positive to the right, every channel in one 50 Hz group."""
+    rec = ex.example_recording(12.0, seed=2)
+    t = rec.time - rec.time[0]
+    logged = {  # name: (values, unit)
+        "VehicleSpeed": (rec.channel("speedometer") * 3.6, "km/h"),
+        "SteeringWheelAngle": (np.degrees(rec.channel("steering_wheel_angle")), "deg"),
+        "YawRate": (np.degrees(rec.channel("yaw_rate")), "deg/s"),
+        "LatAccel": (-rec.channel("lateral_acceleration"), "m/s^2"),
+        "BrakePressure": (rec.channel("brake_pressure") / 100, "bar"),
+        **{f"WheelSpeed_{k[-2:].upper()}": (rec.channel(k), "") for k in
+           signals.WHEEL_SPEED_KEYS},
+        "SideSlipAngle": (np.degrees(rec.target), "deg"),
+        "EngineSpeed": (np.full(t.size, 2000.0), "rpm"),
+    }  # fmt: skip
+    mdf = asammdf.MDF(version="4.10")
+    mdf.header.start_time = datetime.fromtimestamp(rec.time[0], tz=UTC)
+    mdf.append([asammdf.Signal(v, t, name=n, unit=u) for n, (v, u) in logged.items()])
+    path = tmp_path / "english.mf4"
+    mdf.save(path)
+    mdf.close()
+    return path
+
+
+def test_inspect_with_map_prints_the_sync_report(logs):
+    result = _run("data", "inspect", logs["drive.blf"], "--map", logs["car.toml"],
+                  "--dbc", logs["car.dbc"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    out = result.output
+    assert "grid      " in out and "at 50 Hz" in out and "verdict   loads" in out
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith("steering_wheel_angle"))
+    assert line.split()[1] == "LWI_Lenkradwinkel"
+    assert float(line.split()[2]) == pytest.approx(100.0, rel=1e-3)  # measured rate, Hz
+
+
+def test_convert_log_to_parquet_equals_the_reader(logs, tmp_path):
+    out = tmp_path / "drive.parquet"
+    result = _run("data", "convert", logs["drive.blf"], out, "--dbc", logs["car.dbc"],
+                  "--map", logs["car.toml"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    back = read_recording(out)
+    rec, _ = read_vehicle_log(logs["drive.blf"], channel_map=logs["car.toml"],
+                              dbc=logs["car.dbc"])  # fmt: skip
+    np.testing.assert_array_equal(back.inputs, rec.inputs)
+    np.testing.assert_array_equal(back.target, rec.target)
+
+
+def test_cli_errors_are_one_line(logs, tmp_path):
+    cases = [
+        (("data", "inspect", logs["drive.mf4"]), "needs a channel map"),
+        (("data", "convert", logs["drive.blf"], tmp_path / "x.csv", "--map", logs["car.toml"]),
+         "needs the car's DBC"),
+        (("data", "inspect", logs["drive.mf4"], "--map", tmp_path / "none.toml"),
+         "channel map does not exist"),
+        (("data", "convert", logs["drive.mf4"], tmp_path / "x.csv", "--map", logs["car.toml"],
+          "--fill-gaps"), "--gaps split"),
+    ]  # fmt: skip
+    for args, message in cases:
+        result = _run(*args)
+        assert result.exit_code == 2, result.output
+        assert message in result.output and "Traceback" not in result.output
+
+
+def test_bus_off_log_inspect_fails_and_convert_splits(tmp_path):
+    result = _run("data", "log-example", tmp_path, "--seconds", 10, "--bus-off", 4.0, 0.6)
+    assert result.exit_code == 0, result.output
+    args = ("--map", tmp_path / "car.toml", "--dbc", tmp_path / "car.dbc")
+    result = _run("data", "inspect", tmp_path / "drive.blf", *args)
+    assert result.exit_code == 2
+    assert "cut       t = 4.0" in result.output and "does NOT load" in result.output
+    out = tmp_path / "split.csv"
+    result = _run("data", "convert", tmp_path / "drive.asc", out, *args, "--gaps", "split")
+    assert result.exit_code == 0, result.output
+    # The written file keeps the time gap; reading it reports the gap (not a silent hold).
+    with pytest.raises(DataError, match=r"gap of 0\.5\d s"):
+        read_recording(out)
+    assert len(read_recording(out, fill_gaps=True)) == pytest.approx(10 * 50, abs=2)
