@@ -64,7 +64,7 @@ def test_unit_table_is_the_revsted_conversion():
     assert units.factor("yaw_rate", "km/h") is None
 
 
-@pytest.mark.parametrize("fmt", ["mf4", "blf", "asc"])
+@pytest.mark.parametrize("fmt", ["mf4", "blf", "asc", "can.mf4"])
 def test_round_trip_gives_the_50hz_recording_within_resolution(logs, original, fmt):
     rec, report = _read(logs, fmt)
     n = len(rec)
@@ -91,11 +91,17 @@ def test_round_trip_gives_the_50hz_recording_within_resolution(logs, original, f
     assert report.cut == [] and report.n_rows == n
 
 
-def test_mdf_and_can_logs_give_the_same_recording(logs):
+@pytest.mark.parametrize("fmt", ["blf", "can.mf4"])
+def test_mdf_and_can_logs_give_the_same_recording(logs, fmt):
     a, _ = _read(logs, "mf4")
-    b, _ = _read(logs, "blf")
+    b, _ = _read(logs, fmt)
     np.testing.assert_array_equal(a.inputs, b.inputs)
     np.testing.assert_allclose(a.time, b.time, atol=1e-6)
+
+
+def test_raw_can_mdf_without_dbc_says_so(logs):
+    with pytest.raises(DataError, match=r"logs raw CAN frames: give the DBC"):
+        read_vehicle_log(logs["can.mf4"], channel_map=logs["map"])
 
 
 def test_each_row_is_the_closest_preceding_frame(logs):
@@ -118,7 +124,7 @@ def test_each_row_is_the_closest_preceding_frame(logs):
         np.testing.assert_allclose(rec.channel(key), expected, rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("fmt", ["mf4", "blf", "asc"])
+@pytest.mark.parametrize("fmt", ["mf4", "blf", "asc", "can.mf4"])
 def test_bus_off_gap_is_a_one_line_error_naming_the_time(bus_off_logs, fmt):
     with pytest.raises(DataError) as err:
         _read(bus_off_logs, fmt)

@@ -33,11 +33,12 @@ def logs(tmp_path_factory):
     return {p.name: p for p in out.iterdir()}
 
 
-def test_log_example_writes_the_five_files(logs):
-    assert {"car.dbc", "car.toml", "drive.mf4", "drive.blf", "drive.asc"} <= set(logs)
+def test_log_example_writes_the_six_files(logs):
+    assert {"car.dbc", "car.toml", "drive.mf4", "drive.blf", "drive.asc",
+            "drive.can.mf4"} == set(logs)
 
 
-@pytest.mark.parametrize("log", ["drive.blf", "drive.mf4"])
+@pytest.mark.parametrize("log", ["drive.blf", "drive.mf4", "drive.can.mf4"])
 def test_map_template_guesses_the_example_map(logs, log, tmp_path):
     out = tmp_path / "guess.toml"
     result = _run("data", "map-template", logs[log], "--dbc", logs["car.dbc"], "--out", out)

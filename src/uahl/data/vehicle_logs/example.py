@@ -9,7 +9,8 @@ signals, one channel group per message, as a logger that decodes on board writes
 ``bus_off`` drops every frame in a time window (a bus-off), after one error frame.
 
 ``python -m uahl.data.vehicle_logs.example OUT_DIR`` (or ``uahl data log-example OUT_DIR``)
-writes ``car.dbc``, ``car.toml``, ``drive.mf4``, ``drive.blf`` and ``drive.asc``.
+writes ``car.dbc``, ``car.toml``, ``drive.mf4``, ``drive.blf``, ``drive.asc`` and
+``drive.can.mf4`` (the raw frames as MDF4 bus logging).
 """
 
 from __future__ import annotations
@@ -146,12 +147,13 @@ def _t0(rec: Recording) -> float:
 
 
 def write_can_log(path: Path, frames, t0: float, *, error_at: float | None = None) -> Path:
+    """BLF, ASC or (``.mf4``) MDF4 bus logging of the frames, by suffix."""
     can = require("can", "writing CAN logs")
     suffix = path.suffix.lower()
+    writers = {".blf": can.BLFWriter, ".asc": can.ASCWriter, ".mf4": can.MF4Writer}
     with atomic_path(path) as tmp:
         tmp_named = tmp.with_suffix(suffix)
-        writer = can.BLFWriter(str(tmp_named)) if suffix == ".blf" else can.ASCWriter(
-            str(tmp_named))  # fmt: skip
+        writer = writers[suffix](str(tmp_named))
         with writer:
             for ts, fid, payload, _ in frames:
                 if error_at is not None and ts >= error_at:
@@ -190,9 +192,10 @@ def write_example_logs(
     seed: int = 0,
     bus_off: tuple[float, float] | None = None,
     stem: str = "drive",
-    formats: tuple[str, ...] = ("mf4", "blf", "asc"),
+    formats: tuple[str, ...] = ("mf4", "blf", "asc", "can.mf4"),
 ) -> dict[str, Path]:
-    """Write ``car.dbc``, ``car.toml`` and ``{stem}.mf4/.blf/.asc`` of ``recording``.
+    """Write ``car.dbc``, ``car.toml`` and ``{stem}.mf4/.blf/.asc/.can.mf4`` of ``recording``
+    (``.can.mf4``: the raw CAN frames as MDF4 bus logging, decoded with the DBC).
 
     ``bus_off = (start, duration)`` in s after the recording's start drops every frame in
     that window (after one error frame). Returns the written paths by suffix/name.
@@ -213,7 +216,7 @@ def write_example_logs(
     error_at = bus_off[0] if bus_off is not None else None
     for fmt in formats:
         path = out / f"{stem}.{fmt}"
-        if fmt == "mf4":
+        if fmt == "mf4":  # decoded signals, one channel group per message
             paths[fmt] = write_mdf(path, frames, t0)
         else:
             paths[fmt] = write_can_log(path, frames, t0, error_at=error_at)

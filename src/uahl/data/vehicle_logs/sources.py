@@ -74,6 +74,12 @@ def _open_mdf(path: Path):
     raise DataError(message, file=str(path))
 
 
+def has_can_frames(path: Path) -> bool:
+    """An MDF4 bus logging file: raw CAN frames (``CAN_DataFrame``) to decode with a DBC."""
+    with _open_mdf(path) as mdf:
+        return "CAN_DataFrame" in mdf.channels_db
+
+
 def _mdf_start(mdf) -> float:
     return float(mdf.header.start_time.timestamp())
 
@@ -112,10 +118,12 @@ def read_mdf_signals(path: Path, entries: Iterable[MapEntry]) -> LogContents:
             if entry.message is not None:
                 occ = [o for o in occ if _group_name(mdf, o[0]) == entry.message]
             if not occ:
+                raw_can = "CAN_DataFrame" in mdf.channels_db
                 raise DataError(
                     f"{entry.label}: the file has no channel {entry.signal!r}"
                     + (f" in group {entry.message!r}" if entry.message else "")
-                    + "; `uahl data map-template` lists its channels",
+                    + ("; it logs raw CAN frames: give the DBC (--dbc car.dbc)" if raw_can
+                       else "; `uahl data map-template` lists its channels"),
                     file=str(path),
                 )
             if len(occ) > 1:
@@ -170,17 +178,18 @@ def _read_frames(path: Path) -> _Frames:
     can = require("can", "reading BLF/ASC CAN logs")
     if not path.is_file():
         raise DataError("file does not exist", file=str(path))
-    kind = path.suffix.lower()[1:].upper()
+    kind = {".blf": "BLF", ".asc": "ASC"}.get(path.suffix.lower(), "MF4")
     times: dict[tuple[int, int], list[float]] = {}
     data: dict[tuple[int, int], list[bytes]] = {}
     errors: list[float] = []
     n = 0
     try:
-        reader = (
-            can.BLFReader(str(path))
-            if kind == "BLF"
-            else can.ASCReader(str(path), relative_timestamp=False)
-        )
+        if kind == "BLF":
+            reader = can.BLFReader(str(path))
+        elif kind == "ASC":
+            reader = can.ASCReader(str(path), relative_timestamp=False)
+        else:  # an MDF4 bus logging file (CAN_DataFrame channels)
+            reader = can.MF4Reader(str(path))
         with reader:
             for msg in reader:
                 n += 1
@@ -326,9 +335,9 @@ def read_log_signals(
     """Dispatch on the suffix: MDF4 by channel name, BLF/ASC through the DBC."""
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix in MDF_SUFFIXES:
+    if suffix in MDF_SUFFIXES and not (dbc is not None and has_can_frames(path)):
         return read_mdf_signals(path, entries)
-    if suffix in CAN_SUFFIXES:
+    if suffix in LOG_SUFFIXES:
         if dbc is None:
             raise DataError("a CAN log needs the car's DBC file (--dbc car.dbc)", file=str(path))
         return read_can_signals(path, dbc, entries)
@@ -338,9 +347,9 @@ def read_log_signals(
 def list_log_signals(path: str | os.PathLike, dbc: str | os.PathLike | None) -> LogContents:
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix in MDF_SUFFIXES:
+    if suffix in MDF_SUFFIXES and not (dbc is not None and has_can_frames(path)):
         return list_mdf_signals(path)
-    if suffix in CAN_SUFFIXES:
+    if suffix in LOG_SUFFIXES:
         if dbc is None:
             raise DataError("a CAN log needs the car's DBC file (--dbc car.dbc)", file=str(path))
         return list_can_signals(path, dbc)
