@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from datetime import UTC, datetime
 
 import numpy as np
 import pytest
@@ -97,6 +98,30 @@ def test_mdf_and_can_logs_give_the_same_recording(logs, fmt):
     b, _ = _read(logs, fmt)
     np.testing.assert_array_equal(a.inputs, b.inputs)
     np.testing.assert_allclose(a.time, b.time, atol=1e-6)
+
+
+def test_reference_sensor_in_its_own_file(logs, original, tmp_path):
+    import asammdf
+
+    log = tmp_path / "run7.blf"
+    log.write_bytes(logs["blf"].read_bytes())
+    rec0, _ = _read(logs, "blf")
+    beta_t = np.arange(0, SECONDS, 0.01)  # a 100 Hz reference, its own clock = the log's
+    beta = np.interp(beta_t, original.time - original.time[0], np.degrees(original.target))
+    mdf = asammdf.MDF(version="4.10")
+    mdf.header.start_time = datetime.fromtimestamp(ex._t0(original) + 1e-3, tz=UTC)
+    mdf.append([asammdf.Signal(beta, beta_t, name="Beta", unit="deg")])
+    mdf.save(tmp_path / "run7_correvit.mf4")
+    mdf.close()
+    cmap = _map(sideslip={"signal": "Beta", "file": "{stem}_correvit.mf4"})
+    rec, report = read_vehicle_log(log, channel_map=cmap, dbc=logs["dbc"])
+    np.testing.assert_array_equal(rec.inputs, rec0.inputs)
+    np.testing.assert_allclose(rec.target, original.target[: len(rec)], rtol=0, atol=1e-8)
+    assert next(s for s in report.signals if s.key == "sideslip").origin == "MDF group 0"
+    with pytest.raises(DataError, match=r"\[signals\]\.sideslip \('Beta'\): its file .*"
+                                        r"run7_ref.mf4 does not exist"):  # fmt: skip
+        read_vehicle_log(log, channel_map=_map(sideslip={"signal": "Beta", "file":
+                         "{stem}_ref.mf4"}), dbc=logs["dbc"])  # fmt: skip
 
 
 def test_raw_can_mdf_without_dbc_says_so(logs):

@@ -26,7 +26,7 @@ from uahl.data.vehicle_logs.channel_map import (
     channel_map_toml,
     read_channel_map,
 )
-from uahl.data.vehicle_logs.sources import LOG_SUFFIXES, is_vehicle_log, read_log_signals
+from uahl.data.vehicle_logs.sources import LOG_SUFFIXES, is_vehicle_log, read_mapped_signals
 from uahl.errors import DataError
 
 __all__ = [
@@ -67,7 +67,7 @@ def read_vehicle_log(
     """
     path = Path(path)
     cmap = as_channel_map(channel_map)
-    contents = read_log_signals(path, cmap.entries.values(), dbc)
+    contents = read_mapped_signals(path, cmap.entries.values(), dbc)
     return build_recording(
         contents, cmap, file=str(path), name=name or path.stem, gaps=gaps, start=start
     )

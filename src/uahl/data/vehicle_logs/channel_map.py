@@ -15,7 +15,9 @@ A TOML file with one ``[signals]`` table keyed by the schema's channel keys::
 
 ``sign`` (default 1) is +1 or -1 and turns the logged convention into ISO 8855 (positive
 to the left). Optional per entry: ``message`` (the DBC message or MDF channel group
-carrying the signal, when its name is not unique) and ``channel`` (CAN bus number).
+carrying the signal, when its name is not unique), ``channel`` (CAN bus number) and
+``file`` (a reference sensor's own log beside the main one, e.g.
+``file = "{stem}_correvit.mf4"``; it must share the main log's clock).
 Every input is required; ``sideslip`` (the reference β) is optional.
 """
 
@@ -33,7 +35,7 @@ from uahl.errors import DataError
 MAP_KEYS: tuple[str, ...] = (*signals.INPUT_KEYS, signals.TARGET.key)
 DEFAULT_RATE_HZ = signals.SAMPLE_RATE_HZ
 DEFAULT_MAX_AGE_S = 0.1
-_ENTRY_FIELDS = {"signal", "unit", "sign", "message", "channel"}
+_ENTRY_FIELDS = {"signal", "unit", "sign", "message", "channel", "file"}
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,15 @@ class MapEntry:
     sign: int = 1
     message: str | None = None
     channel: int | None = None
+    file: str | None = None
+    """Another log holding this signal (a reference sensor's own file), relative to the
+    main log's folder; ``{stem}`` stands for the main log's name without suffix."""
+
+    def source_path(self, log: Path) -> Path:
+        """The file this entry's signal is read from, for the main log ``log``."""
+        if self.file is None:
+            return log
+        return log.parent / self.file.replace("{stem}", log.name.split(".")[0])
 
     @property
     def factor(self) -> float:
@@ -102,7 +113,10 @@ def _entry(key: str, raw: object, file: str) -> MapEntry:
         raise DataError(f"{where}: 'message' must be a string", file=file)
     if channel is not None and (not isinstance(channel, int) or isinstance(channel, bool)):
         raise DataError(f"{where}: 'channel' must be an integer bus number", file=file)
-    return MapEntry(key, signal, unit, int(sign), message, channel)
+    file_ = raw.get("file")
+    if file_ is not None and (not isinstance(file_, str) or not file_):
+        raise DataError(f"{where}: 'file' must be a file name", file=file)
+    return MapEntry(key, signal, unit, int(sign), message, channel, file_)
 
 
 def channel_map_from_dict(data: dict, *, file: str | None = None) -> ChannelMap:
@@ -167,6 +181,8 @@ def entry_toml(entry: MapEntry) -> str:
         parts.append(f"message = {_toml_string(entry.message)}")
     if entry.channel is not None:
         parts.append(f"channel = {entry.channel}")
+    if entry.file is not None:
+        parts.append(f"file = {_toml_string(entry.file)}")
     return f"{entry.key} = {{ {', '.join(parts)} }}"
 
 

@@ -344,6 +344,28 @@ def read_log_signals(
     raise DataError(f"not a vehicle log: use {', '.join(LOG_SUFFIXES)}", file=str(path))
 
 
+def read_mapped_signals(
+    path: Path, entries: Iterable[MapEntry], dbc: str | os.PathLike | None
+) -> LogContents:
+    """The mapped signals of the main log and of the entries' own files (``file = ...``)."""
+    by_file: dict[Path, list[MapEntry]] = {}
+    for entry in entries:
+        by_file.setdefault(entry.source_path(path), []).append(entry)
+    merged = LogContents({})
+    for file, mine in by_file.items():
+        if file != path and not file.is_file():
+            raise DataError(f"{mine[0].label}: its file {file} does not exist", file=str(path))
+        part = read_log_signals(file, mine, dbc)
+        for entry in mine:
+            merged.signals[entry.signal] = part.signals[entry.signal]
+        merged.n_frames += part.n_frames
+        merged.n_error_frames += part.n_error_frames
+        merged.error_frame_times += part.error_frame_times
+        for fid, n in part.unknown_ids.items():
+            merged.unknown_ids[fid] = merged.unknown_ids.get(fid, 0) + n
+    return merged
+
+
 def list_log_signals(path: str | os.PathLike, dbc: str | os.PathLike | None) -> LogContents:
     path = Path(path)
     suffix = path.suffix.lower()
