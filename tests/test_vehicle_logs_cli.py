@@ -149,3 +149,26 @@ def test_bus_off_log_inspect_fails_and_convert_splits(tmp_path):
     with pytest.raises(DataError, match=r"gap of 0\.5\d s"):
         read_recording(out)
     assert len(read_recording(out, fill_gaps=True)) == pytest.approx(10 * 50, abs=2)
+
+
+def test_docs_walkthrough_runs_as_written(tmp_path, monkeypatch):
+    import re
+    import shlex
+    from pathlib import Path
+
+    doc = (Path(__file__).parents[1] / "docs" / "vehicle-logs.md").read_text()
+    block = re.search(r"## The walk-through.*?```bash\n(.*?)```", doc, re.S).group(1)
+    commands = [shlex.split(line) for line in block.splitlines() if line.strip()]
+    assert [c[:3] for c in commands] == [["uahl", "data", "log-example"],
+                                         ["uahl", "data", "map-template"],
+                                         ["uahl", "data", "inspect"],
+                                         ["uahl", "data", "convert"]]  # fmt: skip
+    monkeypatch.chdir(tmp_path)
+    for argv in commands:
+        result = _run(*argv[1:])
+        assert result.exit_code == 0, f"{argv}\n{result.output}"
+        if argv[2] == "inspect":
+            assert "verdict   loads" in result.output
+    guessed = tomllib.loads((tmp_path / "car.toml").read_text())["signals"]
+    assert guessed == ex.example_map()["signals"]
+    assert len(read_recording(tmp_path / "drive.parquet")) == 1499

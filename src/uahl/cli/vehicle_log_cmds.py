@@ -63,7 +63,8 @@ def inspect_vehicle_log(path: Path, channel_map: Path | None, dbc: Path | None,
     click.echo("channels  (SI)")
     for key in (*signals.INPUT_KEYS, *((signals.TARGET.key,) if rec.has_target else ())):
         v = rec.channel(key)
-        click.echo(f"  {key:<22} {signals.BY_KEY[key].si_unit:<12} min {np.min(v):>11.4g}  "
+        unit = "kPa" if key == "brake_pressure" else signals.BY_KEY[key].si_unit
+        click.echo(f"  {key:<22} {unit:<12} min {np.min(v):>11.4g}  "
                    f"max {np.max(v):>11.4g}  mean {np.mean(v):>11.4g}")  # fmt: skip
     click.echo(f"physics   {validate.physics_ratios(rec.inputs).to_text()}")
     if report.cut and gaps == "error":

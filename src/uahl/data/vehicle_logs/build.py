@@ -99,7 +99,7 @@ class SyncReport:
                          f"{', '.join(keys)}")  # fmt: skip
         for note in self.notes:
             lines.append(f"note      {note}")
-        return "\n".join(lines)
+        return "\n".join(line.rstrip() for line in lines)
 
 
 def _clean(raw: RawSignal, entry: MapEntry, file: str) -> tuple[np.ndarray, np.ndarray, int]:
