@@ -319,3 +319,37 @@ def test_missing_library_names_the_extra(logs, monkeypatch):
     monkeypatch.setattr(_extra.importlib, "import_module", fake)
     with pytest.raises(MissingExtraError, match=r"pip install 'uahl\[vehicle-logs\]'"):
         read_vehicle_log(logs["mf4"], channel_map=logs["map"])
+
+
+def test_same_signal_name_in_several_groups(original, tmp_path):
+    # Four wheel-speed groups with one channel name: the map's `message` picks the group.
+    import asammdf
+
+    from uahl.data.vehicle_logs.template import map_template
+
+    t = original.time - original.time[0]
+    mdf = asammdf.MDF(version="4.10")
+    mdf.header.start_time = datetime.fromtimestamp(original.time[0], tz=UTC)
+    groups = {"RAD_VL": "wheel_speed_fl", "RAD_VR": "wheel_speed_fr", "RAD_HL": "wheel_speed_rl",
+              "RAD_HR": "wheel_speed_rr"}  # fmt: skip
+    for group, key in groups.items():
+        mdf.append([asammdf.Signal(original.channel(key) * 3.6, t, name="Radgeschw",
+                                   unit="km/h")], acq_name=group)  # fmt: skip
+    others = {k: s for k, s in ex.SIGNALS.items() if k not in groups.values()}
+    mdf.append([asammdf.Signal(original.channel(k) / units.factor(k, s.unit) * s.sign, t,
+                               name=s.name, unit=s.unit) for k, s in others.items()])  # fmt: skip
+    path = tmp_path / "wheels.mf4"
+    mdf.save(path)
+    mdf.close()
+    m = ex.example_map()
+    for group, key in groups.items():
+        m["signals"][key] = {"signal": "Radgeschw", "unit": "km/h", "message": group}
+    rec, _ = read_vehicle_log(path, channel_map=m)
+    for key in groups.values():
+        np.testing.assert_allclose(rec.channel(key), original.channel(key)[: len(rec)],
+                                   rtol=1e-12)  # fmt: skip
+    del m["signals"]["wheel_speed_rr"]["message"]
+    with pytest.raises(DataError, match=r"wheel_speed_rr.*occurs in groups .*RAD_VL"):
+        read_vehicle_log(path, channel_map=m)
+    guessed = {k: (e.signal, e.message) for k, e in map_template(path).entries.items()}
+    assert {guessed[k] for k in groups.values()} == {("Radgeschw", g) for g in groups}

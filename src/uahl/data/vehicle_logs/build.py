@@ -178,7 +178,8 @@ def build_recording(
     start: float | None = None,
     checks: bool = True,
 ) -> tuple[Recording, SyncReport]:
-    """Synchronise the mapped signals onto the grid; see the module docstring.
+    """Synchronise the mapped signals (``contents.signals`` by map key) onto the grid; see
+    the module docstring.
 
     ``checks=False`` skips the value and unit/sign checks (map templates run their own
     plausibility tests on the unchecked recording)."""
@@ -188,7 +189,7 @@ def build_recording(
     streams: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     dups: dict[str, int] = {}
     for key, entry in entries.items():
-        raw = contents.signals[entry.signal][0]
+        raw = contents.signals[key][0]
         _declared_unit_check(raw, entry, file)
         t, v, dups[key] = _clean(raw, entry, file)
         if t.size < 2:
@@ -202,7 +203,7 @@ def build_recording(
     stale = np.zeros(ticks.size, dtype=bool)
     stale_by_key: dict[str, np.ndarray] = {}
     for key, (t, _) in streams.items():
-        raw = contents.signals[entries[key].signal][0]
+        raw = contents.signals[key][0]
         period, sig_gaps = _signal_gaps(t, ticks[0])
         idx = preceding_indices(ticks, t)
         age = ticks - t[np.maximum(idx, 0)]

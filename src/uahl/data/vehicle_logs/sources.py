@@ -35,6 +35,8 @@ class RawSignal:
     unit: str
     origin: str
     """Where it came from, for messages: ``MDF group 3`` or ``CAN 0x1A0 ESP_21 (bus 0)``."""
+    message: str = ""
+    """The DBC message or MDF channel group name (what a map's ``message`` names)."""
 
 
 @dataclass
@@ -42,6 +44,7 @@ class LogContents:
     """What a log holds: its signals by name and, for CAN logs, frame statistics."""
 
     signals: dict[str, list[RawSignal]]
+    """By signal name (every occurrence) when listing a log; by map key when reading one."""
     n_frames: int = 0
     n_error_frames: int = 0
     error_frame_times: list[float] = field(default_factory=list)
@@ -94,7 +97,8 @@ def _mdf_signal(mdf, path: Path, name: str, group: int, index: int, t0: float) -
         raise DataError(f"channel {name!r} is not a numeric scalar signal", file=str(path))
     unit = sig.unit if isinstance(sig.unit, str) else ""
     return RawSignal(name, t0 + np.asarray(sig.timestamps, dtype=np.float64),
-                     values.astype(np.float64), unit, f"MDF group {group}")  # fmt: skip
+                     values.astype(np.float64), unit, f"MDF group {group}",
+                     _group_name(mdf, group))  # fmt: skip
 
 
 def _mdf_occurrences(mdf, name: str) -> list[tuple[int, int]]:
@@ -109,7 +113,8 @@ def _group_name(mdf, group: int) -> str:
 
 
 def read_mdf_signals(path: Path, entries: Iterable[MapEntry]) -> LogContents:
-    """The mapped channels of an MDF4 file; a channel not in the file is a DataError."""
+    """The mapped channels of an MDF4 file by map key; a channel not in the file is a
+    DataError."""
     with _open_mdf(path) as mdf:
         t0 = _mdf_start(mdf)
         found: dict[str, list[RawSignal]] = {}
@@ -133,7 +138,7 @@ def read_mdf_signals(path: Path, entries: Iterable[MapEntry]) -> LogContents:
                     f"name the group with message = \"...\"",
                     file=str(path),
                 )
-            found[entry.signal] = [_mdf_signal(mdf, path, entry.signal, *occ[0], t0)]
+            found[entry.key] = [_mdf_signal(mdf, path, entry.signal, *occ[0], t0)]
         return LogContents(found)
 
 
@@ -262,7 +267,8 @@ def _bus_keys(frames: _Frames, frame_id: int, bus: int | None) -> list[tuple[int
 def read_can_signals(
     path: Path, dbc: str | os.PathLike, entries: Iterable[MapEntry]
 ) -> LogContents:
-    """The mapped signals of a BLF/ASC log decoded through ``dbc``."""
+    """The mapped signals of a BLF/ASC/MDF4-bus-logging file, by map key, decoded through
+    ``dbc``."""
     db = load_dbc(dbc)
     frames = _read_frames(path)
     file, dbc_name = str(path), Path(dbc).name
@@ -297,8 +303,8 @@ def read_can_signals(
             raise DataError(f"{entry.label}: no frame carries the signal (multiplexed?)",
                             file=file)  # fmt: skip
         origin = f"CAN 0x{message.frame_id:X} {message.name} (bus {keys[0][0]})"
-        found[entry.signal] = [RawSignal(sig.name, np.asarray(ts), np.asarray(vs),
-                                         sig.unit or "", origin)]  # fmt: skip
+        found[entry.key] = [RawSignal(sig.name, np.asarray(ts), np.asarray(vs),
+                                      sig.unit or "", origin, message.name)]  # fmt: skip
     return _contents(found, frames, db)
 
 
@@ -324,7 +330,7 @@ def list_can_signals(path: Path, dbc: str | os.PathLike) -> LogContents:
                 unit = message.get_signal_by_name(name).unit or ""
                 origin = f"CAN 0x{message.frame_id:X} {message.name} (bus {bus})"
                 found.setdefault(name, []).append(
-                    RawSignal(name, np.asarray(ts), np.asarray(vs), unit, origin)
+                    RawSignal(name, np.asarray(ts), np.asarray(vs), unit, origin, message.name)
                 )
     return _contents(found, frames, db)
 
@@ -357,7 +363,7 @@ def read_mapped_signals(
             raise DataError(f"{mine[0].label}: its file {file} does not exist", file=str(path))
         part = read_log_signals(file, mine, dbc)
         for entry in mine:
-            merged.signals[entry.signal] = part.signals[entry.signal]
+            merged.signals[entry.key] = part.signals[entry.key]
         merged.n_frames += part.n_frames
         merged.n_error_frames += part.n_error_frames
         merged.error_frame_times += part.error_frame_times

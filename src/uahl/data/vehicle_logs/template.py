@@ -1,7 +1,8 @@
 """A first channel map for a log: best guesses by signal name, then by vehicle physics.
 
-1. Each schema channel takes the log signal whose name matches its patterns (English,
-   German and ReV-StED spellings), preferring a declared unit of the right quantity and
+1. Each schema channel takes the log signal whose name (failing that: group or message
+   name + signal name) matches its patterns (English, German and ReV-StED spellings),
+   preferring a declared unit of the right quantity and
    the highest rate; the unit is the log's declared one, else a common default.
 2. With every input found, the recording is built from the guesses and the consistency
    statistics of :func:`uahl.data.validate.physics_ratios` correct them: a speedometer /
@@ -94,39 +95,46 @@ def _rate(s: RawSignal) -> float:
     return measured_rate(np.sort(s.time)) if s.time.size > 1 else float("nan")
 
 
-def _candidates(key: str, contents: LogContents, used: set[str]) -> list[RawSignal]:
+def _candidates(key: str, contents: LogContents, used: set[int]) -> list[RawSignal]:
+    """Signals whose name matches; failing that, whose group/message + name does."""
     pattern = re.compile(PATTERNS[key])
-    found = [s[0] for name, s in contents.signals.items()
-             if name not in used and pattern.search(name.lower())]  # fmt: skip
+    occurrences = [s for occ in contents.signals.values() for s in occ if id(s) not in used]
+    found = [s for s in occurrences if pattern.search(s.name.lower())]
+    if not found:
+        found = [s for s in occurrences if pattern.search(f"{s.message}_{s.name}".lower())]
     right_unit = [s for s in found if units.factor(key, s.unit) is not None]
     pool = right_unit or [s for s in found if units.quantity_of(s.unit) is None]
     return sorted(pool, key=lambda s: -_rate(s))
 
 
-def _guess_names(contents: LogContents) -> tuple[dict[str, MapEntry], dict[str, str]]:
+def _guess_names(contents: LogContents) -> tuple[dict[str, MapEntry], dict[str, str], dict]:
+    """Entries, comments and the chosen occurrence of each signal, by map key."""
     entries: dict[str, MapEntry] = {}
     comments: dict[str, str] = {}
-    used: set[str] = set()
+    chosen: dict[str, RawSignal] = {}
+    used: set[int] = set()
     for key in MAP_KEYS:
         cands = _candidates(key, contents, used)
         if not cands:
             comments[key] = "no signal name matched: pick one from the list above"
             continue
-        best = cands[0]
-        used.add(best.name)
+        best = chosen[key] = cands[0]
+        used.add(id(best))
         declared = units.factor(key, best.unit) is not None
         unit = best.unit if declared else units.DEFAULT_LOG_UNIT[units.QUANTITY[key]]
-        entries[key] = MapEntry(key, best.name, unit, 1)
+        twice = len(contents.signals[best.name]) > 1 and best.message
+        entries[key] = MapEntry(key, best.name, unit, 1, best.message if twice else None)
         others = ", ".join(s.name for s in cands[1:4])
         why = f"name match, {_rate(best):.0f} Hz, unit " + (
             "declared in the log" if declared else "NOT declared in the log: a guess"
         )
         comments[key] = why + (f"; also matched: {others}" if others else "")
-    return entries, comments
+    return entries, comments, chosen
 
 
-def _ratios(contents: LogContents, entries: dict[str, MapEntry], file: str):
+def _ratios(chosen: dict[str, RawSignal], entries: dict[str, MapEntry], file: str):
     cmap = ChannelMap({k: entries[k] for k in signals.INPUT_KEYS})
+    contents = LogContents({k: [chosen[k]] for k in signals.INPUT_KEYS})
     rec, _ = build_recording(contents, cmap, file=file, name="template", gaps="split",
                              checks=False)  # fmt: skip
     return validate.physics_ratios(rec.inputs)
@@ -137,7 +145,7 @@ def _flip(entries: dict, comments: dict, key: str, why: str) -> None:
     comments[key] += f"; sign -1 because {why}"
 
 
-def _fix_speed_units(stats, entries, comments, contents) -> bool:
+def _fix_speed_units(stats, entries, comments, chosen) -> bool:
     ratio = stats.speedometer_over_wheels
     if ratio is None:
         return False
@@ -148,7 +156,7 @@ def _fix_speed_units(stats, entries, comments, contents) -> bool:
     else:
         return False
     for key in keys:
-        if units.factor(key, contents.signals[entries[key].signal][0].unit) is None:
+        if units.factor(key, chosen[key].unit) is None:
             entries[key] = replace(entries[key], unit=unit)
             comments[key] += f"; unit {unit}: speedometer / wheel speeds was {ratio:.2f}"
     return True
@@ -172,15 +180,15 @@ def _fix_signs(stats, entries, comments) -> bool:
 
 def guess_map(contents: LogContents, *, file: str = "log") -> MapTemplate:
     """Guess a channel map for a log's signals (see the module docstring)."""
-    entries, comments = _guess_names(contents)
+    entries, comments, chosen = _guess_names(contents)
     template = MapTemplate(entries, comments, contents)
     if any(k not in entries for k in signals.INPUT_KEYS):
         template.notes.append("not every input was found: no physics checks of the guesses")
         return template
     try:
         for _ in range(4):
-            stats = _ratios(contents, entries, file)
-            if not (_fix_speed_units(stats, entries, comments, contents)
+            stats = _ratios(chosen, entries, file)
+            if not (_fix_speed_units(stats, entries, comments, chosen)
                     or _fix_signs(stats, entries, comments)):  # fmt: skip
                 break
     except DataError as exc:
