@@ -353,3 +353,34 @@ def test_same_signal_name_in_several_groups(original, tmp_path):
         read_vehicle_log(path, channel_map=m)
     guessed = {k: (e.signal, e.message) for k, e in map_template(path).entries.items()}
     assert {guessed[k] for k in groups.values()} == {("Radgeschw", g) for g in groups}
+
+
+def test_vectorised_decoding_equals_cantools_on_random_layouts():
+    from cantools.database.conversion import BaseConversion
+
+    from uahl.data.vehicle_logs.can_decode import decode_frames, vectorisable
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        n_bytes = int(rng.integers(1, 9))
+        order = str(rng.choice(["little_endian", "big_endian"]))
+        length = int(rng.integers(1, 8 * n_bytes + 1))
+        first = int(rng.integers(0, 8 * n_bytes - length + 1))  # LSB (Intel) / MSB (Motorola)
+        start = first if order == "little_endian" else (first // 8) * 8 + 7 - first % 8
+        sig = cantools.database.can.Signal(
+            name="S", start=start, length=length, byte_order=order,
+            is_signed=bool(rng.integers(2)),
+            conversion=BaseConversion.factory(scale=float(rng.choice([1, 0.01, 0.5])),
+                                              offset=float(rng.choice([0, -40.0]))),
+        )  # fmt: skip
+        msg = cantools.database.can.Message(frame_id=1, name="M", length=n_bytes, signals=[sig])
+        assert vectorisable(msg)
+        payload = rng.integers(0, 256, size=(40, n_bytes), dtype=np.uint8)
+        _, got = decode_frames(msg, np.arange(40.0), payload, np.full(40, n_bytes), "f")["S"]
+        want = [msg.decode(bytes(row), decode_choices=False)["S"] for row in payload]
+        np.testing.assert_array_equal(got, np.array(want, dtype=np.float64))
+    # A frame shorter than the DBC's message length is an error naming its time.
+    msg8 = cantools.database.can.Message(frame_id=2, name="M8", length=8, signals=[])
+    dlc = np.r_[np.full(3, 8), np.full(37, 7)]
+    with pytest.raises(DataError, match=r"at t = 3\.000000 does not decode: 7 data bytes"):
+        decode_frames(msg8, np.arange(40.0), np.zeros((40, 8), np.uint8), dlc, "f")

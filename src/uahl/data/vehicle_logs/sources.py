@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from uahl.data.vehicle_logs._extra import require
+from uahl.data.vehicle_logs.can_decode import decode_frames
 from uahl.data.vehicle_logs.channel_map import MapEntry
 from uahl.errors import DataError
 
@@ -173,28 +174,36 @@ def load_dbc(path: str | os.PathLike):
 
 @dataclass
 class _Frames:
-    times: dict[tuple[int, int], list[float]]
-    data: dict[tuple[int, int], list[bytes]]
+    """Data frames by (bus, frame ID): times (s), payloads ``(n, width)`` uint8, lengths."""
+
+    times: dict[tuple[int, int], np.ndarray]
+    data: dict[tuple[int, int], np.ndarray]
+    dlc: dict[tuple[int, int], np.ndarray]
     n_frames: int
     error_times: list[float]
 
 
-def _read_frames(path: Path) -> _Frames:
+def _pack(times: dict, payloads: dict, n: int, errors: list[float]) -> _Frames:
+    data, dlc = {}, {}
+    for k, rows in payloads.items():
+        width = max(8, max(len(r) for r in rows))
+        data[k] = np.frombuffer(b"".join(r.ljust(width, b"\0") for r in rows),
+                                dtype=np.uint8).reshape(len(rows), width)  # fmt: skip
+        dlc[k] = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
+    return _Frames({k: np.asarray(v) for k, v in times.items()}, data, dlc, n, errors)
+
+
+def _read_python_can(path: Path, kind: str) -> _Frames:
     can = require("can", "reading BLF/ASC CAN logs")
-    if not path.is_file():
-        raise DataError("file does not exist", file=str(path))
-    kind = {".blf": "BLF", ".asc": "ASC"}.get(path.suffix.lower(), "MF4")
     times: dict[tuple[int, int], list[float]] = {}
-    data: dict[tuple[int, int], list[bytes]] = {}
+    payloads: dict[tuple[int, int], list[bytes]] = {}
     errors: list[float] = []
     n = 0
     try:
         if kind == "BLF":
             reader = can.BLFReader(str(path))
-        elif kind == "ASC":
+        else:
             reader = can.ASCReader(str(path), relative_timestamp=False)
-        else:  # an MDF4 bus logging file (CAN_DataFrame channels)
-            reader = can.MF4Reader(str(path))
         with reader:
             for msg in reader:
                 n += 1
@@ -206,7 +215,7 @@ def _read_frames(path: Path) -> _Frames:
                 bus = msg.channel if isinstance(msg.channel, int) else 0
                 k = (bus, int(msg.arbitration_id))
                 times.setdefault(k, []).append(float(msg.timestamp))
-                data.setdefault(k, []).append(bytes(msg.data))
+                payloads.setdefault(k, []).append(bytes(msg.data))
             expected = getattr(reader, "object_count", None)
     except Exception as exc:  # python-can raises parser-specific types
         raise DataError(f"not a readable {kind} file: {exc}", file=str(path)) from exc
@@ -218,9 +227,53 @@ def _read_frames(path: Path) -> _Frames:
                 f"({path.stat().st_size} of {header_size} bytes)",
                 file=str(path),
             )
-    if n == 0:
+    return _pack(times, payloads, n, errors)
+
+
+def _read_mdf_bus_logging(path: Path) -> _Frames:
+    """The ``CAN_DataFrame`` groups of an MDF4 bus logging file, read as arrays."""
+    with _open_mdf(path) as mdf:
+        t0 = _mdf_start(mdf)
+        parts = []
+        for group, _ in mdf.channels_db.get("CAN_DataFrame.ID", ()):
+            def get(name, group=group):
+                return mdf.get(f"CAN_DataFrame.{name}", group=group)
+
+            ident = get("ID")
+            parts.append((t0 + ident.timestamps, ident.samples.astype(np.int64) & 0x1FFFFFFF,
+                          get("BusChannel").samples.astype(np.int64),
+                          get("DataBytes").samples, get("DataLength").samples))  # fmt: skip
+        errors = [t0 + float(t) for g, _ in mdf.channels_db.get("CAN_ErrorFrame.ID", ())
+                  for t in mdf.get("CAN_ErrorFrame.ID", group=g).timestamps]  # fmt: skip
+    frames = _Frames({}, {}, {}, sum(p[0].size for p in parts) + len(errors), errors)
+    for t, ident, bus, payload, dlc in parts:
+        for k in set(zip(bus.tolist(), ident.tolist(), strict=True)):
+            sel = (bus == k[0]) & (ident == k[1])
+            old = (frames.times.get(k), frames.data.get(k), frames.dlc.get(k))
+            new = (t[sel], payload[sel], dlc[sel].astype(np.int64))
+            if old[0] is not None:
+                new = tuple(np.concatenate([o, m]) for o, m in zip(old, new, strict=True))
+            frames.times[k], frames.data[k], frames.dlc[k] = new
+    return frames
+
+
+def _read_frames(path: Path) -> _Frames:
+    if not path.is_file():
+        raise DataError("file does not exist", file=str(path))
+    kind = {".blf": "BLF", ".asc": "ASC"}.get(path.suffix.lower(), "MF4")
+    if kind == "MF4":
+        require("asammdf", "reading MDF4 bus logging")
+        try:
+            frames = _read_mdf_bus_logging(path)
+        except DataError:
+            raise
+        except Exception as exc:  # asammdf raises many unrelated types
+            raise DataError(f"not a readable MDF4 bus logging file: {exc}", file=str(path)) from exc
+    else:
+        frames = _read_python_can(path, kind)
+    if frames.n_frames == 0:
         raise DataError(f"no CAN frames in the {kind} file", file=str(path))
-    return _Frames(times, data, n, errors)
+    return frames
 
 
 def _find_dbc_signal(db, entry: MapEntry, dbc_name: str):
@@ -240,24 +293,9 @@ def _find_dbc_signal(db, entry: MapEntry, dbc_name: str):
     return hits[0]
 
 
-def _decode(message, keys: list[tuple[int, int]], frames: _Frames, file: str) -> dict:
-    """Decode every frame of ``message`` on the chosen buses: signal -> (times, values)."""
-    out: dict[str, tuple[list[float], list[float]]] = {}
-    for k in keys:
-        for t, payload in zip(frames.times[k], frames.data[k], strict=True):
-            try:
-                decoded = message.decode(payload, decode_choices=False, scaling=True)
-            except Exception as exc:
-                raise DataError(
-                    f"frame of message {message.name} (0x{message.frame_id:X}) at t = {t:.6f} "
-                    f"does not decode: {exc}",
-                    file=file,
-                ) from exc
-            for name, value in decoded.items():
-                ts, vs = out.setdefault(name, ([], []))
-                ts.append(t)
-                vs.append(float(value))
-    return out
+def _decode(message, key: tuple[int, int], frames: _Frames, file: str) -> dict:
+    """Decode every frame of ``message`` on one bus: signal -> (times, values)."""
+    return decode_frames(message, frames.times[key], frames.data[key], frames.dlc[key], file)
 
 
 def _bus_keys(frames: _Frames, frame_id: int, bus: int | None) -> list[tuple[int, int]]:
@@ -273,7 +311,7 @@ def read_can_signals(
     frames = _read_frames(path)
     file, dbc_name = str(path), Path(dbc).name
     found: dict[str, list[RawSignal]] = {}
-    decoded_cache: dict[tuple, dict] = {}
+    decoded_cache: dict[tuple[int, int], dict] = {}
     for entry in entries:
         try:
             message, sig = _find_dbc_signal(db, entry, dbc_name)
@@ -295,11 +333,10 @@ def read_can_signals(
                 f"{sorted(k[0] for k in keys)}; name one with channel = N",
                 file=file,
             )
-        cache_key = (message.frame_id, tuple(keys))
-        if cache_key not in decoded_cache:
-            decoded_cache[cache_key] = _decode(message, keys, frames, file)
-        ts, vs = decoded_cache[cache_key].get(sig.name, ([], []))
-        if not ts:
+        if keys[0] not in decoded_cache:
+            decoded_cache[keys[0]] = _decode(message, keys[0], frames, file)
+        ts, vs = decoded_cache[keys[0]].get(sig.name, ([], []))
+        if len(ts) == 0:
             raise DataError(f"{entry.label}: no frame carries the signal (multiplexed?)",
                             file=file)  # fmt: skip
         origin = f"CAN 0x{message.frame_id:X} {message.name} (bus {keys[0][0]})"
@@ -325,8 +362,8 @@ def list_can_signals(path: Path, dbc: str | os.PathLike) -> LogContents:
     found: dict[str, list[RawSignal]] = {}
     for message in db.messages:
         for bus in sorted({k[0] for k in frames.times if k[1] == message.frame_id}):
-            keys = [(bus, message.frame_id)]
-            for name, (ts, vs) in _decode(message, keys, frames, str(path)).items():
+            for name, (ts, vs) in _decode(message, (bus, message.frame_id), frames,
+                                          str(path)).items():  # fmt: skip
                 unit = message.get_signal_by_name(name).unit or ""
                 origin = f"CAN 0x{message.frame_id:X} {message.name} (bus {bus})"
                 found.setdefault(name, []).append(
