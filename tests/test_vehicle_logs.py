@@ -116,6 +116,7 @@ def test_reference_sensor_in_its_own_file(logs, original, tmp_path):
     cmap = _map(sideslip={"signal": "Beta", "file": "{stem}_correvit.mf4"})
     rec, report = read_vehicle_log(log, channel_map=cmap, dbc=logs["dbc"])
     np.testing.assert_array_equal(rec.inputs, rec0.inputs)
+    assert report.notes == []
     np.testing.assert_allclose(rec.target, original.target[: len(rec)], rtol=0, atol=1e-8)
     assert next(s for s in report.signals if s.key == "sideslip").origin == "MDF group 0"
     with pytest.raises(DataError, match=r"\[signals\]\.sideslip \('Beta'\): its file .*"
@@ -190,6 +191,19 @@ def test_a_dropped_frame_is_held_and_reported(original, tmp_path):
     yaw = next(s for s in report.signals if s.key == "yaw_rate")
     assert len(yaw.gaps) == 1 and yaw.gaps[0][1] == pytest.approx(0.04, abs=0.004)
     assert report.cut == [] and len(rec.scenarios) == 1
+
+
+def test_a_signal_ending_early_ends_the_recording_and_is_noted(original, tmp_path):
+    frames = ex._frames(original, ex.example_dbc(), np.random.default_rng(0), None)
+    frames = [f for f in frames if not (f[1] == 0x101 and f[0] > 12.0)]  # ESP_21 stops
+    paths = ex.write_example_logs(original, tmp_path, formats=())
+    path = ex.write_can_log(tmp_path / "early.blf", frames, ex._t0(original))
+    rec, report = read_vehicle_log(path, channel_map=paths["map"], dbc=paths["dbc"])
+    assert rec.duration == pytest.approx(12.0, abs=0.06)
+    assert [n.split(" ends")[0] for n in report.notes] == [
+        "[signals].yaw_rate ('ESP_Gierrate')", "[signals].lateral_acceleration "
+        "('ESP_Querbeschleunigung')"]  # fmt: skip
+    assert "ends 7.9" in report.notes[0] and "note      " in report.to_text()
 
 
 def _map(**changes):

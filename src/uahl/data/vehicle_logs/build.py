@@ -162,6 +162,25 @@ def _signal_gaps(t: np.ndarray, t_ref: float) -> tuple[float, list[tuple[float, 
     return period, [(float(t[i] - t_ref), float(dt[i])) for i in idx]
 
 
+COVERAGE_NOTE_S = 1.0
+"""A signal starting or ending this much later/earlier than the others is noted."""
+
+
+def _coverage_notes(streams: dict, entries: dict[str, MapEntry]) -> list[str]:
+    """Signals that limit the recording to less than the log's span."""
+    first = min(t[0] for t, _ in streams.values())
+    last = max(t[-1] for t, _ in streams.values())
+    notes = []
+    for key, (t, _) in streams.items():
+        if t[0] - first > COVERAGE_NOTE_S:
+            notes.append(f"{entries[key].label} starts {t[0] - first:.3g} s after the first "
+                         f"signal: the recording starts there")  # fmt: skip
+        if last - t[-1] > COVERAGE_NOTE_S:
+            notes.append(f"{entries[key].label} ends {last - t[-1]:.3g} s before the last "
+                         f"signal: the recording ends there")  # fmt: skip
+    return notes
+
+
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """[start, stop) of the runs of True in ``mask``."""
     edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
@@ -200,6 +219,7 @@ def build_recording(
     report = SyncReport(file, channel_map.rate_hz, float(ticks[0]), n_frames=contents.n_frames,
                         n_error_frames=contents.n_error_frames,
                         unknown_ids=dict(contents.unknown_ids))  # fmt: skip
+    report.notes += _coverage_notes(streams, entries)
     stale = np.zeros(ticks.size, dtype=bool)
     stale_by_key: dict[str, np.ndarray] = {}
     for key, (t, _) in streams.items():
