@@ -203,7 +203,7 @@ def test_a_signal_ending_early_ends_the_recording_and_is_noted(original, tmp_pat
     assert [n.split(" ends")[0] for n in report.notes] == [
         "[signals].yaw_rate ('ESP_Gierrate')", "[signals].lateral_acceleration "
         "('ESP_Querbeschleunigung')"]  # fmt: skip
-    assert "ends 7.9" in report.notes[0] and "note      " in report.to_text()
+    assert "ends 8 s before" in report.notes[0] and "note      " in report.to_text()
 
 
 def _map(**changes):
