@@ -398,3 +398,40 @@ def test_vectorised_decoding_equals_cantools_on_random_layouts():
     dlc = np.r_[np.full(3, 8), np.full(37, 7)]
     with pytest.raises(DataError, match=r"at t = 3\.000000 does not decode: 7 data bytes"):
         decode_frames(msg8, np.arange(40.0), np.zeros((40, 8), np.uint8), dlc, "f")
+
+
+def _write_example_mdf(original, path, change=None):
+    """The example car's signals as one 50 Hz MDF4 group; ``change(key, values)`` edits."""
+    import asammdf
+
+    t = original.time - original.time[0]
+    mdf = asammdf.MDF(version="4.10")
+    mdf.header.start_time = datetime.fromtimestamp(original.time[0], tz=UTC)
+    sigs = []
+    for key, s in ex.SIGNALS.items():
+        values = original.channel(key) / units.factor(key, s.unit) * s.sign
+        if change is not None:
+            values = change(key, values.copy())
+        sigs.append(asammdf.Signal(values, t, name=s.name, unit=s.unit))
+    mdf.append(sigs)
+    mdf.save(path)
+    mdf.close()
+    return path
+
+
+def test_nan_in_an_input_is_an_error_in_the_reference_a_dropout(original, tmp_path):
+    def nan_at(target_key, rows):
+        def change(key, values):
+            if key == target_key:
+                values[rows] = np.nan
+            return values
+        return change
+
+    path = _write_example_mdf(original, tmp_path / "nan_yaw.mf4", nan_at("yaw_rate", [100]))
+    with pytest.raises(DataError, match=r"\[signals\]\.yaw_rate .*sample 101 is nan"):
+        read_vehicle_log(path, channel_map=ex.example_map())
+    path = _write_example_mdf(original, tmp_path / "nan_beta.mf4",
+                              nan_at("sideslip", slice(100, 150)))  # fmt: skip
+    rec, report = read_vehicle_log(path, channel_map=ex.example_map())
+    assert np.flatnonzero(np.isnan(rec.target)).tolist() == list(range(100, 150))
+    assert any("50 row(s) without a reference value" in n for n in report.notes)

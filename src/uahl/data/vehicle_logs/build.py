@@ -103,12 +103,17 @@ class SyncReport:
 
 
 def _clean(raw: RawSignal, entry: MapEntry, file: str) -> tuple[np.ndarray, np.ndarray, int]:
-    """Time-sorted samples with unique timestamps, finite and in package units."""
+    """Time-sorted samples with unique timestamps, finite and in package units.
+
+    NaN samples of the reference β are kept (a reference-sensor dropout; windows whose
+    targets contain NaN are skipped); in an input they are an error."""
     t, v = raw.time, raw.values
-    bad = np.flatnonzero(~np.isfinite(t) | ~np.isfinite(v))
+    dropout_ok = entry.key == signals.TARGET.key
+    bad = np.flatnonzero(~np.isfinite(t) | ~(np.isfinite(v) | (dropout_ok & np.isnan(v))))
     if bad.size:
         raise DataError(
-            f"{entry.label}: sample {int(bad[0]) + 1} is {v[bad[0]]!r} at t = {t[bad[0]]!r} "
+            f"{entry.label}: sample {int(bad[0]) + 1} is {float(v[bad[0]])} at t = "
+            f"{float(t[bad[0]]):.6f} s "
             f"({bad.size} non-finite sample(s))",
             file=file,
         )
@@ -187,6 +192,52 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
 
 
+def _streams(contents: LogContents, entries: dict[str, MapEntry], file: str):
+    """Per map key: (time, values in package units), and the dropped duplicate stamps."""
+    streams: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    dups: dict[str, int] = {}
+    for key, entry in entries.items():
+        raw = contents.signals[key][0]
+        _declared_unit_check(raw, entry, file)
+        t, v, dups[key] = _clean(raw, entry, file)
+        if t.size < 2:
+            raise DataError(f"{entry.label}: only {t.size} sample(s) in the log", file=file)
+        streams[key] = (t, v)
+    return streams, dups
+
+
+def _measure(key: str, t: np.ndarray, ticks: np.ndarray, cmap: ChannelMap, raw: RawSignal,
+             n_dup: int) -> tuple[SignalSync, np.ndarray]:  # fmt: skip
+    """The signal's timing report and the grid rows where it has no current sample."""
+    period, sig_gaps = _signal_gaps(t, ticks[0])
+    idx = preceding_indices(ticks, t)
+    age = ticks - t[np.maximum(idx, 0)]
+    dead = (idx < 0) | (age > max(cmap.max_age_s, STALE_PERIODS * period))
+    live = age[~dead]
+    entry = cmap.entries[key]
+    sync = SignalSync(
+        key, entry.signal, raw.origin, entry.unit, t.size, measured_rate(t), float(t[0]),
+        float(t[-1]), sig_gaps, float(live.mean()) if live.size else math.nan,
+        float(live.max()) if live.size else math.nan, n_dup)  # fmt: skip
+    return sync, dead
+
+
+def _gap_error(report: SyncReport, entries: dict[str, MapEntry], first_row: int, file: str):
+    a, b, keys = report.cut[0]
+    labels = (
+        "every mapped signal"
+        if len(keys) == len(entries)
+        else ", ".join(entries[k].label for k in keys)
+    )
+    return DataError(
+        f"{labels}: no current sample from t = {a:.3f} to {b:.3f} s after the log's start "
+        f"({len(report.cut)} such gap(s); a bus-off or logger dropout); read with "
+        f"gaps='split' (--gaps split) to cut the recording there",
+        file=file,
+        row=first_row + 1,
+    )
+
+
 def build_recording(
     contents: LogContents,
     channel_map: ChannelMap,
@@ -205,65 +256,34 @@ def build_recording(
     if gaps not in ("error", "split"):
         raise DataError(f"gaps must be 'error' or 'split', got {gaps!r}")
     entries = channel_map.entries
-    streams: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    dups: dict[str, int] = {}
-    for key, entry in entries.items():
-        raw = contents.signals[key][0]
-        _declared_unit_check(raw, entry, file)
-        t, v, dups[key] = _clean(raw, entry, file)
-        if t.size < 2:
-            raise DataError(f"{entry.label}: only {t.size} sample(s) in the log", file=file)
-        streams[key] = (t, v)
+    streams, dups = _streams(contents, entries, file)
     ticks = _grid(streams, channel_map.rate_hz, start, file)
     synced = sync_to_reference(ticks, streams, before_first="nan")
     report = SyncReport(file, channel_map.rate_hz, float(ticks[0]), n_frames=contents.n_frames,
                         n_error_frames=contents.n_error_frames,
                         unknown_ids=dict(contents.unknown_ids))  # fmt: skip
     report.notes += _coverage_notes(streams, entries)
-    stale = np.zeros(ticks.size, dtype=bool)
-    stale_by_key: dict[str, np.ndarray] = {}
+    dead: dict[str, np.ndarray] = {}
     for key, (t, _) in streams.items():
-        raw = contents.signals[key][0]
-        period, sig_gaps = _signal_gaps(t, ticks[0])
-        idx = preceding_indices(ticks, t)
-        age = ticks - t[np.maximum(idx, 0)]
-        dead = (idx < 0) | (age > max(channel_map.max_age_s, STALE_PERIODS * period))
-        stale_by_key[key] = dead
-        stale |= dead
-        live = age[~dead]
-        report.signals.append(SignalSync(
-            key, entries[key].signal, raw.origin, entries[key].unit, t.size, measured_rate(t),
-            float(t[0]), float(t[-1]), sig_gaps,
-            float(live.mean()) if live.size else math.nan,
-            float(live.max()) if live.size else math.nan, dups[key]))  # fmt: skip
+        sync, dead[key] = _measure(key, t, ticks, channel_map, contents.signals[key][0],
+                                   dups[key])  # fmt: skip
+        report.signals.append(sync)
+    stale = np.logical_or.reduce(list(dead.values()))
     for a, b in _runs(stale):
-        keys = [k for k, d in stale_by_key.items() if d[a:b].any()]
+        keys = [k for k, d in dead.items() if d[a:b].any()]
         report.cut.append((float(ticks[a] - ticks[0]), float(ticks[b - 1] - ticks[0]), keys))
     if report.cut and gaps == "error":
-        a, b, keys = report.cut[0]
-        labels = (
-            "every mapped signal"
-            if len(keys) == len(entries)
-            else ", ".join(entries[k].label for k in keys)
-        )
-        raise DataError(
-            f"{labels}: no current sample from t = {a:.3f} to {b:.3f} s after the log's start "
-            f"({len(report.cut)} such gap(s); a bus-off or logger dropout); read with "
-            f"gaps='split' (--gaps split) to cut the recording there",
-            file=file,
-            row=int(np.flatnonzero(stale)[0]) + 1,
-        )
+        raise _gap_error(report, entries, int(np.flatnonzero(stale)[0]), file)
     keep = ~stale
     report.n_rows = int(keep.sum())
     if report.n_rows < 2:
         raise DataError("fewer than 2 grid rows are left between the gaps", file=file)
     inputs = np.column_stack([synced[k][keep] for k in signals.INPUT_KEYS])
     target = synced[signals.TARGET.key][keep] if signals.TARGET.key in synced else None
-    scenarios = _scenarios(name, keep)
     if checks:
         _check_values(inputs, target, channel_map, file, report)
     rec = Recording(name=name, time=ticks[keep], inputs=inputs, target=target,
-                    scenarios=scenarios, source=file)  # fmt: skip
+                    scenarios=_scenarios(name, keep), source=file)  # fmt: skip
     return rec, report
 
 
@@ -287,10 +307,14 @@ def _check_values(inputs: np.ndarray, target: np.ndarray | None, channel_map: Ch
             validate.check_values(inputs[:, j], signals.BY_KEY[key], column=labels[key]), file
         )
     if target is not None:
+        checked = np.where(np.isnan(target), 0.0, target)  # dropouts stay NaN
         validate.raise_first(
-            validate.check_values(target, signals.TARGET, column=labels[signals.TARGET.key]),
+            validate.check_values(checked, signals.TARGET, column=labels[signals.TARGET.key]),
             file,
         )
+        if np.isnan(target).any():
+            report.notes.append(f"{labels[signals.TARGET.key]}: {int(np.isnan(target).sum())} "
+                                f"row(s) without a reference value (NaN in the log)")  # fmt: skip
     problems = validate.check_physics(inputs, names=labels)
     validate.raise_first(problems, file)
     report.notes += [f"{p.column}: {p.message}" for p in problems]
