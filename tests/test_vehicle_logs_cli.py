@@ -172,3 +172,39 @@ def test_docs_walkthrough_runs_as_written(tmp_path, monkeypatch):
     guessed = tomllib.loads((tmp_path / "car.toml").read_text())["signals"]
     assert guessed == ex.example_map()["signals"]
     assert len(read_recording(tmp_path / "drive.parquet")) == 1499
+
+
+@pytest.mark.slow
+def test_simulated_recording_round_trip(tmp_path):
+    """A recording of the simulator (small preset) logged and read back (slow: simulates)."""
+    from uahl.data.io import write_revsted
+    from uahl.simulate import generate_benchmark
+
+    rec = generate_benchmark("small", seed=0)[0]
+    source = write_revsted(rec, tmp_path / "sim.csv")
+    result = _run("data", "log-example", tmp_path / "logs", "--from", source, "--seconds", 30)
+    assert result.exit_code == 0, result.output
+    original = read_recording(source)
+    for log in ("drive.mf4", "drive.blf", "drive.can.mf4"):
+        back, _ = read_vehicle_log(tmp_path / "logs" / log, channel_map=tmp_path / "logs" /
+                                   "car.toml", dbc=tmp_path / "logs" / "car.dbc")  # fmt: skip
+        n = len(back)
+        assert n >= 30 * 50 - 1
+        for j, key in enumerate(signals.INPUT_KEYS):
+            err = np.abs(back.inputs[:, j] - original.inputs[:n, j]).max()
+            assert err <= 0.5 * ex.resolution_si(key) * (1 + 1e-6), (log, key)
+
+
+def test_log_example_from_a_recording_file(tmp_path):
+    from uahl.data.io import write_revsted
+    from uahl.data.synthetic import synthetic_recording
+
+    source = write_revsted(synthetic_recording(600, seed=5, name="r5"), tmp_path / "r5.csv")
+    result = _run("data", "log-example", tmp_path / "logs", "--from", source, "--seconds", 8)
+    assert result.exit_code == 0, result.output
+    back, _ = read_vehicle_log(tmp_path / "logs" / "drive.asc", channel_map=tmp_path / "logs" /
+                               "car.toml", dbc=tmp_path / "logs" / "car.dbc")  # fmt: skip
+    original = read_recording(source)
+    assert len(back) in (400, 401)
+    err = np.abs(back.channel("yaw_rate") - original.channel("yaw_rate")[: len(back)]).max()
+    assert err <= 0.5 * ex.resolution_si("yaw_rate") * (1 + 1e-6)

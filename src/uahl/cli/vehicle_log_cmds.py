@@ -105,16 +105,25 @@ def map_template_cmd(file: Path, dbc: Path | None, out: Path | None) -> None:
 
 @click.command("log-example")
 @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
-@click.option("--seconds", type=click.FloatRange(min=2.0), default=30.0, show_default=True)
+@click.option("--from", "source", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="A recording (ReV-StED/canonical CSV/Parquet) to log "
+                                 "instead of the synthetic drive.")  # fmt: skip
+@click.option("--seconds", type=click.FloatRange(min=2.0), default=30.0, show_default=True,
+              help="Length of the synthetic drive (or the first seconds of --from).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--bus-off", type=(float, float), default=None,
               help="START DURATION (s after the start) of a bus-off: no frames then.")
-def log_example_cmd(out_dir: Path, seconds: float, seed: int,
+def log_example_cmd(out_dir: Path, source: Path | None, seconds: float, seed: int,
                     bus_off: tuple[float, float] | None) -> None:  # fmt: skip
     """Write an example car's DBC, channel map and MDF4/BLF/ASC logs to OUT_DIR."""
+    from uahl.data import io
     from uahl.data.vehicle_logs.example import example_recording, write_example_logs
 
-    rec = example_recording(seconds, seed=seed)
+    if source is None:
+        rec = example_recording(seconds, seed=seed)
+    else:
+        rec = io.read_recording(source)
+        rec = rec.slice(0, min(len(rec), int(seconds * rec.sample_rate) + 1))
     for path in write_example_logs(rec, out_dir, seed=seed, bus_off=bus_off).values():
         click.echo(f"wrote {path}")
 

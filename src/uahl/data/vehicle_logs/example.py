@@ -30,6 +30,7 @@ from uahl.data.recording import Recording
 from uahl.data.vehicle_logs._extra import require
 from uahl.data.vehicle_logs.channel_map import channel_map_from_dict, channel_map_toml
 from uahl.data.vehicle_logs.units import factor
+from uahl.errors import DataError
 
 JITTER_S = 0.003
 """Largest transmission delay of a frame; the grid rows sit 5 ms after the nominal times."""
@@ -43,7 +44,8 @@ class ExampleSignal:
     unit: str
     sign: int
     scale: float
-    signed: bool
+    signed: bool = True
+    bits: int = 16
 
 
 @dataclass(frozen=True)
@@ -56,22 +58,21 @@ class ExampleMessage:
 
 MESSAGES: tuple[ExampleMessage, ...] = (
     ExampleMessage("KOMBI_01", 0x320, 50.0, (
-        ExampleSignal("speedometer", "KBI_Tachogeschwindigkeit", "km/h", 1, 0.01, False),)),
+        ExampleSignal("speedometer", "KBI_Tachogeschwindigkeit", "km/h", 1, 0.01),)),
     ExampleMessage("LWI_01", 0x086, 100.0, (
-        ExampleSignal("steering_wheel_angle", "LWI_Lenkradwinkel", "deg", 1, 0.1, True),)),
+        ExampleSignal("steering_wheel_angle", "LWI_Lenkradwinkel", "deg", 1, 0.1),)),
     ExampleMessage("ESP_21", 0x101, 50.0, (
-        ExampleSignal("yaw_rate", "ESP_Gierrate", "deg/s", -1, 0.01, True),
-        ExampleSignal("lateral_acceleration", "ESP_Querbeschleunigung", "m/s^2", 1, 0.001,
-                      True))),
+        ExampleSignal("yaw_rate", "ESP_Gierrate", "deg/s", -1, 0.01),
+        ExampleSignal("lateral_acceleration", "ESP_Querbeschleunigung", "m/s^2", 1, 0.001))),
     ExampleMessage("ESP_05", 0x106, 50.0, (
-        ExampleSignal("brake_pressure", "ESP_Bremsdruck", "bar", 1, 0.01, False),)),
+        ExampleSignal("brake_pressure", "ESP_Bremsdruck", "bar", 1, 0.01),)),
     ExampleMessage("ESP_10", 0x116, 50.0, (
-        ExampleSignal("wheel_speed_fl", "ESP_VL_Radgeschw", "km/h", 1, 0.01, False),
-        ExampleSignal("wheel_speed_fr", "ESP_VR_Radgeschw", "km/h", 1, 0.01, False),
-        ExampleSignal("wheel_speed_rl", "ESP_HL_Radgeschw", "km/h", 1, 0.01, False),
-        ExampleSignal("wheel_speed_rr", "ESP_HR_Radgeschw", "km/h", 1, 0.01, False))),
+        ExampleSignal("wheel_speed_fl", "ESP_VL_Radgeschw", "km/h", 1, 0.01),
+        ExampleSignal("wheel_speed_fr", "ESP_VR_Radgeschw", "km/h", 1, 0.01),
+        ExampleSignal("wheel_speed_rl", "ESP_HL_Radgeschw", "km/h", 1, 0.01),
+        ExampleSignal("wheel_speed_rr", "ESP_HR_Radgeschw", "km/h", 1, 0.01))),
     ExampleMessage("CORREVIT_01", 0x600, 100.0, (
-        ExampleSignal("sideslip", "Correvit_Schwimmwinkel", "deg", 1, 0.001, True),)),
+        ExampleSignal("sideslip", "Correvit_Schwimmwinkel", "deg", 1, 0.001, bits=32),)),
 )  # fmt: skip
 SIGNALS = {s.key: s for m in MESSAGES for s in m.signals}
 
@@ -97,7 +98,7 @@ def example_dbc():
     for m in MESSAGES:
         sigs = [
             cantools.database.can.Signal(
-                name=s.name, start=16 * i, length=16, byte_order="little_endian",
+                name=s.name, start=16 * i, length=s.bits, byte_order="little_endian",
                 is_signed=s.signed, unit=s.unit,
                 conversion=BaseConversion.factory(scale=s.scale, offset=0.0),
             )
@@ -135,7 +136,11 @@ def _frames(rec: Recording, db, rng: np.random.Generator, bus_off: tuple[float, 
             if bus_off is not None and bus_off[0] <= ts < bus_off[0] + bus_off[1]:
                 continue
             phys = {s.name: float(v) for s, v in zip(m.signals, row, strict=True)}
-            payload = dbc_msg.encode(phys, scaling=True, strict=True)
+            try:
+                payload = dbc_msg.encode(phys, scaling=True, strict=True)
+            except Exception as exc:  # cantools' EncodeError: a value outside the DBC range
+                raise DataError(f"{rec.source or rec.name}: message {m.name} at t = {ts:.3f} s "
+                                f"cannot carry {phys}: {exc}") from exc  # fmt: skip
             out.append((float(ts), m.frame_id, payload, dbc_msg.decode(payload)))
     out.sort(key=lambda f: f[0])
     return out
