@@ -208,3 +208,20 @@ def test_log_example_from_a_recording_file(tmp_path):
     assert len(back) in (400, 401)
     err = np.abs(back.channel("yaw_rate") - original.channel("yaw_rate")[: len(back)]).max()
     assert err <= 0.5 * ex.resolution_si("yaw_rate") * (1 + 1e-6)
+
+
+@pytest.mark.parametrize(
+    ("name", "key"),
+    [(n, ch.key) for ch in (*signals.INPUT_CHANNELS, signals.TARGET) for n in ch.revsted_names]
+    + [("WhlSpd_FL", "wheel_speed_fl"), ("WheelSpeedFrontLeft", "wheel_speed_fl"),
+       ("Rad_hinten_rechts_Geschw", "wheel_speed_rr"), ("ESP_HL_Radgeschw", "wheel_speed_rl"),
+       ("SAS_Angle", "steering_wheel_angle"), ("BrkPressure", "brake_pressure"),
+       ("KBI_angez_Geschw", "speedometer"), ("AccLat", "lateral_acceleration"),
+       ("Beta", "sideslip")],  # fmt: skip
+)
+def test_name_patterns_match_exactly_one_channel(name, key):
+    import re
+
+    from uahl.data.vehicle_logs.template import PATTERNS
+
+    assert [k for k, p in PATTERNS.items() if re.search(p, name.lower())] == [key]

@@ -31,24 +31,31 @@ from uahl.data.vehicle_logs.channel_map import MAP_KEYS, ChannelMap, MapEntry, e
 from uahl.data.vehicle_logs.sources import LogContents, RawSignal, list_log_signals
 from uahl.errors import DataError
 
-_CORNERS = {"fl": ("fl", "vl", "frontleft", "front_left"), "fr": ("fr", "vr", "frontright",
-            "front_right"), "rl": ("rl", "hl", "rearleft", "rear_left"),
-            "rr": ("rr", "hr", "rearright", "rear_right")}  # fmt: skip
+_CORNERS = {  # short tokens (need word boundaries), long spellings
+    "fl": (("fl", "vl"), ("front_?left", "left_?front", "vorne_?links")),
+    "fr": (("fr", "vr"), ("front_?right", "right_?front", "vorne_?rechts")),
+    "rl": (("rl", "hl"), ("rear_?left", "left_?rear", "hinten_?links")),
+    "rr": (("rr", "hr"), ("rear_?right", "right_?rear", "hinten_?rechts")),
+}
 
 
 def _corner_pattern(corner: str) -> str:
-    tokens = "|".join(_CORNERS[corner])
-    return (rf"(wheel|whl|rad|vel|wsp|ws)\w*?(?<![a-z])({tokens})(?![a-z])"
-            rf"|(?<![a-z])({tokens})(?![a-z])\w*(wheel|whl|rad|vel)|vel({tokens})")  # fmt: skip
+    short, long = ("|".join(tokens) for tokens in _CORNERS[corner])
+    token = rf"((?<![a-z])({short})(?![a-z])|{long})"
+    return (rf"(wheel|whl|rad|vel|wsp|ws)\w*?{token}|{token}\w*(wheel|whl|rad|vel)"
+            rf"|vel({short})")
 
 
 #: Name patterns (lower-case regular expressions) of each schema channel.
 PATTERNS: dict[str, str] = {
-    "speedometer": r"speedo|tacho|vehicle_?speed|veh_?spd|v_?veh|fahrzeuggeschw|displ\w*speed",
-    "steering_wheel_angle": r"steer\w*ang|lenkradwinkel|lenkwinkel|sw_?pos|sw_?ang|\bswa\b",
+    "speedometer": (r"speedo|tacho|vehicle_?speed|veh_?spd|v_?veh|fahrzeuggeschw|displ\w*speed"
+                    r"|angez\w*geschw"),
+    "steering_wheel_angle": (r"steer\w*ang|lenkradwinkel|lenkwinkel|sw_?pos|sw_?ang|\bswa\b"
+                             r"|sas_?ang"),
     "yaw_rate": r"yaw|gier",
     "lateral_acceleration": r"lat\w*acc|acc\w*lat|querbeschl|quer_?acc|(?<![a-z])a_?y(?![a-z])",
-    "brake_pressure": r"brake\w*press|brems\w*druck|mc_?press|p_?brake|(?<![a-z])p_?br(?![a-z])",
+    "brake_pressure": (r"brake\w*press|brk\w*press|brems\w*druck|mc_?press|p_?brake"
+                       r"|(?<![a-z])p_?br(?![a-z])"),
     **{f"wheel_speed_{c}": _corner_pattern(c) for c in _CORNERS},
     "sideslip": r"sideslip|slip_?ang|schwimmwinkel|(?<![a-z])beta(?![a-z])",
 }
