@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from uahl.atomic import atomic_path
+from uahl.data.vehicle_logs.sources import is_vehicle_log
 from uahl.errors import DataError, UahlError
 
 
@@ -38,11 +39,6 @@ def read_input(path: Path, channel_map: Path | None, dbc: Path | None, gaps: str
     from uahl.data.vehicle_logs import load_recording
 
     return load_recording(path, channel_map=channel_map, dbc=dbc, gaps=gaps, **read_kwargs)
-
-
-def is_vehicle_log(path: Path) -> bool:
-    """An MDF4/BLF/ASC file (by suffix)."""
-    return path.suffix.lower() in (".mf4", ".mdf", ".blf", ".asc")
 
 
 def inspect_vehicle_log(path: Path, channel_map: Path | None, dbc: Path | None,
