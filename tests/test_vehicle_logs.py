@@ -435,3 +435,21 @@ def test_nan_in_an_input_is_an_error_in_the_reference_a_dropout(original, tmp_pa
     rec, report = read_vehicle_log(path, channel_map=ex.example_map())
     assert np.flatnonzero(np.isnan(rec.target)).tolist() == list(range(100, 150))
     assert any("50 row(s) without a reference value" in n for n in report.notes)
+
+
+def test_float_signals_are_decoded_frame_by_frame():
+    from cantools.database.conversion import BaseConversion
+
+    from uahl.data.vehicle_logs.can_decode import decode_frames, vectorisable
+
+    sig = cantools.database.can.Signal(
+        name="F", start=0, length=32,
+        conversion=BaseConversion.factory(scale=1, offset=0, is_float=True),
+    )  # fmt: skip
+    msg = cantools.database.can.Message(frame_id=3, name="MF", length=4, signals=[sig])
+    assert not vectorisable(msg)
+    values = np.array([1.5, -2.25, 1e6], dtype="<f4")
+    payload = np.frombuffer(values.tobytes(), dtype=np.uint8).reshape(3, 4)
+    t, got = decode_frames(msg, np.arange(3.0), payload, np.full(3, 4), "f")["F"]
+    np.testing.assert_array_equal(got, values.astype(np.float64))
+    np.testing.assert_array_equal(t, [0.0, 1.0, 2.0])
