@@ -97,13 +97,13 @@ def test_zoh_matches_scipy_expm(params):
         v_crit = math.sqrt(cf * cr * params.wheelbase**2 / (params.mass * excess))
         speeds = np.concatenate([speeds, v_crit * (1 + np.array([0, 1e-9, -1e-6, 1e-3]))])
     f11, f12, f21, f22, g1, g2 = zoh(speeds, params, 0.02)
-    consts = vmm2_mod._model_constants(params)
+    consts = vmm2_mod.model_constants(params)
     for i, v in enumerate(speeds):
         phi_ref, gam_ref = _expm_reference(v, params, 0.02)
         phi = np.array([[f11[i], f12[i]], [f21[i], f22[i]]])
         np.testing.assert_allclose(phi, phi_ref, rtol=1e-11, atol=1e-13)
         np.testing.assert_allclose([g1[i], g2[i]], gam_ref, rtol=1e-10, atol=1e-13)
-        scalar = vmm2_mod._zoh_scalar(float(v), consts, 0.02)
+        scalar = vmm2_mod.zoh_scalar(float(v), consts, 0.02)
         np.testing.assert_allclose(
             scalar, [f11[i], f12[i], f21[i], f22[i], g1[i], g2[i]], rtol=1e-12, atol=1e-15
         )
@@ -214,8 +214,8 @@ def test_batch_of_unequal_lengths_equals_single_runs():
     padded = np.zeros((2, 600, 9))
     padded[0], padded[1, :170] = recs[0], recs[1]
     res = model.filter_batch(padded, [600, 170])
-    assert np.all(np.isnan(res["beta"][1, 170:]))
-    np.testing.assert_array_equal(res["beta"][1, :170], outs[1].beta)
+    assert np.all(np.isnan(res.beta[1, 170:]))
+    np.testing.assert_array_equal(res.beta[1, :170], outs[1].beta)
 
 
 def test_vectorised_batch_equals_float_path():

@@ -40,8 +40,8 @@ from scipy.signal import savgol_filter
 from uahl.data.recording import Recording
 from uahl.errors import DataError
 from uahl.physics.params import VehicleParams
-from uahl.physics.vmm1 import _AY, _SW, _YAW, vehicle_speed, wheel_speeds_consistent
-from uahl.signals import DEG, SAMPLE_RATE_HZ
+from uahl.physics.vmm1 import vehicle_speed, wheel_speeds_consistent
+from uahl.signals import DEG, I_LAT_ACC, I_STEERING, I_YAW_RATE, SAMPLE_RATE_HZ
 
 
 @dataclass(frozen=True)
@@ -164,7 +164,7 @@ def _block_bootstrap(
 def _yaw_accel(recordings: Sequence[Recording]) -> np.ndarray:
     parts = []
     for rec in recordings:
-        yaw = rec.inputs[:, _YAW]
+        yaw = rec.inputs[:, I_YAW_RATE]
         dt = 1.0 / rec.sample_rate if len(rec) > 1 else 1.0 / SAMPLE_RATE_HZ
         if len(rec) >= 11:
             parts.append(savgol_filter(yaw, 11, 2, deriv=1, delta=dt))
@@ -181,8 +181,8 @@ def _quasi_steady_cornering(
     return np.flatnonzero(
         wheel_speeds_consistent(inputs)
         & (v >= cfg.min_speed)
-        & (np.abs(inputs[:, _AY]) <= cfg.max_lat_acc)
-        & (np.abs(inputs[:, _YAW]) >= cfg.min_yaw_rate)
+        & (np.abs(inputs[:, I_LAT_ACC]) <= cfg.max_lat_acc)
+        & (np.abs(inputs[:, I_YAW_RATE]) >= cfg.min_yaw_rate)
         & (np.abs(yaw_accel) <= cfg.max_yaw_accel)
     )
 
@@ -192,7 +192,7 @@ def identify_steering_ratio(
 ) -> tuple[dict[str, Estimate], list[str]]:
     """Step 1 (onboard only): r_s, and K_us and the steering offset where separable."""
     v = vehicle_speed(inputs)
-    yaw, ay, sw = inputs[:, _YAW], inputs[:, _AY], inputs[:, _SW]
+    yaw, ay, sw = inputs[:, I_YAW_RATE], inputs[:, I_LAT_ACC], inputs[:, I_STEERING]
     sel = _quasi_steady_cornering(inputs, v, yaw_accel, cfg)
     if sel.size < cfg.min_samples:
         raise DataError(
@@ -247,7 +247,7 @@ def identify_lr(
 ) -> tuple[dict[str, Estimate], list[str]]:
     """Step 2 (needs β): l_r from the steady-state relation β = l_r ψ̇/v − c a_y + β_0."""
     v = vehicle_speed(inputs)
-    yaw, ay = inputs[:, _YAW], inputs[:, _AY]
+    yaw, ay = inputs[:, I_YAW_RATE], inputs[:, I_LAT_ACC]
     sel = _quasi_steady_cornering(inputs, v, yaw_accel, cfg)
     if sel.size < cfg.min_samples:
         raise DataError(f"l_r: only {sel.size} quasi-steady cornering samples", column="sideslip")
@@ -281,10 +281,10 @@ def identify_cornering_stiffness(
 ) -> dict[str, Estimate]:
     """Step 3 (needs β): C_f, C_r from axle forces vs slip angles (single-track model)."""
     v = vehicle_speed(inputs)
-    yaw, ay = inputs[:, _YAW], inputs[:, _AY]
+    yaw, ay = inputs[:, I_YAW_RATE], inputs[:, I_LAT_ACC]
     m, iz, l, lf, lr = params.mass, params.yaw_inertia, params.wheelbase, params.lf, params.lr
     fast = np.maximum(v, cfg.stiffness_min_speed)
-    alpha_f = inputs[:, _SW] / params.steering_ratio - beta - lf * yaw / fast
+    alpha_f = inputs[:, I_STEERING] / params.steering_ratio - beta - lf * yaw / fast
     alpha_r = -beta + lr * yaw / fast
     sel = np.flatnonzero(
         wheel_speeds_consistent(inputs)

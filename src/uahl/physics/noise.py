@@ -34,9 +34,9 @@ from scipy.optimize import minimize
 from uahl.data.recording import Recording
 from uahl.errors import DataError
 from uahl.physics.params import VehicleParams
-from uahl.physics.vmm1 import _YAW, wheel_speeds_consistent
+from uahl.physics.vmm1 import wheel_speeds_consistent
 from uahl.physics.vmm2 import MEASUREMENTS, PreparedBatch, Vmm2, Vmm2Config, Vmm2Noise
-from uahl.signals import DEG
+from uahl.signals import DEG, I_YAW_RATE
 
 YAW_TRUTH_KEYS = ("sim_yaw_rate", "yaw_rate_true")
 """Names under which a recording's ``extra`` may carry the true yaw rate (simulator)."""
@@ -71,11 +71,11 @@ def estimate_r(model: Vmm2, train: Sequence[Recording]) -> tuple[tuple[float, fl
     key = next((k for k in YAW_TRUTH_KEYS if all(k in r.extra for r in train)), None)
     if key is not None:
         yaw_err = np.concatenate(
-            [(r.inputs[:, _YAW] - r.extra[key])[k] for r, k in zip(train, ok, strict=True)]
+            [(r.inputs[:, I_YAW_RATE] - r.extra[key])[k] for r, k in zip(train, ok, strict=True)]
         )
         r_yy, how = float(np.mean(yaw_err**2)), "mean squared error against the true yaw rate"
     else:
-        r_yy = yaw_rate_noise_variance([r.inputs[:, _YAW] for r in train])
+        r_yy = yaw_rate_noise_variance([r.inputs[:, I_YAW_RATE] for r in train])
         how = "white-noise variance from second differences of the measured yaw rate"
     r_bb = max(r_bb, 1e-12)
     r_yy = max(r_yy, 1e-12)
@@ -94,11 +94,11 @@ def _objective(
 ) -> float:
     res = model.filter_prepared(prep, with_nll=objective == "nll")
     if objective == "nll":
-        return float(np.sum(res["nll_sum"]) / np.sum(res["n"]))
+        return float(np.sum(res.nll_sum) / np.sum(res.n))
     err = np.concatenate(
         [
-            (res["beta"][i, :n] - t)[k]
-            for i, (n, t, k) in enumerate(zip(res["n"], targets, masks, strict=True))
+            (res.beta[i, :n] - t)[k]
+            for i, (n, t, k) in enumerate(zip(res.n, targets, masks, strict=True))
         ]
     )
     return float(np.mean(err**2))
@@ -129,7 +129,7 @@ def fit_q(
         if key not in cache:
             q = (10.0 ** key[0], 0.0, 10.0 ** key[1])
             cache[key] = _objective(
-                model.with_(noise=_with_q(model.noise, q)), prep, targets, masks, objective
+                model.with_(noise=model.noise.with_q(q)), prep, targets, masks, objective
             )
         return cache[key]
 
@@ -161,10 +161,6 @@ def fit_q(
         "at_lower_bound": at_lower,
     }
     return q, info
-
-
-def _with_q(noise: Vmm2Noise, q: tuple[float, float, float]) -> Vmm2Noise:
-    return Vmm2Noise(q=q, r=noise.r, p0=noise.p0, procedure=noise.procedure)
 
 
 @dataclass

@@ -18,21 +18,29 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uahl.errors import DataError
 from uahl.physics.params import VehicleParams
-from uahl.signals import IDX
-
-_V = IDX["speedometer"]
-_SW = IDX["steering_wheel_angle"]
-_YAW = IDX["yaw_rate"]
-_AY = IDX["lateral_acceleration"]
-_FL, _FR = IDX["wheel_speed_fl"], IDX["wheel_speed_fr"]
-_RL, _RR = IDX["wheel_speed_rl"], IDX["wheel_speed_rr"]
+from uahl.signals import (
+    I_STEERING,
+    I_WHEEL_FL,
+    I_WHEEL_FR,
+    I_WHEEL_RL,
+    I_WHEEL_RR,
+    I_WHEELS,
+    I_YAW_RATE,
+    N_INPUTS,
+)
 
 
 def vehicle_speed(inputs: np.ndarray) -> np.ndarray:
     """v in m/s: mean of the four wheel speeds of ``inputs`` (..., 9), SPEC channel order."""
     inputs = np.asarray(inputs, dtype=np.float64)
-    return 0.25 * (inputs[..., _FL] + inputs[..., _FR] + inputs[..., _RL] + inputs[..., _RR])
+    return 0.25 * (
+        inputs[..., I_WHEEL_FL]
+        + inputs[..., I_WHEEL_FR]
+        + inputs[..., I_WHEEL_RL]
+        + inputs[..., I_WHEEL_RR]
+    )
 
 
 def wheel_speeds_consistent(inputs: np.ndarray) -> np.ndarray:
@@ -42,7 +50,7 @@ def wheel_speeds_consistent(inputs: np.ndarray) -> np.ndarray:
     Used to keep wheel spin/lock (or a spun-round vehicle) out of fits and noise estimates.
     """
     x = np.asarray(inputs, dtype=np.float64)
-    wheels = x[..., [_FL, _FR, _RL, _RR]]
+    wheels = x[..., list(I_WHEELS)]
     v = wheels.mean(axis=-1)
     spread = np.max(np.abs(wheels - v[..., None]), axis=-1)
     return (v < 70.0) & (spread <= 0.15 * np.abs(v) + 0.5)
@@ -75,14 +83,14 @@ class Vmm1Output:
 def vmm1(inputs: np.ndarray, params: VehicleParams) -> Vmm1Output:
     """Run VMM-1 on inputs of shape (..., 9) (one recording (N, 9), a batch (B, T, 9))."""
     inputs = np.asarray(inputs, dtype=np.float64)
-    if inputs.shape[-1] != len(IDX):
-        raise ValueError(f"inputs must have {len(IDX)} channels last, got shape {inputs.shape}")
-    theta_a = ackermann_angle(inputs[..., _SW], params)
+    if inputs.shape[-1] != N_INPUTS:
+        raise DataError(f"inputs must have {N_INPUTS} channels last, got shape {inputs.shape}")
+    theta_a = ackermann_angle(inputs[..., I_STEERING], params)
     yaw = kinematic_yaw_rate(theta_a, vehicle_speed(inputs), params)
     return Vmm1Output(
         beta=kinematic_sideslip(theta_a, params),
         yaw_rate=yaw,
-        delta=np.abs(yaw - inputs[..., _YAW]),
+        delta=np.abs(yaw - inputs[..., I_YAW_RATE]),
     )
 
 
@@ -102,7 +110,9 @@ class Vmm1:
 
     def update(self, sample) -> tuple[float, float, float]:
         """One CAN sample (9 SI values, SPEC order) → (β_vm1, ψ̇_vm1, δ_vm1)."""
-        tan_a = math.tan(sample[_SW] * self._inv_rs)
-        speed = 0.25 * (sample[_FL] + sample[_FR] + sample[_RL] + sample[_RR])
+        tan_a = math.tan(sample[I_STEERING] * self._inv_rs)
+        speed = 0.25 * (
+            sample[I_WHEEL_FL] + sample[I_WHEEL_FR] + sample[I_WHEEL_RL] + sample[I_WHEEL_RR]
+        )
         yaw = speed * tan_a * self._inv_l
-        return math.atan(self._lr_over_l * tan_a), yaw, abs(yaw - sample[_YAW])
+        return math.atan(self._lr_over_l * tan_a), yaw, abs(yaw - sample[I_YAW_RATE])

@@ -1,0 +1,87 @@
+"""VMM-2 one sample at a time (the streaming sensor): floats and :mod:`math` only."""
+
+from __future__ import annotations
+
+import math
+
+from uahl.physics.vmm2 import filter as kf
+from uahl.physics.vmm2.discretisation import model_constants, zoh_scalar
+from uahl.physics.vmm2.measurement import VX_MIN_PAPER
+from uahl.physics.vmm2.model import Vmm2
+from uahl.signals import (
+    I_LAT_ACC,
+    I_STEERING,
+    I_WHEEL_FL,
+    I_WHEEL_FR,
+    I_WHEEL_RL,
+    I_WHEEL_RR,
+    I_YAW_RATE,
+)
+
+
+class Vmm2Stream:
+    """One-sample-at-a-time VMM-2 for the streaming sensor.
+
+    ``update(sample)`` takes one CAN sample (9 SI values, SPEC order) and returns
+    (β_vm2, ψ̇_vm2, δ_vm2 = P_ββ). It gives the same numbers as :meth:`Vmm2.run` (tested;
+    both against :mod:`uahl.physics.vmm2.filter`).
+    """
+
+    __slots__ = (
+        "_k", "_dt", "_vmin", "_lr_l", "_inv_l", "_inv_rs", "_ss_a", "_ss_lr", "_paper",
+        "_q", "_r", "_p0", "s1", "s2", "p11", "p12", "p22", "started",
+    )  # fmt: skip
+
+    def __init__(self, model: Vmm2) -> None:
+        p, cfg = model.params, model.config
+        self._k = model_constants(p)
+        self._dt, self._vmin = cfg.dt, cfg.v_min
+        self._lr_l, self._inv_l, self._inv_rs = (
+            p.lr / p.wheelbase,
+            1.0 / p.wheelbase,
+            1.0 / p.steering_ratio,
+        )
+        self._ss_lr = p.lr
+        self._ss_a = p.mass * p.lf / (p.wheelbase * p.cornering_stiffness_rear)
+        self._paper = cfg.measurement == "paper"
+        self._q, self._r, self._p0 = model.noise.q, model.noise.r, model.noise.p0
+        self.reset()
+
+    def reset(self) -> None:
+        self.s1 = self.s2 = self.p11 = self.p12 = self.p22 = 0.0
+        self.started = False
+
+    def _measurement(self, sample, v: float, theta: float) -> float:
+        """β̃ of the configured variant (:mod:`.measurement`)."""
+        if self._paper:
+            fl, fr, rl, rr = (sample[i] for i in (I_WHEEL_FL, I_WHEEL_FR, I_WHEEL_RL, I_WHEEL_RR))
+            return math.atan(0.5 * (fr - fl + rr - rl) / v) if v > VX_MIN_PAPER else 0.0
+        if v >= self._vmin:
+            return self._ss_lr * sample[I_YAW_RATE] / v - self._ss_a * sample[I_LAT_ACC]
+        return math.atan(self._lr_l * math.tan(theta))
+
+    def _transition(self, v: float, theta: float) -> tuple[float, ...]:
+        """Φ and u of the step ending at this sample (the kinematic hold below v_min)."""
+        if v >= self._vmin:
+            f11, f12, f21, f22, g1, g2 = zoh_scalar(v, self._k, self._dt)
+            return f11, f12, f21, f22, g1 * theta, g2 * theta
+        tan_a = math.tan(theta)
+        return 0.0, 0.0, 0.0, 0.0, math.atan(self._lr_l * tan_a), v * tan_a * self._inv_l
+
+    def update(self, sample) -> tuple[float, float, float]:
+        v = 0.25 * (
+            sample[I_WHEEL_FL] + sample[I_WHEEL_FR] + sample[I_WHEEL_RL] + sample[I_WHEEL_RR]
+        )
+        yaw = sample[I_YAW_RATE]
+        theta = sample[I_STEERING] * self._inv_rs
+        z1 = self._measurement(sample, v, theta)
+        if not self.started:
+            self.started = True
+            out = kf.first(z1, yaw, self._p0, self._r)
+        else:
+            out = kf.step(
+                self.s1, self.s2, self.p11, self.p12, self.p22,
+                *self._transition(v, theta), z1, yaw, self._q, self._r,
+            )  # fmt: skip
+        self.s1, self.s2, self.p11, self.p12, self.p22 = out[:5]
+        return self.s1, self.s2, self.p11
