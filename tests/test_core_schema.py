@@ -113,10 +113,10 @@ def test_vehicle_params_defaults_and_json(tmp_path):
     assert VehicleParams.load(path).steering_ratio == 19.0
     with pytest.raises(ValueError, match="lr"):
         VehicleParams(lr=2.0)
-    with pytest.raises(ValueError, match="positive"):
+    with pytest.raises(ValueError, match=r"mass must be a finite number in \(0, inf\)"):
         VehicleParams(mass=-1.0)
     path.write_text(json.dumps({"vehicle_params": {"mas": 1.0}}))
-    with pytest.raises(ValueError, match="unknown vehicle parameter"):
+    with pytest.raises(ValueError, match=r"unknown VehicleParams key\(s\) \[.mas.\]"):
         VehicleParams.load(path)
 
 

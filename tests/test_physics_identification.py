@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,8 @@ from uahl.physics.quality import errors_deg
 from uahl.physics.vmm2 import Vmm2
 from uahl.signals import DEG, IDX
 
-SAMPLE_DIR = Path(__file__).parents[2] / "shared" / "data" / "revsted-sample"
+SHARED = Path(os.environ.get("UAHL_SHARED", Path(__file__).parents[2] / "shared"))
+SAMPLE_DIR = SHARED / "data" / "revsted-sample"
 SAMPLE = SAMPLE_DIR / "OBD_Sample.csv"
 TRUE = VehicleParams(
     steering_ratio=18.0, lr=0.82, cornering_stiffness_front=60_000.0,

@@ -3,21 +3,26 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.linalg
 
+from helpers.reference_kf import filterpy_run, reference_run
 from physics_linear_sim import load_real_sample, random_drive, simulate
+from uahl.errors import ConfigError, DataError
 from uahl.physics import vmm1 as vmm1_mod
 from uahl.physics import vmm2 as vmm2_mod
 from uahl.physics.params import VehicleParams
 from uahl.physics.vmm1 import Vmm1, vehicle_speed, vmm1
 from uahl.physics.vmm2 import Vmm2, Vmm2Config, Vmm2Noise, rough_beta_paper, zoh
+from uahl.physics.vmm2 import filter as vmm2_filter
 from uahl.signals import DEG, IDX
 
-SAMPLE = Path(__file__).parents[2] / "shared" / "data" / "revsted-sample" / "OBD_Sample.csv"
+SHARED = Path(os.environ.get("UAHL_SHARED", Path(__file__).parents[2] / "shared"))
+SAMPLE = SHARED / "data" / "revsted-sample" / "OBD_Sample.csv"
 P = VehicleParams()
 NOISE = Vmm2Noise(q=(1e-7, 0.0, 1e-5), r=(1e-4, 0.0, 4e-6), p0=(1e-4, 0.0, 1e-4))
 NOISE_CORR = Vmm2Noise(q=(1e-7, 2e-8, 1e-5), r=(1e-4, 3e-6, 4e-6), p0=(1e-4, 1e-6, 1e-4))
@@ -135,55 +140,60 @@ def test_steady_state_measurement_recovers_linear_model_beta():
     assert abs(ss[-1] - beta[-1]) < 5e-3 * abs(beta[-1])  # v from wheels: v·cos β etc.
 
 
-# ----------------------------------------------------------------------- KF vs FilterPy
-def _filterpy_reference(model: Vmm2, x: np.ndarray):
-    from filterpy.kalman import KalmanFilter
+# ------------------------------------------- reference filter vs FilterPy; kernel, stream
+TOL = {"rtol": 1e-9, "atol": 1e-15}
 
-    z1 = model.measurement(x)
-    f11, f12, f21, f22, u1, u2 = model.transition(x)
-    kf = KalmanFilter(dim_x=2, dim_z=2, dim_u=2)
-    kf.H = np.eye(2)
-    kf.Q, kf.R = Vmm2Noise.matrix(model.noise.q), Vmm2Noise.matrix(model.noise.r)
-    kf.x = np.array([[z1[0]], [x[0, IDX["yaw_rate"]]]])
-    kf.P = Vmm2Noise.matrix(model.noise.p0)
-    states, covs, loglik = [], [], 0.0
-    for t in range(len(x)):
-        if t > 0:
-            kf.predict(
-                u=np.array([[u1[t]], [u2[t]]]),
-                B=np.eye(2),
-                F=np.array([[f11[t], f12[t]], [f21[t], f22[t]]]),
-            )
-        kf.update(np.array([[z1[t]], [x[t, IDX["yaw_rate"]]]]))
-        states.append(kf.x.ravel().copy())
-        covs.append(kf.P.copy())
-        loglik += kf.log_likelihood
-    return np.array(states), np.array(covs), -loglik / len(x)
+
+def _assert_run_equals(ours, ref, tol=TOL):
+    np.testing.assert_allclose(ours.beta, ref.states[:, 0], **tol)
+    np.testing.assert_allclose(ours.yaw_rate, ref.states[:, 1], **tol)
+    np.testing.assert_allclose(ours.var_beta, ref.covs[:, 0, 0], **tol)
+    np.testing.assert_allclose(ours.cov_beta_yaw_rate, ref.covs[:, 0, 1], **tol)
+    np.testing.assert_allclose(ours.var_yaw_rate, ref.covs[:, 1, 1], **tol)
+    assert ours.nll == pytest.approx(ref.nll, rel=tol["rtol"])
 
 
 @pytest.mark.parametrize("measurement", ["paper", "steady_state"])
 @pytest.mark.parametrize("noise", [NOISE, NOISE_CORR], ids=["diagonal_R", "correlated_R"])
-def test_kf_matches_filterpy(measurement, noise):
+def test_reference_filter_matches_filterpy(measurement, noise):
     model = Vmm2(P, noise, Vmm2Config(measurement=measurement))
     x = _drive()
+    ref, fp = reference_run(model, x), filterpy_run(model, x)
+    np.testing.assert_allclose(ref.states, fp.states, **TOL)
+    np.testing.assert_allclose(ref.covs, fp.covs, **TOL)
+    assert ref.nll == pytest.approx(fp.nll, rel=1e-9)
+    assert np.all(ref.covs[:, 0, 0] > 0)
+
+
+@pytest.mark.parametrize("measurement", ["paper", "steady_state"])
+@pytest.mark.parametrize("noise", [NOISE, NOISE_CORR], ids=["diagonal_R", "correlated_R"])
+def test_batch_kernel_matches_reference_filter(measurement, noise):
+    """Both time loops (floats for < 8 recordings, vectorised for more) equal the reference."""
+    model = Vmm2(P, noise, Vmm2Config(measurement=measurement))
+    x = _drive()
+    ref = reference_run(model, x)
     ours = model.run(x)
-    states, covs, nll = _filterpy_reference(model, x)
-    tol = {"rtol": 1e-9, "atol": 1e-15}
-    np.testing.assert_allclose(ours.beta, states[:, 0], **tol)
-    np.testing.assert_allclose(ours.yaw_rate, states[:, 1], **tol)
-    np.testing.assert_allclose(ours.var_beta, covs[:, 0, 0], **tol)
-    np.testing.assert_allclose(ours.cov_beta_yaw_rate, covs[:, 0, 1], **tol)
-    np.testing.assert_allclose(ours.var_yaw_rate, covs[:, 1, 1], **tol)
-    assert ours.nll == pytest.approx(nll, rel=1e-9)
+    _assert_run_equals(ours, ref)
     np.testing.assert_array_equal(ours.delta, ours.var_beta)
-    assert np.all(ours.var_beta > 0)
-    # the vectorised numpy loop (>= 8 recordings) against FilterPy as well
-    batched = model.run_batch([x] * 8)[5]
-    np.testing.assert_allclose(batched.beta, states[:, 0], **tol)
-    np.testing.assert_allclose(batched.var_beta, covs[:, 0, 0], **tol)
-    np.testing.assert_allclose(batched.cov_beta_yaw_rate, covs[:, 0, 1], **tol)
-    np.testing.assert_allclose(batched.var_yaw_rate, covs[:, 1, 1], **tol)
-    assert batched.nll == pytest.approx(nll, rel=1e-9)
+    batched = model.run_batch([x] * 8)[5]  # the vectorised numpy loop
+    _assert_run_equals(batched, ref)
+
+
+def test_reference_filter_step_is_predict_then_update():
+    args = (0.01, 0.1, 2e-4, 1e-6, 3e-4, 0.9, -0.01, 0.02, 0.95, 1e-3, 2e-3)
+    prior = vmm2_filter.predict(*args, (1e-6, 0.0, 1e-5))
+    # P⁻ = Φ P Φᵀ + Q against numpy
+    phi = np.array([[0.9, -0.01], [0.02, 0.95]])
+    p_prior = phi @ np.array([[2e-4, 1e-6], [1e-6, 3e-4]]) @ phi.T + np.diag([1e-6, 1e-5])
+    np.testing.assert_allclose([prior.p11, prior.p12, prior.p22], p_prior[[0, 0, 1], [0, 1, 1]])
+    np.testing.assert_allclose([prior.x1, prior.x2], phi @ [0.01, 0.1] + [1e-3, 2e-3])
+    post = vmm2_filter.step(*args, 0.02, 0.12, (1e-6, 0.0, 1e-5), (1e-4, 0.0, 4e-6))
+    assert post == vmm2_filter.update(*prior, 0.02, 0.12, (1e-4, 0.0, 4e-6))
+    # K = P⁻ S⁻¹, x⁺ = x⁻ + K y against numpy
+    s = p_prior + np.diag([1e-4, 4e-6])
+    x_post = [prior.x1, prior.x2] + p_prior @ np.linalg.solve(s, [0.02 - prior.x1, 0.12 - prior.x2])
+    np.testing.assert_allclose([post.x1, post.x2], x_post, rtol=1e-12)
+    assert post.det_s == pytest.approx(np.linalg.det(s), rel=1e-12)
 
 
 @pytest.mark.parametrize("measurement", ["paper", "steady_state"])
@@ -194,6 +204,9 @@ def test_stream_equals_batch(noise, measurement):
     batch = model.run(x)
     stream = model.stream()
     rows = np.array([stream.update(row) for row in x])
+    ref = reference_run(model, x)
+    np.testing.assert_allclose(rows[:, 0], ref.states[:, 0], rtol=1e-11, atol=1e-15)
+    np.testing.assert_allclose(rows[:, 2], ref.covs[:, 0, 0], rtol=1e-11, atol=1e-18)
     np.testing.assert_allclose(rows[:, 0], batch.beta, rtol=1e-11, atol=1e-15)
     np.testing.assert_allclose(rows[:, 1], batch.yaw_rate, rtol=1e-11, atol=1e-15)
     np.testing.assert_allclose(rows[:, 2], batch.var_beta, rtol=1e-11, atol=1e-18)
@@ -286,8 +299,37 @@ def test_model_json_round_trip(tmp_path):
 
 
 def test_noise_must_be_positive_definite():
-    with pytest.raises(ValueError, match="positive definite"):
+    with pytest.raises(ConfigError, match="Vmm2Noise.q must be positive definite"):
         Vmm2Noise(q=(1.0, 2.0, 1.0), r=(1, 0, 1), p0=(1, 0, 1))
+    with pytest.raises(ConfigError, match="Vmm2Noise.r must be three numbers"):
+        Vmm2Noise(q=(1, 0, 1), r=(1, 0), p0=(1, 0, 1))
+    assert Vmm2Noise(q=(1, 0, 1), r=(1, 0, 1), p0=(2, 1, 1)).p0 == (2.0, 1.0, 1.0)
+
+
+@pytest.mark.parametrize(
+    ("changes", "match"),
+    [
+        ({"measurement": "Eq6"}, "Vmm2Config.measurement must be one of"),
+        ({"v_min": 0.0}, "Vmm2Config.v_min must be"),
+        ({"dt": -0.02}, "Vmm2Config.dt must be"),
+        ({"dt": float("nan")}, "Vmm2Config.dt must be"),
+    ],
+)
+def test_config_constraints(changes, match):
+    with pytest.raises(ConfigError, match=match):
+        Vmm2Config(**changes)
+
+
+def test_model_file_errors(tmp_path):
+    good = Vmm2(P, NOISE).to_dict()
+    with pytest.raises(ConfigError, match="not a VMM-2 model file"):
+        Vmm2.from_dict({**good, "format": "other/1"})
+    with pytest.raises(ConfigError, match=r"unknown Vmm2Config key\(s\) \['dtt'\]"):
+        Vmm2.from_dict({**good, "config": {**good["config"], "dtt": 0.01}})
+    with pytest.raises(ConfigError, match="missing 'noise'"):
+        Vmm2.from_dict({k: v for k, v in good.items() if k != "noise"})
+    with pytest.raises(DataError, match="inputs must have shape"):
+        Vmm2(P).run(np.zeros((10, 8)))
 
 
 # ---------------------------------------------------------------------------- real sample

@@ -25,6 +25,7 @@ import numpy as np
 from scipy import stats
 
 from uahl.atomic import atomic_path
+from uahl.errors import DataError
 from uahl.signals import DEG
 
 
@@ -127,9 +128,9 @@ def hypothesis1(
     x = np.asarray(yaw_residual, dtype=np.float64)
     y = np.asarray(beta_residual, dtype=np.float64)
     if x.shape != y.shape or x.ndim != 1 or x.size < 3:
-        raise ValueError("need two 1-D residual arrays of equal length >= 3")
+        raise DataError("Hypothesis 1 needs two 1-D residual arrays of equal length >= 3")
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
-        raise ValueError("residuals contain NaN or inf")
+        raise DataError("Hypothesis 1: the residuals contain NaN or inf")
     r = float(stats.pearsonr(x, y).statistic)
     t, p = _t_and_p(r, x.size)
     n_eff, lags = effective_sample_size(x, y, segments, max_lag)

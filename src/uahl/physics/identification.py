@@ -33,10 +33,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 from scipy.signal import savgol_filter
 
+from uahl.config import Config, Constraints, Interval, positive
 from uahl.data.recording import Recording
 from uahl.errors import DataError
 from uahl.physics.params import VehicleParams
@@ -45,7 +47,7 @@ from uahl.signals import DEG, I_LAT_ACC, I_STEERING, I_YAW_RATE, SAMPLE_RATE_HZ
 
 
 @dataclass(frozen=True)
-class IdentificationConfig:
+class IdentificationConfig(Config):
     """Sample selection and bootstrap settings (SI)."""
 
     min_speed: float = 2.0
@@ -66,11 +68,27 @@ class IdentificationConfig:
     """Identified stiffnesses replace the given ones only if their CI is this narrow."""
     seed: int = 0
 
-    def __post_init__(self) -> None:
-        if not 0 < self.ci < 1:
-            raise ValueError(f"ci must be in (0, 1), got {self.ci}")
-        if self.n_boot < 10 or self.min_samples < 10:
-            raise ValueError("n_boot and min_samples must be at least 10")
+    _constraints: ClassVar[Constraints] = {
+        **{
+            name: [positive()]
+            for name in (
+                "min_speed",
+                "max_lat_acc",
+                "min_yaw_rate",
+                "max_yaw_accel",
+                "stiffness_min_speed",
+                "max_slip_angle",
+                "block_s",
+                "max_relative_ci",
+            )
+        },  # fmt: skip
+        "collinear_corr": [Interval(float, 0, 1, closed="neither")],
+        "ci": [Interval(float, 0, 1, closed="neither")],
+        "n_boot": [Interval(int, 10, None)],
+        "min_samples": [Interval(int, 10, None)],
+        "max_samples": [Interval(int, 10, None)],
+        "seed": [Interval(int, 0, None)],
+    }
 
 
 @dataclass(frozen=True)

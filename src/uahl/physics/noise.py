@@ -32,12 +32,13 @@ import numpy as np
 from scipy.optimize import minimize
 
 from uahl.data.recording import Recording
-from uahl.errors import DataError
+from uahl.errors import ConfigError, DataError
 from uahl.physics.params import VehicleParams
 from uahl.physics.vmm1 import wheel_speeds_consistent
 from uahl.physics.vmm2 import MEASUREMENTS, PreparedBatch, Vmm2, Vmm2Config, Vmm2Noise
 from uahl.signals import DEG, I_YAW_RATE
 
+OBJECTIVES = ("mse", "nll")
 YAW_TRUTH_KEYS = ("sim_yaw_rate", "yaw_rate_true")
 """Names under which a recording's ``extra`` may carry the true yaw rate (simulator)."""
 
@@ -114,8 +115,8 @@ def fit_q(
     max_evals: int = 40,
 ) -> tuple[tuple[float, float, float], dict]:
     """Q = diag(q_β, q_ψ) minimising the validation objective (procedure step 2)."""
-    if objective not in ("mse", "nll"):
-        raise ValueError(f"objective must be 'mse' or 'nll', got {objective!r}")
+    if objective not in OBJECTIVES:
+        raise ConfigError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     if objective == "mse" and not all(r.has_target for r in val):
         raise DataError("objective 'mse' needs ground-truth β in every validation recording")
     cache: dict[tuple[float, float], float] = {}

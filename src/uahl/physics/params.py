@@ -1,21 +1,24 @@
-"""Vehicle parameters as data (one object, Smart Fortwo defaults; SPEC "VMM-2").
+"""Vehicle parameters as data (one object, Smart Fortwo defaults).
 
 Used by the vehicle motion models, the identification and, as the true vehicle, by
-the simulator. SI throughout. Values and sources: ``../shared/docs/vehicle-facts.md``.
+the simulator. SI throughout. Values and their sources: docs/physics.md, "Vehicle
+parameters".
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass, fields, replace
+from typing import ClassVar
 
 from uahl.atomic import read_json, write_text_atomic
+from uahl.config import Config, Constraints, Interval, positive
+from uahl.errors import ConfigError
 
 
 @dataclass(frozen=True)
-class VehicleParams:
+class VehicleParams(Config):
     """Single-track / two-track geometry and inertia of the vehicle.
 
     Defaults: Smart Fortwo (453) with driver and measurement equipment.
@@ -40,14 +43,40 @@ class VehicleParams:
     """r_s, steering wheel angle / road wheel angle (about 20-21 on the real sample)."""
     wheel_radius: float = 0.285
     """Dynamic rolling radius, m."""
+    steering_offset: float = 0.0
+    """θ_0, rad at the steering wheel: the reading when driving straight; the models use
+    θ_A = (θ_sw − θ_0)/r_s. Identified with r_s (``uahl identify``)."""
+
+    _constraints: ClassVar[Constraints] = {
+        **{
+            name: [positive()]
+            for name in (
+                "mass",
+                "yaw_inertia",
+                "wheelbase",
+                "lr",
+                "track_front",
+                "track_rear",
+                "cog_height",
+                "cornering_stiffness_front",
+                "cornering_stiffness_rear",
+                "steering_ratio",
+                "wheel_radius",
+            )
+        },  # fmt: skip
+        "steering_offset": [Interval(float, None, None)],
+    }
 
     def __post_init__(self) -> None:
-        for f in fields(self):
+        for f in fields(self):  # JSON ints (950) become floats; other types fail the check
             value = getattr(self, f.name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"VehicleParams.{f.name} must be a positive number, got {value!r}")
+            if isinstance(value, int) and not isinstance(value, bool):
+                object.__setattr__(self, f.name, float(value))
+        super().__post_init__()
+
+    def _check(self) -> None:
         if self.lr >= self.wheelbase:
-            raise ValueError(
+            raise ConfigError(
                 f"VehicleParams.lr ({self.lr}) must be smaller than the wheelbase "
                 f"({self.wheelbase})"
             )
@@ -67,17 +96,6 @@ class VehicleParams:
 
     def with_(self, **changes: float) -> VehicleParams:
         return replace(self, **changes)
-
-    def to_dict(self) -> dict[str, float]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict, *, source: str = "<dict>") -> VehicleParams:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"{source}: unknown vehicle parameter(s) {unknown}")
-        return cls(**{k: float(v) for k, v in data.items()})
 
     def save(self, path: str | os.PathLike) -> None:
         """Write as JSON atomically (temp file + rename)."""
