@@ -16,8 +16,13 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
 import numpy as np  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
+from helpers.reference_kf import filterpy_run  # noqa: E402
 from uahl.physics.params import VehicleParams  # noqa: E402
 from uahl.physics.vmm2 import Vmm2, Vmm2Noise  # noqa: E402
 from uahl.signals import IDX  # noqa: E402
@@ -39,30 +44,6 @@ def synthetic_batch(n_rec: int, n_t: int, seed: int = 0) -> np.ndarray:
     for key, side in (("fl", -1), ("fr", 1), ("rl", -1), ("rr", 1)):
         x[..., IDX[f"wheel_speed_{key}"]] = speed + side * 0.72 * yaw
     return x
-
-
-def filterpy_run(model: Vmm2, x: np.ndarray) -> np.ndarray:
-    from filterpy.kalman import KalmanFilter
-
-    z1 = model.measurement(x)
-    f11, f12, f21, f22, u1, u2 = model.transition(x)
-    kf = KalmanFilter(dim_x=2, dim_z=2, dim_u=2)
-    kf.H = np.eye(2)
-    kf.Q, kf.R = Vmm2Noise.matrix(model.noise.q), Vmm2Noise.matrix(model.noise.r)
-    kf.x = np.array([[z1[0]], [x[0, IDX["yaw_rate"]]]])
-    kf.P = Vmm2Noise.matrix(model.noise.p0)
-    eye = np.eye(2)
-    out = np.empty(len(x))
-    for t in range(len(x)):
-        if t > 0:
-            kf.predict(
-                u=np.array([[u1[t]], [u2[t]]]),
-                B=eye,
-                F=np.array([[f11[t], f12[t]], [f21[t], f22[t]]]),
-            )
-        kf.update(np.array([[z1[t]], [x[t, IDX["yaw_rate"]]]]))
-        out[t] = kf.x[0, 0]
-    return out
 
 
 def main() -> None:
@@ -88,14 +69,14 @@ def main() -> None:
         res = model.filter_prepared(prep)
         t2 = time.perf_counter()
         cpu.append(time.process_time() - c0)
-        beta_fp = filterpy_run(model, single)
+        beta_fp = filterpy_run(model, single).states[:, 0]
         t3 = time.perf_counter()
         t_batch.append(t2 - t0)
         t_prep.append(t1 - t0)
         t_fp.append((t3 - t2) / len(single))
         ratios.append(t_fp[-1] / (t_batch[-1] / n))
     tb, tp, tf = (float(np.median(a)) for a in (t_batch, t_prep, t_fp))
-    err = float(np.max(np.abs(beta_fp - res["beta"][0, : len(single)])))
+    err = float(np.max(np.abs(beta_fp - res.beta[0, : len(single)])))
     stream = model.stream()
     rows = [tuple(r) for r in single]
     t0 = time.perf_counter()

@@ -2,7 +2,7 @@
 
 Independent of :mod:`uahl.physics.vmm2` on purpose: it integrates the continuous model
 with classical RK4 at 1 kHz (no matrix exponential) and writes onboard-like signals in
-SI, SPEC channel order, so that filters and identification can be checked against data
+SI, in the channel order of uahl.signals, so that filters and identification can be checked against data
 whose parameters are known.
 """
 

@@ -1,4 +1,5 @@
-"""Vehicle-parameter identification from recordings (``uahl identify``; SPEC "VMM-2").
+"""Vehicle-parameter identification from recordings (``uahl identify``; docs/physics.md,
+"Design decisions": identify from onboard data where the physics allows).
 
 What the physics allows, in this order (each step uses the previous steps' results):
 

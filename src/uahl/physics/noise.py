@@ -1,4 +1,5 @@
-"""Estimating VMM-2's noise covariances R and Q from data (SPEC "VMM-2": not hand-typed).
+"""Estimating VMM-2's noise covariances R and Q from data (estimated, not hand-typed:
+docs/physics.md, "Design decisions").
 
 Procedure (:func:`fit_vmm2`):
 

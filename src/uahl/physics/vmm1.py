@@ -3,9 +3,10 @@
     θ_A = θ_sw / r_s
     β_vm1 = atan(l_r / l · tan θ_A)                     (Eq. 4)
     ψ̇_vm1 = v · tan θ_A / l                              (Eq. 5)
-    δ_vm1 = |ψ̇_vm1 − ψ̇_obd|                             (Eq. 10, absolute value as SPEC)
+    δ_vm1 = |ψ̇_vm1 − ψ̇_obd|                             (Eq. 10, absolute value: docs/physics.md)
 
-v is the vehicle speed from the wheel speeds (SPEC: the speedometer over-reads), taken as
+v is the vehicle speed from the wheel speeds (the speedometer over-reads; docs/physics.md,
+"Design decisions"), taken as
 the mean of the four wheel speeds, the same v_x the paper uses in Eq. 6. Every function
 here is elementwise, so it works on whole recordings (arrays) and on single samples
 (floats) alike; :class:`Vmm1` adds the one-sample-at-a-time ``update(sample)`` form.
@@ -33,7 +34,7 @@ from uahl.signals import (
 
 
 def vehicle_speed(inputs: np.ndarray) -> np.ndarray:
-    """v in m/s: mean of the four wheel speeds of ``inputs`` (..., 9), SPEC channel order."""
+    """v in m/s: mean of the four wheel speeds of ``inputs`` (..., 9), channel order of :mod:`uahl.signals`."""
     inputs = np.asarray(inputs, dtype=np.float64)
     return 0.25 * (
         inputs[..., I_WHEEL_FL]
@@ -109,7 +110,7 @@ class Vmm1:
         self._inv_rs = 1.0 / params.steering_ratio
 
     def update(self, sample) -> tuple[float, float, float]:
-        """One CAN sample (9 SI values, SPEC order) → (β_vm1, ψ̇_vm1, δ_vm1)."""
+        """One CAN sample (9 SI values, :mod:`uahl.signals` order) → (β_vm1, ψ̇_vm1, δ_vm1)."""
         tan_a = math.tan(sample[I_STEERING] * self._inv_rs)
         speed = 0.25 * (
             sample[I_WHEEL_FL] + sample[I_WHEEL_FR] + sample[I_WHEEL_RL] + sample[I_WHEEL_RR]

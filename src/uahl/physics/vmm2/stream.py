@@ -22,7 +22,7 @@ from uahl.signals import (
 class Vmm2Stream:
     """One-sample-at-a-time VMM-2 for the streaming sensor.
 
-    ``update(sample)`` takes one CAN sample (9 SI values, SPEC order) and returns
+    ``update(sample)`` takes one CAN sample (9 SI values, :mod:`uahl.signals` order) and returns
     (β_vm2, ψ̇_vm2, δ_vm2 = P_ββ). It gives the same numbers as :meth:`Vmm2.run` (tested;
     both against :mod:`uahl.physics.vmm2.filter`).
     """
