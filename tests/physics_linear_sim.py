@@ -2,8 +2,8 @@
 
 Independent of :mod:`uahl.physics.vmm2` on purpose: it integrates the continuous model
 with classical RK4 at 1 kHz (no matrix exponential) and writes onboard-like signals in
-SI, in the channel order of uahl.signals, so that filters and identification can be checked against data
-whose parameters are known.
+SI, in the channel order of uahl.signals, so that filters and identification can be
+checked against data whose parameters are known.
 """
 
 from __future__ import annotations

@@ -34,7 +34,7 @@ from uahl.signals import (
 
 
 def vehicle_speed(inputs: np.ndarray) -> np.ndarray:
-    """v in m/s: mean of the four wheel speeds of ``inputs`` (..., 9), channel order of :mod:`uahl.signals`."""
+    """v in m/s: mean of the four wheel speeds of ``inputs`` (..., 9), :mod:`uahl.signals` order."""
     inputs = np.asarray(inputs, dtype=np.float64)
     return 0.25 * (
         inputs[..., I_WHEEL_FL]

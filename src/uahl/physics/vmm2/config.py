@@ -53,8 +53,9 @@ class Vmm2Noise(Config):
     def prior(cls) -> Vmm2Noise:
         """Values from sensor data sheets only (before any estimation from data).
 
-        R_ψψ: yaw-rate noise σ 0.3 °/s (data sheet, docs/physics.md "Vehicle parameters"); R_ββ: a 1° rough measurement;
-        Q: 0.1° and 0.5 °/s per step. Used only when no fitted model is given.
+        R_ψψ: yaw-rate noise σ 0.3 °/s (data sheet, docs/physics.md "Vehicle parameters");
+        R_ββ: a 1° rough measurement; Q: 0.1° and 0.5 °/s per step.
+        Used only when no fitted model is given.
         """
         d = math.pi / 180
         return cls(
