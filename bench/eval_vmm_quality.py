@@ -13,6 +13,7 @@ Hypothesis 1 on the test scenarios. The real sample: identified on itself (20 s 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -28,7 +29,8 @@ from uahl.physics.quality import errors_deg, format_table
 from uahl.physics.vmm1 import vmm1
 from uahl.signals import IDX
 
-SAMPLE = Path(__file__).parents[2] / "shared" / "data" / "revsted-sample" / "OBD_Sample.csv"
+SHARED = Path(os.environ.get("UAHL_SHARED", Path(__file__).parents[2] / "shared"))
+SAMPLE = SHARED / "data" / "revsted-sample" / "OBD_Sample.csv"
 
 
 MAX_VALID_BETA = np.deg2rad(45.0)
@@ -124,25 +126,47 @@ def main() -> None:
     else:
         print("\n(no scenario with reference |β| > 45°: nothing to leave out)")
     if SAMPLE.exists():
-        rec = read_recording(SAMPLE)
-        ident = identify([rec], config=IdentificationConfig(n_boot=50))
-        from uahl.physics.api import split_for_fit
+        real_sample(read_recording(SAMPLE))
+    else:
+        print(f"\n(real sample not found at {SAMPLE}; set UAHL_SHARED)")
 
-        tr, va, how = split_for_fit([rec])
-        fit = fit_vmm2(ident.params, tr, va)
-        print(f"\n== real sample ({how}; parameters identified on the whole 20 s)")
-        print(ident.report())
-        results = {}
-        for name, model in fit.variants.items():
-            outs = vmm_outputs([rec], ident.params, model)
-            if not results:
-                results["VMM-1"] = errors_deg(
-                    rec.target, outs[0]["beta_vm1"], rec.inputs[:, 0], rec.inputs[:, 3]
-                )
-            results[f"VMM-2 ({name})"] = errors_deg(
-                rec.target, outs[0]["beta_vm2"], rec.inputs[:, 0], rec.inputs[:, 3]
-            )
-        print(format_table(results))
+
+def variant_errors(params, train, val, test, label: str) -> dict:
+    """VMM-1 and every fitted VMM-2 variant on ``test``, VMM-2 fitted on train/val."""
+    fit = fit_vmm2(params, train, val)
+    truth = np.concatenate([r.target for r in test])
+    vs = np.concatenate([r.inputs[:, IDX["speedometer"]] for r in test])
+    ay = np.concatenate([r.inputs[:, IDX["lateral_acceleration"]] for r in test])
+    results = {}
+    for name, model in fit.variants.items():
+        outs = vmm_outputs(test, params, model)
+        if not results:
+            beta1 = np.concatenate([o["beta_vm1"] for o in outs])
+            results[f"VMM-1 {label}"] = errors_deg(truth, beta1, vs, ay)
+        beta2 = np.concatenate([o["beta_vm2"] for o in outs])
+        results[f"VMM-2 ({name}) {label}"] = errors_deg(truth, beta2, vs, ay)
+    print(f"{label}: VMM-2 validation MAE (deg) {fit.validation_mae_deg} -> "
+          f"{fit.model.config.measurement}")  # fmt: skip
+    return results
+
+
+def real_sample(rec) -> None:
+    """Identified on the whole 20 s; VMM-2 noise on its first 70 %; scored on all of it,
+    with the identified steering offset θ_0 applied and with θ_0 = 0 (the models before
+    the offset was applied)."""
+    from uahl.physics.api import split_for_fit
+
+    ident = identify([rec], config=IdentificationConfig(n_boot=50))
+    tr, va, how = split_for_fit([rec])
+    print(f"\n== real sample ({how}; parameters identified on the whole 20 s)")
+    print(ident.report())
+    results = {}
+    for label, params in (
+        ("[θ0]", ident.params),
+        ("[θ0=0]", ident.params.with_(steering_offset=0.0)),
+    ):
+        results.update(variant_errors(params, tr, va, [rec], label))
+    print(format_table(results))
 
 
 if __name__ == "__main__":

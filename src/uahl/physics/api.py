@@ -24,14 +24,25 @@ from uahl.signals import DEG, IDX
 OUTPUT_KEYS = ("beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2")
 
 
+def sample_period(rec: Recording) -> float | None:
+    """Median time step of a recording (s; robust to CAN jitter); None below 2 samples."""
+    if len(rec) < 2:
+        return None
+    dt = float(np.median(np.diff(rec.time)))
+    if not dt > 0:
+        raise DataError("time does not increase: no sample period", file=rec.source, column="time")
+    return dt
+
+
 def vmm_outputs(
     recordings: Sequence[Recording], params: VehicleParams, model: Vmm2
 ) -> list[dict[str, np.ndarray]]:
     """Per recording: β_vm1 (rad), δ_vm1 (rad/s), β_vm2 (rad), δ_vm2 = P_ββ (rad²).
 
-    VMM-2 runs batched over all recordings at once.
+    VMM-2 runs batched over all recordings at once, each at its measured sample period
+    (:meth:`Vmm2.for_period`).
     """
-    out2 = model.run_batch([r.inputs for r in recordings])
+    out2 = model.run_batch([r.inputs for r in recordings], [sample_period(r) for r in recordings])
     result = []
     for rec, o2 in zip(recordings, out2, strict=True):
         o1 = vmm1(rec.inputs, params)

@@ -43,7 +43,7 @@ from uahl.config import Config, Constraints, Interval, positive
 from uahl.data.recording import Recording
 from uahl.errors import DataError
 from uahl.physics.params import VehicleParams
-from uahl.physics.vmm1 import vehicle_speed, wheel_speeds_consistent
+from uahl.physics.vmm1 import ackermann_angle, vehicle_speed, wheel_speeds_consistent
 from uahl.signals import DEG, I_LAT_ACC, I_STEERING, I_YAW_RATE, SAMPLE_RATE_HZ
 
 
@@ -303,7 +303,7 @@ def identify_cornering_stiffness(
     yaw, ay = inputs[:, I_YAW_RATE], inputs[:, I_LAT_ACC]
     m, iz, l, lf, lr = params.mass, params.yaw_inertia, params.wheelbase, params.lf, params.lr
     fast = np.maximum(v, cfg.stiffness_min_speed)
-    alpha_f = inputs[:, I_STEERING] / params.steering_ratio - beta - lf * yaw / fast
+    alpha_f = ackermann_angle(inputs[:, I_STEERING], params) - beta - lf * yaw / fast
     alpha_r = -beta + lr * yaw / fast
     sel = np.flatnonzero(
         wheel_speeds_consistent(inputs)
@@ -351,7 +351,10 @@ def identify(
     est, notes = identify_steering_ratio(inputs, yaw_accel, params, cfg)
     result.estimates.update(est)
     result.notes += notes
-    current = params.with_(steering_ratio=float(est["steering_ratio"].value))
+    current = params.with_(
+        steering_ratio=float(est["steering_ratio"].value),
+        steering_offset=float(est["steering_offset_deg"].value * DEG),
+    )
     if all(r.has_target for r in recordings):
         beta = np.concatenate([r.target for r in recordings])
         est, notes = identify_lr(inputs, beta, yaw_accel, current, cfg)

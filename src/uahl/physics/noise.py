@@ -8,10 +8,11 @@ Procedure (:func:`fit_vmm2`):
    :func:`uahl.physics.vmm1.wheel_speeds_consistent`), here and in step 2.
    R_ββ = mean((β̃ − β)²), the mean squared error of the rough measurement against the
    reference β (bias included: the filter treats it as noise, so its full size counts).
-   R_ψψ: against the true yaw rate when a recording carries one (``extra["sim_yaw_rate"]``,
-   simulated data); otherwise from consistency — the white-noise variance of ψ̇_obd from
-   its second differences, σ² = mean(Δ²ψ̇²) / 6 (a smooth signal's Δ² at 50 Hz is
-   negligible; Var Δ²w = 6σ² for white w; extreme 0.5 % left out).
+   R_ψψ: from the onboard yaw rate alone — the white-noise variance of ψ̇_obd from its
+   second differences, σ² = mean(Δ²ψ̇²) / 6 (a smooth signal's Δ² at 50 Hz is
+   negligible; Var Δ²w = 6σ² for white w; extreme 0.5 % left out). Never from a
+   simulator's true yaw rate, even when a recording carries one: the model must be the
+   same whether recordings come from memory or from files (docs/physics.md).
    R is diagonal (the two sensors are separate).
 2. **Q by minimising the validation error.** Q = diag(q_β, q_ψ) per step; log10 q on a
    coarse grid, then Nelder-Mead from the best grid point. Objective ``"mse"``: mean squared
@@ -40,8 +41,6 @@ from uahl.physics.vmm2 import MEASUREMENTS, PreparedBatch, Vmm2, Vmm2Config, Vmm
 from uahl.signals import DEG, I_YAW_RATE
 
 OBJECTIVES = ("mse", "nll")
-YAW_TRUTH_KEYS = ("sim_yaw_rate", "yaw_rate_true")
-"""Names under which a recording's ``extra`` may carry the true yaw rate (simulator)."""
 
 
 def yaw_rate_noise_variance(yaw_rates: Sequence[np.ndarray]) -> float:
@@ -70,15 +69,8 @@ def estimate_r(model: Vmm2, train: Sequence[Recording]) -> tuple[tuple[float, fl
     if err.size < 10:
         raise DataError("estimating R: fewer than 10 samples with consistent wheel speeds")
     r_bb = float(np.mean(err**2))
-    key = next((k for k in YAW_TRUTH_KEYS if all(k in r.extra for r in train)), None)
-    if key is not None:
-        yaw_err = np.concatenate(
-            [(r.inputs[:, I_YAW_RATE] - r.extra[key])[k] for r, k in zip(train, ok, strict=True)]
-        )
-        r_yy, how = float(np.mean(yaw_err**2)), "mean squared error against the true yaw rate"
-    else:
-        r_yy = yaw_rate_noise_variance([r.inputs[:, I_YAW_RATE] for r in train])
-        how = "white-noise variance from second differences of the measured yaw rate"
+    r_yy = yaw_rate_noise_variance([r.inputs[:, I_YAW_RATE] for r in train])
+    how = "white-noise variance from second differences of the measured yaw rate"
     r_bb = max(r_bb, 1e-12)
     r_yy = max(r_yy, 1e-12)
     info = {
@@ -165,6 +157,26 @@ def fit_q(
     return q, info
 
 
+def fitting_period(recordings: Sequence[Recording]) -> float:
+    """The one sample period (s) of the recordings VMM-2 is fitted on (Q is per step).
+
+    Recordings at different rates are refused: Q fitted on a mix would be right for none.
+    """
+    from uahl.physics.api import sample_period
+
+    periods = {r.name: p for r in recordings if (p := sample_period(r)) is not None}
+    if not periods:
+        return Vmm2Config().dt
+    lo, hi = min(periods.values()), max(periods.values())
+    if hi > lo * (1.0 + 0.01):
+        slow, fast = max(periods, key=periods.get), min(periods, key=periods.get)
+        raise DataError(
+            f"fitting VMM-2 on recordings at different sample rates ({fast}: {1 / lo:.4g} Hz, "
+            f"{slow}: {1 / hi:.4g} Hz); resample them to one rate first"
+        )
+    return round(float(np.median(list(periods.values()))), 9)  # 0.02 for 50 Hz time stamps
+
+
 @dataclass
 class Vmm2Fit:
     """The chosen model and what each measurement variant achieved on validation."""
@@ -186,7 +198,7 @@ def fit_vmm2(
     """Fit R (train) and Q (validation) for each measurement variant; pick by validation MAE."""
     if not train or not val:
         raise DataError("fitting VMM-2 needs training and validation recordings")
-    base = config if config is not None else Vmm2Config()
+    base = config if config is not None else Vmm2Config(dt=fitting_period([*train, *val]))
     fit = Vmm2Fit(model=None)  # type: ignore[arg-type]
     for measurement in measurements:
         model = Vmm2(params, Vmm2Noise.prior(), Vmm2Config(

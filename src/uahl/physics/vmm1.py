@@ -1,6 +1,6 @@
 """VMM-1: the kinematic single-track model (paper Eq. 4-5) and its uncertainty (Eq. 10).
 
-    θ_A = θ_sw / r_s
+    θ_A = (θ_sw − θ_0) / r_s                             (θ_0: steering-wheel offset)
     β_vm1 = atan(l_r / l · tan θ_A)                     (Eq. 4)
     ψ̇_vm1 = v · tan θ_A / l                              (Eq. 5)
     δ_vm1 = |ψ̇_vm1 − ψ̇_obd|                             (Eq. 10, absolute value: docs/physics.md)
@@ -58,8 +58,8 @@ def wheel_speeds_consistent(inputs: np.ndarray) -> np.ndarray:
 
 
 def ackermann_angle(steering_wheel_angle, params: VehicleParams):
-    """θ_A = θ_sw / r_s in rad (Eq. 5, right)."""
-    return steering_wheel_angle / params.steering_ratio
+    """θ_A = (θ_sw − θ_0) / r_s in rad (Eq. 5, right; θ_0 the identified steering offset)."""
+    return (steering_wheel_angle - params.steering_offset) / params.steering_ratio
 
 
 def kinematic_sideslip(theta_a, params: VehicleParams):
@@ -102,16 +102,17 @@ class Vmm1:
     one-to-one to embedded code.
     """
 
-    __slots__ = ("_lr_over_l", "_inv_l", "_inv_rs")
+    __slots__ = ("_lr_over_l", "_inv_l", "_inv_rs", "_offset")
 
     def __init__(self, params: VehicleParams) -> None:
         self._lr_over_l = params.lr / params.wheelbase
         self._inv_l = 1.0 / params.wheelbase
         self._inv_rs = 1.0 / params.steering_ratio
+        self._offset = params.steering_offset
 
     def update(self, sample) -> tuple[float, float, float]:
         """One CAN sample (9 SI values, :mod:`uahl.signals` order) → (β_vm1, ψ̇_vm1, δ_vm1)."""
-        tan_a = math.tan(sample[I_STEERING] * self._inv_rs)
+        tan_a = math.tan((sample[I_STEERING] - self._offset) * self._inv_rs)
         speed = 0.25 * (
             sample[I_WHEEL_FL] + sample[I_WHEEL_FR] + sample[I_WHEEL_RL] + sample[I_WHEEL_RR]
         )

@@ -33,6 +33,7 @@ from uahl.signals import I_STEERING, I_YAW_RATE, N_INPUTS
 
 FORMAT = "uahl-vmm2/1"
 _CHUNK = 1 << 14  # samples per cache-sized block of the per-sample precomputation
+PERIOD_RTOL = 1e-3  # a measured period this close to the fitted one counts as equal
 
 
 @dataclass(frozen=True)
@@ -255,12 +256,47 @@ class Vmm2:
         """Split a :meth:`filter_batch` result into one :class:`Vmm2Output` per recording."""
         return res.outputs()
 
-    def run_batch(self, recordings: Sequence[np.ndarray]) -> list[Vmm2Output]:
-        """Filter many recordings' inputs (each (N_i, 9)) at once; one output per recording."""
+    def for_period(self, dt: float) -> Vmm2:
+        """This model at another sample period ``dt`` (s): Φ, Γ discretised at ``dt``, and
+        the per-step Q scaled by dt/dt_fit (process noise accumulates with the step's length;
+        docs/physics.md, "Sample rate"). Within 0.1 % of the fitted period: this model itself.
+        """
+        if not (np.isfinite(dt) and dt > 0):
+            raise DataError(f"sample period must be a positive number of seconds, got {dt!r}")
+        ratio = dt / self.config.dt
+        if abs(ratio - 1.0) <= PERIOD_RTOL:
+            return self
+        n = self.noise
+        noise = Vmm2Noise(q=tuple(c * ratio for c in n.q), r=n.r, p0=n.p0, procedure=n.procedure)
+        return Vmm2(self.params, noise, replace(self.config, dt=float(dt)))
+
+    def run_batch(
+        self, recordings: Sequence[np.ndarray], periods: Sequence[float | None] | None = None
+    ) -> list[Vmm2Output]:
+        """Filter many recordings' inputs (each (N_i, 9)) at once; one output per recording.
+
+        ``periods[i]``: recording i's measured sample period (s; None: the fitted one). Each
+        recording runs at its own period (:meth:`for_period`), never as if it were at the
+        rate the model was fitted at.
+        """
         if not len(recordings):
             return []
-        padded, lens = self.pad(recordings)
-        return self.filter_batch(padded, lens, with_nll=True).outputs()
+        if periods is None:
+            padded, lens = self.pad(recordings)
+            return self.filter_batch(padded, lens, with_nll=True).outputs()
+        if len(periods) != len(recordings):
+            raise ValueError("one period per recording")
+        models = [self if p is None else self.for_period(round(float(p), 9)) for p in periods]
+        groups: dict[float, list[int]] = {}
+        for i, m in enumerate(models):
+            groups.setdefault(m.config.dt, []).append(i)
+        out: list[Vmm2Output | None] = [None] * len(recordings)
+        for idx in groups.values():
+            for i, o in zip(
+                idx, models[idx[0]].run_batch([recordings[i] for i in idx]), strict=True
+            ):
+                out[i] = o
+        return out  # type: ignore[return-value]
 
     def run(self, inputs: np.ndarray) -> Vmm2Output:
         """Filter one recording's inputs (N, 9)."""

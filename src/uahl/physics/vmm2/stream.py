@@ -28,7 +28,7 @@ class Vmm2Stream:
     """
 
     __slots__ = (
-        "_k", "_dt", "_vmin", "_lr_l", "_inv_l", "_inv_rs", "_ss_a", "_ss_lr", "_paper",
+        "_k", "_dt", "_vmin", "_lr_l", "_inv_l", "_inv_rs", "_offset", "_ss_a", "_ss_lr", "_paper",
         "_q", "_r", "_p0", "s1", "s2", "p11", "p12", "p22", "started",
     )  # fmt: skip
 
@@ -41,6 +41,7 @@ class Vmm2Stream:
             1.0 / p.wheelbase,
             1.0 / p.steering_ratio,
         )
+        self._offset = p.steering_offset
         self._ss_lr = p.lr
         self._ss_a = p.mass * p.lf / (p.wheelbase * p.cornering_stiffness_rear)
         self._paper = cfg.measurement == "paper"
@@ -73,7 +74,7 @@ class Vmm2Stream:
             sample[I_WHEEL_FL] + sample[I_WHEEL_FR] + sample[I_WHEEL_RL] + sample[I_WHEEL_RR]
         )
         yaw = sample[I_YAW_RATE]
-        theta = sample[I_STEERING] * self._inv_rs
+        theta = (sample[I_STEERING] - self._offset) * self._inv_rs
         z1 = self._measurement(sample, v, theta)
         if not self.started:
             self.started = True
