@@ -123,7 +123,7 @@ def test_yaw_noise_variance_from_second_differences():
 def test_fit_vmm2_estimates_r_and_q_and_saves_them(simulated, tmp_path):
     fit = fit_vmm2(TRUE, simulated[:2], simulated[2:])
     model = fit.model
-    assert set(fit.validation_mae_deg) == {"paper", "steady_state"}
+    assert set(fit.validation_mae_deg) == {"paper", "steady_state", "paper_fitted"}
     best = min(fit.validation_mae_deg, key=fit.validation_mae_deg.get)
     assert model.config.measurement == best
     # R_ψψ: the simulator's yaw noise σ = 0.002 rad/s

@@ -18,8 +18,9 @@ Procedure (:func:`fit_vmm2`):
    coarse grid, then Nelder-Mead from the best grid point. Objective ``"mse"``: mean squared
    β error on the validation scenarios (needs β); ``"nll"``: the innovation negative
    log-likelihood (needs only onboard signals).
-3. **Measurement variant** (``"paper"`` Eq. 6 or ``"steady_state"``): both are fitted; the
-   one with the lower validation MAE of β is the default (both are reported).
+3. **Measurement variant** (``"paper"`` Eq. 6 as printed, ``"paper_fitted"`` Eq. 6 with a
+   gain and offset fitted on the training split, or ``"steady_state"``): all are fitted;
+   the one with the lower validation MAE of β is the default (all are reported).
 
 P0 = R. The result is a :class:`uahl.physics.vmm2.Vmm2` whose JSON holds Q, R, P0 and this
 procedure's record (objective values, sample counts).
@@ -28,7 +29,7 @@ procedure's record (objective values, sample counts).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import minimize
@@ -36,8 +37,9 @@ from scipy.optimize import minimize
 from uahl.data.recording import Recording
 from uahl.errors import ConfigError, DataError
 from uahl.physics.params import VehicleParams
-from uahl.physics.vmm1 import wheel_speeds_consistent
+from uahl.physics.vmm1 import vehicle_speed, wheel_speeds_consistent
 from uahl.physics.vmm2 import MEASUREMENTS, PreparedBatch, Vmm2, Vmm2Config, Vmm2Noise
+from uahl.physics.vmm2.measurement import fit_paper_gain
 from uahl.signals import DEG, I_YAW_RATE
 
 OBJECTIVES = ("mse", "nll")
@@ -201,26 +203,9 @@ def fit_vmm2(
     base = config if config is not None else Vmm2Config(dt=fitting_period([*train, *val]))
     fit = Vmm2Fit(model=None)  # type: ignore[arg-type]
     for measurement in measurements:
-        model = Vmm2(params, Vmm2Noise.prior(), Vmm2Config(
-            measurement=measurement, v_min=base.v_min, dt=base.dt
-        ))  # fmt: skip
-        r, r_info = estimate_r(model, train)
-        model = model.with_(noise=Vmm2Noise(q=model.noise.q, r=r, p0=r))
-        q, q_info = fit_q(model, val, objective=objective)
-        model = model.with_(noise=Vmm2Noise(q=q, r=r, p0=r, procedure={**r_info, **q_info}))
-        outs = model.run_batch([rec.inputs for rec in val])
-        if all(rec.has_target for rec in val):
-            err = np.concatenate(
-                [
-                    (o.beta - rec.target)[wheel_speeds_consistent(rec.inputs)]
-                    for o, rec in zip(outs, val, strict=True)
-                ]
-            )
-            mae = float(np.mean(np.abs(err)) / DEG)
-        else:
-            mae = float("nan")
+        model = fit_variant(params, replace(base, measurement=measurement), train, val, objective)
         fit.variants[measurement] = model
-        fit.validation_mae_deg[measurement] = mae
+        fit.validation_mae_deg[measurement] = validation_mae_deg(model, val)
     ranked = sorted(fit.variants, key=lambda k: np.nan_to_num(fit.validation_mae_deg[k], nan=1e9))
     chosen = ranked[0]
     model = fit.variants[chosen]
@@ -234,3 +219,43 @@ def fit_vmm2(
         noise=Vmm2Noise(q=model.noise.q, r=model.noise.r, p0=model.noise.p0, procedure=procedure)
     )
     return fit
+
+
+def fit_variant(
+    params: VehicleParams,
+    config: Vmm2Config,
+    train: Sequence[Recording],
+    val: Sequence[Recording],
+    objective: str = "mse",
+) -> Vmm2:
+    """One measurement variant: (its gain and offset,) R on train, Q on validation."""
+    info: dict = {}
+    if config.measurement == "paper_fitted":
+        if not all(r.has_target for r in train):
+            raise DataError("the paper_fitted measurement needs ground-truth β in training")
+        inputs = np.concatenate([r.inputs for r in train])
+        use = wheel_speeds_consistent(inputs) & (vehicle_speed(inputs) >= config.v_min)
+        gain, offset = fit_paper_gain(inputs, np.concatenate([r.target for r in train]), use)
+        config = replace(config, measurement_gain=gain, measurement_offset=offset)
+        info["measurement_fit"] = (
+            f"beta ~ gain * Eq. 6 + offset, least squares on {int(use.sum())} training samples"
+        )
+    model = Vmm2(params, Vmm2Noise.prior(), config)
+    r, r_info = estimate_r(model, train)
+    model = model.with_(noise=Vmm2Noise(q=model.noise.q, r=r, p0=r))
+    q, q_info = fit_q(model, val, objective=objective)
+    return model.with_(noise=Vmm2Noise(q=q, r=r, p0=r, procedure={**info, **r_info, **q_info}))
+
+
+def validation_mae_deg(model: Vmm2, val: Sequence[Recording]) -> float:
+    """MAE of β (deg) on the validation recordings (consistent wheel speeds); NaN without β."""
+    if not all(rec.has_target for rec in val):
+        return float("nan")
+    outs = model.run_batch([rec.inputs for rec in val])
+    err = np.concatenate(
+        [
+            (o.beta - rec.target)[wheel_speeds_consistent(rec.inputs)]
+            for o, rec in zip(outs, val, strict=True)
+        ]
+    )
+    return float(np.mean(np.abs(err)) / DEG)

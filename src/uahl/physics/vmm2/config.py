@@ -8,7 +8,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from uahl.config import Config, Constraints, Options, positive
+from uahl.config import Config, Constraints, Interval, Options, positive
 from uahl.errors import ConfigError
 from uahl.physics.vmm2.measurement import MEASUREMENTS, Measurement
 from uahl.signals import SAMPLE_RATE_HZ
@@ -86,8 +86,15 @@ class Vmm2Config(Config):
     dt: float = 1.0 / SAMPLE_RATE_HZ
     """s, the sample period Q was fitted at (a recording at another rate gets its own)."""
 
+    measurement_gain: float = 1.0
+    """g of ``"paper_fitted"``: β̃ = g·β̃_paper + b (fitted on the training split)."""
+    measurement_offset: float = 0.0
+    """b of ``"paper_fitted"`` (rad)."""
+
     _constraints: ClassVar[Constraints] = {
         "measurement": [Options(MEASUREMENTS)],
         "v_min": [positive()],
         "dt": [positive()],
+        "measurement_gain": [Interval(float, None, None)],
+        "measurement_offset": [Interval(float, None, None)],
     }

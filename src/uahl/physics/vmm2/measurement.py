@@ -7,6 +7,8 @@ Variants (:data:`MEASUREMENTS`):
   where the quotient is undefined). This difference is ψ̇·track, not a lateral velocity
   (docs/physics.md, "Eq. 6 as printed"), so β̃ is a scaled curvature; its noise variance
   R_ββ is correspondingly large.
+* ``"paper_fitted"`` — Eq. 6 with a gain and an offset fitted on the training split,
+  β̃ = g·atan(v_y/v_x) + b (:func:`fit_paper_gain`): the same signal on β's scale.
 * ``"steady_state"`` — the single-track steady-state pseudo-measurement
   β_ss = l_r·ψ̇/v − m·l_f·a_y/(l·C_r) (rear slip angle from the rear axle force
   m·l_f·a_y/l), and the kinematic β (Eq. 4) below ``v_min``.
@@ -30,8 +32,8 @@ from uahl.signals import (
     I_YAW_RATE,
 )
 
-Measurement = Literal["paper", "steady_state"]
-MEASUREMENTS: tuple[str, ...] = ("paper", "steady_state")
+Measurement = Literal["paper", "steady_state", "paper_fitted"]
+MEASUREMENTS: tuple[str, ...] = ("paper", "steady_state", "paper_fitted")
 VX_MIN_PAPER = 0.1  # m/s; below it atan(v_y/v_x) of Eq. 6 is undefined → β̃ = 0
 
 
@@ -62,8 +64,31 @@ def rough_beta_steady_state(
     return beta
 
 
-def rough_beta(inputs: np.ndarray, params: VehicleParams, measurement: Measurement, v_min: float):
-    """β̃ of the named variant (rad)."""
+def rough_beta(
+    inputs: np.ndarray,
+    params: VehicleParams,
+    measurement: Measurement,
+    v_min: float,
+    gain: float = 1.0,
+    offset: float = 0.0,
+):
+    """β̃ of the named variant (rad); ``gain``, ``offset`` are those of ``"paper_fitted"``."""
     if measurement == "paper":
         return rough_beta_paper(inputs)
+    if measurement == "paper_fitted":
+        return gain * rough_beta_paper(inputs) + offset
     return rough_beta_steady_state(inputs, params, v_min)
+
+
+def fit_paper_gain(inputs: np.ndarray, beta: np.ndarray, use: np.ndarray) -> tuple[float, float]:
+    """(g, b) of β ≈ g·β̃_paper + b by least squares on the samples ``use`` (training split).
+
+    Eq. 6's β̃ is a scaled curvature (docs/physics.md, "Eq. 6 as printed"); the fit puts it
+    on β's scale. Fewer than 10 usable samples or no spread in β̃: (1, 0), Eq. 6 itself.
+    """
+    x = rough_beta_paper(inputs)[use]
+    y = np.asarray(beta, dtype=np.float64)[use]
+    if x.size < 10 or np.std(x) == 0.0:
+        return 1.0, 0.0
+    g, b = np.polyfit(x, y, 1)
+    return float(g), float(b)

@@ -125,7 +125,11 @@ class Vmm2:
     # ---- per-sample quantities, vectorised over any leading shape
     def measurement(self, inputs: np.ndarray) -> np.ndarray:
         """The rough β̃ of the configured variant (rad)."""
-        return rough_beta(inputs, self.params, self.config.measurement, self.config.v_min)
+        cfg = self.config
+        return rough_beta(
+            inputs, self.params, cfg.measurement, cfg.v_min, cfg.measurement_gain,
+            cfg.measurement_offset,
+        )  # fmt: skip
 
     def transition(self, inputs: np.ndarray):
         """(f11, f12, f21, f22, u1, u2): Φ and the input term Γθ_A (or the kinematic hold)."""

@@ -28,7 +28,8 @@ class Vmm2Stream:
     """
 
     __slots__ = (
-        "_k", "_dt", "_vmin", "_lr_l", "_inv_l", "_inv_rs", "_offset", "_ss_a", "_ss_lr", "_paper",
+        "_k", "_dt", "_vmin", "_lr_l", "_inv_l", "_inv_rs", "_offset", "_ss_a", "_ss_lr",
+        "_paper", "_gain", "_bias",
         "_q", "_r", "_p0", "s1", "s2", "p11", "p12", "p22", "started",
     )  # fmt: skip
 
@@ -44,7 +45,10 @@ class Vmm2Stream:
         self._offset = p.steering_offset
         self._ss_lr = p.lr
         self._ss_a = p.mass * p.lf / (p.wheelbase * p.cornering_stiffness_rear)
-        self._paper = cfg.measurement == "paper"
+        self._paper = cfg.measurement in ("paper", "paper_fitted")
+        fitted = cfg.measurement == "paper_fitted"
+        self._gain = cfg.measurement_gain if fitted else 1.0
+        self._bias = cfg.measurement_offset if fitted else 0.0
         self._q, self._r, self._p0 = model.noise.q, model.noise.r, model.noise.p0
         self.reset()
 
@@ -56,7 +60,8 @@ class Vmm2Stream:
         """β̃ of the configured variant (:mod:`.measurement`)."""
         if self._paper:
             fl, fr, rl, rr = (sample[i] for i in (I_WHEEL_FL, I_WHEEL_FR, I_WHEEL_RL, I_WHEEL_RR))
-            return math.atan(0.5 * (fr - fl + rr - rl) / v) if v > VX_MIN_PAPER else 0.0
+            paper = math.atan(0.5 * (fr - fl + rr - rl) / v) if v > VX_MIN_PAPER else 0.0
+            return self._gain * paper + self._bias
         if v >= self._vmin:
             return self._ss_lr * sample[I_YAW_RATE] / v - self._ss_a * sample[I_LAT_ACC]
         return math.atan(self._lr_l * math.tan(theta))
