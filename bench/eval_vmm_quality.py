@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
 
 from uahl.data.io import load_dataset, read_recording
 from uahl.data.splits import split_scenarios
@@ -34,6 +35,18 @@ SAMPLE = SHARED / "data" / "revsted-sample" / "OBD_Sample.csv"
 
 
 MAX_VALID_BETA = np.deg2rad(45.0)
+
+
+def uncertainty_spearman(recs, outs) -> dict[str, float]:
+    """Spearman rank correlation of each VMM uncertainty with its model's |error|."""
+    truth = np.concatenate([r.target for r in recs])
+    cat = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+    e1, e2 = np.abs(cat["beta_vm1"] - truth), np.abs(cat["beta_vm2"] - truth)
+    return {
+        "delta_vm1": float(spearmanr(cat["delta_vm1"], e1).statistic),
+        "delta_vm2": float(spearmanr(cat["delta_vm2"], e2).statistic),
+        "delta_vm2_adaptive": float(spearmanr(cat["delta_vm2_adaptive"], e2).statistic),
+    }
 
 
 def scenario_recordings(recordings, ids):
@@ -75,6 +88,8 @@ def evaluate(train, val, test, label: str, figure: str | None = None) -> None:
         if not results:
             results["VMM-1"] = q["VMM-1"]
         results[f"VMM-2 ({name})"] = q["VMM-2"]
+        rho = uncertainty_spearman(test, outs)
+        print("  Spearman(δ, |e|) on test: " + ", ".join(f"{k} {v:.3f}" for k, v in rho.items()))
     print(f"test: {sum(len(r) for r in test)} samples, {len(test)} scenarios")
     print(format_table(results))
     parts = []
@@ -145,6 +160,9 @@ def variant_errors(params, train, val, test, label: str) -> dict:
             results[f"VMM-1 {label}"] = errors_deg(truth, beta1, vs, ay)
         beta2 = np.concatenate([o["beta_vm2"] for o in outs])
         results[f"VMM-2 ({name}) {label}"] = errors_deg(truth, beta2, vs, ay)
+        rho = uncertainty_spearman(test, outs)
+        print(f"  {label} {name}: Spearman(δ, |e|) "
+              + ", ".join(f"{k} {v:.3f}" for k, v in rho.items()))  # fmt: skip
     print(f"{label}: VMM-2 validation MAE (deg) {fit.validation_mae_deg} -> "
           f"{fit.model.config.measurement}")  # fmt: skip
     return results

@@ -8,11 +8,12 @@ import math
 import numpy as np
 import pytest
 
+from helpers.reference_kf import reference_run
 from physics_linear_sim import random_drive
 from uahl.data.io import read_recording, write_canonical
 from uahl.data.recording import Recording
 from uahl.errors import DataError
-from uahl.physics.api import sample_period, vmm_outputs
+from uahl.physics.api import sample_period, vmm_frame, vmm_outputs
 from uahl.physics.identification import IdentificationConfig, identify
 from uahl.physics.noise import fit_vmm2
 from uahl.physics.params import VehicleParams
@@ -174,3 +175,49 @@ def test_fit_refuses_mixed_rates_and_fits_at_the_data_rate(drives):
     fast = [_resampled(r, 0.01) for r in recs[:2]]
     model = fit_vmm2(TRUE, fast[:1], fast[1:], measurements=("steady_state",)).model
     assert math.isclose(model.config.dt, 0.01, rel_tol=1e-9)
+
+
+# ------------------------------------------------------------------------ δ_vm2_adaptive
+def test_delta_adaptive_scales_p_only_under_model_mismatch(drives):
+    recs = [_rec(x, b, f"d{s}") for s, (x, b, _) in enumerate(drives)]
+    x = recs[2].inputs
+    ratios, nis_means = {}, {}
+    for label, params in (
+        ("right", TRUE),
+        ("wrong C_f", TRUE.with_(cornering_stiffness_front=4e4)),
+    ):
+        model = fit_vmm2(params, recs[:1], recs[1:2], measurements=("steady_state",)).model
+        out = model.run(x)
+        delta = model.delta_adaptive(x, out)
+        assert np.all(delta >= out.var_beta)
+        ratios[label] = float(np.median(delta / out.var_beta))
+        nis_means[label] = float(np.mean(model.innovation_nis(x, out)[1:]))
+    # a consistent filter has E[NIS] ≈ dim z = 2 (here less: R holds the bias too)
+    assert nis_means["right"] < 2.5 and ratios["right"] == 1.0
+    assert nis_means["wrong C_f"] > 5.0 and ratios["wrong C_f"] > 2.0, (nis_means, ratios)
+
+
+@pytest.mark.parametrize("measurement", ["steady_state", "paper"])
+def test_delta_adaptive_stream_equals_batch_and_nis_is_the_filters(drives, measurement):
+    x = drives[0][0]
+    model = Vmm2(
+        TRUE.with_(cornering_stiffness_front=4e4), NOISE, Vmm2Config(measurement=measurement)
+    )
+    out = model.run(x)
+    nis = model.innovation_nis(x, out)
+    # the NIS the reference filter saw, sample by sample
+    ref = reference_run(model, x)
+    np.testing.assert_allclose(nis, ref.nis, rtol=1e-9, atol=1e-12)
+    stream = model.stream()
+    streamed = []
+    for row in x:
+        stream.update(row)
+        streamed.append(stream.delta_adaptive)
+    np.testing.assert_allclose(streamed, model.delta_adaptive(x, out), rtol=1e-9, atol=1e-18)
+    rec = _rec(x, drives[0][1], "d0")
+    outs = vmm_outputs([rec], TRUE.with_(cornering_stiffness_front=4e4), model)[0]
+    np.testing.assert_array_equal(outs["delta_vm2_adaptive"], model.delta_adaptive(x, out))
+    frame = vmm_frame(rec, outs)
+    np.testing.assert_allclose(
+        frame["delta_vm2_adaptive_deg2"], outs["delta_vm2_adaptive"] / DEG**2
+    )

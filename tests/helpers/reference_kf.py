@@ -26,6 +26,8 @@ class ReferenceRun(NamedTuple):
     """(N, 2, 2): P after each update."""
     nll: float
     """Mean innovation negative log-likelihood per sample (nats)."""
+    nis: np.ndarray | None = None
+    """(N,): normalised innovation squared yᵀS⁻¹y of each update (reference_run only)."""
 
 
 def _per_sample(model: Vmm2, x: np.ndarray):
@@ -72,4 +74,4 @@ def reference_run(model: Vmm2, x: np.ndarray) -> ReferenceRun:
     a = np.array(out)
     covs = np.stack([a[:, 2], a[:, 3], a[:, 3], a[:, 4]], axis=1).reshape(-1, 2, 2)
     nll = float(np.sum(0.5 * (np.log(a[:, 5]) + a[:, 6]) + np.log(2 * np.pi)) / len(x))
-    return ReferenceRun(a[:, :2], covs, nll)
+    return ReferenceRun(a[:, :2], covs, nll, a[:, 6])

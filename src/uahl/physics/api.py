@@ -21,14 +21,15 @@ from uahl.physics.vmm1 import vmm1
 from uahl.physics.vmm2 import Vmm2
 from uahl.signals import DEG, IDX
 
-OUTPUT_KEYS = ("beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2")
+OUTPUT_KEYS = ("beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2", "delta_vm2_adaptive")
 
 
 def sample_period(rec: Recording) -> float | None:
-    """Median time step of a recording (s; robust to CAN jitter); None below 2 samples."""
+    """Median time step of a recording (s, to 1 ns: 0.02 for 50 Hz time stamps; robust to
+    CAN jitter); None below 2 samples."""
     if len(rec) < 2:
         return None
-    dt = float(np.median(np.diff(rec.time)))
+    dt = round(float(np.median(np.diff(rec.time))), 9)
     if not dt > 0:
         raise DataError("time does not increase: no sample period", file=rec.source, column="time")
     return dt
@@ -37,7 +38,8 @@ def sample_period(rec: Recording) -> float | None:
 def vmm_outputs(
     recordings: Sequence[Recording], params: VehicleParams, model: Vmm2
 ) -> list[dict[str, np.ndarray]]:
-    """Per recording: β_vm1 (rad), δ_vm1 (rad/s), β_vm2 (rad), δ_vm2 = P_ββ (rad²).
+    """Per recording: β_vm1 (rad), δ_vm1 (rad/s), β_vm2 (rad), δ_vm2 = P_ββ (rad²), and
+    δ_vm2_adaptive (rad², :meth:`Vmm2.delta_adaptive`: P_ββ scaled by the innovations).
 
     VMM-2 runs batched over all recordings at once, each at its measured sample period
     (:meth:`Vmm2.for_period`).
@@ -46,14 +48,21 @@ def vmm_outputs(
     result = []
     for rec, o2 in zip(recordings, out2, strict=True):
         o1 = vmm1(rec.inputs, params)
+        at_rate = model.for_period(p) if (p := sample_period(rec)) is not None else model
         result.append(
-            {"beta_vm1": o1.beta, "delta_vm1": o1.delta, "beta_vm2": o2.beta, "delta_vm2": o2.delta}
+            {
+                "beta_vm1": o1.beta,
+                "delta_vm1": o1.delta,
+                "beta_vm2": o2.beta,
+                "delta_vm2": o2.delta,
+                "delta_vm2_adaptive": at_rate.delta_adaptive(rec.inputs, o2),
+            }
         )
     return result
 
 
 def vmm_frame(rec: Recording, outputs: dict[str, np.ndarray]) -> pd.DataFrame:
-    """One recording's VMM outputs in file units: deg, deg/s, deg²."""
+    """One recording's VMM outputs in file units: deg, deg/s, deg² (δ_vm2_adaptive too)."""
     frame = pd.DataFrame(
         {
             "time": rec.time,
@@ -63,6 +72,8 @@ def vmm_frame(rec: Recording, outputs: dict[str, np.ndarray]) -> pd.DataFrame:
             "delta_vm2_deg2": outputs["delta_vm2"] / DEG**2,
         }
     )
+    if "delta_vm2_adaptive" in outputs:
+        frame["delta_vm2_adaptive_deg2"] = outputs["delta_vm2_adaptive"] / DEG**2
     if rec.has_target:
         frame["beta_true_deg"] = rec.target / DEG
     return frame

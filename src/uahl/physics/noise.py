@@ -176,7 +176,7 @@ def fitting_period(recordings: Sequence[Recording]) -> float:
             f"fitting VMM-2 on recordings at different sample rates ({fast}: {1 / lo:.4g} Hz, "
             f"{slow}: {1 / hi:.4g} Hz); resample them to one rate first"
         )
-    return round(float(np.median(list(periods.values()))), 9)  # 0.02 for 50 Hz time stamps
+    return float(np.median(list(periods.values())))
 
 
 @dataclass

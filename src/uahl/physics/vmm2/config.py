@@ -91,7 +91,12 @@ class Vmm2Config(Config):
     measurement_offset: float = 0.0
     """b of ``"paper_fitted"`` (rad)."""
 
+    adaptive_tau: float = 0.5
+    """s, time constant of the running mean of the innovations' NIS that scales P_ββ into
+    δ_vm2_adaptive (docs/physics.md, "δ_vm2_adaptive")."""
+
     _constraints: ClassVar[Constraints] = {
+        "adaptive_tau": [positive()],
         "measurement": [Options(MEASUREMENTS)],
         "v_min": [positive()],
         "dt": [positive()],

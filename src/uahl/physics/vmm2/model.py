@@ -20,11 +20,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.signal import lfilter
 
 from uahl.atomic import read_json, write_text_atomic
 from uahl.errors import ConfigError, DataError
 from uahl.physics.params import VehicleParams
 from uahl.physics.vmm1 import ackermann_angle, vehicle_speed
+from uahl.physics.vmm2 import filter as kf
 from uahl.physics.vmm2.config import Vmm2Config, Vmm2Noise
 from uahl.physics.vmm2.discretisation import zoh
 from uahl.physics.vmm2.kernel import phi_p_phi_coefficients, run_loop
@@ -290,7 +292,7 @@ class Vmm2:
             return self.filter_batch(padded, lens, with_nll=True).outputs()
         if len(periods) != len(recordings):
             raise ValueError("one period per recording")
-        models = [self if p is None else self.for_period(round(float(p), 9)) for p in periods]
+        models = [self if p is None else self.for_period(float(p)) for p in periods]
         groups: dict[float, list[int]] = {}
         for i, m in enumerate(models):
             groups.setdefault(m.config.dt, []).append(i)
@@ -305,6 +307,37 @@ class Vmm2:
     def run(self, inputs: np.ndarray) -> Vmm2Output:
         """Filter one recording's inputs (N, 9)."""
         return self.run_batch([inputs])[0]
+
+    # ---- δ_vm2_adaptive: P_ββ scaled by how large the innovations really are
+    def innovation_nis(self, inputs: np.ndarray, out: Vmm2Output) -> np.ndarray:
+        """Normalised innovation squared yᵀS⁻¹y of every sample (0 at the first).
+
+        Recomputed from the posteriors with the reference filter's step (:mod:`.filter`),
+        vectorised over time: prior of t from the posterior of t − 1.
+        """
+        x = np.asarray(inputs, dtype=np.float64)
+        f = self.transition(x)
+        z1, z2 = self.measurement(x), x[:, I_YAW_RATE]
+        prev = (out.beta, out.yaw_rate, out.var_beta, out.cov_beta_yaw_rate, out.var_yaw_rate)
+        post = kf.step(
+            *(a[:-1] for a in prev), *(a[1:] for a in f), z1[1:], z2[1:],
+            self.noise.q, self.noise.r,
+        )  # fmt: skip
+        return np.concatenate([[0.0], post.mahalanobis2])
+
+    def delta_adaptive(self, inputs: np.ndarray, out: Vmm2Output) -> np.ndarray:
+        """δ_vm2_adaptive = P_ββ · max(1, NIS̄/2) (rad²), NIS̄ the running mean of the NIS.
+
+        A consistent filter has E[NIS] = dim z = 2; where the innovations are larger
+        (model mismatch: nonlinear tyres, transients) P_ββ is scaled up by the same factor
+        (covariance scaling of adaptive Kalman filters). Onboard signals only; β is not
+        changed. Running mean: first-order low-pass with time constant ``adaptive_tau``,
+        started at 2.
+        """
+        nis = self.innovation_nis(inputs, out)
+        a = self.config.dt / (self.config.adaptive_tau + self.config.dt)
+        mean = lfilter([a], [1.0, -(1.0 - a)], nis, zi=[(1.0 - a) * 2.0])[0]
+        return out.var_beta * np.maximum(1.0, 0.5 * mean)
 
     def stream(self):
         """A fresh one-sample-at-a-time filter with this model's numbers."""

@@ -23,14 +23,16 @@ class Vmm2Stream:
     """One-sample-at-a-time VMM-2 for the streaming sensor.
 
     ``update(sample)`` takes one CAN sample (9 SI values, :mod:`uahl.signals` order) and returns
-    (β_vm2, ψ̇_vm2, δ_vm2 = P_ββ). It gives the same numbers as :meth:`Vmm2.run` (tested;
+    (β_vm2, ψ̇_vm2, δ_vm2 = P_ββ); :attr:`delta_adaptive` then holds δ_vm2_adaptive. It
+    gives the same numbers as :meth:`Vmm2.run` (tested;
     both against :mod:`uahl.physics.vmm2.filter`).
     """
 
     __slots__ = (
         "_k", "_dt", "_vmin", "_lr_l", "_inv_l", "_inv_rs", "_offset", "_ss_a", "_ss_lr",
         "_paper", "_gain", "_bias",
-        "_q", "_r", "_p0", "s1", "s2", "p11", "p12", "p22", "started",
+        "_q", "_r", "_p0", "_a_nis", "s1", "s2", "p11", "p12", "p22", "started", "nis_mean",
+        "delta_adaptive",
     )  # fmt: skip
 
     def __init__(self, model: Vmm2) -> None:
@@ -50,11 +52,15 @@ class Vmm2Stream:
         self._gain = cfg.measurement_gain if fitted else 1.0
         self._bias = cfg.measurement_offset if fitted else 0.0
         self._q, self._r, self._p0 = model.noise.q, model.noise.r, model.noise.p0
+        self._a_nis = cfg.dt / (cfg.adaptive_tau + cfg.dt)
         self.reset()
 
     def reset(self) -> None:
         self.s1 = self.s2 = self.p11 = self.p12 = self.p22 = 0.0
         self.started = False
+        self.nis_mean = 2.0  # E[NIS] of a consistent filter (dim z)
+        self.delta_adaptive = 0.0
+        """δ_vm2_adaptive (rad²) of the last sample (:meth:`Vmm2.delta_adaptive`)."""
 
     def _measurement(self, sample, v: float, theta: float) -> float:
         """β̃ of the configured variant (:mod:`.measurement`)."""
@@ -90,4 +96,7 @@ class Vmm2Stream:
                 *self._transition(v, theta), z1, yaw, self._q, self._r,
             )  # fmt: skip
         self.s1, self.s2, self.p11, self.p12, self.p22 = out[:5]
+        a = self._a_nis
+        self.nis_mean = a * out.mahalanobis2 + (1.0 - a) * self.nis_mean
+        self.delta_adaptive = self.p11 * max(1.0, 0.5 * self.nis_mean)
         return self.s1, self.s2, self.p11
