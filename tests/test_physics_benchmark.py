@@ -1,4 +1,4 @@
-"""Physics on the simulator's benchmark (engineer B's uahl.simulate): slow integration test."""
+"""Physics on the simulator's benchmark (uahl.simulate): identification + both VMMs."""
 
 from __future__ import annotations
 
@@ -30,3 +30,23 @@ def test_identification_and_vmms_on_simulated_benchmark():
     # the paper's pattern: VMM-1 fails at high lateral acceleration, VMM-2 does not
     assert vmm1["c4"]["mae"] > 3 * vmm1["c3"]["mae"]
     assert vmm2["all"]["mae"] < 0.5 * vmm1["all"]["mae"]
+
+
+def test_identification_and_vmms_on_small_benchmark():
+    """The same chain on the small preset, in the default suite."""
+    from uahl.simulate import BenchmarkConfig, generate_benchmark
+
+    cfg = BenchmarkConfig.preset("small", seed=0)
+    recordings = generate_benchmark(cfg)
+    truth = cfg.vehicle.params
+    train, val, _ = split_for_fit(recordings, seed=0)
+    ident = identify(train, config=IdentificationConfig(n_boot=20))
+    assert ident.params.steering_ratio == pytest.approx(truth.steering_ratio, rel=0.06)
+    assert abs(ident.params.steering_offset) < np.deg2rad(5.0)  # the simulator draws ±2°
+    fit = fit_vmm2(ident.params, train, val)
+    assert set(fit.variants) == {"paper", "paper_fitted", "steady_state"}
+    outs = vmm_outputs(recordings, ident.params, fit.model)
+    assert all(np.all(o["delta_vm2_adaptive"] >= o["delta_vm2"]) for o in outs)
+    q = vmm_quality(recordings, outs)
+    assert q["VMM-2"]["all"]["mae"] < 0.5 * q["VMM-1"]["all"]["mae"]
+    assert q["VMM-2"]["all"]["mae"] < 0.35  # deg; 0.24-0.29 on the test split of seed 0
