@@ -1,13 +1,16 @@
 """VMM-1 / VMM-2 quality on a simulated benchmark (test split) and on the real sample.
 
-    .venv/bin/python bench/eval_vmm_quality.py [--hours 1.0] [--seed 0] [--data DIR]
+    python bench/eval_vmm_quality.py [--hours 1.0] [--seed 0] [--data DIR]
         [--figure docs/figures/physics_hypothesis1.png]
 
 Procedure (what a user without the true parameters would do): seeded scenario split
 70:10:20 (uahl.data.splits); identify r_s, l_r, C_f, C_r on the training scenarios;
-fit VMM-2's R on train and Q on validation for both measurement variants; report MAE,
-MSE, MaxE (deg) on the test scenarios overall and in Table 2's conditions, plus
-Hypothesis 1 on the test scenarios. The real sample: identified on itself (20 s only).
+fit VMM-2's R on train and Q on validation for the three measurement variants; report MAE,
+MSE, MaxE (deg) on the test scenarios overall and in Table 2's conditions, Spearman(δ, |e|)
+of δ_vm1, δ_vm2 and δ_vm2_adaptive, and Hypothesis 1 on the test scenarios. The real
+sample (``$UAHL_SHARED/data/revsted-sample``, default ../shared from the repository):
+identified on itself (20 s only), scored with the identified steering offset θ_0 and with
+θ_0 = 0.
 """
 
 from __future__ import annotations
