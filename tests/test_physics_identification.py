@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,8 @@ from uahl.physics.quality import errors_deg
 from uahl.physics.vmm2 import Vmm2
 from uahl.signals import DEG, IDX
 
-SAMPLE_DIR = Path(__file__).parents[2] / "shared" / "data" / "revsted-sample"
+SHARED = Path(os.environ.get("UAHL_SHARED", Path(__file__).parents[2] / "shared"))
+SAMPLE_DIR = SHARED / "data" / "revsted-sample"
 SAMPLE = SAMPLE_DIR / "OBD_Sample.csv"
 TRUE = VehicleParams(
     steering_ratio=18.0, lr=0.82, cornering_stiffness_front=60_000.0,
@@ -121,7 +123,7 @@ def test_yaw_noise_variance_from_second_differences():
 def test_fit_vmm2_estimates_r_and_q_and_saves_them(simulated, tmp_path):
     fit = fit_vmm2(TRUE, simulated[:2], simulated[2:])
     model = fit.model
-    assert set(fit.validation_mae_deg) == {"paper", "steady_state"}
+    assert set(fit.validation_mae_deg) == {"paper", "steady_state", "paper_fitted"}
     best = min(fit.validation_mae_deg, key=fit.validation_mae_deg.get)
     assert model.config.measurement == best
     # R_ψψ: the simulator's yaw noise σ = 0.002 rad/s

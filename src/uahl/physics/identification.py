@@ -1,4 +1,5 @@
-"""Vehicle-parameter identification from recordings (``uahl identify``; SPEC "VMM-2").
+"""Vehicle-parameter identification from recordings (``uahl identify``; docs/physics.md,
+"Design decisions": identify from onboard data where the physics allows).
 
 What the physics allows, in this order (each step uses the previous steps' results):
 
@@ -33,19 +34,21 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 from scipy.signal import savgol_filter
 
+from uahl.config import Config, Constraints, Interval, positive
 from uahl.data.recording import Recording
 from uahl.errors import DataError
 from uahl.physics.params import VehicleParams
-from uahl.physics.vmm1 import _AY, _SW, _YAW, vehicle_speed, wheel_speeds_consistent
-from uahl.signals import DEG, SAMPLE_RATE_HZ
+from uahl.physics.vmm1 import ackermann_angle, vehicle_speed, wheel_speeds_consistent
+from uahl.signals import DEG, I_LAT_ACC, I_STEERING, I_YAW_RATE, SAMPLE_RATE_HZ
 
 
 @dataclass(frozen=True)
-class IdentificationConfig:
+class IdentificationConfig(Config):
     """Sample selection and bootstrap settings (SI)."""
 
     min_speed: float = 2.0
@@ -66,11 +69,27 @@ class IdentificationConfig:
     """Identified stiffnesses replace the given ones only if their CI is this narrow."""
     seed: int = 0
 
-    def __post_init__(self) -> None:
-        if not 0 < self.ci < 1:
-            raise ValueError(f"ci must be in (0, 1), got {self.ci}")
-        if self.n_boot < 10 or self.min_samples < 10:
-            raise ValueError("n_boot and min_samples must be at least 10")
+    _constraints: ClassVar[Constraints] = {
+        **{
+            name: [positive()]
+            for name in (
+                "min_speed",
+                "max_lat_acc",
+                "min_yaw_rate",
+                "max_yaw_accel",
+                "stiffness_min_speed",
+                "max_slip_angle",
+                "block_s",
+                "max_relative_ci",
+            )
+        },  # fmt: skip
+        "collinear_corr": [Interval(float, 0, 1, closed="neither")],
+        "ci": [Interval(float, 0, 1, closed="neither")],
+        "n_boot": [Interval(int, 10, None)],
+        "min_samples": [Interval(int, 10, None)],
+        "max_samples": [Interval(int, 10, None)],
+        "seed": [Interval(int, 0, None)],
+    }
 
 
 @dataclass(frozen=True)
@@ -164,7 +183,7 @@ def _block_bootstrap(
 def _yaw_accel(recordings: Sequence[Recording]) -> np.ndarray:
     parts = []
     for rec in recordings:
-        yaw = rec.inputs[:, _YAW]
+        yaw = rec.inputs[:, I_YAW_RATE]
         dt = 1.0 / rec.sample_rate if len(rec) > 1 else 1.0 / SAMPLE_RATE_HZ
         if len(rec) >= 11:
             parts.append(savgol_filter(yaw, 11, 2, deriv=1, delta=dt))
@@ -181,8 +200,8 @@ def _quasi_steady_cornering(
     return np.flatnonzero(
         wheel_speeds_consistent(inputs)
         & (v >= cfg.min_speed)
-        & (np.abs(inputs[:, _AY]) <= cfg.max_lat_acc)
-        & (np.abs(inputs[:, _YAW]) >= cfg.min_yaw_rate)
+        & (np.abs(inputs[:, I_LAT_ACC]) <= cfg.max_lat_acc)
+        & (np.abs(inputs[:, I_YAW_RATE]) >= cfg.min_yaw_rate)
         & (np.abs(yaw_accel) <= cfg.max_yaw_accel)
     )
 
@@ -192,7 +211,7 @@ def identify_steering_ratio(
 ) -> tuple[dict[str, Estimate], list[str]]:
     """Step 1 (onboard only): r_s, and K_us and the steering offset where separable."""
     v = vehicle_speed(inputs)
-    yaw, ay, sw = inputs[:, _YAW], inputs[:, _AY], inputs[:, _SW]
+    yaw, ay, sw = inputs[:, I_YAW_RATE], inputs[:, I_LAT_ACC], inputs[:, I_STEERING]
     sel = _quasi_steady_cornering(inputs, v, yaw_accel, cfg)
     if sel.size < cfg.min_samples:
         raise DataError(
@@ -247,7 +266,7 @@ def identify_lr(
 ) -> tuple[dict[str, Estimate], list[str]]:
     """Step 2 (needs β): l_r from the steady-state relation β = l_r ψ̇/v − c a_y + β_0."""
     v = vehicle_speed(inputs)
-    yaw, ay = inputs[:, _YAW], inputs[:, _AY]
+    yaw, ay = inputs[:, I_YAW_RATE], inputs[:, I_LAT_ACC]
     sel = _quasi_steady_cornering(inputs, v, yaw_accel, cfg)
     if sel.size < cfg.min_samples:
         raise DataError(f"l_r: only {sel.size} quasi-steady cornering samples", column="sideslip")
@@ -281,10 +300,10 @@ def identify_cornering_stiffness(
 ) -> dict[str, Estimate]:
     """Step 3 (needs β): C_f, C_r from axle forces vs slip angles (single-track model)."""
     v = vehicle_speed(inputs)
-    yaw, ay = inputs[:, _YAW], inputs[:, _AY]
+    yaw, ay = inputs[:, I_YAW_RATE], inputs[:, I_LAT_ACC]
     m, iz, l, lf, lr = params.mass, params.yaw_inertia, params.wheelbase, params.lf, params.lr
     fast = np.maximum(v, cfg.stiffness_min_speed)
-    alpha_f = inputs[:, _SW] / params.steering_ratio - beta - lf * yaw / fast
+    alpha_f = ackermann_angle(inputs[:, I_STEERING], params) - beta - lf * yaw / fast
     alpha_r = -beta + lr * yaw / fast
     sel = np.flatnonzero(
         wheel_speeds_consistent(inputs)
@@ -332,7 +351,10 @@ def identify(
     est, notes = identify_steering_ratio(inputs, yaw_accel, params, cfg)
     result.estimates.update(est)
     result.notes += notes
-    current = params.with_(steering_ratio=float(est["steering_ratio"].value))
+    current = params.with_(
+        steering_ratio=float(est["steering_ratio"].value),
+        steering_offset=float(est["steering_offset_deg"].value * DEG),
+    )
     if all(r.has_target for r in recordings):
         beta = np.concatenate([r.target for r in recordings])
         est, notes = identify_lr(inputs, beta, yaw_accel, current, cfg)
