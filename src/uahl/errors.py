@@ -33,3 +33,23 @@ class DataError(UahlError, ValueError):
 
 class ConfigError(UahlError, ValueError):
     """A configuration value (an option, a JSON config, a preset name) that is not allowed."""
+
+
+class DataWarning(UserWarning):
+    """Input that loads but looks unusual (an odd ratio between channels, reversing).
+
+    Shown as one line ``DataWarning: message``, never with the source line that raised it
+    (the user's file is the point, not the package's code).
+    """
+
+
+def _format_warning(message, category, filename, lineno, line=None):  # noqa: ANN001
+    if isinstance(category, type) and issubclass(category, DataWarning):
+        return f"{category.__name__}: {message}\n"
+    return _default_format(message, category, filename, lineno, line)
+
+
+import warnings as _warnings  # noqa: E402  (kept beside its only use)
+
+_default_format = _warnings.formatwarning
+_warnings.formatwarning = _format_warning

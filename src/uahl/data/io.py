@@ -37,9 +37,9 @@ import pyarrow.csv as pacsv
 
 from uahl import signals
 from uahl.atomic import atomic_path
-from uahl.data import validate
+from uahl.data import timebase, validate
 from uahl.data.recording import Recording, Scenario
-from uahl.errors import DataError
+from uahl.errors import DataError, DataWarning
 
 CSV_SUFFIXES = (".csv",)
 PARQUET_SUFFIXES = (".parquet", ".pq")
@@ -76,48 +76,134 @@ def _file_kind(path: Path) -> str:
 # --------------------------------------------------------------------------- reading
 
 
-def _check_csv_structure(data: bytes, n_fields: int, file: str) -> None:
-    """Every line must have the header's number of fields (ragged / truncated rows).
-
-    pandas fills a short row with NaN silently, so count the separators per line here
-    (vectorised over the bytes). Skipped for quoted files, where commas may sit in fields.
-    """
-    if b'"' in data:
-        return
+def _field_counts(data: bytes, quoted: bool) -> np.ndarray:
+    """Fields per line (0 for a blank line), one entry per line of ``data``."""
+    if quoted:  # commas may sit inside quoted fields: let the csv module count
+        text = data.decode("utf-8")
+        counts = [len(row) for row in csv.reader(_io.StringIO(text, newline=""))]
+        return np.asarray(counts, dtype=np.int64)
     buf = np.frombuffer(data, dtype=np.uint8)
     newlines = np.flatnonzero(buf == 10)
     ends_with_newline = buf.size > 0 and buf[-1] == 10
     line_ends = newlines if ends_with_newline else np.append(newlines, buf.size)
     line_starts = np.concatenate(([0], line_ends[:-1] + 1))
     commas = np.flatnonzero(buf == 44)
-    per_line = np.bincount(np.searchsorted(line_ends, commas), minlength=line_ends.size)
-    lengths = line_ends - line_starts
-    # A line with only "\r" or nothing is blank; allow blank lines at the end only.
-    blank = lengths - (buf[np.maximum(line_ends - 1, 0)] == 13) <= 0
-    last_content = int(np.flatnonzero(~blank)[-1]) if (~blank).any() else -1
-    bad = np.flatnonzero((per_line != n_fields - 1)[: last_content + 1])
-    if bad.size:
-        line = int(bad[0])
-        got = int(per_line[line]) + 1 if not blank[line] else 0
-        truncated = line == last_content and not ends_with_newline and got < n_fields
-        what = "truncated file: the last line is cut" if truncated else "ragged row"
-        raise DataError(
-            f"{what}: file line {line + 1} has {got} field(s), the header has {n_fields}",
-            file=file,
-            row=line,
-        )
+    per_line = np.bincount(np.searchsorted(line_ends, commas), minlength=line_ends.size) + 1
+    # A line with only "\r" or nothing is blank.
+    blank = (line_ends - line_starts) - (buf[np.maximum(line_ends - 1, 0)] == 13) <= 0
+    per_line[blank] = 0
+    return per_line
 
 
-def _check_unique_header(header_line: str, file: str) -> None:
+def _check_csv_structure(data: bytes, header: list[str], file: str) -> None:
+    """Every line must have the header's number of fields (ragged / truncated rows).
+
+    pandas fills a short row with NaN silently and turns a row with one field too many
+    into an index column, shifting every column by one; so the fields are counted here.
+    """
+    n_fields = len(header)
+    per_line = _field_counts(data, quoted=b'"' in data)
+    content = np.flatnonzero(per_line > 0)
+    last_content = int(content[-1]) if content.size else -1
+    bad = np.flatnonzero((per_line != n_fields)[: last_content + 1])
+    if not bad.size:
+        return
+    line = int(bad[0])
+    got = int(per_line[line])
+    ends_with_newline = data.endswith(b"\n")
+    lines = data.split(b"\n", line + 1)
+    text = lines[line].rstrip(b"\r") if line < len(lines) else b""
+    if line == last_content and not ends_with_newline and got < n_fields:
+        what = "truncated file: the last line is cut"
+    elif header and header[-1] == "" and got == n_fields - 1:
+        what = "the header ends with a delimiter (an empty last column name) that the rows lack"
+    elif got == n_fields + 1 and text.endswith(b","):
+        what = "the row ends with a delimiter that the header lacks (columns would shift)"
+    else:
+        what = "ragged row"
+    raise DataError(
+        f"{what}: file line {line + 1} has {got} field(s), the header has {n_fields}",
+        file=file,
+        row=line,
+    )
+
+
+def _check_unique_header(names: list[str], file: str) -> None:
     """A channel named twice is ambiguous (pandas would rename the second ``name.1`` and
     silently use the first)."""
-    names = [n.strip() for n in next(csv.reader([header_line.rstrip("\r")]))]
     known = {n for ch in signals.ALL_CHANNELS for n in (ch.key, *ch.revsted_names)}
     seen: set[str] = set()
     for name in names:
         if name in seen and name in known:
             raise DataError("the column appears twice in the header", file=file, column=name)
         seen.add(name)
+
+
+def _check_utf8(data: bytes, file: str) -> None:
+    """A byte that is not UTF-8, in the header or any cell, named by line and column."""
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start)
+        line_start = data.rfind(b"\n", 0, exc.start) + 1
+        field = data.count(b",", line_start, exc.start)
+        header = data[: data.find(b"\n") if b"\n" in data else len(data)]
+        names = header.decode("utf-8", errors="replace").rstrip("\r").split(",")
+        where = "in the header" if line == 0 else f"in a data cell (file line {line + 1})"
+        raise DataError(
+            f"byte 0x{data[exc.start]:02x} {where} is not UTF-8 (likely a Latin-1 or "
+            f"Windows-1252 export); save the file as UTF-8",
+            file=file,
+            column=names[field].strip().strip('"') if line and field < len(names) else None,
+            row=line if line else None,
+        ) from None
+
+
+def _check_line_format(data: bytes, file: str) -> None:
+    """Line endings and separators of other tools and locales, named as such."""
+    if b"\n" not in data and b"\r" in data:
+        raise DataError(
+            "the lines end in a carriage return only (old Mac line endings), so the file "
+            "reads as one line; convert it to LF or CRLF line endings",
+            file=file,
+        )
+    header_end = data.find(b"\n")
+    header = data[: header_end if header_end >= 0 else len(data)]
+    if header.count(b";") > header.count(b","):
+        first_row = data[header_end + 1 :].split(b"\n", 1)[0] if header_end >= 0 else b""
+        comma = " with decimal commas" if b"," in first_row else ""
+        raise DataError(
+            f"the file is semicolon-separated{comma} (a European-locale spreadsheet export); "
+            f"export it with ',' as the separator and '.' as the decimal mark",
+            file=file,
+        )
+    if header_end < 0 or not data[header_end + 1 :].strip():
+        raise DataError("header only: the file has no data rows", file=file)
+
+
+def _read_parquet(path: Path) -> pd.DataFrame:
+    import pyarrow.parquet as pq
+
+    file = str(path)
+    try:
+        names = pq.read_schema(path).names
+        seen: set[str] = set()
+        for name in names:
+            if name in seen:
+                raise DataError("the column appears twice in the Parquet file", file=file,
+                                column=name)  # fmt: skip
+            seen.add(name)
+        frame = pd.read_parquet(path)
+    except DataError:
+        raise
+    except Exception as exc:  # pyarrow raises several unrelated types
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise DataError(f"not a readable Parquet file: {first[:200]}", file=file) from exc
+    if frame.shape[1] == 0:
+        raise DataError("empty file: no columns", file=file)
+    if len(frame) == 0:
+        raise DataError("header only: the file has columns but no data rows", file=file)
+    return frame
 
 
 def read_table(path: Path) -> tuple[pd.DataFrame, int | None]:
@@ -128,31 +214,24 @@ def read_table(path: Path) -> tuple[pd.DataFrame, int | None]:
     if not path.is_file():
         raise DataError("file does not exist", file=file)
     if kind == "parquet":
-        try:
-            frame = pd.read_parquet(path)
-        except Exception as exc:  # pyarrow raises several unrelated types
-            raise DataError(f"not a readable Parquet file: {exc}", file=file) from exc
-        if frame.shape[1] == 0:
-            raise DataError("empty file: no columns", file=file)
-        if len(frame) == 0:
-            raise DataError("header only: the file has columns but no data rows", file=file)
-        return frame, None
+        return _read_parquet(path), None
     data = path.read_bytes()
     if not data.strip():
         raise DataError("empty file", file=file)
-    header_end = data.find(b"\n")
-    if header_end < 0 or not data[header_end + 1 :].strip():
-        raise DataError("header only: the file has no data rows", file=file)
+    _check_utf8(data, file)
+    _check_line_format(data, file)
+    header_line = data[: data.find(b"\n")].decode().rstrip("\r")
+    header = [n.strip() for n in next(csv.reader([header_line]))]
+    _check_csv_structure(data, header, file)
+    _check_unique_header(header, file)
     try:
-        frame = pd.read_csv(_io.BytesIO(data), nrows=0)
-    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
-        raise DataError(f"unreadable CSV header: {exc}", file=file) from exc
-    _check_csv_structure(data, frame.shape[1], file)
-    _check_unique_header(data[:header_end].decode(errors="replace"), file)
-    try:
-        frame = pd.read_csv(_io.BytesIO(data), low_memory=False)
+        # index_col=False: a row with one field too many must never become an index.
+        frame = pd.read_csv(_io.BytesIO(data), low_memory=False, index_col=False)
     except pd.errors.ParserError as exc:
         raise DataError(f"malformed CSV: {exc}", file=file) from exc
+    # An empty last header name with empty cells (a trailing delimiter on every line).
+    if header and header[-1] == "" and frame.iloc[:, -1].isna().all():
+        frame = frame.iloc[:, :-1]
     return frame, 1
 
 
@@ -215,6 +294,19 @@ def _numeric(series: pd.Series, column: str, file: str, line_offset: int | None)
     return values.to_numpy(np.float64)
 
 
+def _read_time(
+    series: pd.Series, file: str, line_offset: int | None, notes: list[str]
+) -> np.ndarray:
+    """The time column in float64 seconds (see :mod:`uahl.data.timebase`)."""
+    column = str(series.name)
+    seconds, note = timebase.time_to_seconds(series, column=column, file=file)
+    if seconds is None:  # text that is not a date-time: the non-numeric error
+        return _numeric(series, column, file, line_offset)
+    if note:
+        notes.append(note)
+    return seconds
+
+
 def read_recording(
     path: str | os.PathLike,
     *,
@@ -251,7 +343,8 @@ def read_recording(
         raw = _numeric(frame[mapping[key]], mapping[key], file, line_offset)
         return raw if schema == "canonical" else ch.file_to_si(raw)
 
-    time = si(signals.TIME.key)
+    notes: list[str] = []
+    time = _read_time(frame[mapping[signals.TIME.key]], file, line_offset, notes)
     problems = validate.check_time(time, column=mapping[signals.TIME.key], allow_gaps=fill_gaps)
     validate.raise_first(problems, file, line_offset=line_offset)
     columns = [si(k) for k in signals.INPUT_KEYS]
@@ -299,7 +392,7 @@ def read_recording(
         problems = validate.check_physics(inputs, names=names)
         validate.raise_first(problems, file)
         for p in problems:  # only non-fatal ones are left
-            warnings.warn(f"{file}: column {p.column!r}: {p.message}", stacklevel=2)
+            warnings.warn(f"{file}: column {p.column!r}: {p.message}", DataWarning, stacklevel=2)
     try:
         return Recording(
             name=name or path.stem,
@@ -309,6 +402,7 @@ def read_recording(
             scenarios=scenarios,
             source=file,
             extra=extra,
+            notes=tuple(notes),
         )
     except ValueError as exc:  # scenario boundaries outside the file
         raise DataError(str(exc), file=file) from exc

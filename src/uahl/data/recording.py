@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from uahl import signals
+from uahl.errors import DataError
 
 
 @dataclass(frozen=True)
@@ -34,7 +35,7 @@ class Scenario:
 
     def __post_init__(self) -> None:
         if not 0 <= self.start < self.stop:
-            raise ValueError(
+            raise DataError(
                 f"scenario {self.scenario_id!r}: need 0 <= start < stop, got "
                 f"start={self.start}, stop={self.stop}"
             )
@@ -61,6 +62,9 @@ class Recording:
     scenarios: tuple[Scenario, ...] = ()
     source: str | None = None
     extra: dict[str, np.ndarray] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+    """What the reader did to the file's values (a time unit converted, gaps filled,
+    resampled), one line each, for the user to see."""
 
     def __post_init__(self) -> None:
         self.time = np.ascontiguousarray(self.time, dtype=np.float64)
@@ -68,26 +72,26 @@ class Recording:
         n = self.time.shape[0]
         where = self.source or self.name
         if self.time.ndim != 1:
-            raise ValueError(f"{where}: time must be 1-D, got shape {self.time.shape}")
+            raise DataError(f"{where}: time must be 1-D, got shape {self.time.shape}")
         if self.inputs.shape != (n, signals.N_INPUTS):
-            raise ValueError(
+            raise DataError(
                 f"{where}: inputs must have shape ({n}, {signals.N_INPUTS}), "
                 f"got {self.inputs.shape}"
             )
         if self.target is not None:
             self.target = np.ascontiguousarray(self.target, dtype=np.float64)
             if self.target.shape != (n,):
-                raise ValueError(f"{where}: target must have shape ({n},), got {self.target.shape}")
+                raise DataError(f"{where}: target must have shape ({n},), got {self.target.shape}")
         for key, values in self.extra.items():
             if np.shape(values)[0] != n:
-                raise ValueError(f"{where}: extra channel {key!r} has wrong length")
+                raise DataError(f"{where}: extra channel {key!r} has wrong length")
         if not self.scenarios and n > 0:
             self.scenarios = (Scenario(scenario_id=self.name, start=0, stop=n),)
         self.scenarios = tuple(self.scenarios)
         expected_start = 0
         for sc in self.scenarios:
             if sc.start < expected_start or sc.stop > n:
-                raise ValueError(
+                raise DataError(
                     f"{where}: scenario {sc.scenario_id!r} [{sc.start}, {sc.stop}) overlaps "
                     f"another or leaves the recording (0..{n})"
                 )
@@ -105,11 +109,17 @@ class Recording:
         return float(self.time[-1] - self.time[0]) if len(self) > 1 else 0.0
 
     @property
-    def sample_rate(self) -> float:
-        """Median sample rate in Hz (robust to CAN jitter)."""
+    def sample_period(self) -> float:
+        """Measured sample period in s: the median time step (robust to CAN jitter and to
+        a few gaps). Physics and ML compare it with the rate they assume."""
         if len(self) < 2:
-            raise ValueError(f"{self.source or self.name}: fewer than 2 samples, no rate")
-        return float(1.0 / np.median(np.diff(self.time)))
+            raise DataError(f"{self.source or self.name}: fewer than 2 samples, no rate")
+        return float(np.median(np.diff(self.time)))
+
+    @property
+    def sample_rate(self) -> float:
+        """Measured sample rate in Hz, ``1 / sample_period``."""
+        return 1.0 / self.sample_period
 
     def channel(self, key: str) -> np.ndarray:
         """One input channel (a view) or the target, by canonical key."""
@@ -140,6 +150,7 @@ class Recording:
             scenarios=scenarios,
             source=self.source,
             extra={k: v[start:stop] for k, v in self.extra.items()},
+            notes=self.notes,
         )
 
     def scenario(self, scenario_id: str) -> Recording:
@@ -171,7 +182,7 @@ class Recording:
         """Inverse of :meth:`to_frame`; unknown columns become ``extra``."""
         missing = [c for c in (signals.TIME.key, *signals.INPUT_KEYS) if c not in frame]
         if missing:
-            raise ValueError(f"{source or name}: missing canonical column(s) {missing}")
+            raise DataError(f"{source or name}: missing canonical column(s) {missing}")
         known = {signals.TIME.key, *signals.INPUT_KEYS, signals.TARGET.key}
         return cls(
             name=name,

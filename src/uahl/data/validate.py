@@ -10,9 +10,9 @@ row after the header is row 1). For CSV files the message also gives the file li
 
 Checks (in this order, each on the SI arrays after unit conversion):
 
-* time: finite, strictly increasing (duplicates and steps back are errors), gaps longer
-  than ``GAP_FACTOR`` x the median period (errors unless the caller repairs them with
-  :func:`fill_gaps`);
+* time: finite, strictly increasing (duplicates and steps back are errors), missing
+  frames counted from the nominal rate (errors unless the caller repairs them with
+  :func:`fill_gaps`; jitter below half a period is not a gap);
 * values: NaN/inf, outside :attr:`uahl.signals.Channel.plausible_si`;
 * units and signs by physics (:func:`check_physics`), each only when the recording has
   enough excitation for the test to be conclusive; the thresholds sit far from the normal
@@ -28,10 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from uahl import signals
+from uahl.data import timebase
 from uahl.errors import DataError
-
-GAP_FACTOR = 1.5
-"""A time step longer than this many median periods is a gap."""
 MAX_FILL_GAP_S = 1.0
 """Default longest gap that :func:`fill_gaps` will interpolate over, seconds."""
 
@@ -70,7 +68,7 @@ def median_period(time: np.ndarray) -> float:
 
 
 def check_time(time: np.ndarray, *, column: str, allow_gaps: bool = False) -> list[Problem]:
-    """Finite, strictly increasing, no gaps (> ``GAP_FACTOR`` median periods)."""
+    """Finite, strictly increasing, no missing frames (counted from the nominal rate)."""
     problems: list[Problem] = []
     bad = np.flatnonzero(~np.isfinite(time))
     if bad.size:
@@ -107,14 +105,13 @@ def check_time(time: np.ndarray, *, column: str, allow_gaps: bool = False) -> li
         )
     if dup.size or back.size:
         return problems
-    period = median_period(time)
-    gaps = np.flatnonzero(dt > GAP_FACTOR * period)
-    for g in gaps:
+    missing, period = timebase.missing_frames(time)
+    for g in np.flatnonzero(missing):
         problems.append(
             Problem(
                 "gap",
-                f"gap of {dt[g]:.4g} s before this row (median period {period:.4g} s); "
-                f"repair with fill_gaps=True / --fill-gaps",
+                f"gap of {dt[g]:.4g} s before this row: {int(missing[g])} frame(s) missing at "
+                f"the nominal period {period:.4g} s; repair with fill_gaps=True / --fill-gaps",
                 column,
                 int(g) + 2,
                 fatal=not allow_gaps,
@@ -124,9 +121,13 @@ def check_time(time: np.ndarray, *, column: str, allow_gaps: bool = False) -> li
 
 
 def find_gaps(time: np.ndarray) -> tuple[np.ndarray, float]:
-    """Indices ``i`` with ``time[i+1] - time[i] > GAP_FACTOR * period``, and the period."""
-    period = median_period(time)
-    return np.flatnonzero(np.diff(time) > GAP_FACTOR * period), period
+    """Indices ``i`` with frames missing between rows ``i`` and ``i+1``, and the period.
+
+    Frames are counted from the nominal rate (:func:`uahl.data.timebase.frame_numbers`),
+    so timestamp jitter below half a period is never a gap.
+    """
+    missing, period = timebase.missing_frames(time)
+    return np.flatnonzero(missing), period
 
 
 def fill_gaps(
@@ -139,9 +140,9 @@ def fill_gaps(
 ) -> tuple[np.ndarray, list[np.ndarray], np.ndarray, np.ndarray]:
     """Opt-in gap repair by linear interpolation onto the regular grid inside each gap.
 
-    For a gap of length ``d`` (> ``GAP_FACTOR`` median periods ``T``),
-    ``k = round(d / T) - 1`` samples are inserted, evenly spaced between the two rows that
-    bound the gap, and every column is linearly interpolated between those two rows. The
+    A gap is a step over which frames are missing, counted from the nominal rate
+    (:func:`uahl.data.timebase.missing_frames`; jitter is not a gap); the ``k`` missing
+    frames are inserted, evenly spaced between the two rows that bound the gap, and every column is linearly interpolated between those two rows. The
     original samples are kept unchanged. Gaps longer than ``max_gap_s`` are refused (a
     DataError), because a straight line over a long gap is an invented measurement.
 
@@ -149,7 +150,8 @@ def fill_gaps(
     True for inserted rows and ``original_row_index[j]`` is the new index of original
     row ``j`` (to move scenario boundaries).
     """
-    gaps, period = find_gaps(time)
+    missing, period = timebase.missing_frames(time)
+    gaps = np.flatnonzero(missing)
     n = time.size
     if gaps.size == 0:
         return time, list(columns), np.zeros(n, dtype=bool), np.arange(n)
@@ -165,7 +167,7 @@ def fill_gaps(
             row=g + 2,
         )
     inserted = np.zeros(n, dtype=np.int64)
-    inserted[gaps] = np.maximum(np.rint(dt[gaps] / period).astype(np.int64) - 1, 1)
+    inserted[gaps] = missing[gaps]
     # New index of original row j: j + all samples inserted before it.
     new_index = np.arange(n) + np.concatenate(([0], np.cumsum(inserted)[:-1]))
     m = n + int(inserted.sum())

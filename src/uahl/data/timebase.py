@@ -1,0 +1,175 @@
+"""The time base of a recording: unit and type of the time column, and frame counting.
+
+Time columns come as seconds (the dataset's ``INS_time_sec``), but loggers also write
+milliseconds, microseconds or nanoseconds, Parquet timestamps (with or without a time
+zone) or ISO date-time text. :func:`time_to_seconds` converts each of them to float64
+seconds or refuses:
+
+* datetimes are converted exactly (integer nanoseconds since the Unix epoch, split into
+  whole seconds and the fraction before the one float division); a time zone is applied
+  (the result is UTC epoch seconds), a naive datetime is read as UTC;
+* a numeric column's unit is inferred from its median sample period only where that is
+  unambiguous: the period must lie in the plausible range of exactly one unit
+  (:data:`PLAUSIBLE_PERIOD_S`, 2 Hz - 500 Hz), otherwise a DataError gives the measured
+  period and the readings it would have in each unit;
+* a float32 column (or any column whose values repeat in a staircase) cannot resolve the
+  sample period at its magnitude and is an error that says so.
+
+:func:`frame_numbers` counts frames from the nominal rate, which tells timestamp jitter
+(a few ms either way at 50 Hz) from frames that are really missing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from uahl.errors import DataError
+
+#: Sample periods accepted as plausible for a vehicle recording, in seconds (2-500 Hz).
+PLAUSIBLE_PERIOD_S = (1.0 / 500.0, 1.0 / 2.0)
+#: Units a numeric time column may be in, with their factor to seconds.
+UNITS: dict[str, float] = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+#: A time column whose rows repeat the previous value this often is low-precision.
+STAIRCASE_SHARE = 0.05
+
+
+def _datetime_seconds(series: pd.Series) -> np.ndarray:
+    """Epoch seconds of a datetime series (tz-aware: converted to UTC; naive: as UTC)."""
+    if getattr(series.dt, "tz", None) is not None:
+        series = series.dt.tz_convert("UTC").dt.tz_localize(None)
+    ns = series.astype("datetime64[ns]").to_numpy().astype(np.int64)
+    whole, frac = np.divmod(ns, 1_000_000_000)
+    return whole.astype(np.float64) + frac.astype(np.float64) / 1e9
+
+
+def _parse_datetime_text(series: pd.Series) -> pd.Series | None:
+    """The series as datetimes when every non-empty cell is ISO 8601 date-time text."""
+    text = series.dropna().astype(str)
+    if text.empty or not text.str.match(r"^\d{4}-\d\d-\d\d[T ]\d\d:\d\d").all():
+        return None
+    try:
+        return pd.to_datetime(series, format="ISO8601", utc=True)
+    except (ValueError, TypeError):
+        return None
+
+
+def _unit_candidates(period: float) -> list[str]:
+    lo, hi = PLAUSIBLE_PERIOD_S
+    return [u for u, f in UNITS.items() if lo <= period * f <= hi]
+
+
+def _check_precision(values: np.ndarray, dtype: np.dtype, column: str, file: str) -> None:
+    """Refuse a float32 column too coarse for its magnitude, and any staircase."""
+    finite = values[np.isfinite(values)]
+    if finite.size < 2:
+        return
+    magnitude = float(np.max(np.abs(finite)))
+    if dtype == np.float32:
+        resolution = float(np.spacing(np.float32(magnitude)))
+        steps = np.diff(finite)
+        period = float(np.median(steps[steps > 0])) if (steps > 0).any() else float("nan")
+        if not resolution < 0.01 * period:
+            raise DataError(
+                f"the time column is stored as float32: at {magnitude:.6g} its resolution is "
+                f"{resolution:.3g}, too coarse for the sample period; store time as float64 "
+                f"or as integers",
+                file=file,
+                column=column,
+            )
+    steps = np.diff(finite)
+    repeats = int(np.count_nonzero(steps == 0))
+    if repeats >= 3 and repeats >= STAIRCASE_SHARE * steps.size:
+        rising = steps[steps > 0]
+        quantum = float(np.min(rising)) if rising.size else float("nan")
+        raise DataError(
+            f"low-precision time column: {repeats} of {steps.size} rows repeat the previous "
+            f"timestamp and the values rise in steps of {quantum:.6g} (too few digits "
+            f"written, or float32 at {magnitude:.6g}); write time with full precision",
+            file=file,
+            column=column,
+        )
+
+
+def time_to_seconds(
+    series: pd.Series, *, column: str, file: str
+) -> tuple[np.ndarray | None, str | None]:
+    """The time column as float64 seconds and a note of any conversion (None if none).
+
+    See the module docstring for the rules. Non-numeric text that is not a date-time is
+    left to the caller's non-numeric check (returned as NaN-free float only if numeric).
+    """
+    if pd.api.types.is_datetime64_any_dtype(series):
+        return _datetime_seconds(series), f"time column {column!r}: datetimes -> epoch seconds"
+    if not pd.api.types.is_numeric_dtype(series) or pd.api.types.is_bool_dtype(series):
+        parsed = _parse_datetime_text(series)
+        if parsed is None:
+            return None, None
+        return _datetime_seconds(parsed), f"time column {column!r}: ISO date-times -> seconds"
+    values = series.to_numpy(np.float64)
+    _check_precision(values, series.dtype, column, file)
+    finite = values[np.isfinite(values)]
+    steps = np.diff(finite)
+    steps = steps[steps > 0]
+    if steps.size == 0:
+        return values, None
+    period = float(np.median(steps))
+    candidates = _unit_candidates(period)
+    if candidates == ["s"]:
+        return values, None
+    if len(candidates) == 1:
+        unit = candidates[0]
+        if np.issubdtype(series.dtype, np.integer):
+            # Exact for integer counts: whole seconds and the remainder apart.
+            per_second = int(round(1.0 / UNITS[unit]))
+            whole, frac = np.divmod(series.to_numpy(np.int64), per_second)
+            seconds = whole.astype(np.float64) + frac.astype(np.float64) / per_second
+        else:
+            seconds = values * UNITS[unit]
+        return seconds, (
+            f"time column {column!r}: median step {period:.6g} is a plausible sample period "
+            f"only in {unit} ({1.0 / (period * UNITS[unit]):.4g} Hz); converted {unit} -> s"
+        )
+    readings = ", ".join(f"{1.0 / (period * f):.4g} Hz if {u}" for u, f in UNITS.items())
+    why = "fits several units" if candidates else "fits no unit's plausible 2-500 Hz"
+    raise DataError(
+        f"cannot tell the time unit: the median step {period:.6g} {why} ({readings}); "
+        f"write time in seconds",
+        file=file,
+        column=column,
+    )
+
+
+def frame_numbers(time: np.ndarray) -> tuple[np.ndarray, float]:
+    """Frame index of every sample on the nominal grid, and the nominal period.
+
+    The grid ``t ≈ a + T k`` is fitted by least squares, first on a short head of the
+    recording (where the median step cannot drift) and then on ever longer prefixes, each
+    time rounding ``(t - a) / T`` to the nearest frame. Timestamp jitter below half a
+    period therefore never changes a frame number, while every missing frame leaves a
+    step of 2 or more in ``k``.
+    """
+    time = np.asarray(time, dtype=np.float64)
+    n = time.size
+    steps = np.diff(time)
+    positive = steps[steps > 0]
+    if n < 2 or positive.size == 0:
+        return np.arange(n), float("nan")
+    rel = time - time[0]  # the fit in relative time keeps full precision at epoch times
+    period, offset = float(np.median(positive)), 0.0
+    length = min(n, 64)
+    while True:
+        k = np.rint((rel[:length] - offset) / period)
+        if length >= 8 and np.ptp(k) > 0:
+            period, offset = (float(c) for c in np.polyfit(k, rel[:length], 1))
+        if length == n:
+            break
+        length = min(n, 4 * length)
+    frames = np.rint((rel - offset) / period).astype(np.int64)
+    return frames - frames[0], float(period)
+
+
+def missing_frames(time: np.ndarray) -> tuple[np.ndarray, float]:
+    """Per step ``i -> i+1`` the number of frames missing between them, and the period."""
+    frames, period = frame_numbers(time)
+    return np.maximum(np.diff(frames) - 1, 0), period
