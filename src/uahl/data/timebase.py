@@ -15,8 +15,8 @@ seconds or refuses:
 * a float32 column (or any column whose values repeat in a staircase) cannot resolve the
   sample period at its magnitude and is an error that says so.
 
-:func:`frame_numbers` counts frames from the nominal rate, which tells timestamp jitter
-(a few ms either way at 50 Hz) from frames that are really missing.
+:func:`missing_frames` counts frames from the nominal rate, which tells timestamp jitter
+(up to nearly half a period either way) from frames that are really missing.
 """
 
 from __future__ import annotations
@@ -140,36 +140,62 @@ def time_to_seconds(
     )
 
 
-def frame_numbers(time: np.ndarray) -> tuple[np.ndarray, float]:
-    """Frame index of every sample on the nominal grid, and the nominal period.
+#: Samples on each side of a long step whose median phase tells a gap from jitter.
+PHASE_WINDOW = 25
 
-    The grid ``t ≈ a + T k`` is fitted by least squares, first on a short head of the
-    recording (where the median step cannot drift) and then on ever longer prefixes, each
-    time rounding ``(t - a) / T`` to the nearest frame. Timestamp jitter below half a
-    period therefore never changes a frame number, while every missing frame leaves a
-    step of 2 or more in ``k``.
-    """
-    time = np.asarray(time, dtype=np.float64)
-    n = time.size
-    steps = np.diff(time)
-    positive = steps[steps > 0]
-    if n < 2 or positive.size == 0:
-        return np.arange(n), float("nan")
-    rel = time - time[0]  # the fit in relative time keeps full precision at epoch times
-    period, offset = float(np.median(positive)), 0.0
-    length = min(n, 64)
-    while True:
-        k = np.rint((rel[:length] - offset) / period)
-        if length >= 8 and np.ptp(k) > 0:
-            period, offset = (float(c) for c in np.polyfit(k, rel[:length], 1))
-        if length == n:
-            break
-        length = min(n, 4 * length)
-    frames = np.rint((rel - offset) / period).astype(np.int64)
-    return frames - frames[0], float(period)
+
+def nominal_period(time: np.ndarray) -> float:
+    """The nominal sample period: the median of 16-step differences / 16 (divides the
+    jitter by 16; robust to a few gaps)."""
+    rel = np.asarray(time, dtype=np.float64) - float(time[0])
+    lag = min(16, rel.size - 1)
+    lagged = (rel[lag:] - rel[:-lag]) / lag
+    lagged = lagged[lagged > 0]
+    return float(np.median(lagged)) if lagged.size else float("nan")
 
 
 def missing_frames(time: np.ndarray) -> tuple[np.ndarray, float]:
-    """Per step ``i -> i+1`` the number of frames missing between them, and the period."""
-    frames, period = frame_numbers(time)
-    return np.maximum(np.diff(frames) - 1, 0), period
+    """Per step ``i -> i+1`` the number of frames missing between them, and the period.
+
+    Frames are counted from the nominal rate: a step longer than 1.5 periods is a gap
+    only if the sampling grid's phase after it differs from the phase before it by whole
+    periods. Each phase is the median over :data:`PHASE_WINDOW` samples of
+    ``t_j - T j`` (j = sample position), so bounded jitter, even close to half a period,
+    averages out, while ``m`` missing frames shift the phase by ``m T``.
+    """
+    time = np.asarray(time, dtype=np.float64)
+    n = time.size
+    missing = np.zeros(max(n - 1, 0), dtype=np.int64)
+    if n < 2:
+        return missing, float("nan")
+    period = nominal_period(time)
+    steps = np.diff(time)
+    long = np.flatnonzero(steps > 1.5 * period)
+    if long.size == 0:
+        return missing, period
+    phase = (time - time[0]) - period * np.arange(n)
+    # Clear gaps (a jump of over half a period between 3-sample medians) bound the
+    # windows of the others, so that no window reaches across another gap.
+    clear = long[_phase_jump(phase, long, 3, long, n) > 0.5 * period]
+    jump = _phase_jump(phase, long, PHASE_WINDOW, clear, n)
+    missing[long] = np.maximum(np.rint(jump / period).astype(np.int64), 0)
+    return missing, period
+
+
+def _phase_jump(
+    phase: np.ndarray, steps: np.ndarray, width: int, bounds: np.ndarray, n: int
+) -> np.ndarray:
+    """Median phase over up to ``width`` samples after each step minus that before it,
+    each window stopping at the nearest step of ``bounds`` (other than the step itself)."""
+    if bounds.size == 0:
+        bounds = np.array([-1])  # a bound before the first sample limits nothing
+    pos = np.searchsorted(bounds, steps)
+    prev = np.where(pos > 0, bounds[np.maximum(pos - 1, 0)], -1)
+    nxt_pos = pos + np.isin(steps, bounds)
+    nxt = np.where(nxt_pos < bounds.size, bounds[np.minimum(nxt_pos, bounds.size - 1)], n - 1)
+    offsets = np.arange(width)[None, :]
+    before = steps[:, None] - offsets
+    after = steps[:, None] + 1 + offsets
+    b = np.where(before > prev[:, None], phase[np.clip(before, 0, n - 1)], np.nan)
+    a = np.where(after <= nxt[:, None], phase[np.clip(after, 0, n - 1)], np.nan)
+    return np.nanmedian(a, axis=1) - np.nanmedian(b, axis=1)
