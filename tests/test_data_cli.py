@@ -116,8 +116,9 @@ def test_convert_to_an_unwritable_place_is_one_line(tmp_path):
     blocker.write_text("x")
     result = _run("data", "convert", src, blocker / "out.parquet")
     assert result.exit_code == 2 and "Traceback" not in result.output
-    errors = [ln for ln in result.output.splitlines() if ln.startswith("error:")]
+    errors = [ln for ln in result.output.splitlines() if ln.startswith("Error:")]
     assert len(errors) == 1 and f"cannot write {blocker / 'out.parquet'}" in errors[0]
+    assert f"{blocker} is a file" in errors[0]
     assert set(tmp_path.iterdir()) == {src, blocker}  # no temporary file left behind
 
 

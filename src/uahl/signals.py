@@ -16,6 +16,9 @@ KMH = 1.0 / 3.6  # m/s per km/h
 DEG = math.pi / 180.0  # rad per deg
 SAMPLE_RATE_HZ = 50.0  # ReV-StED onboard rate
 G = 9.80665  # m/s^2, standard gravity (ISO 80000-3); the only value of g in the package
+#: Fastest plausible reversing, m/s (43 km/h): a test-track day has reversing, so negative
+#: speeds down to this are accepted (and flagged by ``uahl data inspect``).
+REVERSE_MAX_MS = 12.0
 
 
 @dataclass(frozen=True)
@@ -68,7 +71,7 @@ SPEEDOMETER = Channel(
     revsted_names=("speedo_obd",),
     to_si=KMH,
     description="speedometer reading (over-reads by design, EU 75/443/EEC)",
-    plausible_si=(-1.0, 70.0),
+    plausible_si=(-REVERSE_MAX_MS, 70.0),
 )
 STEERING_WHEEL_ANGLE = Channel(
     key="steering_wheel_angle",
@@ -121,7 +124,7 @@ def _wheel(corner: str, long_name: str) -> Channel:
         revsted_names=(f"Vel{corner.upper()}_obd",),
         to_si=KMH,
         description=f"wheel speed {long_name}",
-        plausible_si=(-1.0, 70.0),
+        plausible_si=(-REVERSE_MAX_MS, 70.0),
     )
 
 

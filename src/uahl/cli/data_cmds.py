@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from uahl.cli._options import OutPath
 from uahl.data import io
 from uahl.data.inspect import inspect_file
 from uahl.data.splits import split_scenarios, write_split
@@ -32,7 +33,7 @@ def inspect_cmd(file: Path) -> None:
 
 @data.command("convert")
 @click.argument("source", type=click.Path(dir_okay=False, path_type=Path))
-@click.argument("target", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("target", type=OutPath("file"))
 @click.option(
     "--fill-gaps",
     is_flag=True,
@@ -48,9 +49,12 @@ def inspect_cmd(file: Path) -> None:
 def convert_cmd(source: Path, target: Path, fill_gaps: bool, schema: str) -> None:
     """Read SOURCE (ReV-StED or canonical, CSV or Parquet) and write TARGET.
 
-    The output format follows TARGET's suffix (.csv or .parquet); written atomically.
+    The output format follows TARGET's suffix (.csv or .parquet); written atomically
+    (an existing TARGET is replaced; a folder is refused, see uahl.cli._options).
     """
     rec = io.read_recording(source, fill_gaps=fill_gaps)
+    for note in rec.notes:
+        click.echo(f"note: {note}")
     writer = io.write_canonical if schema == "canonical" else io.write_revsted
     try:
         writer(rec, target)
@@ -63,7 +67,7 @@ def convert_cmd(source: Path, target: Path, fill_gaps: bool, schema: str) -> Non
 
 @data.command("split")
 @click.argument("dataset", type=click.Path(file_okay=False, path_type=Path))
-@click.argument("output", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("output", type=OutPath("file"))
 @click.option("--seed", type=int, default=0, show_default=True)
 def split_cmd(dataset: Path, output: Path, seed: int) -> None:
     """Split the scenarios of DATASET 70/10/20 by duration and write the OUTPUT manifest."""

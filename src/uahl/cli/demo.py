@@ -4,6 +4,8 @@ from pathlib import Path
 
 import click
 
+from uahl.cli._options import OutPath
+
 COMMANDS: list[click.Command] = []
 
 
@@ -11,7 +13,7 @@ COMMANDS: list[click.Command] = []
 @click.option(
     "--out",
     "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
+    type=OutPath("dir"),
     default=Path("uahl-demo"),
     show_default=True,
     help="Output folder.",

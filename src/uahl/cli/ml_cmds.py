@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from uahl.cli._options import OutPath
 from uahl.errors import UahlError
 
 MODEL_CHOICES = ("informer_star", "informer", "dnn", "ann_sse", "rann")
@@ -28,7 +29,7 @@ MODEL_CHOICES = ("informer_star", "informer", "dnn", "ann_sse", "rann")
 @click.option(
     "--out",
     "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
+    type=OutPath("dir"),
     required=True,
     help="Checkpoint folder (model.safetensors, config.json, normalizer.json, "
     "train_log.csv, split.json, last/).",
@@ -138,7 +139,7 @@ def train_cmd(
 @click.option(
     "--out",
     "out_file",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=OutPath("file"),
     required=True,
     help="CSV: recording, scenario_id, row, time, beta_ml_deg, delta_ml_deg2, …",
 )

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import click
 
+from uahl.cli._options import OutPath, output_file
+
 COMMANDS: list[click.Command] = []
 
 
@@ -43,7 +45,7 @@ _PARAMS = click.option(
 @click.command()
 @_DATA
 @_PARAMS
-@click.option("--out", type=click.Path(dir_okay=False), default=None, help="Write params JSON.")
+@click.option("--out", type=OutPath("file"), default=None, help="Write params JSON.")
 @click.option("--n-boot", type=click.IntRange(10), default=100, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 def identify(data: str, params_file: str | None, out: str | None, n_boot: int, seed: int) -> None:
@@ -65,7 +67,7 @@ def identify(data: str, params_file: str | None, out: str | None, n_boot: int, s
 @click.command("vmm2-fit")
 @_DATA
 @_PARAMS
-@click.option("--out", type=click.Path(dir_okay=False), required=True, help="Model JSON.")
+@click.option("--out", type=OutPath("file"), required=True, help="Model JSON.")
 @click.option(
     "--objective", type=click.Choice(["mse", "nll"]), default="mse", show_default=True,
     help="Q minimises validation β MSE (needs β) or the innovation NLL (onboard only).",
@@ -116,7 +118,7 @@ def vmm2_fit(
     help="VMM-2 model JSON (from `uahl vmm2-fit`); default: data-sheet noise, --params.",
 )  # fmt: skip
 @click.option(
-    "--out", type=click.Path(file_okay=True), default=None,
+    "--out", type=OutPath("file_or_dir"), default=None,
     help="Output file (.csv/.parquet) for one recording, or a folder for a dataset.",
 )  # fmt: skip
 def vmm(data: str, params_file: str | None, model_file: str | None, out: str | None) -> None:
@@ -140,7 +142,7 @@ def vmm(data: str, params_file: str | None, model_file: str | None, out: str | N
     if out:
         target = Path(out)
         for rec, o in zip(recordings, outputs, strict=True):
-            path = target / f"{rec.name}_vmm.csv" if len(recordings) > 1 else target
+            path = output_file(target, f"{rec.name}_vmm.csv", many=len(recordings) > 1)
             frame = vmm_frame(rec, o)
             with atomic_path(path) as tmp:
                 if path.suffix.lower() == ".parquet":

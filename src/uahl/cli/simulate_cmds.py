@@ -8,6 +8,7 @@ from pathlib import Path
 
 import click
 
+from uahl.cli._options import OutPath
 from uahl.errors import UahlError
 
 
@@ -15,7 +16,7 @@ from uahl.errors import UahlError
 @click.option("--hours", type=click.FloatRange(min=0.001), default=None,
               help="Total duration (default: the preset's, 5 h for 'default').")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
+@click.option("--out", "out_dir", type=OutPath("dir"), required=True,
               help="Dataset folder to write (created).")
 @click.option("--preset", type=click.Choice(["default", "small"]), default="default",
               show_default=True)

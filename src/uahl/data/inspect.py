@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from uahl import signals
-from uahl.data import io, validate
+from uahl.data import io, timebase, validate
 from uahl.errors import DataError
 
 
@@ -42,6 +42,8 @@ class FileInspection:
     gaps: list[tuple[int, float]] = field(default_factory=list)
     """(1-based data row after the gap, gap length s)."""
     problems: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    """What the loader did or noticed (time unit converted, reversing)."""
     consistency: validate.PhysicsRatios | None = None
     """The physics-check statistics (for a file that loads, or that only a unit/sign test
     refuses)."""
@@ -78,6 +80,8 @@ class FileInspection:
             lines.append("gaps      none")
         if self.consistency is not None:
             lines.append(f"physics   {self.consistency.to_text()}")
+        for note in self.notes:
+            lines.append(f"note      {note}")
         for p in self.problems:
             lines.append(f"problem   {p}")
         lines.append("verdict   loads" if self.loads else "verdict   does NOT load as it is")
@@ -122,6 +126,7 @@ def inspect_file(path: str | os.PathLike) -> FileInspection:
             pass
         return report
     report.consistency = validate.physics_ratios(rec.inputs)
+    report.notes.extend(rec.notes)
     names = {k: v for k, v in mapping.items() if v is not None}
     for p in validate.check_physics(rec.inputs, names=names):
         report.problems.append(f"warning, {p.column}: {p.message}")
@@ -134,24 +139,13 @@ def _summarise(report: FileInspection, frame: pd.DataFrame, mapping: dict) -> No
         if column is None:
             continue
         ch = signals.BY_KEY[key]
+        if key == signals.TIME.key:
+            _summarise_time(report, frame[column], column)
+            continue
         values = pd.to_numeric(frame[column], errors="coerce").to_numpy(np.float64)
         finite = np.isfinite(values)
         unit = ch.file_unit if report.schema == "revsted" else ch.si_unit
         unit = unit.split(" (")[0]
-        if key == signals.TIME.key:
-            if finite.sum() >= 2:
-                t = values[finite]
-                report.duration_s = float(t[-1] - t[0])
-                period = validate.median_period(t)
-                report.rate_hz = 1.0 / period if period > 0 else None
-                if finite.all():
-                    for p in validate.check_time(values, column=column, allow_gaps=True):
-                        if p.kind == "gap":
-                            step = float(values[p.row - 1] - values[p.row - 2])
-                            report.gaps.append((int(p.row), step))
-                        else:
-                            report.problems.append(f"{column}, row {p.row}: {p.message}")
-            continue
         report.channels.append(
             ChannelSummary(
                 key=key,
@@ -163,3 +157,27 @@ def _summarise(report: FileInspection, frame: pd.DataFrame, mapping: dict) -> No
                 n_bad=int((~finite).sum()),
             )
         )
+
+
+def _summarise_time(report: FileInspection, series: pd.Series, column: str) -> None:
+    """Duration, rate and gaps from the time column in seconds (any accepted time base)."""
+    try:
+        seconds, _ = timebase.time_to_seconds(series, column=column, file=report.path)
+    except DataError:
+        return  # the loader's verdict says why
+    if seconds is None:
+        seconds = pd.to_numeric(series, errors="coerce").to_numpy(np.float64)
+    finite = np.isfinite(seconds)
+    if finite.sum() < 2:
+        return
+    t = seconds[finite]
+    report.duration_s = float(t[-1] - t[0])
+    period = validate.median_period(t)
+    report.rate_hz = 1.0 / period if period > 0 else None
+    if not finite.all():
+        return
+    for p in validate.check_time(seconds, column=column, allow_gaps=True):
+        if p.kind == "gap":
+            report.gaps.append((int(p.row), float(seconds[p.row - 1] - seconds[p.row - 2])))
+        else:
+            report.problems.append(f"{column}, row {p.row}: {p.message}")

@@ -387,6 +387,9 @@ def read_recording(
             extra["gap_filled"] = filled
             scenarios = _move_scenarios(scenarios, new_index, file)
     inputs = np.column_stack(columns)
+    reversing = validate.reversing_note(inputs, time)
+    if reversing:
+        notes.append(reversing)
     if physics_checks:
         names = {k: v for k, v in mapping.items() if v is not None}
         problems = validate.check_physics(inputs, names=names)

@@ -30,6 +30,7 @@ import numpy as np
 from uahl import signals
 from uahl.data import timebase
 from uahl.errors import DataError
+
 MAX_FILL_GAP_S = 1.0
 """Default longest gap that :func:`fill_gaps` will interpolate over, seconds."""
 
@@ -142,9 +143,9 @@ def fill_gaps(
 
     A gap is a step over which frames are missing, counted from the nominal rate
     (:func:`uahl.data.timebase.missing_frames`; jitter is not a gap); the ``k`` missing
-    frames are inserted, evenly spaced between the two rows that bound the gap, and every column is linearly interpolated between those two rows. The
-    original samples are kept unchanged. Gaps longer than ``max_gap_s`` are refused (a
-    DataError), because a straight line over a long gap is an invented measurement.
+    frames are inserted, evenly spaced between the two rows that bound the gap, and every
+    column is linearly interpolated between those two rows. The original samples are
+    kept unchanged. Gaps longer than ``max_gap_s`` are refused (a DataError), because a straight line over a long gap is an invented measurement.
 
     Returns ``(time, columns, filled_mask, original_row_index)``: ``filled_mask[i]`` is
     True for inserted rows and ``original_row_index[j]`` is the new index of original
@@ -302,6 +303,140 @@ def physics_ratios(inputs: np.ndarray) -> PhysicsRatios:
     return PhysicsRatios(speedo, per_wheel, lat, track, product, same_sign)
 
 
+class _Findings:
+    """The problems found so far, with the file's column names for the messages."""
+
+    def __init__(self, names: dict[str, str]) -> None:
+        self.names = names
+        self.problems: list[Problem] = []
+
+    def name(self, key: str) -> str:
+        return self.names.get(key, key)
+
+    def add(self, kind: str, message: str, key: str, fatal: bool = True) -> None:
+        self.problems.append(Problem(kind, message, self.name(key), fatal=fatal))
+
+    @property
+    def fatal(self) -> bool:
+        return any(p.fatal for p in self.problems)
+
+    def flagged(self, key: str) -> bool:
+        return any(p.column == self.name(key) for p in self.problems)
+
+
+def _check_speedometer(ratio: float | None, out: _Findings) -> None:
+    """Test 1: speedometer / mean wheel speed ~ 1."""
+    if ratio is None:
+        return
+    if 2.4 < ratio < 5.5:
+        out.add("wrong_unit", f"the wheel speeds are {ratio:.2f} x slower than the speedometer: "
+                f"they look like m/s where km/h is declared",
+                signals.WHEEL_SPEED_KEYS[0])  # fmt: skip
+    elif 1 / 5.5 < ratio < 1 / 2.4:
+        out.add("wrong_unit", f"the speedometer reads {1 / ratio:.2f} x less than the wheel "
+                f"speeds: it looks like m/s where km/h is declared", "speedometer")  # fmt: skip
+    elif not 0.7 < ratio < 1.5:
+        out.add("inconsistent", f"speedometer / mean wheel speed = {ratio:.3g} (expected about "
+                f"1.0-1.1)", "speedometer", fatal=False)  # fmt: skip
+
+
+def _check_wheels(ratios: tuple[float | None, ...], out: _Findings) -> None:
+    """Test 2: each wheel / median of the four ~ 1."""
+    for key, r in zip(signals.WHEEL_SPEED_KEYS, ratios, strict=True):
+        if r is not None and not 0.5 < r < 2.0:
+            hint = " (m/s where km/h is declared?)" if 2.4 < 1 / max(r, 1e-9) < 5.5 else ""
+            out.add("wrong_unit", f"this wheel reads {r:.3g} x the median of the four{hint}", key)
+
+
+def _check_yaw_sign(stats: PhysicsRatios, out: _Findings) -> bool:
+    """A flipped yaw rate disagrees with a_y, the wheel speeds AND the steering; each of
+    those alone disagreeing points to that one channel instead. True if flagged."""
+    k, track, same_sign = stats.lat_acc_over_v_yaw, stats.rear_track_m, stats.steering_same_sign
+    votes = {
+        "the lateral acceleration": k is not None and k < -0.4,
+        "the rear wheel-speed difference": track is not None and track < 0,
+        "the steering wheel angle": same_sign is not None and same_sign < 0.2,
+    }
+    if sum(votes.values()) < 2:
+        return False
+    out.add("wrong_sign", "the yaw rate has the wrong sign: it disagrees with "
+            + " and ".join(what for what, vote in votes.items() if vote)
+            + " (all must be positive in a left turn, ISO 8855)", "yaw_rate")  # fmt: skip
+    return True
+
+
+def _check_lateral(k: float | None, out: _Findings) -> None:
+    """Test 3: a_y against v * yaw rate, slope ~ +1."""
+    if k is None:
+        return
+    fit = f"a_y = {k:.3g} * v * yaw rate (expected ~1)"
+    if k < -0.4:
+        out.add("wrong_sign", f"lateral acceleration has the wrong sign: a_y = {k:.3g} * v * "
+                f"yaw rate (expected +1 in ISO 8855; ReV-StED's LatAcc_obd is negative in a "
+                f"left turn and is flipped on reading)", "lateral_acceleration")  # fmt: skip
+    elif 20 < k < 150:
+        out.add("wrong_unit", f"{fit}: the yaw rate looks like rad/s where deg/s is declared",
+                "yaw_rate")  # fmt: skip
+    elif 2.4 < k < 5.5:
+        out.add("wrong_unit", f"{fit}: speedometer and wheel speeds look like m/s where km/h "
+                f"is declared", "speedometer")  # fmt: skip
+    elif 1 / 5.5 < k < 1 / 2.4:
+        out.add("wrong_unit", f"{fit}: speedometer and wheel speeds look like km/h where m/s "
+                f"is declared (the canonical schema is SI)", "speedometer")  # fmt: skip
+    elif 1 / 150 < k < 1 / 20:
+        out.add("wrong_unit", f"{fit}: the yaw rate looks like deg/s where rad/s is declared",
+                "yaw_rate")  # fmt: skip
+    elif not 0.4 < k < 2.5:
+        out.add("inconsistent", f"{fit}: check the units of lateral acceleration, yaw rate and "
+                f"speeds", "lateral_acceleration", fatal=False)  # fmt: skip
+
+
+def _check_track(track: float | None, lateral_tested: bool, out: _Findings) -> None:
+    """Test 4: rear wheel-speed difference against yaw rate = rear track."""
+    if track is None or out.flagged("yaw_rate"):
+        return
+    slope = f"(v_rr - v_rl) = {track:.3g} m * yaw rate"
+    fit = f"{slope} (expected the rear track, about 1.4 m)"
+    wheel = signals.WHEEL_SPEED_KEYS[2]
+    if 20 < track < 200:
+        out.add("wrong_unit", f"{fit}: the yaw rate looks like rad/s where deg/s is declared",
+                "yaw_rate")  # fmt: skip
+    elif track < 0:
+        out.add("wrong_sign", f"{slope}: yaw rate sign flipped or left/right wheels "
+                f"swapped (expected about +1.4 m)", "yaw_rate")  # fmt: skip
+    elif not lateral_tested and 0.2 < track < 0.55:
+        # Only without lateral excitation: then wheel slip is small and the apparent track
+        # is the real 1.2-1.7 m, or 1/3.6 of it with speeds in m/s. In hard cornering an
+        # open differential lets the inner wheel slip and the apparent track falls
+        # legitimately (0.8 m in a simulated 0.7 g step steer).
+        out.add("wrong_unit", f"{fit}: the wheel speeds look like m/s where km/h is declared",
+                wheel)  # fmt: skip
+    elif not lateral_tested and 3.6 * 0.9 < track < 3.6 * 2.0:
+        out.add("wrong_unit", f"{fit}: the wheel speeds look like km/h where m/s is declared",
+                wheel)  # fmt: skip
+    elif not 0.5 < track < 2.5 and not out.flagged("speedometer"):
+        out.add("inconsistent", f"{fit}: check the units of the wheel speeds and the yaw rate",
+                "yaw_rate", fatal=False)  # fmt: skip
+
+
+def _check_steering(product: float | None, same_sign: float | None, out: _Findings) -> None:
+    """Test 5: v * steering wheel angle / yaw rate = steering ratio x wheelbase."""
+    if product is None or same_sign is None or out.flagged("yaw_rate"):
+        return
+    if same_sign < 0.2:
+        out.add("wrong_sign", f"steering wheel angle has the opposite sign to the yaw rate in "
+                f"{1 - same_sign:.0%} of the turning samples (both must be positive left)",
+                "steering_wheel_angle")  # fmt: skip
+    elif product < 5.0:
+        out.add("wrong_unit", f"v * steering / yaw rate = {product:.3g} m (expected steering "
+                f"ratio x wheelbase, ~15-150 m): the steering looks like rad where deg is "
+                f"declared", "steering_wheel_angle")  # fmt: skip
+    elif product > 1000.0:
+        out.add("wrong_unit", f"v * steering / yaw rate = {product:.3g} m (expected ~15-150 "
+                f"m): the steering looks like deg where rad is declared",
+                "steering_wheel_angle")  # fmt: skip
+
+
 def check_physics(inputs: np.ndarray, *, names: dict[str, str]) -> list[Problem]:
     """Unit and sign checks from vehicle physics on the SI inputs ``(N, 9)``.
 
@@ -315,10 +450,12 @@ def check_physics(inputs: np.ndarray, *, names: dict[str, str]) -> list[Problem]
     2. each wheel / median of the four wheels ~ 1 over the recording;
     3. a_y against v * yaw rate (steady cornering), slope ~ +1 after the dataset's sign
        flip: ~-1 is a flipped lateral acceleration, ~57 a yaw rate in rad/s declared as
-       deg/s, ~3.6 all speeds in m/s declared as km/h;
+       deg/s, ~3.6 all speeds in m/s declared as km/h, ~1/3.6 all speeds in km/h
+       declared as m/s (a canonical file written in km/h);
     4. rear wheel-speed difference against yaw rate, slope = rear track (~0.5..2.5 m; in
        hard cornering the inner wheel's slip shortens it): ~57 x the track is again a yaw
-       rate in rad/s; ~1/3.6 of it, without lateral excitation, wheel speeds in m/s;
+       rate in rad/s; without lateral excitation, ~1/3.6 of it wheel speeds in m/s and
+       ~3.6 x it wheel speeds in km/h where the other is declared;
     5. v * steering wheel angle / yaw rate = steering ratio x wheelbase (kinematic, low
        a_y), ~15..150 m: below 5 m the steering is in rad where deg is declared.
 
@@ -326,168 +463,35 @@ def check_physics(inputs: np.ndarray, *, names: dict[str, str]) -> list[Problem]
     flipped channel (it is the one they share).
     """
     stats = physics_ratios(inputs)
-    problems: list[Problem] = []
+    out = _Findings(names)
+    _check_speedometer(stats.speedometer_over_wheels, out)
+    _check_wheels(stats.wheel_over_median, out)
+    if out.fatal:
+        return out.problems  # tests 3-5 need consistent speeds
+    if _check_yaw_sign(stats, out):
+        return out.problems
+    _check_lateral(stats.lat_acc_over_v_yaw, out)
+    _check_track(stats.rear_track_m, stats.lat_acc_over_v_yaw is not None, out)
+    _check_steering(stats.steering_ratio_x_wheelbase_m, stats.steering_same_sign, out)
+    return out.problems
 
-    def name(key: str) -> str:
-        return names.get(key, key)
 
-    def add(kind: str, message: str, key: str, fatal: bool = True) -> None:
-        problems.append(Problem(kind, message, name(key), fatal=fatal))
+REVERSING_BELOW_MS = -1.0 / 3.6
+"""A speedometer below -1 km/h counts as reversing (flagged, not refused)."""
 
-    # 1. speedometer vs wheels.
-    ratio = stats.speedometer_over_wheels
-    if ratio is not None:
-        if 2.4 < ratio < 5.5:
-            add(
-                "wrong_unit",
-                f"the wheel speeds are {ratio:.2f} x slower than the speedometer: they look "
-                f"like m/s where km/h is declared",
-                signals.WHEEL_SPEED_KEYS[0],
-            )
-        elif 1 / 5.5 < ratio < 1 / 2.4:
-            add(
-                "wrong_unit",
-                f"the speedometer reads {1 / ratio:.2f} x less than the wheel speeds: it looks "
-                f"like m/s where km/h is declared",
-                "speedometer",
-            )
-        elif not 0.7 < ratio < 1.5:
-            add(
-                "inconsistent",
-                f"speedometer / mean wheel speed = {ratio:.3g} (expected about 1.0-1.1)",
-                "speedometer",
-                fatal=False,
-            )
-    # 2. one wheel against the others.
-    for key, r in zip(signals.WHEEL_SPEED_KEYS, stats.wheel_over_median, strict=True):
-        if r is not None and not 0.5 < r < 2.0:
-            hint = " (m/s where km/h is declared?)" if 2.4 < 1 / max(r, 1e-9) < 5.5 else ""
-            add("wrong_unit", f"this wheel reads {r:.3g} x the median of the four{hint}", key)
-    if any(p.fatal for p in problems):
-        return problems  # tests 3-5 need consistent speeds
 
-    k = stats.lat_acc_over_v_yaw
-    track = stats.rear_track_m
-    product, same_sign = stats.steering_ratio_x_wheelbase_m, stats.steering_same_sign
-    # A flipped yaw rate disagrees with a_y, the wheel speeds AND the steering; each of
-    # those alone disagreeing points to that one channel instead.
-    votes = [
-        k is not None and k < -0.4,
-        track is not None and track < 0,
-        same_sign is not None and same_sign < 0.2,
-    ]
-    if sum(votes) >= 2:
-        add(
-            "wrong_sign",
-            "the yaw rate has the wrong sign: it disagrees with "
-            + " and ".join(
-                what
-                for what, vote in zip(
-                    (
-                        "the lateral acceleration",
-                        "the rear wheel-speed difference",
-                        "the steering wheel angle",
-                    ),
-                    votes,
-                    strict=True,
-                )
-                if vote
-            )
-            + " (all must be positive in a left turn, ISO 8855)",
-            "yaw_rate",
-        )
-        return problems
-
-    # 3. a_y vs v * yaw rate.
-    if k is not None:
-        fit = f"a_y = {k:.3g} * v * yaw rate (expected ~1)"
-        if k < -0.4:
-            add(
-                "wrong_sign",
-                f"lateral acceleration has the wrong sign: a_y = {k:.3g} * v * yaw rate "
-                f"(expected +1 in ISO 8855; ReV-StED's LatAcc_obd is negative in a left turn "
-                f"and is flipped on reading)",
-                "lateral_acceleration",
-            )
-        elif 20 < k < 150:
-            add("wrong_unit", f"{fit}: the yaw rate looks like rad/s where deg/s is declared",
-                "yaw_rate")  # fmt: skip
-        elif 2.4 < k < 5.5:
-            add(
-                "wrong_unit",
-                f"{fit}: speedometer and wheel speeds look like m/s where km/h is declared",
-                "speedometer",
-            )
-        elif 1 / 150 < k < 1 / 20:
-            add("wrong_unit", f"{fit}: the yaw rate looks like deg/s where rad/s is declared",
-                "yaw_rate")  # fmt: skip
-        elif not 0.4 < k < 2.5:
-            add(
-                "inconsistent",
-                f"{fit}: check the units of lateral acceleration, yaw rate and speeds",
-                "lateral_acceleration",
-                fatal=False,
-            )
-    yaw_flagged = any(p.column == name("yaw_rate") for p in problems)
-    # 4. rear wheel-speed difference vs yaw rate = rear track.
-    if track is not None and not yaw_flagged:
-        if 20 < track < 200:
-            add(
-                "wrong_unit",
-                f"(v_rr - v_rl) = {track:.3g} m * yaw rate (expected the rear track, about "
-                f"1.4 m): the yaw rate looks like rad/s where deg/s is declared",
-                "yaw_rate",
-            )
-        elif track < 0:
-            add(
-                "wrong_sign",
-                f"(v_rr - v_rl) = {track:.3g} m * yaw rate: yaw rate sign flipped or "
-                f"left/right wheels swapped (expected about +1.4 m)",
-                "yaw_rate",
-            )
-        elif k is None and 0.2 < track < 0.55:
-            # Only without lateral excitation (k is None): then wheel slip is small and the
-            # apparent track is the real 1.2-1.7 m, or 1/3.6 of it with speeds in m/s. In
-            # hard cornering an open differential lets the inner wheel slip and the
-            # apparent track falls legitimately (0.8 m in a simulated 0.7 g step steer).
-            add(
-                "wrong_unit",
-                f"(v_rr - v_rl) = {track:.3g} m * yaw rate (expected the rear track, about "
-                f"1.4 m): the wheel speeds look like m/s where km/h is declared",
-                signals.WHEEL_SPEED_KEYS[2],
-            )
-        elif not 0.5 < track < 2.5:
-            add(
-                "inconsistent",
-                f"(v_rr - v_rl) = {track:.3g} m * yaw rate (expected the rear track, about "
-                f"1.4 m): check the units of the wheel speeds and the yaw rate",
-                "yaw_rate",
-                fatal=False,
-            )
-    # 5. steering wheel angle vs kinematic yaw.
-    if product is not None and same_sign is not None and not yaw_flagged:
-        if same_sign < 0.2:
-            add(
-                "wrong_sign",
-                f"steering wheel angle has the opposite sign to the yaw rate in "
-                f"{1 - same_sign:.0%} of the turning samples (both must be positive left)",
-                "steering_wheel_angle",
-            )
-        elif product < 5.0:
-            add(
-                "wrong_unit",
-                f"v * steering / yaw rate = {product:.3g} m (expected steering ratio x "
-                f"wheelbase, ~15-150 m): the steering looks like rad where deg is declared",
-                "steering_wheel_angle",
-            )
-        elif product > 1000.0:
-            add(
-                "wrong_unit",
-                f"v * steering / yaw rate = {product:.3g} m (expected ~15-150 m): the "
-                f"steering looks like deg where rad is declared",
-                "steering_wheel_angle",
-            )
-    return problems
+def reversing_note(inputs: np.ndarray, time: np.ndarray) -> str | None:
+    """A one-line note when the recording reverses, None otherwise."""
+    speed = inputs[:, signals.I_SPEEDOMETER]
+    back = speed < REVERSING_BELOW_MS
+    if not back.any():
+        return None
+    period = median_period(time) if time.size > 1 else float("nan")
+    return (
+        f"reversing in {int(back.sum())} row(s) (about {back.sum() * period:.3g} s), down to "
+        f"{float(speed.min()) * 3.6:.3g} km/h: accepted (VMM-1/VMM-2 keep the kinematic "
+        f"relation when reversing)"
+    )
 
 
 _LO = np.array([c.plausible_si[0] for c in signals.INPUT_CHANNELS])
