@@ -145,7 +145,8 @@ def fill_gaps(
     (:func:`uahl.data.timebase.missing_frames`; jitter is not a gap); the ``k`` missing
     frames are inserted, evenly spaced between the two rows that bound the gap, and every
     column is linearly interpolated between those two rows. The original samples are
-    kept unchanged. Gaps longer than ``max_gap_s`` are refused (a DataError), because a straight line over a long gap is an invented measurement.
+    kept unchanged. Gaps longer than ``max_gap_s`` are refused (a DataError), because a
+    straight line over a long gap is an invented measurement.
 
     Returns ``(time, columns, filled_mask, original_row_index)``: ``filled_mask[i]`` is
     True for inserted rows and ``original_row_index[j]`` is the new index of original
