@@ -218,7 +218,7 @@ def test_load_dataset_without_manifest_one_scenario_per_file(tmp_path):
     write_revsted(synthetic_recording(300, seed=1), tmp_path / "b.csv")
     write_canonical(synthetic_recording(200, seed=2), tmp_path / "a.parquet")
     (tmp_path / "notes.txt").write_text("ignored")
-    loaded = load_dataset(tmp_path)
+    loaded = load_dataset(tmp_path, cut=False)
     assert [r.name for r in loaded] == ["a", "b"]
     assert [len(r) for r in loaded] == [200, 300]
     assert [(s.scenario_id, s.start, s.stop) for s in loaded[1].scenarios] == [("b", 0, 300)]

@@ -5,11 +5,13 @@
 
 from uahl.data.io import load_dataset, read_recording, write_canonical, write_revsted
 from uahl.data.recording import Recording, Scenario
+from uahl.data.resample import resample
 
 __all__ = [
     "Recording",
     "Scenario",
     "load_dataset",
+    "resample",
     "read_recording",
     "write_canonical",
     "write_revsted",

@@ -538,12 +538,15 @@ def write_canonical(recording: Recording, path: str | os.PathLike) -> Path:
 # --------------------------------------------------------------------------- datasets
 
 
-def load_dataset(directory: str | os.PathLike, *, fill_gaps: bool = False) -> list[Recording]:
+def load_dataset(
+    directory: str | os.PathLike, *, fill_gaps: bool = False, cut: bool = True
+) -> list[Recording]:
     """All recordings of a dataset folder.
 
     With ``manifest.json`` (:mod:`uahl.data.manifest`), the listed files in order with their
-    scenarios; without, every ``*.csv`` / ``*.parquet`` file (sorted by name) as one
-    recording of one scenario named after the file.
+    scenarios; without, every ``*.csv`` / ``*.parquet`` file (sorted by name), cut into
+    labelled scenarios from its signals (:func:`uahl.data.segment.cut_scenarios`, ids
+    ``name/a000`` ...), or with ``cut=False`` as one scenario named after the file.
     """
     from uahl.data.manifest import MANIFEST_NAME, read_manifest
 
@@ -568,4 +571,9 @@ def load_dataset(directory: str | os.PathLike, *, fill_gaps: bool = False) -> li
     )
     if not files:
         raise DataError("no manifest.json and no CSV/Parquet files", file=str(directory))
-    return [read_recording(p, fill_gaps=fill_gaps) for p in files]
+    recordings = [read_recording(p, fill_gaps=fill_gaps) for p in files]
+    if not cut:
+        return recordings
+    from uahl.data.segment import with_cut_scenarios
+
+    return [with_cut_scenarios(r) for r in recordings]
