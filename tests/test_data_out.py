@@ -52,8 +52,8 @@ def test_dir_kind(places):
     cmd = _probe("dir")
     for good in (places["folder"], places["new"], f"{places['new']}/"):
         assert _run(cmd, "--out", good).exit_code == 0
-    existing_file = _run(cmd, "--out", places["file"])
-    assert existing_file.exit_code == 2 and "is an existing file; give a folder" in existing_file.output
+    on_file = _run(cmd, "--out", places["file"])
+    assert on_file.exit_code == 2 and "is an existing file; give a folder" in on_file.output
     below_file = _run(cmd, "--out", places["file"] / "sub")
     assert below_file.exit_code == 2 and "cannot create the output folder" in below_file.output
 
