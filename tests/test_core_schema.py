@@ -81,16 +81,16 @@ def test_recording_views_and_slices():
 
 
 def test_recording_rejects_bad_shapes_and_overlaps():
-    with pytest.raises(ValueError, match="inputs must have shape"):
+    with pytest.raises(DataError, match="inputs must have shape"):
         Recording(name="x", time=np.zeros(5), inputs=np.zeros((5, 8)))
-    with pytest.raises(ValueError, match="overlaps"):
+    with pytest.raises(DataError, match="overlaps"):
         Recording(
             name="x",
             time=np.arange(10.0),
             inputs=np.zeros((10, 9)),
             scenarios=(Scenario("a", 0, 6), Scenario("b", 5, 10)),
         )
-    with pytest.raises(ValueError, match="start < stop"):
+    with pytest.raises(DataError, match="start < stop"):
         Scenario("a", 5, 5)
 
 

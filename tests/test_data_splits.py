@@ -15,7 +15,7 @@ from uahl.data.splits import (
 )
 from uahl.data.synthetic import synthetic_recording
 from uahl.data.windows import Normalizer, WindowDataset
-from uahl.errors import DataError
+from uahl.errors import ConfigError, DataError
 
 MANEUVERS = ("slalom", "step_steer", "constant_radius", "double_lane", "sine_dwell")
 
@@ -109,7 +109,7 @@ def test_small_dataset_fills_every_split():
 
 
 def test_bad_arguments(recordings):
-    with pytest.raises(ValueError, match="fractions"):
+    with pytest.raises(ConfigError, match="fractions"):
         split_scenarios(recordings, fractions=(0.5, 0.1, 0.2))
     dup = Recording(
         "d", recordings[0].time[:600], recordings[0].inputs[:600], recordings[0].target[:600],

@@ -8,7 +8,7 @@ from uahl import signals
 from uahl.data.recording import Recording, Scenario
 from uahl.data.synthetic import synthetic_recording
 from uahl.data.windows import Normalizer, WindowDataset
-from uahl.errors import DataError
+from uahl.errors import ConfigError, DataError
 
 L, B, F = 100, 25, 5
 
@@ -159,9 +159,9 @@ def test_scenario_selection_and_stride(recordings, normalizer):
 
 
 def test_bad_configuration_rejected(recordings, normalizer):
-    with pytest.raises(ValueError, match="shorter than the encoder"):
+    with pytest.raises(ConfigError, match="shorter than the encoder"):
         WindowDataset(recordings, normalizer=normalizer, encoder_length=20, context_length=20)
-    with pytest.raises(ValueError, match="stride"):
+    with pytest.raises(ConfigError, match="stride"):
         WindowDataset(recordings, normalizer=normalizer, stride=0)
     dup = Recording(
         name="c",
@@ -272,3 +272,16 @@ def test_recordings_of_different_rates_are_refused(recordings, normalizer):
         target=rec.target,
     )
     assert len(WindowDataset([recordings[0], jittered], normalizer=normalizer)) > 0
+
+
+def test_windows_refuse_a_rate_other_than_the_models():
+    from uahl.data import resample
+
+    rec = synthetic_recording(400, seed=1, rate_hz=100.0)
+    norm = Normalizer.fit([rec])
+    with pytest.raises(DataError, match="the model's 50 Hz"):
+        WindowDataset([rec], normalizer=norm, expected_rate_hz=50.0)
+    at_50, _ = resample(rec)
+    same = WindowDataset([at_50], normalizer=norm, expected_rate_hz=50.0)
+    free = WindowDataset([at_50], normalizer=norm)
+    assert len(at_50) == 200 and len(same) == len(free) == 200 - 100 - 5 + 1

@@ -476,7 +476,7 @@ def _write_csv(frame: pd.DataFrame, tmp: Path) -> None:
     # Its header is always quoted; write a plain one so the file stays quote-free.
     bad = [c for c in frame.columns if any(ch in str(c) for ch in ',"\n')]
     if bad:
-        raise ValueError(f"column names must not contain commas, quotes or newlines: {bad}")
+        raise DataError(f"column names must not contain commas, quotes or newlines: {bad}")
     table = pa.Table.from_pandas(frame, preserve_index=False)
     with open(tmp, "wb") as f:
         f.write((",".join(map(str, frame.columns)) + "\n").encode())
@@ -503,7 +503,7 @@ def revsted_frame(recording: Recording, *, include_extra: bool = False) -> pd.Da
     if include_extra:
         for key, values in recording.extra.items():
             if key in data:
-                raise ValueError(f"extra channel {key!r} clashes with a ReV-StED column")
+                raise DataError(f"extra channel {key!r} clashes with a ReV-StED column")
             data[key] = values
     return pd.DataFrame(data)
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from uahl.atomic import write_text_atomic
 from uahl.data.recording import Recording
-from uahl.errors import DataError
+from uahl.errors import ConfigError, DataError
 
 SPLIT_FORMAT = "uahl-split/1"
 SPLITS = ("train", "validation", "test")
@@ -191,9 +191,9 @@ def split_scenarios(
 ) -> SplitManifest:
     """Scenario-level split by duration, stratified by maneuver, seeded (SPEC "Splits")."""
     if len(fractions) != 3 or any(f < 0 for f in fractions) or abs(sum(fractions) - 1) > 1e-9:
-        raise ValueError(f"fractions must be three non-negative numbers summing to 1: {fractions}")
+        raise ConfigError(f"fractions must be three non-negative numbers summing to 1: {fractions}")
     if not 0 < fusion_fit_fraction < 1:
-        raise ValueError(f"fusion_fit_fraction must be in (0, 1), got {fusion_fit_fraction}")
+        raise ConfigError(f"fusion_fit_fraction must be in (0, 1), got {fusion_fit_fraction}")
     items = scenario_table(recordings)
     if not items:
         raise DataError("no scenarios to split")

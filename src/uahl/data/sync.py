@@ -24,7 +24,7 @@ from typing import Literal
 
 import numpy as np
 
-from uahl.errors import DataError
+from uahl.errors import ConfigError, DataError
 
 
 def preceding_indices(reference_time: np.ndarray, stream_time: np.ndarray) -> np.ndarray:
@@ -60,7 +60,7 @@ def sync_to_reference(
     (``"nan"``; the result is then float and ``np.isnan`` is the mask: trim such rows).
     """
     if before_first not in ("error", "nan"):
-        raise ValueError(f"before_first must be 'error' or 'nan', got {before_first!r}")
+        raise ConfigError(f"before_first must be 'error' or 'nan', got {before_first!r}")
     reference_time = np.asarray(reference_time, dtype=np.float64)
     out: dict[str, np.ndarray] = {}
     for name, (time, values) in streams.items():
@@ -137,7 +137,7 @@ def _as_3d(v: np.ndarray, what: str) -> np.ndarray:
     if v.shape[-1] == 2:  # planar (x, y) -> z = 0
         v = np.concatenate([v, np.zeros(v.shape[:-1] + (1,))], axis=-1)
     if v.shape[-1] != 3:
-        raise ValueError(f"{what} must have 2 or 3 components on the last axis, got {v.shape}")
+        raise DataError(f"{what} must have 2 or 3 components on the last axis, got {v.shape}")
     return v
 
 

@@ -34,7 +34,7 @@ from torch.utils.data import Dataset
 from uahl import signals
 from uahl.atomic import read_json, write_text_atomic
 from uahl.data.recording import Recording
-from uahl.errors import DataError
+from uahl.errors import ConfigError, DataError
 
 NORMALIZER_FORMAT = "uahl-normalizer/1"
 MIN_STD = 1e-6
@@ -71,18 +71,26 @@ RATE_TOLERANCE = 0.01
 """Relative spread of sample rates allowed among the recordings of one dataset."""
 
 
-def _check_common_rate(recordings: Sequence[Recording]) -> None:
-    """Windows count samples, so L = 100 is 2 s only at 50 Hz: refuse mixed rates."""
+def _check_common_rate(
+    recordings: Sequence[Recording], expected_rate_hz: float | None = None
+) -> None:
+    """Windows count samples, so L = 100 is 2 s only at 50 Hz: refuse mixed rates, and a
+    rate other than ``expected_rate_hz`` (the model's) when that is given."""
     rates = [(r.sample_rate, r) for r in recordings if len(r) > 1]
     if not rates:
         return
-    reference = rates[0][0]
+    reference = rates[0][0] if expected_rate_hz is None else expected_rate_hz
     for rate, rec in rates:
         if abs(rate / reference - 1) > RATE_TOLERANCE:
+            whose = (
+                f"the {reference:.4g} Hz of {rates[0][1].name!r}"
+                if expected_rate_hz is None
+                else f"the model's {reference:.4g} Hz"
+            )
             raise DataError(
-                f"sample rate {rate:.4g} Hz differs from the {reference:.4g} Hz of "
-                f"{rates[0][1].name!r}: a window of a fixed number of samples would span "
-                f"different times; resample the recordings to one rate",
+                f"sample rate {rate:.4g} Hz differs from {whose}: a window of a fixed number "
+                f"of samples would span different times; resample the recordings to one "
+                f"rate (uahl.data.resample)",
                 file=rec.source or rec.name,
                 column="time",
             )
@@ -103,9 +111,9 @@ class Normalizer:
         self.input_std = np.asarray(self.input_std, dtype=np.float64).reshape(signals.N_INPUTS)
         values = [*self.input_mean, *self.input_std, self.target_mean, self.target_std]
         if not all(math.isfinite(v) for v in values):
-            raise ValueError("Normalizer statistics must be finite")
+            raise DataError("Normalizer statistics must be finite")
         if np.any(self.input_std <= 0) or self.target_std <= 0:
-            raise ValueError("Normalizer standard deviations must be positive")
+            raise DataError("Normalizer standard deviations must be positive")
 
     @classmethod
     def fit(
@@ -211,7 +219,8 @@ class WindowDataset(Dataset):
     start of each scenario (starting at its first row). Recordings without a target give
     ``y`` = NaN. In recordings with a target, windows whose F+1 targets contain a NaN
     (reference dropouts, ``read_recording(allow_target_nan=True)``) are left out unless
-    ``skip_nan_target=False``.
+    ``skip_nan_target=False``. All recordings must share one sample rate, and with
+    ``expected_rate_hz`` (the rate a model was trained at) that rate.
 
     Per-window metadata (arrays, one entry per window): :attr:`recording_index`,
     :attr:`scenario_index` (into :attr:`scenario_ids`) and :attr:`row_t` (row of t = L in
@@ -229,21 +238,24 @@ class WindowDataset(Dataset):
         normalizer: Normalizer,
         stride: int = 1,
         skip_nan_target: bool = True,
+        expected_rate_hz: float | None = None,
     ) -> None:
         L, B, F = int(encoder_length), int(context_length), int(forecast_length)
         if L < 1 or B < 0 or F < 0:
-            raise ValueError(f"need L >= 1, B >= 0, F >= 0; got L={L}, B={B}, F={F}")
+            raise ConfigError(f"need L >= 1, B >= 0, F >= 0; got L={L}, B={B}, F={F}")
         if B >= L:
-            raise ValueError(f"decoder context B={B} must be shorter than the encoder L={L}")
+            raise ConfigError(f"decoder context B={B} must be shorter than the encoder L={L}")
         if stride < 1:
-            raise ValueError(f"stride must be >= 1, got {stride}")
+            raise ConfigError(f"stride must be >= 1, got {stride}")
         self.encoder_length, self.context_length, self.forecast_length = L, B, F
         self.stride = stride
         self.normalizer = normalizer
         self.recordings = list(recordings)
         segments = _selected_segments(self.recordings, scenario_ids)
         self.scenario_ids: list[str] = [seg[3] for seg in segments]
-        _check_common_rate([self.recordings[i] for i in sorted({seg[0] for seg in segments})])
+        _check_common_rate(
+            [self.recordings[i] for i in sorted({seg[0] for seg in segments})], expected_rate_hz
+        )
 
         total = sum(b - a for _, a, b, _ in segments)
         inputs = np.empty((total, signals.N_INPUTS), dtype=np.float32)
