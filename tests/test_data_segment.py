@@ -173,3 +173,28 @@ def test_split_of_a_folder_without_manifest_is_leak_free_and_stratified(simulate
             rows[s.scenario_id] = {(r.name, i) for i in range(s.start, s.stop)}
     train = set().union(*(rows[s] for s in split.train))
     assert not train & set().union(*(rows[s] for s in split.test + split.validation))
+
+
+EXPECTED_CLASS = {
+    "step_steer": {"step_steer"},
+    "constant_radius": {"constant_radius"},
+    "slalom": {"slalom_lane_change"},
+    "double_lane_change": {"slalom_lane_change"},
+    "sine_with_dwell": {"slalom_lane_change"},
+    "figure_eight": {"mixed", "constant_radius"},
+    "track": {"mixed", "constant_radius", "straight"},
+}
+
+
+def test_labels_of_simulated_maneuvers(simulated):
+    out, truth = simulated
+    recordings = {r.name: r for r in load_dataset(out)}
+    agree = total = 0
+    for entry in truth["recordings"]:
+        rec = recordings[entry["file"].rsplit(".", 1)[0]]
+        for s in entry["scenarios"]:
+            total += 1
+            agree += label_maneuver(rec.inputs[s["start"] : s["stop"]], RATE) in (
+                EXPECTED_CLASS[s["maneuver"]]
+            )
+    assert agree >= 0.8 * total

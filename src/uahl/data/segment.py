@@ -202,8 +202,10 @@ def label_maneuver(inputs: np.ndarray, rate_hz: float) -> str:
     """The maneuver class of one piece of SI inputs ``(N, 9)``, by the first rule that fits:
 
     * ``straight``: smoothed |a_y| above 1 m/s² in under 10 % of the samples;
-    * ``step_steer``: at least one fast steering ramp (above 3 rad/s at the wheel) and at
-      least 30 % of the turning time spent holding the wheel (below 0.2 rad/s);
+    * ``step_steer``: at constant speed (standard deviation below 1 m/s), at least 4 fast
+      steering ramps (above 3 rad/s at the wheel), at least half the turning time spent
+      holding the wheel (below 0.2 rad/s) and at least 30 % of the time near straight
+      ahead (the returns between the steps);
     * ``slalom_lane_change``: the steering (or the lateral acceleration) changes sign at
       least 6 times a minute, with hysteresis at 30 % of its 95th percentile;
     * ``constant_radius``: turning (|a_y| > 1 m/s²) at least 60 % of the time, 90 % of
@@ -223,8 +225,15 @@ def label_maneuver(inputs: np.ndarray, rate_hz: float) -> str:
     sw_rate = np.abs(np.gradient(sw) * rate_hz)
     p95 = float(np.percentile(np.abs(sw), 95))
     held = (sw_rate < 0.2) & (np.abs(sw) > 0.5 * p95)
+    near_zero = np.abs(sw) < 0.1 * p95
     ramps = len(_runs(sw_rate > 3.0))
-    if ramps >= 1 and held.sum() >= 0.3 * max(turning.sum(), 1):
+    steady_speed = float(np.std(inputs[:, signals.I_SPEEDOMETER])) < 1.0
+    if (
+        steady_speed
+        and ramps >= 4
+        and held.sum() >= 0.5 * turning.sum()
+        and near_zero.mean() >= 0.3
+    ):
         return "step_steer"
     changes = max(
         _sign_changes(sw, 0.3 * p95),
