@@ -64,6 +64,11 @@ def test_file_or_dir_kind(places):
     assert slash.exit_code == 0 and "dir=True" in slash.output and places["new"].is_dir()
     assert "dir=True" in _run(cmd, "--out", places["folder"]).output
     assert "dir=False" in _run(cmd, "--out", places["tmp"] / "one.csv").output
+    assert "dir=False" in _run(cmd, "--out", places["tmp"] / "one.parquet").output
+    no_suffix = _run(cmd, "--out", places["tmp"] / "outputs")
+    assert "dir=True" in no_suffix.output and (places["tmp"] / "outputs").is_dir()
+    on_file = _run(cmd, "--out", places["file"] / "sub")
+    assert on_file.exit_code == 2 and f"{places['file']} is a file" in on_file.output
     assert output_file(places["folder"], "r_vmm.csv", many=True) == places["folder"] / "r_vmm.csv"
     assert output_file(places["file"], "r_vmm.csv", many=False) == places["file"]
     with pytest.raises(UahlError, match="several outputs"):
@@ -95,3 +100,13 @@ def test_data_convert_follows_the_rules(places):
     nested = places["tmp"] / "deep" / "er" / "r.parquet"
     assert runner.invoke(main, ["data", "convert", str(src), str(nested)]).exit_code == 0
     assert len(read_recording(nested)) == 200
+
+
+def test_vmm_out_new_folder_with_slash_holds_the_file(places):
+    src = write_revsted(synthetic_recording(300, seed=6), places["tmp"] / "one.csv")
+    runner = CliRunner()
+    result = runner.invoke(main, ["vmm", str(src), "--out", f"{places['new']}/"])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in places["new"].iterdir()) == ["one_vmm.csv"]
+    into_file = runner.invoke(main, ["vmm", str(src), "--out", str(places["tmp"] / "b.csv")])
+    assert into_file.exit_code == 0 and (places["tmp"] / "b.csv").is_file()

@@ -11,8 +11,10 @@ any work and returns a :class:`pathlib.Path`. The rules, per ``kind``:
     (with or without a trailing ``/``) is created by the command; an existing file is an
     error.
 ``"file_or_dir"`` (one file for one input, a folder for several)
-    an existing folder or a path ending in ``/`` is a folder (created now), anything else
-    a file; :func:`output_file` then names the file inside a folder.
+    a path with a file suffix (``suffixes``: ``.csv``, ``.parquet``) that is not an
+    existing folder is a file, by the rules of ``"file"``; anything else (an existing
+    folder, a path ending in ``/``, a new path without such a suffix) is a folder, created
+    now; :func:`output_file` then names the file inside it.
 
 In every kind, a place that cannot be written (no write permission on the nearest
 existing folder, or a file in the way of a folder) is an error naming it. Errors are
@@ -54,8 +56,9 @@ class OutPath(click.ParamType):
 
     name = "path"
 
-    def __init__(self, kind: Kind = "file") -> None:
+    def __init__(self, kind: Kind = "file", suffixes: tuple[str, ...] = (".csv", ".parquet")):
         self.kind = kind
+        self.suffixes = suffixes
 
     def convert(self, value, param, ctx) -> Path:  # noqa: ANN001
         if isinstance(value, Path):
@@ -70,7 +73,7 @@ class OutPath(click.ParamType):
         elif self.kind == "dir":
             if path.exists() and not path.is_dir():
                 self.fail(f"{text} is an existing file; give a folder", param, ctx)
-        elif folder_syntax or path.is_dir():
+        elif folder_syntax or path.is_dir() or path.suffix.lower() not in self.suffixes:
             try:
                 _check_writable(path, f"cannot create the output folder {text}")
                 path.mkdir(parents=True, exist_ok=True)
