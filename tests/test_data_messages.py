@@ -154,7 +154,11 @@ def _bad_files(tmp_path: Path, frame: pd.DataFrame) -> list[Path]:
     frame.assign(SW_pos_obd=frame["SW_pos_obd"].where(frame.index != 40)).to_csv(nan, index=False)
     rad = tmp_path / "rad.csv"
     frame.assign(Yawrate_obd=np.deg2rad(frame["Yawrate_obd"])).to_csv(rad, index=False)
-    paths += [semi, mac, quoted, gap, nan, rad]
+    latin = tmp_path / "latin.csv"
+    frame.assign(note=["caf\xe9" if i == 300 else "ok" for i in range(len(frame))]).to_csv(
+        latin, index=False, encoding="latin-1"
+    )
+    paths += [semi, mac, quoted, gap, nan, rad, latin]
     return paths
 
 

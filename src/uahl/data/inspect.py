@@ -100,7 +100,7 @@ def inspect_file(path: str | os.PathLike) -> FileInspection:
             if exc.row is None or exc.row < 2 or path.suffix.lower() not in io.CSV_SUFFIXES:
                 raise
             report.error = exc
-            frame = pd.read_csv(path, nrows=exc.row - 1)
+            frame = pd.read_csv(path, nrows=exc.row - 1, encoding_errors="replace")
             report.problems.append(f"summary covers data rows 1-{exc.row - 1} only: {exc}")
         report.n_rows = len(frame)
         report.schema, mapping = io.resolve_columns(frame.columns, str(path))
