@@ -147,3 +147,21 @@ def test_atomic_path_leaves_nothing_on_failure(tmp_path):
         raise RuntimeError("crash")
     assert target.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["out.txt"]
+
+
+def test_sample_period_is_the_median_step():
+    rec = _recording()
+    jittered = rec.time + np.where(np.arange(100) % 2, 0.004, -0.004)  # steps 28/12 ms
+    jittered[60:] += 0.02  # and one missing frame
+    rec = Recording(name="j", time=jittered, inputs=rec.inputs)
+    steps = np.diff(jittered)
+    assert rec.sample_period == float(np.median(steps))
+    assert rec.sample_rate == 1.0 / rec.sample_period
+    with pytest.raises(DataError, match="fewer than 2 samples"):
+        _ = Recording(name="one", time=[0.0], inputs=np.zeros((1, 9))).sample_period
+
+
+def test_reversing_is_plausible_down_to_the_documented_speed():
+    for ch in (signals.SPEEDOMETER, *(signals.BY_KEY[k] for k in signals.WHEEL_SPEED_KEYS)):
+        assert ch.plausible_si[0] == -signals.REVERSE_MAX_MS
+    assert signals.REVERSE_MAX_MS * 3.6 == pytest.approx(43.2)

@@ -407,7 +407,7 @@ def read_recording(
             extra=extra,
             notes=tuple(notes),
         )
-    except ValueError as exc:  # scenario boundaries outside the file
+    except DataError as exc:  # scenario boundaries outside the file
         raise DataError(str(exc), file=file) from exc
 
 
