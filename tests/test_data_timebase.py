@@ -226,3 +226,17 @@ def test_sample_period_of_a_file_at_another_rate(tmp_path):
                           scenarios=[Scenario("x", 0, 300)])  # fmt: skip
     assert back.sample_period == pytest.approx(0.01, rel=1e-5)
     assert back.sample_rate == pytest.approx(100.0, rel=1e-5)
+
+
+def test_inspect_names_the_rate_and_convert_resamples(tmp_path):
+    rec = synthetic_recording(500, seed=8, rate_hz=100.0)
+    src = write_canonical(rec, tmp_path / "r100.csv")
+    runner = CliRunner()
+    inspect = runner.invoke(main, ["data", "inspect", str(src)])
+    assert inspect.exit_code == 0 and "--resample 50" in inspect.output
+    out = tmp_path / "r50.csv"
+    convert = runner.invoke(main, ["data", "convert", str(src), str(out), "--resample", "50"])
+    assert convert.exit_code == 0 and "100 Hz -> 50 Hz" in convert.output
+    back = read_recording(out)
+    assert len(back) == 250
+    np.testing.assert_array_equal(back.inputs, rec.inputs[::2])

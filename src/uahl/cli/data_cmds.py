@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from uahl.cli._options import OutPath
-from uahl.data import io
+from uahl.data import io, resample
 from uahl.data.inspect import inspect_file
 from uahl.data.splits import split_scenarios, write_split
 from uahl.errors import UahlError
@@ -46,13 +46,25 @@ def inspect_cmd(file: Path) -> None:
     show_default=True,
     help="canonical: SI columns named by the signal keys; revsted: dataset names and units.",
 )
-def convert_cmd(source: Path, target: Path, fill_gaps: bool, schema: str) -> None:
+@click.option(
+    "--resample",
+    "rate_hz",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Put the recording on a regular grid at this rate (Hz), each grid time taking the "
+    "closest preceding sample (uahl.data.resample).",
+)
+def convert_cmd(
+    source: Path, target: Path, fill_gaps: bool, schema: str, rate_hz: float | None
+) -> None:
     """Read SOURCE (ReV-StED or canonical, CSV or Parquet) and write TARGET.
 
     The output format follows TARGET's suffix (.csv or .parquet); written atomically
     (an existing TARGET is replaced; a folder is refused, see uahl.cli._options).
     """
     rec = io.read_recording(source, fill_gaps=fill_gaps)
+    if rate_hz is not None:
+        rec, _ = resample(rec, rate_hz)
     for note in rec.notes:
         click.echo(f"note: {note}")
     writer = io.write_canonical if schema == "canonical" else io.write_revsted

@@ -127,6 +127,12 @@ def inspect_file(path: str | os.PathLike) -> FileInspection:
         return report
     report.consistency = validate.physics_ratios(rec.inputs)
     report.notes.extend(rec.notes)
+    if len(rec) > 1 and abs(rec.sample_rate / signals.SAMPLE_RATE_HZ - 1) > 0.01:
+        report.notes.append(
+            f"sampled at {rec.sample_rate:.4g} Hz, the models assume "
+            f"{signals.SAMPLE_RATE_HZ:g} Hz: resample with "
+            f"`uahl data convert --resample {signals.SAMPLE_RATE_HZ:g}`"
+        )
     names = {k: v for k, v in mapping.items() if v is not None}
     for p in validate.check_physics(rec.inputs, names=names):
         report.problems.append(f"warning, {p.column}: {p.message}")
