@@ -198,3 +198,14 @@ def test_labels_of_simulated_maneuvers(simulated):
                 EXPECTED_CLASS[s["maneuver"]]
             )
     assert agree >= 0.8 * total
+
+
+def test_data_split_command_on_a_folder_without_manifest(simulated, tmp_path):
+    out, _ = simulated
+    target = tmp_path / "split.json"
+    result = CliRunner().invoke(main, ["data", "split", str(out), str(target)])
+    assert result.exit_code == 0, result.output
+    written = json.loads(target.read_text())
+    assert set(written["maneuvers"].values()) <= set(MANEUVER_CLASSES)
+    assert all("/a" in sid for sid in written["train"] + written["test"])
+    assert written["test"] and written["validation"]
