@@ -67,7 +67,7 @@ def test_seconds_stay_untouched(tmp_path, frame, rec):
     assert back.notes == ()
 
 
-@pytest.mark.parametrize("step", [1.0, 0.7, 1500.0])
+@pytest.mark.parametrize("step", [1.0, 1000.0, 2.5e-4, 5e9])
 def test_ambiguous_period_is_refused_with_the_measured_period(tmp_path, frame, step):
     frame["INS_time_sec"] = np.arange(N) * step
     with pytest.raises(DataError, match="cannot tell the time unit") as info:
@@ -240,3 +240,12 @@ def test_inspect_names_the_rate_and_convert_resamples(tmp_path):
     back = read_recording(out)
     assert len(back) == 250
     np.testing.assert_array_equal(back.inputs, rec.inputs[::2])
+
+
+@pytest.mark.parametrize(("rate", "scale", "unit"), [(500.0, 1.0, None), (200.0, 1e3, "ms"),
+                                                     (2.0, 1.0, None), (1000.0, 1e6, "us")])
+def test_rates_from_1hz_to_1khz_are_read(tmp_path, frame, rate, scale, unit):
+    frame["INS_time_sec"] = np.arange(N) / rate * scale
+    back = read_recording(_write(tmp_path, frame, "r.csv"), physics_checks=False)
+    assert back.sample_rate == pytest.approx(rate, rel=1e-6)
+    assert any(f"converted {unit}" in n for n in back.notes) == (unit is not None)

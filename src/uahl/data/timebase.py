@@ -10,7 +10,7 @@ seconds or refuses:
   (the result is UTC epoch seconds), a naive datetime is read as UTC;
 * a numeric column's unit is inferred from its median sample period only where that is
   unambiguous: the period must lie in the plausible range of exactly one unit
-  (:data:`PLAUSIBLE_PERIOD_S`, 2 Hz - 500 Hz), otherwise a DataError gives the measured
+  (:data:`PLAUSIBLE_PERIOD_S`, 1 Hz - 1 kHz), otherwise a DataError gives the measured
   period and the readings it would have in each unit;
 * a float32 column (or any column whose values repeat in a staircase) cannot resolve the
   sample period at its magnitude and is an error that says so.
@@ -26,8 +26,10 @@ import pandas as pd
 
 from uahl.errors import DataError
 
-#: Sample periods accepted as plausible for a vehicle recording, in seconds (2-500 Hz).
-PLAUSIBLE_PERIOD_S = (1.0 / 500.0, 1.0 / 2.0)
+#: Sample periods accepted as plausible for a vehicle recording, in seconds (1 Hz - 1 kHz;
+#: the Correvit's raw stream is 500 Hz). Neighbouring units overlap only at the ends, so
+#: a step of exactly 1 (1 Hz in s or 1 kHz in ms) stays ambiguous.
+PLAUSIBLE_PERIOD_S = (1.0 / 1000.0, 1.0)
 #: Units a numeric time column may be in, with their factor to seconds.
 UNITS: dict[str, float] = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 #: A time column whose rows repeat the previous value this often is low-precision.
@@ -131,7 +133,7 @@ def time_to_seconds(
             f"only in {unit} ({1.0 / (period * UNITS[unit]):.4g} Hz); converted {unit} -> s"
         )
     readings = ", ".join(f"{1.0 / (period * f):.4g} Hz if {u}" for u, f in UNITS.items())
-    why = "fits several units" if candidates else "fits no unit's plausible 2-500 Hz"
+    why = "fits several units" if candidates else "fits no unit's plausible 1-1000 Hz"
     raise DataError(
         f"cannot tell the time unit: the median step {period:.6g} {why} ({readings}); "
         f"write time in seconds",
