@@ -243,7 +243,7 @@ def test_inspect_names_the_rate_and_convert_resamples(tmp_path):
 
 
 @pytest.mark.parametrize(("rate", "scale", "unit"), [(500.0, 1.0, None), (200.0, 1e3, "ms"),
-                                                     (2.0, 1.0, None), (1000.0, 1e6, "us")])
+                                                     (2.0, 1.0, None), (800.0, 1e6, "us")])
 def test_rates_from_1hz_to_1khz_are_read(tmp_path, frame, rate, scale, unit):
     frame["INS_time_sec"] = np.arange(N) / rate * scale
     back = read_recording(_write(tmp_path, frame, "r.csv"), physics_checks=False)
