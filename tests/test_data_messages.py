@@ -48,6 +48,18 @@ def test_semicolon_export_is_named(tmp_path, frame, decimal):
     assert ("decimal commas" in str(err)) == (decimal == ",")
 
 
+def test_tab_separated_export_is_named(tmp_path, frame):
+    path = tmp_path / "tab.csv"
+    frame.to_csv(path, index=False, sep="\t")
+    assert "tab-separated" in str(_error(path))
+
+
+def test_utf8_byte_order_mark_is_accepted(tmp_path, frame, rec):
+    path = tmp_path / "bom.csv"
+    path.write_bytes(b"\xef\xbb\xbf" + frame.to_csv(index=False).encode())
+    np.testing.assert_array_equal(read_recording(path).time, rec.time)
+
+
 @pytest.mark.parametrize("ending", ["\r"])
 def test_cr_only_line_endings_are_named(tmp_path, frame, ending):
     path = tmp_path / "mac.csv"

@@ -169,6 +169,10 @@ def _check_line_format(data: bytes, file: str) -> None:
         )
     header_end = data.find(b"\n")
     header = data[: header_end if header_end >= 0 else len(data)]
+    if header.count(b"\t") > header.count(b","):
+        raise DataError(
+            "the file is tab-separated; export it with ',' as the separator", file=file
+        )
     if header.count(b";") > header.count(b","):
         first_row = data[header_end + 1 :].split(b"\n", 1)[0] if header_end >= 0 else b""
         comma = " with decimal commas" if b"," in first_row else ""
