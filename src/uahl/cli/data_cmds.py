@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from uahl.cli._options import OutPath
 from uahl.cli.vehicle_log_cmds import (
     VEHICLE_LOG_COMMANDS,
     inspect_vehicle_log,
@@ -13,7 +14,7 @@ from uahl.cli.vehicle_log_cmds import (
     read_input,
     vehicle_log_options,
 )
-from uahl.data import io
+from uahl.data import io, resample
 from uahl.data.inspect import inspect_file
 from uahl.data.splits import split_scenarios, write_split
 from uahl.errors import UahlError
@@ -42,7 +43,7 @@ def inspect_cmd(file: Path, channel_map: Path | None, dbc: Path | None, gaps: st
 
 @data.command("convert")
 @click.argument("source", type=click.Path(dir_okay=False, path_type=Path))
-@click.argument("target", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("target", type=OutPath("file"))
 @click.option(
     "--fill-gaps",
     is_flag=True,
@@ -55,16 +56,36 @@ def inspect_cmd(file: Path, channel_map: Path | None, dbc: Path | None, gaps: st
     show_default=True,
     help="canonical: SI columns named by the signal keys; revsted: dataset names and units.",
 )
+@click.option(
+    "--resample",
+    "rate_hz",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Put the recording on a regular grid at this rate (Hz), each grid time taking the "
+    "closest preceding sample (uahl.data.resample).",
+)
 @vehicle_log_options
 def convert_cmd(
-    source: Path, target: Path, fill_gaps: bool, schema: str, channel_map, dbc, gaps
+    source: Path,
+    target: Path,
+    fill_gaps: bool,
+    schema: str,
+    rate_hz: float | None,
+    channel_map,
+    dbc,
+    gaps,
 ) -> None:
     """Read SOURCE (ReV-StED or canonical, CSV or Parquet) and write TARGET.
 
-    The output format follows TARGET's suffix (.csv or .parquet); written atomically.
+    The output format follows TARGET's suffix (.csv or .parquet); written atomically
+    (an existing TARGET is replaced; a folder is refused, see uahl.cli._options).
     SOURCE may be an MDF4/BLF/ASC vehicle log read through --map (and --dbc).
     """
     rec = read_input(source, channel_map, dbc, gaps, fill_gaps=fill_gaps)
+    if rate_hz is not None:
+        rec, _ = resample(rec, rate_hz)
+    for note in rec.notes:
+        click.echo(f"note: {note}")
     writer = io.write_canonical if schema == "canonical" else io.write_revsted
     try:
         writer(rec, target)
@@ -77,7 +98,7 @@ def convert_cmd(
 
 @data.command("split")
 @click.argument("dataset", type=click.Path(file_okay=False, path_type=Path))
-@click.argument("output", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("output", type=OutPath("file"))
 @click.option("--seed", type=int, default=0, show_default=True)
 def split_cmd(dataset: Path, output: Path, seed: int) -> None:
     """Split the scenarios of DATASET 70/10/20 by duration and write the OUTPUT manifest."""

@@ -25,7 +25,7 @@ from typing import Literal
 import numpy as np
 
 from uahl import signals
-from uahl.data import validate
+from uahl.data import timebase, validate
 from uahl.data.recording import Recording, Scenario
 from uahl.data.sync import preceding_indices, sync_to_reference
 from uahl.data.vehicle_logs import units
@@ -156,14 +156,14 @@ def _grid(streams: dict[str, tuple[np.ndarray, np.ndarray]], rate_hz: float,
 def measured_rate(t: np.ndarray) -> float:
     """Samples per second over the intervals that are not gaps (jitter averages out)."""
     dt = np.diff(t)
-    normal = dt[dt <= validate.GAP_FACTOR * validate.median_period(t)]
+    normal = dt[dt <= timebase.LONG_STEP_FACTOR * validate.median_period(t)]
     return float(normal.size / normal.sum()) if normal.size else math.nan
 
 
 def _signal_gaps(t: np.ndarray, t_ref: float) -> tuple[float, list[tuple[float, float]]]:
     period = validate.median_period(t)
     dt = np.diff(t)
-    idx = np.flatnonzero(dt > validate.GAP_FACTOR * period)
+    idx = np.flatnonzero(dt > timebase.LONG_STEP_FACTOR * period)
     return period, [(float(t[i] - t_ref), float(dt[i])) for i in idx]
 
 
