@@ -1,0 +1,42 @@
+"""Uncertainty-aware hybrid fusion of the ML model and the two VMMs (paper Eqs. 11–13).
+
+* :class:`ExpertFusion` (EF, Eq. 11) on ``EF_COLUMNS``;
+* :class:`DeepFusion` (DF, Eq. 12) and :class:`GaussianMixtureFusion` (GF, Eq. 13) on any
+  subset of ``H_COLUMNS``.
+
+All are scikit-learn regressors: ``predict(X)`` is the paper's β (rad),
+``predict(X, return_var=True)`` adds a variance (rad²), ``recalibrate(X_check, y_check)``
+fits its documented variance map on fusion_check. ``save_fusion`` / ``load_fusion``
+store them as JSON + safetensors. See docs/fusion.md.
+"""
+
+from uahl.fusion.ablation import TABLE3_SUBSETS, table3_ablation
+from uahl.fusion.calibration import Recalibration, VarianceMap
+from uahl.fusion.columns import EF_COLUMNS, H_COLUMNS, column_indices, fusion_matrix
+from uahl.fusion.deep import DeepFusion
+from uahl.fusion.expert import ExpertFusion
+from uahl.fusion.mixture import GaussianMixtureFusion, mixture_mode, select_components
+from uahl.fusion.persistence import load_fusion, save_fusion
+
+FUSIONS = {"EF": ExpertFusion, "DF": DeepFusion, "GF": GaussianMixtureFusion}
+FUSION_CLASSES = {cls.__name__: cls for cls in FUSIONS.values()}
+
+__all__ = [
+    "EF_COLUMNS",
+    "FUSIONS",
+    "FUSION_CLASSES",
+    "H_COLUMNS",
+    "TABLE3_SUBSETS",
+    "DeepFusion",
+    "ExpertFusion",
+    "GaussianMixtureFusion",
+    "Recalibration",
+    "VarianceMap",
+    "column_indices",
+    "fusion_matrix",
+    "load_fusion",
+    "mixture_mode",
+    "save_fusion",
+    "select_components",
+    "table3_ablation",
+]

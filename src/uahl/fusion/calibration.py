@@ -1,0 +1,150 @@
+"""Fitted maps from an uncertainty to a calibrated β variance (rad²).
+
+Two maps, both fitted on data, never hand-set:
+
+* :class:`VarianceMap` — v(u) = a + b·(u / u_ref)^p with a, b > 0 and p ∈ [p_min, p_max],
+  fitted by minimising the Gaussian NLL ½·mean(ln v + e²/v) of the errors e. It turns
+  an uncertainty of any unit (δ_ml, δ_vm2 in rad², δ_vm1 in rad/s, or an estimator's
+  own variance) into a β variance. u_ref = median(u) (fixed at fit) only conditions the
+  optimisation; a keeps v > 0 where u = 0 (δ_vm1 = |ψ̇_vm1 − ψ̇_obd| can be 0).
+* :class:`Recalibration` — the recalibration an estimator's ``recalibrate`` fits on
+  fusion_check: first a :class:`VarianceMap` of the raw variance (shape, by NLL), then
+  one scale s so that the ``level`` normalised split-conformal quantile of |e|/√v on
+  the check data equals the Gaussian z of that level:
+  s = (q / z_{(1+level)/2})², q the ⌈(n+1)·level⌉-th smallest |e|/√v. The interval
+  β ± z·√(s·v) then covers ``level`` of the check errors (and of any held-out errors
+  exchangeable with them). The variance returned is s·v(u).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize, stats
+
+from uahl.errors import DataError
+
+P_MIN, P_MAX = 0.1, 4.0
+
+
+def _check_pairs(u: np.ndarray, e: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
+    u, e = np.asarray(u, float).reshape(-1), np.asarray(e, float).reshape(-1)
+    if u.shape != e.shape:
+        raise DataError(f"{what}: {u.size} uncertainties but {e.size} errors")
+    if u.size < 3:
+        raise DataError(f"{what}: needs at least 3 samples, got {u.size}")
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(e))):
+        raise DataError(f"{what}: non-finite uncertainty or error")
+    if np.any(u < 0):
+        raise DataError(f"{what}: negative uncertainty (row {int(np.argmin(u))})")
+    return u, e
+
+
+@dataclass
+class VarianceMap:
+    """v(u) = a + b·(u/u_ref)^p (rad²), fitted by Gaussian NLL; see the module docstring."""
+
+    a: float = math.nan
+    b: float = math.nan
+    p: float = 1.0
+    u_ref: float = 1.0
+
+    def fit(self, u: np.ndarray, e: np.ndarray) -> VarianceMap:
+        u, e = _check_pairs(u, e, "VarianceMap.fit")
+        positive = u[u > 0]
+        self.u_ref = float(np.median(positive)) if positive.size else 1.0
+        un = u / self.u_ref
+        e2 = e**2
+        m2 = max(float(np.mean(e2)), np.finfo(float).tiny)
+        floor = math.log(m2 * 1e-8)
+
+        def nll(theta: np.ndarray) -> float:
+            v = np.exp(theta[0]) + np.exp(theta[1]) * un ** theta[2]
+            return float(0.5 * np.mean(np.log(v) + e2 / v))
+
+        start = np.array([math.log(0.1 * m2), math.log(0.9 * m2 / max(np.mean(un), 1e-12)), 1.0])
+        bounds = [(floor, math.log(m2) + 10), (floor - 10, math.log(m2) + 10), (P_MIN, P_MAX)]
+        res = optimize.minimize(nll, start, method="L-BFGS-B", bounds=bounds)
+        # Keep the start if the optimiser ended worse (it cannot, but a flat NLL can stall).
+        theta = res.x if res.fun <= nll(start) else start
+        self.a, self.b, self.p = float(np.exp(theta[0])), float(np.exp(theta[1])), float(theta[2])
+        return self
+
+    def __call__(self, u: np.ndarray) -> np.ndarray:
+        un = np.maximum(np.asarray(u, float), 0.0) / self.u_ref
+        return self.a + self.b * un**self.p
+
+    def to_dict(self) -> dict[str, float]:
+        return {"a": self.a, "b": self.b, "p": self.p, "u_ref": self.u_ref}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> VarianceMap:
+        return cls(a=float(d["a"]), b=float(d["b"]), p=float(d["p"]), u_ref=float(d["u_ref"]))
+
+
+def conformal_quantile(scores: np.ndarray, level: float) -> float:
+    """The ⌈(n+1)·level⌉-th smallest score (split-conformal), the largest if that exceeds n."""
+    s = np.sort(np.asarray(scores, float))
+    k = min(math.ceil((s.size + 1) * level), s.size)
+    return float(s[k - 1])
+
+
+@dataclass
+class Recalibration:
+    """s·v(u): a NLL-fitted :class:`VarianceMap` v and a coverage-matching scale s."""
+
+    shape: VarianceMap | None = None
+    scale: float = 1.0
+    level: float = 0.9
+
+    def fit(self, variance: np.ndarray, error: np.ndarray) -> Recalibration:
+        variance, error = _check_pairs(variance, error, "Recalibration.fit")
+        self.shape = VarianceMap().fit(variance, error)
+        z = stats.norm.ppf(0.5 + self.level / 2.0)
+        q = conformal_quantile(np.abs(error) / np.sqrt(self.shape(variance)), self.level)
+        self.scale = float((q / z) ** 2) if q > 0 else 1.0
+        return self
+
+    def __call__(self, variance: np.ndarray) -> np.ndarray:
+        return self.scale * self.shape(variance)
+
+    def to_dict(self) -> dict:
+        return {"shape": self.shape.to_dict(), "scale": self.scale, "level": self.level}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Recalibration:
+        return cls(VarianceMap.from_dict(d["shape"]), float(d["scale"]), float(d["level"]))
+
+
+class VarianceMixin:
+    """``predict(X, return_var=)`` and ``recalibrate`` on top of ``_predict_mean_var``.
+
+    A subclass implements ``_predict_mean_var(X) -> (beta, raw_variance)``; the raw
+    variance goes through ``variance_map_`` (a :class:`Recalibration`) once
+    :meth:`recalibrate` has fitted one.
+    """
+
+    def predict(self, X, return_var: bool = False):
+        beta, var = self._predict_mean_var(X)
+        if not return_var:
+            return beta
+        mapping = getattr(self, "variance_map_", None)
+        return beta, (mapping(var) if mapping is not None else var)
+
+    def recalibrate(self, X_check, y_check, level: float = 0.9):
+        """Fit the documented variance map (:class:`Recalibration`) on fusion_check data."""
+        beta, var = self._predict_mean_var(X_check)
+        y = np.asarray(y_check, float).reshape(-1)
+        if y.size != beta.size:
+            raise DataError(f"recalibrate: {beta.size} rows in X_check but {y.size} in y_check")
+        self.variance_map_ = Recalibration(level=level).fit(var, y - beta)
+        return self
+
+    def _calibration_state(self) -> dict | None:
+        mapping = getattr(self, "variance_map_", None)
+        return None if mapping is None else mapping.to_dict()
+
+    def _set_calibration_state(self, d: dict | None) -> None:
+        self.variance_map_ = None if d is None else Recalibration.from_dict(d)

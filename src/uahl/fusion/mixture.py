@@ -1,0 +1,308 @@
+"""Gaussian-mixture regression fusion (GF), paper Eq. 13: β_GF = argmax_y p(y | h).
+
+A Gaussian mixture on the joint z = (h, y) is fitted by EM (scikit-learn's
+``GaussianMixture``, full covariances) on standardised data (each column of h and y
+centred and scaled by its fit-data mean and standard deviation, so that ``reg_covar``
+means the same for β in rad and δ in rad²). Conditioning (vectorised numpy) gives again
+a mixture, with
+
+    w_k(h) ∝ π_k N(h; μ_h,k, Σ_hh,k),   m_k(h) = μ_y,k + Σ_yh,k Σ_hh,k⁻¹ (h − μ_h,k),
+    s_k²   = Σ_yy,k − Σ_yh,k Σ_hh,k⁻¹ Σ_hy,k,
+
+conditional mean Σ w_k m_k and variance Σ w_k (s_k² + m_k²) − mean². The MAP (Eq. 13)
+is a mode of this 1-D mixture: every mode lies in [min m_k, max m_k]; the mean-shift
+fixed point y ← Σ r_k m_k/s_k² ÷ Σ r_k/s_k² (r_k the responsibilities at y) climbs to a
+mode from each start m_k (Carreira-Perpiñán 2000), a few safeguarded Newton steps on
+ln p polish it, and the start with the highest density wins.
+
+Variance returned with the MAP (beyond the paper): the conditional second moment about
+the MAP, E[(y − β_GF)² | h] = variance + (mean − β_GF)², the expected squared error of
+the estimate under the model (equal to the conditional variance where mean = MAP).
+
+Number of components: ``n_components`` an int, or "auto": chosen among ``candidates``
+by the mean conditional log-likelihood ln p(y | h) on fusion_check data when
+``fit(X, y, X_check=, y_check=)`` gets it (see :func:`select_components`), else by BIC
+of the joint on the fit data.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.special import logsumexp
+from sklearn.base import BaseEstimator, RegressorMixin
+from sklearn.mixture import GaussianMixture
+from sklearn.utils.validation import check_is_fitted, validate_data
+
+from uahl.errors import ConfigError, DataError
+from uahl.fusion.calibration import VarianceMixin
+
+_LOG_2PI = math.log(2.0 * math.pi)
+_CHUNK = 8192
+_MEAN_SHIFT_ITERS = 200
+_NEWTON_STEPS = 3
+
+
+class ConditionalParams:
+    """Per-component quantities of p(y | h) that do not depend on h (standardised units)."""
+
+    def __init__(self, weights: np.ndarray, means: np.ndarray, covariances: np.ndarray):
+        d = means.shape[1] - 1
+        s_hh = covariances[:, :d, :d]
+        s_yh = covariances[:, d, :d]
+        chol = np.linalg.cholesky(s_hh)  # (K, d, d)
+        eye = np.broadcast_to(np.eye(d), s_hh.shape)
+        self.chol_inv = np.linalg.solve(chol, eye)  # L⁻¹, so Σ_hh⁻¹ = L⁻ᵀ L⁻¹
+        self.log_det = 2.0 * np.sum(np.log(np.diagonal(chol, axis1=1, axis2=2)), axis=1)
+        self.gain = np.linalg.solve(s_hh, s_yh[:, :, None])[:, :, 0]  # Σ_hh⁻¹ Σ_hy, (K, d)
+        self.var = covariances[:, d, d] - np.einsum("kd,kd->k", s_yh, self.gain)
+        self.log_weights = np.log(weights)
+        self.mu_h, self.mu_y, self.d = means[:, :d], means[:, d], d
+
+    def condition(self, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, d) standardised h → log weights (N, K) and means (N, K) of p(y | h)."""
+        diff = H[:, None, :] - self.mu_h[None]  # (N, K, d)
+        z = np.einsum("kij,nkj->nki", self.chol_inv, diff)
+        log_w = self.log_weights - 0.5 * (np.sum(z**2, axis=2) + self.log_det + self.d * _LOG_2PI)
+        log_w -= logsumexp(log_w, axis=1, keepdims=True)
+        means = self.mu_y + np.einsum("kd,nkd->nk", self.gain, diff)
+        return log_w, means
+
+
+def _log_components(y: np.ndarray, log_w, means, var) -> np.ndarray:
+    """ln(w_k N(y; m_k, s_k²)) for y of shape (N, S) → (N, S, K)."""
+    r = y[:, :, None] - means[:, None, :]
+    return log_w[:, None, :] - 0.5 * (r**2 / var + np.log(var) + _LOG_2PI)
+
+
+def mixture_mode(log_w: np.ndarray, means: np.ndarray, var: np.ndarray) -> np.ndarray:
+    """Global mode of each row's 1-D mixture Σ_k w_k N(y; m_k, s_k²), vectorised."""
+    y = means.copy()  # one start per component, (N, S=K)
+    prec = 1.0 / var
+    for _ in range(_MEAN_SHIFT_ITERS):  # mean-shift fixed point: ascends to a mode
+        lc = _log_components(y, log_w, means, var)
+        r = np.exp(lc - logsumexp(lc, axis=2, keepdims=True))  # responsibilities (N, S, K)
+        y_new = np.einsum("nsk,nk->ns", r * prec, means) / np.einsum("nsk,k->ns", r, prec)
+        step = np.max(np.abs(y_new - y))
+        y = y_new
+        if step < 1e-12:
+            break
+    for _ in range(_NEWTON_STEPS):  # polish: Newton on ln p, kept only where it climbs
+        lc = _log_components(y, log_w, means, var)
+        logp = logsumexp(lc, axis=2)
+        r = np.exp(lc - logp[:, :, None])
+        g_k = (means[:, None, :] - y[:, :, None]) * prec
+        g = np.sum(r * g_k, axis=2)
+        h = np.sum(r * (g_k**2 - prec), axis=2) - g**2
+        cand = np.where(h < 0, y - g / np.where(h < 0, h, -1.0), y)
+        better = logsumexp(_log_components(cand, log_w, means, var), axis=2) > logp
+        y = np.where(better, cand, y)
+    logp = logsumexp(_log_components(y, log_w, means, var), axis=2)
+    return y[np.arange(y.shape[0]), np.argmax(logp, axis=1)]
+
+
+class GaussianMixtureFusion(VarianceMixin, RegressorMixin, BaseEstimator):
+    """GMR fusion on any subset of the H columns (all columns of X are used).
+
+    Parameters
+    ----------
+    n_components : int or "auto"
+        Mixture size, or chosen among ``candidates`` (see the module docstring).
+    candidates : tuple of int
+        Sizes tried by "auto".
+    reg_covar : float
+        Added to the covariance diagonals in EM (standardised units).
+    max_iter, n_init, tol : EM settings of ``GaussianMixture``.
+    random_state : int
+        Seed of EM's initialisation.
+    """
+
+    def __init__(
+        self,
+        n_components: int | str = "auto",
+        candidates: tuple[int, ...] = (1, 2, 3, 4, 6, 8, 12, 16),
+        reg_covar: float = 1e-6,
+        max_iter: int = 200,
+        n_init: int = 1,
+        tol: float = 1e-4,
+        random_state: int = 0,
+    ):
+        self.n_components = n_components
+        self.candidates = candidates
+        self.reg_covar = reg_covar
+        self.max_iter = max_iter
+        self.n_init = n_init
+        self.tol = tol
+        self.random_state = random_state
+
+    # fitting ---------------------------------------------------------------------------
+    def _mixture(self, k: int) -> GaussianMixture:
+        return GaussianMixture(
+            n_components=k,
+            covariance_type="full",
+            reg_covar=self.reg_covar,
+            max_iter=self.max_iter,
+            n_init=self.n_init,
+            tol=self.tol,
+            random_state=self.random_state,
+        )
+
+    def _joint(self, X: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.column_stack(
+            [(X - self.x_mean_) / self.x_scale_, (y - self.y_mean_) / self.y_scale_]
+        )
+
+    def _fit_k(self, Z: np.ndarray, k: int) -> None:
+        gm = self._mixture(k).fit(Z)
+        self.weights_, self.means_, self.covariances_ = gm.weights_, gm.means_, gm.covariances_
+        self.converged_, self.n_iter_ = bool(gm.converged_), int(gm.n_iter_)
+        self.n_components_ = k
+        self._cond = ConditionalParams(self.weights_, self.means_, self.covariances_)
+
+    def fit(self, X, y, X_check=None, y_check=None):
+        X, y = validate_data(self, X, y, y_numeric=True, dtype=np.float64)
+        self.x_mean_ = X.mean(axis=0)
+        sd = X.std(axis=0)
+        self.x_scale_ = np.where(sd > 0, sd, 1.0)
+        self.y_mean_ = float(y.mean())
+        self.y_scale_ = float(y.std()) if y.std() > 0 else 1.0
+        Z = self._joint(X, y)
+        if self.n_components != "auto":
+            if not isinstance(self.n_components, int | np.integer) or self.n_components < 1:
+                raise ConfigError(
+                    f"GaussianMixtureFusion.n_components must be a positive int or 'auto', "
+                    f"got {self.n_components!r}"
+                )
+            self._fit_k(Z, int(self.n_components))
+            self.selection_scores_ = {}
+        else:
+            candidates = [int(k) for k in self.candidates if k <= X.shape[0]]
+            if not candidates:
+                raise DataError(f"GaussianMixtureFusion: {X.shape[0]} samples, too few to fit")
+            self.selection_scores_ = {}
+            best = None
+            for k in candidates:
+                self._fit_k(Z, k)
+                if X_check is not None:
+                    score = float(np.mean(self.conditional_log_likelihood(X_check, y_check)))
+                else:  # BIC of the joint: lower is better, so store its negative
+                    score = -float(self._mixture_from_params().bic(Z))
+                self.selection_scores_[k] = score
+                if best is None or score > best[0]:
+                    best = (score, k, self.weights_, self.means_, self.covariances_)
+                    best_em = (self.converged_, self.n_iter_)
+            _, k, w, m, c = best
+            self.weights_, self.means_, self.covariances_ = w, m, c
+            self.converged_, self.n_iter_ = best_em
+            self.n_components_ = k
+            self._cond = ConditionalParams(w, m, c)
+        self.variance_map_ = None
+        return self
+
+    def _mixture_from_params(self) -> GaussianMixture:
+        gm = self._mixture(len(self.weights_))
+        gm.weights_, gm.means_, gm.covariances_ = self.weights_, self.means_, self.covariances_
+        chol = np.linalg.cholesky(self.covariances_)
+        eye = np.broadcast_to(np.eye(chol.shape[1]), chol.shape)
+        gm.precisions_cholesky_ = np.transpose(np.linalg.solve(chol, eye), (0, 2, 1))
+        gm.precisions_ = np.einsum("kij,klj->kil", gm.precisions_cholesky_, gm.precisions_cholesky_)
+        return gm
+
+    # conditioning ----------------------------------------------------------------------
+    def conditional(self, X) -> dict[str, np.ndarray]:
+        """p(y | h) per row, in rad: ``map`` (Eq. 13), ``mean``, ``variance`` of the mixture,
+        and its ``weights``, ``means`` (N, K) and ``variances`` (K,)."""
+        check_is_fitted(self)
+        X = validate_data(self, X, reset=False, dtype=np.float64)
+        H = (X - self.x_mean_) / self.x_scale_
+        c = self._cond
+        parts = {"map": [], "mean": [], "variance": [], "weights": [], "means": []}
+        for start in range(0, H.shape[0], _CHUNK):
+            log_w, means = c.condition(H[start : start + _CHUNK])
+            w = np.exp(log_w)
+            mean = np.sum(w * means, axis=1)
+            parts["mean"].append(mean)
+            parts["variance"].append(
+                np.maximum(np.sum(w * (c.var + means**2), axis=1) - mean**2, 0)
+            )
+            parts["map"].append(mixture_mode(log_w, means, c.var))
+            parts["weights"].append(w)
+            parts["means"].append(means)
+        s, m = self.y_scale_, self.y_mean_
+        out = {k: np.concatenate(v) if v else np.empty((0,)) for k, v in parts.items()}
+        return {
+            "map": m + s * out["map"],
+            "mean": m + s * out["mean"],
+            "variance": s**2 * out["variance"],
+            "weights": out["weights"],
+            "means": m + s * out["means"],
+            "variances": s**2 * c.var,
+        }
+
+    def conditional_log_likelihood(self, X, y) -> np.ndarray:
+        """ln p(y | h) per row (y in rad; the density is per rad)."""
+        check_is_fitted(self)
+        X = validate_data(self, X, reset=False, dtype=np.float64)
+        y = np.asarray(y, float).reshape(-1)
+        if y.size != X.shape[0]:
+            raise DataError(f"{X.shape[0]} rows in X but {y.size} in y")
+        H = (X - self.x_mean_) / self.x_scale_
+        log_w, means = self._cond.condition(H)
+        yz = ((y - self.y_mean_) / self.y_scale_)[:, None]
+        lp = logsumexp(_log_components(yz, log_w, means, self._cond.var)[:, 0, :], axis=1)
+        return lp - math.log(self.y_scale_)
+
+    def _predict_mean_var(self, X):
+        c = self.conditional(X)
+        return c["map"], c["variance"] + (c["mean"] - c["map"]) ** 2
+
+    # persistence -----------------------------------------------------------------------
+    def get_state(self) -> tuple[dict, dict[str, np.ndarray]]:
+        check_is_fitted(self)
+        params = self.get_params()
+        params["candidates"] = [int(k) for k in params["candidates"]]
+        meta = {
+            "params": params,
+            "n_features_in_": int(self.n_features_in_),
+            "n_components_": int(self.n_components_),
+            "y_mean_": self.y_mean_,
+            "y_scale_": self.y_scale_,
+            "converged_": self.converged_,
+            "n_iter_": self.n_iter_,
+            "selection_scores_": {str(k): v for k, v in self.selection_scores_.items()},
+            "variance_map_": self._calibration_state(),
+        }
+        arrays = {
+            "x_mean_": self.x_mean_,
+            "x_scale_": self.x_scale_,
+            "weights_": self.weights_,
+            "means_": self.means_,
+            "covariances_": self.covariances_,
+        }
+        return meta, arrays
+
+    @classmethod
+    def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> GaussianMixtureFusion:
+        params = dict(meta["params"])
+        params["candidates"] = tuple(params["candidates"])
+        est = cls(**params)
+        est.n_features_in_ = int(meta["n_features_in_"])
+        est.n_components_ = int(meta["n_components_"])
+        est.y_mean_, est.y_scale_ = float(meta["y_mean_"]), float(meta["y_scale_"])
+        est.converged_, est.n_iter_ = bool(meta["converged_"]), int(meta["n_iter_"])
+        est.selection_scores_ = {int(k): float(v) for k, v in meta["selection_scores_"].items()}
+        for name in ("x_mean_", "x_scale_", "weights_", "means_", "covariances_"):
+            setattr(est, name, np.asarray(arrays[name], np.float64))
+        est._cond = ConditionalParams(est.weights_, est.means_, est.covariances_)
+        est._set_calibration_state(meta["variance_map_"])
+        return est
+
+
+def select_components(
+    X_fit, y_fit, X_check, y_check, candidates=(1, 2, 3, 4, 6, 8, 12, 16), **params
+) -> tuple[int, dict[int, float]]:
+    """The mixture size with the highest mean ln p(y | h) on the check data, and all scores."""
+    est = GaussianMixtureFusion(n_components="auto", candidates=tuple(candidates), **params)
+    est.fit(X_fit, y_fit, X_check=X_check, y_check=y_check)
+    return est.n_components_, dict(est.selection_scores_)
