@@ -37,6 +37,7 @@ from torch import nn
 
 from uahl.errors import ConfigError
 from uahl.fusion.calibration import VarianceMixin
+from uahl.fusion.scaling import ScalingMixin
 
 LOSSES = {"l2": 1, "gaussian_nll": 2, "student_t_nll": 3}  # loss → outputs of the net
 _EPS = 1e-6  # variance / scale floor in standardised units
@@ -124,7 +125,7 @@ def _train(net, X, y, loss_fn, *, lr, batch_size, epochs, weight_decay, seed) ->
     return history
 
 
-class DeepFusion(VarianceMixin, RegressorMixin, BaseEstimator):
+class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
     """MLP fusion on any subset of the H columns (all columns of X are used).
 
     Parameters
@@ -138,6 +139,8 @@ class DeepFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         Adam's L2 weight penalty (0: none, as the paper).
     variance_epochs : int or None
         Epochs of the variance head of the L2 net (None: ``epochs``).
+    clip_inputs : bool
+        Clip X to the fit data's per-column range first (see :mod:`uahl.fusion.scaling`).
     random_state : int
         Seed of the initial weights and of the batch order.
     """
@@ -151,6 +154,7 @@ class DeepFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         epochs: int = 100,
         weight_decay: float = 0.0,
         variance_epochs: int | None = None,
+        clip_inputs: bool = True,
         random_state: int = 0,
     ):
         self.hidden = hidden
@@ -160,6 +164,7 @@ class DeepFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         self.epochs = epochs
         self.weight_decay = weight_decay
         self.variance_epochs = variance_epochs
+        self.clip_inputs = clip_inputs
         self.random_state = random_state
 
     def _check_params(self) -> None:
@@ -171,7 +176,7 @@ class DeepFusion(VarianceMixin, RegressorMixin, BaseEstimator):
                 raise ConfigError(f"DeepFusion.{name} must be a positive integer, got {value!r}")
 
     def _scaled(self, X: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy((X - self.x_mean_) / self.x_scale_)
+        return torch.from_numpy(self._standardise(X))
 
     def fit(self, X, y):
         self._check_params()
@@ -180,11 +185,7 @@ class DeepFusion(VarianceMixin, RegressorMixin, BaseEstimator):
 
     def _fit(self, X, y):
         X, y = validate_data(self, X, y, y_numeric=True, dtype=np.float64)
-        self.x_mean_ = X.mean(axis=0)
-        sd = X.std(axis=0)
-        self.x_scale_ = np.where(sd > 0, sd, 1.0)
-        self.y_mean_ = float(y.mean())
-        self.y_scale_ = float(y.std()) if y.std() > 0 else 1.0
+        self._fit_scaling(X, y)
         Xt = self._scaled(X)
         yt = torch.from_numpy((y - self.y_mean_) / self.y_scale_)
         seed = int(self.random_state)
@@ -240,12 +241,11 @@ class DeepFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         meta = {
             "params": params,
             "n_features_in_": int(self.n_features_in_),
-            "y_mean_": self.y_mean_,
-            "y_scale_": self.y_scale_,
+            **self._scaling_state()[0],
             "loss_curve_": list(self.loss_curve_),
             "variance_map_": self._calibration_state(),
         }
-        arrays = {"x_mean_": self.x_mean_, "x_scale_": self.x_scale_}
+        arrays = dict(self._scaling_state()[1])
         for prefix, net in (("net_", self.net_), ("var_net_", self.var_net_)):
             if net is not None:
                 arrays.update({f"{prefix}.{k}": v.numpy() for k, v in net.state_dict().items()})
@@ -257,10 +257,8 @@ class DeepFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         params["hidden"] = tuple(params["hidden"])
         est = cls(**params)
         est.n_features_in_ = int(meta["n_features_in_"])
-        est.y_mean_, est.y_scale_ = float(meta["y_mean_"]), float(meta["y_scale_"])
+        est._set_scaling_state(meta, arrays)
         est.loss_curve_ = list(meta["loss_curve_"])
-        est.x_mean_ = np.asarray(arrays["x_mean_"], np.float64)
-        est.x_scale_ = np.asarray(arrays["x_scale_"], np.float64)
         est.net_ = _load_net(arrays, "net_", est.n_features_in_, params["hidden"], LOSSES[est.loss])
         est.var_net_ = (
             _load_net(arrays, "var_net_", est.n_features_in_, params["hidden"], 1)

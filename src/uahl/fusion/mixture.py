@@ -12,8 +12,8 @@ a mixture, with
 conditional mean Σ w_k m_k and variance Σ w_k (s_k² + m_k²) − mean². The MAP (Eq. 13)
 is a mode of this 1-D mixture: every mode lies in [min m_k, max m_k]; the mean-shift
 fixed point y ← Σ r_k m_k/s_k² ÷ Σ r_k/s_k² (r_k the responsibilities at y) climbs to a
-mode from each start m_k (Carreira-Perpiñán 2000), a few safeguarded Newton steps on
-ln p polish it, and the start with the highest density wins.
+mode from each start m_k (Carreira-Perpiñán 2000); Newton steps on ln p replace it where
+they climb faster, and the start with the highest density wins.
 
 Variance returned with the MAP (beyond the paper): the conditional second moment about
 the MAP, E[(y − β_GF)² | h] = variance + (mean − β_GF)², the expected squared error of
@@ -37,11 +37,11 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 from uahl.errors import ConfigError, DataError
 from uahl.fusion.calibration import VarianceMixin
+from uahl.fusion.scaling import ScalingMixin
 
 _LOG_2PI = math.log(2.0 * math.pi)
 _CHUNK = 8192
-_MEAN_SHIFT_ITERS = 200
-_NEWTON_STEPS = 3
+_MODE_ITERS = 100
 
 
 class ConditionalParams:
@@ -70,39 +70,61 @@ class ConditionalParams:
         return log_w, means
 
 
+def _lse(a: np.ndarray, axis: int) -> np.ndarray:
+    """log Σ exp along ``axis`` (numpy; scipy's logsumexp costs more per call here)."""
+    top = np.max(a, axis=axis, keepdims=True)
+    top = np.where(np.isfinite(top), top, 0.0)
+    return np.log(np.sum(np.exp(a - top), axis=axis)) + np.squeeze(top, axis=axis)
+
+
 def _log_components(y: np.ndarray, log_w, means, var) -> np.ndarray:
     """ln(w_k N(y; m_k, s_k²)) for y of shape (N, S) → (N, S, K)."""
     r = y[:, :, None] - means[:, None, :]
     return log_w[:, None, :] - 0.5 * (r**2 / var + np.log(var) + _LOG_2PI)
 
 
-def mixture_mode(log_w: np.ndarray, means: np.ndarray, var: np.ndarray) -> np.ndarray:
-    """Global mode of each row's 1-D mixture Σ_k w_k N(y; m_k, s_k²), vectorised."""
-    y = means.copy()  # one start per component, (N, S=K)
+def _mode_step(y, log_w, means, var):
+    """One safeguarded ascent step on ln p from every start y (N, S); returns new y, ln p.
+
+    Newton where ln p is concave and Newton climbs (quadratic convergence near a mode),
+    else the mean-shift fixed point, which never descends (Carreira-Perpiñán 2000).
+    """
     prec = 1.0 / var
-    for _ in range(_MEAN_SHIFT_ITERS):  # mean-shift fixed point: ascends to a mode
-        lc = _log_components(y, log_w, means, var)
-        r = np.exp(lc - logsumexp(lc, axis=2, keepdims=True))  # responsibilities (N, S, K)
-        y_new = np.einsum("nsk,nk->ns", r * prec, means) / np.einsum("nsk,k->ns", r, prec)
-        step = np.max(np.abs(y_new - y))
-        y = y_new
-        if step < 1e-12:
+    lc = _log_components(y, log_w, means, var)
+    logp = _lse(lc, axis=2)
+    r = np.exp(lc - logp[:, :, None])  # responsibilities (N, S, K)
+    shift = np.einsum("nsk,nk->ns", r * prec, means) / np.einsum("nsk,k->ns", r, prec)
+    g_k = (means[:, None, :] - y[:, :, None]) * prec
+    g = np.sum(r * g_k, axis=2)  # d ln p / dy
+    h = np.sum(r * (g_k**2 - prec), axis=2) - g**2  # d² ln p / dy²
+    newton = np.where(h < 0, y - g / np.where(h < 0, h, -1.0), shift)
+    logp_newton = _lse(_log_components(newton, log_w, means, var), axis=2)
+    logp_shift = _lse(_log_components(shift, log_w, means, var), axis=2)
+    take_newton = logp_newton >= logp_shift
+    return np.where(take_newton, newton, shift), np.where(take_newton, logp_newton, logp_shift)
+
+
+def mixture_mode(log_w: np.ndarray, means: np.ndarray, var: np.ndarray) -> np.ndarray:
+    """Global mode of each row's 1-D mixture Σ_k w_k N(y; m_k, s_k²), vectorised.
+
+    Starts at every m_k (every mode lies in [min m_k, max m_k]), climbs with
+    :func:`_mode_step` until no start of a row moves by more than 1e-12·(1 + |y|) (rows
+    that have converged drop out), and returns the end point of highest density.
+    """
+    y = means.copy()  # one start per component, (N, S=K)
+    logp = _lse(_log_components(y, log_w, means, var), axis=2)
+    active = np.arange(y.shape[0])
+    for _ in range(_MODE_ITERS):
+        y_new, lp = _mode_step(y[active], log_w[active], means[active], var)
+        moved = np.max(np.abs(y_new - y[active]) / (1.0 + np.abs(y[active])), axis=1)
+        y[active], logp[active] = y_new, lp
+        active = active[moved >= 1e-12]
+        if active.size == 0:
             break
-    for _ in range(_NEWTON_STEPS):  # polish: Newton on ln p, kept only where it climbs
-        lc = _log_components(y, log_w, means, var)
-        logp = logsumexp(lc, axis=2)
-        r = np.exp(lc - logp[:, :, None])
-        g_k = (means[:, None, :] - y[:, :, None]) * prec
-        g = np.sum(r * g_k, axis=2)
-        h = np.sum(r * (g_k**2 - prec), axis=2) - g**2
-        cand = np.where(h < 0, y - g / np.where(h < 0, h, -1.0), y)
-        better = logsumexp(_log_components(cand, log_w, means, var), axis=2) > logp
-        y = np.where(better, cand, y)
-    logp = logsumexp(_log_components(y, log_w, means, var), axis=2)
     return y[np.arange(y.shape[0]), np.argmax(logp, axis=1)]
 
 
-class GaussianMixtureFusion(VarianceMixin, RegressorMixin, BaseEstimator):
+class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
     """GMR fusion on any subset of the H columns (all columns of X are used).
 
     Parameters
@@ -114,6 +136,8 @@ class GaussianMixtureFusion(VarianceMixin, RegressorMixin, BaseEstimator):
     reg_covar : float
         Added to the covariance diagonals in EM (standardised units).
     max_iter, n_init, tol : EM settings of ``GaussianMixture``.
+    clip_inputs : bool
+        Clip X to the fit data's per-column range first (see :mod:`uahl.fusion.scaling`).
     random_state : int
         Seed of EM's initialisation.
     """
@@ -126,6 +150,7 @@ class GaussianMixtureFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         max_iter: int = 200,
         n_init: int = 1,
         tol: float = 1e-4,
+        clip_inputs: bool = True,
         random_state: int = 0,
     ):
         self.n_components = n_components
@@ -134,6 +159,7 @@ class GaussianMixtureFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         self.max_iter = max_iter
         self.n_init = n_init
         self.tol = tol
+        self.clip_inputs = clip_inputs
         self.random_state = random_state
 
     # fitting ---------------------------------------------------------------------------
@@ -149,9 +175,7 @@ class GaussianMixtureFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         )
 
     def _joint(self, X: np.ndarray, y: np.ndarray) -> np.ndarray:
-        return np.column_stack(
-            [(X - self.x_mean_) / self.x_scale_, (y - self.y_mean_) / self.y_scale_]
-        )
+        return np.column_stack([self._standardise(X), (y - self.y_mean_) / self.y_scale_])
 
     def _fit_k(self, Z: np.ndarray, k: int) -> None:
         gm = self._mixture(k).fit(Z)
@@ -162,11 +186,7 @@ class GaussianMixtureFusion(VarianceMixin, RegressorMixin, BaseEstimator):
 
     def fit(self, X, y, X_check=None, y_check=None):
         X, y = validate_data(self, X, y, y_numeric=True, dtype=np.float64)
-        self.x_mean_ = X.mean(axis=0)
-        sd = X.std(axis=0)
-        self.x_scale_ = np.where(sd > 0, sd, 1.0)
-        self.y_mean_ = float(y.mean())
-        self.y_scale_ = float(y.std()) if y.std() > 0 else 1.0
+        self._fit_scaling(X, y)
         Z = self._joint(X, y)
         if self.n_components != "auto":
             if not isinstance(self.n_components, int | np.integer) or self.n_components < 1:
@@ -215,7 +235,7 @@ class GaussianMixtureFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         and its ``weights``, ``means`` (N, K) and ``variances`` (K,)."""
         check_is_fitted(self)
         X = validate_data(self, X, reset=False, dtype=np.float64)
-        H = (X - self.x_mean_) / self.x_scale_
+        H = self._standardise(X)
         c = self._cond
         parts = {"map": [], "mean": [], "variance": [], "weights": [], "means": []}
         for start in range(0, H.shape[0], _CHUNK):
@@ -247,7 +267,7 @@ class GaussianMixtureFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         y = np.asarray(y, float).reshape(-1)
         if y.size != X.shape[0]:
             raise DataError(f"{X.shape[0]} rows in X but {y.size} in y")
-        H = (X - self.x_mean_) / self.x_scale_
+        H = self._standardise(X)
         log_w, means = self._cond.condition(H)
         yz = ((y - self.y_mean_) / self.y_scale_)[:, None]
         lp = logsumexp(_log_components(yz, log_w, means, self._cond.var)[:, 0, :], axis=1)
@@ -266,16 +286,14 @@ class GaussianMixtureFusion(VarianceMixin, RegressorMixin, BaseEstimator):
             "params": params,
             "n_features_in_": int(self.n_features_in_),
             "n_components_": int(self.n_components_),
-            "y_mean_": self.y_mean_,
-            "y_scale_": self.y_scale_,
+            **self._scaling_state()[0],
             "converged_": self.converged_,
             "n_iter_": self.n_iter_,
             "selection_scores_": {str(k): v for k, v in self.selection_scores_.items()},
             "variance_map_": self._calibration_state(),
         }
         arrays = {
-            "x_mean_": self.x_mean_,
-            "x_scale_": self.x_scale_,
+            **self._scaling_state()[1],
             "weights_": self.weights_,
             "means_": self.means_,
             "covariances_": self.covariances_,
@@ -289,10 +307,10 @@ class GaussianMixtureFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         est = cls(**params)
         est.n_features_in_ = int(meta["n_features_in_"])
         est.n_components_ = int(meta["n_components_"])
-        est.y_mean_, est.y_scale_ = float(meta["y_mean_"]), float(meta["y_scale_"])
+        est._set_scaling_state(meta, arrays)
         est.converged_, est.n_iter_ = bool(meta["converged_"]), int(meta["n_iter_"])
         est.selection_scores_ = {int(k): float(v) for k, v in meta["selection_scores_"].items()}
-        for name in ("x_mean_", "x_scale_", "weights_", "means_", "covariances_"):
+        for name in ("weights_", "means_", "covariances_"):
             setattr(est, name, np.asarray(arrays[name], np.float64))
         est._cond = ConditionalParams(est.weights_, est.means_, est.covariances_)
         est._set_calibration_state(meta["variance_map_"])

@@ -1,0 +1,75 @@
+"""Persistence without pickle: JSON + safetensors round trips give equal predictions."""
+
+import json
+
+import numpy as np
+import pytest
+
+from uahl.errors import DataError
+from uahl.fusion import (
+    FUSIONS,
+    DeepFusion,
+    ExpertFusion,
+    GaussianMixtureFusion,
+    load_fusion,
+    save_fusion,
+)
+from uahl.fusion.synthetic import synthetic_fusion_data
+
+
+@pytest.fixture(scope="module")
+def data():
+    (X, y, _), (Xc, yc, _) = synthetic_fusion_data(3000, 0), synthetic_fusion_data(1000, 1)
+    return X, y, Xc, yc
+
+
+CASES = {
+    "EF": lambda: ExpertFusion(),
+    "DF": lambda: DeepFusion(epochs=3),
+    "DF-t": lambda: DeepFusion(epochs=3, loss="student_t_nll"),
+    "DF-g": lambda: DeepFusion(epochs=3, loss="gaussian_nll"),
+    "GF": lambda: GaussianMixtureFusion(candidates=(1, 2)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+@pytest.mark.parametrize("recalibrated", [False, True])
+def test_round_trip(tmp_path, data, name, recalibrated):
+    X, y, Xc, yc = data
+    est = CASES[name]()
+    cols = slice(None) if name == "EF" else slice(0, 6)
+    est.fit(X[:, cols], y)
+    if recalibrated:
+        est.recalibrate(Xc[:, cols], yc)
+    json_path, st_path = save_fusion(est, tmp_path / "fusion")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fusion.json", "fusion.safetensors"]
+    doc = json.loads(json_path.read_text())
+    assert doc["class"] == type(est).__name__ and doc["format"] == "uahl-fusion"
+    back = load_fusion(tmp_path / "fusion")
+    assert type(back) is type(est) and back.get_params() == est.get_params()
+    b0, v0 = est.predict(Xc[:, cols], return_var=True)
+    b1, v1 = back.predict(Xc[:, cols], return_var=True)
+    np.testing.assert_array_equal(b1, b0)
+    np.testing.assert_array_equal(v1, v0)
+    meta, arrays = est.get_state()
+    json.dumps(meta, allow_nan=False)  # JSON-able
+    assert all(isinstance(a, np.ndarray) for a in arrays.values())
+
+
+def test_registry():
+    assert FUSIONS == {"EF": ExpertFusion, "DF": DeepFusion, "GF": GaussianMixtureFusion}
+
+
+def test_bad_files_are_data_errors(tmp_path, data):
+    X, y, _, _ = data
+    save_fusion(ExpertFusion().fit(X, y), tmp_path / "ef")
+    doc = json.loads((tmp_path / "ef.json").read_text())
+    doc["class"] = "Pickled"
+    (tmp_path / "ef.json").write_text(json.dumps(doc))
+    with pytest.raises(DataError, match="unknown fusion class"):
+        load_fusion(tmp_path / "ef")
+    with pytest.raises(DataError, match="cannot read"):
+        load_fusion(tmp_path / "missing")
+    (tmp_path / "x.json").write_text("{}")
+    with pytest.raises(DataError, match="not a uahl fusion file"):
+        load_fusion(tmp_path / "x")
