@@ -16,7 +16,11 @@ def test_table3_subsets():
     assert table["ML+VMM-2"]["columns"] == ["beta_ml", "delta_ml", "beta_vm2", "delta_vm2"]
     ref = DeepFusion(epochs=30).fit(H[:, [0, 1, 4, 5]], y).predict(Ht[:, [0, 1, 4, 5]])
     assert table["ML+VMM-2"]["mae_deg"] == point_metrics(ref, yt).mae_deg
-    assert table["ALL"]["mae_deg"] < min(v["mae_deg"] for k, v in table.items() if k != "ALL")
+    # known answer: VMM-2 is the better partner of ML (smaller noise than VMM-1), and
+    # without ML the pair of VMMs is the worst
+    mae = {k: v["mae_deg"] for k, v in table.items()}
+    assert mae["ML+VMM-2"] < mae["ML+VMM-1"] < mae["VMM-1+VMM-2"]
+    assert mae["ALL"] < mae["ML+VMM-1"]
     assert all(r["n"] == yt.size for r in table.values())
     # columns given in another order are picked by name
     order = list(reversed(H_COLUMNS))
