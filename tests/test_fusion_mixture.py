@@ -77,10 +77,11 @@ def test_raw_unit_conditioning_equals_gmr(data):
     _check_against_gmr(gf, Ht[:40] * unit, standardised=False)
 
 
-def test_map_is_the_global_mode():
+@pytest.mark.parametrize("alpha", [1.0, 0.01])  # 0.01: many negligible weights, pruned
+def test_map_is_the_global_mode(alpha):
     rng = np.random.default_rng(3)
     n, k = 300, 5
-    log_w = np.log(rng.dirichlet(np.ones(k), n))
+    log_w = np.log(np.maximum(rng.dirichlet(np.full(k, alpha), n), 1e-300))
     means = rng.normal(0, 2, (n, k))
     var = rng.uniform(0.05, 1.5, k)
     mode = mixture_mode(log_w, means, var)

@@ -42,6 +42,7 @@ from uahl.fusion.scaling import ScalingMixin
 _LOG_2PI = math.log(2.0 * math.pi)
 _CHUNK = 8192
 _MODE_ITERS = 100
+_MODE_BLOCK = 512  # rows per block of the mode search (its own component count)
 
 
 class ConditionalParams:
@@ -78,9 +79,10 @@ def _lse(a: np.ndarray, axis: int) -> np.ndarray:
 
 
 def _log_components(y: np.ndarray, log_w, means, var) -> np.ndarray:
-    """ln(w_k N(y; m_k, s_k²)) for y of shape (N, S) → (N, S, K)."""
+    """ln(w_k N(y; m_k, s_k²)) for y (N, S) and log_w, means, var (N, K) → (N, S, K)."""
     r = y[:, :, None] - means[:, None, :]
-    return log_w[:, None, :] - 0.5 * (r**2 / var + np.log(var) + _LOG_2PI)
+    v = var[:, None, :]
+    return log_w[:, None, :] - 0.5 * (r**2 / v + np.log(v) + _LOG_2PI)
 
 
 def _mode_step(y, log_w, means, var):
@@ -89,14 +91,14 @@ def _mode_step(y, log_w, means, var):
     Newton where ln p is concave and Newton climbs (quadratic convergence near a mode),
     else the mean-shift fixed point, which never descends (Carreira-Perpiñán 2000).
     """
-    prec = 1.0 / var
+    prec = 1.0 / var  # (N, K)
     lc = _log_components(y, log_w, means, var)
     logp = _lse(lc, axis=2)
     r = np.exp(lc - logp[:, :, None])  # responsibilities (N, S, K)
-    shift = np.einsum("nsk,nk->ns", r * prec, means) / np.einsum("nsk,k->ns", r, prec)
-    g_k = (means[:, None, :] - y[:, :, None]) * prec
+    shift = np.einsum("nsk,nk->ns", r, prec * means) / np.einsum("nsk,nk->ns", r, prec)
+    g_k = (means[:, None, :] - y[:, :, None]) * prec[:, None, :]
     g = np.sum(r * g_k, axis=2)  # d ln p / dy
-    h = np.sum(r * (g_k**2 - prec), axis=2) - g**2  # d² ln p / dy²
+    h = np.sum(r * (g_k**2 - prec[:, None, :]), axis=2) - g**2  # d² ln p / dy²
     newton = np.where(h < 0, y - g / np.where(h < 0, h, -1.0), shift)
     logp_newton = _lse(_log_components(newton, log_w, means, var), axis=2)
     logp_shift = _lse(_log_components(shift, log_w, means, var), axis=2)
@@ -104,24 +106,48 @@ def _mode_step(y, log_w, means, var):
     return np.where(take_newton, newton, shift), np.where(take_newton, logp_newton, logp_shift)
 
 
-def mixture_mode(log_w: np.ndarray, means: np.ndarray, var: np.ndarray) -> np.ndarray:
-    """Global mode of each row's 1-D mixture Σ_k w_k N(y; m_k, s_k²), vectorised.
+def _heaviest(log_w, means, var, mass: float = 1e-12):
+    """Per row, the fewest heaviest components that hold all but ``mass`` of the weight
+    (the same count for every row of the block). The dropped density is below
+    mass / (√(2π)·min s_k) everywhere, so the mode does not move measurably, and the
+    search costs O(M²) instead of O(K²) per row."""
+    order = np.argsort(-log_w, axis=1)
+    log_w, means, var = (np.take_along_axis(a, order, axis=1) for a in (log_w, means, var))
+    cum = np.cumsum(np.exp(log_w), axis=1)
+    m = min(int(np.max(np.sum(cum < 1.0 - mass, axis=1))) + 1, log_w.shape[1])
+    return log_w[:, :m], means[:, :m], var[:, :m]
 
-    Starts at every m_k (every mode lies in [min m_k, max m_k]), climbs with
-    :func:`_mode_step` until no start of a row moves by more than 1e-12·(1 + |y|) (rows
-    that have converged drop out), and returns the end point of highest density.
-    """
-    y = means.copy()  # one start per component, (N, S=K)
+
+def _mode_block(log_w, means, var) -> np.ndarray:
+    log_w, means, var = _heaviest(log_w, means, var)
+    y = means.copy()  # one start per kept component, (N, S)
     logp = _lse(_log_components(y, log_w, means, var), axis=2)
     active = np.arange(y.shape[0])
     for _ in range(_MODE_ITERS):
-        y_new, lp = _mode_step(y[active], log_w[active], means[active], var)
-        moved = np.max(np.abs(y_new - y[active]) / (1.0 + np.abs(y[active])), axis=1)
-        y[active], logp[active] = y_new, lp
-        active = active[moved >= 1e-12]
+        a = active
+        y_new, lp = _mode_step(y[a], log_w[a], means[a], var[a])
+        moved = np.max(np.abs(y_new - y[a]) / (1.0 + np.abs(y[a])), axis=1)
+        y[a], logp[a] = y_new, lp
+        active = a[moved >= 1e-12]
         if active.size == 0:
             break
     return y[np.arange(y.shape[0]), np.argmax(logp, axis=1)]
+
+
+def mixture_mode(log_w: np.ndarray, means: np.ndarray, var: np.ndarray) -> np.ndarray:
+    """Global mode of each row's 1-D mixture Σ_k w_k N(y; m_k, s_k²), vectorised.
+
+    log_w and means are (N, K), var is (K,) or (N, K). Starts at every m_k (every mode
+    lies in [min m_k, max m_k]) of the components that carry weight, climbs with
+    :func:`_mode_step` until no start of a row moves by more than 1e-12·(1 + |y|) (rows
+    that have converged drop out), and returns the end point of highest density.
+    """
+    var = np.broadcast_to(var, means.shape)
+    out = np.empty(means.shape[0])
+    for start in range(0, means.shape[0], _MODE_BLOCK):
+        sl = slice(start, start + _MODE_BLOCK)
+        out[sl] = _mode_block(log_w[sl], means[sl], var[sl])
+    return out
 
 
 class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
@@ -270,7 +296,12 @@ class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEst
         H = self._standardise(X)
         log_w, means = self._cond.condition(H)
         yz = ((y - self.y_mean_) / self.y_scale_)[:, None]
-        lp = logsumexp(_log_components(yz, log_w, means, self._cond.var)[:, 0, :], axis=1)
+        lp = logsumexp(
+            _log_components(yz, log_w, means, np.broadcast_to(self._cond.var, means.shape))[
+                :, 0, :
+            ],
+            axis=1,
+        )
         return lp - math.log(self.y_scale_)
 
     def _predict_mean_var(self, X):
