@@ -79,13 +79,27 @@ def test_variance_rule(data):
     assert m(np.array([m.u_ref]))[0] == pytest.approx(m.u_ref, rel=0.15)
 
 
-def test_beats_ml_where_it_blends(data):
+def test_beats_every_source(data):
     (X, y, _), (Xt, yt, _) = data
     ef = ExpertFusion().fit(X, y)
     blended = ef.cases(Xt) != 3
     mae_ef = point_metrics(ef.predict(Xt)[blended], yt[blended]).mae_deg
     mae_ml = point_metrics(Xt[blended, I["beta_ml"]], yt[blended]).mae_deg
     assert mae_ef < 0.8 * mae_ml
+    overall = point_metrics(ef.predict(Xt), yt).mae_deg
+    for c in ("beta_ml", "beta_vm1", "beta_vm2"):
+        assert overall < point_metrics(Xt[:, I[c]], yt).mae_deg
+
+
+def test_not_fitted_and_feature_count(data):
+    from sklearn.exceptions import NotFittedError
+
+    (X, y, _), _ = data
+    with pytest.raises(NotFittedError):
+        ExpertFusion().predict(X)
+    ef = ExpertFusion().fit(X, y)
+    with pytest.raises(ValueError, match="features"):
+        ef.predict(X[:, :6])
 
 
 def test_wrong_column_count_is_a_config_error(data):
