@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from uahl.errors import ConfigError
+from uahl.errors import DataError
 from uahl.fusion import EF_COLUMNS, ExpertFusion, VarianceMap
 from uahl.fusion.synthetic import synthetic_fusion_data
 from uahl.metrics import point_metrics
@@ -102,7 +102,7 @@ def test_not_fitted_and_feature_count(data):
         ef.predict(X[:, :6])
 
 
-def test_wrong_column_count_is_a_config_error(data):
+def test_wrong_column_count_is_a_data_error(data):
     (X, y, _), _ = data
-    with pytest.raises(ConfigError, match="7 columns"):
+    with pytest.raises(DataError, match="7 columns"):
         ExpertFusion().fit(X[:, :6], y)

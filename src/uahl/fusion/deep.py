@@ -243,6 +243,7 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
             "n_features_in_": int(self.n_features_in_),
             **self._scaling_state()[0],
             "loss_curve_": list(self.loss_curve_),
+            "variance_loss_curve_": list(getattr(self, "variance_loss_curve_", [])),
             "variance_map_": self._calibration_state(),
         }
         arrays = dict(self._scaling_state()[1])
@@ -259,6 +260,8 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
         est.n_features_in_ = int(meta["n_features_in_"])
         est._set_scaling_state(meta, arrays)
         est.loss_curve_ = list(meta["loss_curve_"])
+        if est.loss == "l2":
+            est.variance_loss_curve_ = list(meta["variance_loss_curve_"])
         est.net_ = _load_net(arrays, "net_", est.n_features_in_, params["hidden"], LOSSES[est.loss])
         est.var_net_ = (
             _load_net(arrays, "var_net_", est.n_features_in_, params["hidden"], 1)

@@ -22,7 +22,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from uahl.errors import ConfigError
+from uahl.errors import DataError
 from uahl.fusion.calibration import VarianceMap, VarianceMixin
 from uahl.fusion.columns import EF_COLUMNS
 from uahl.signals import DEG
@@ -53,7 +53,7 @@ class ExpertFusion(VarianceMixin, RegressorMixin, BaseEstimator):
     def fit(self, X, y):
         X, y = validate_data(self, X, y, y_numeric=True, dtype=np.float64)
         if X.shape[1] != len(EF_COLUMNS):
-            raise ConfigError(f"ExpertFusion needs {len(EF_COLUMNS)} columns {EF_COLUMNS}")
+            raise DataError(f"ExpertFusion needs {len(EF_COLUMNS)} columns {EF_COLUMNS}")
         self.delta_th_ = (
             float(np.percentile(X[:, _I["delta_ml"]], self.quantile))
             if self.delta_th is None
