@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from uahl.data.recording import Recording, Scenario
-from uahl.simulate.config import BenchmarkConfig
+from uahl.simulate.config import DURATION_RANGE, MANEUVER_NAMES, BenchmarkConfig
 from uahl.simulate.drivers import DRIVERS
-from uahl.simulate.maneuvers import DURATION_RANGE, MANEUVERS, ScenarioSpec, build_plan
+from uahl.simulate.maneuvers import ScenarioSpec, build_plan
 from uahl.simulate.runner import ScenarioRun, simulate_batch
 from uahl.simulate.sensors import (
     IMU_LATENCY,
@@ -65,7 +65,7 @@ def plan_scenarios(config: BenchmarkConfig) -> list[ScenarioSpec]:
     shares = {m: w for m, w in config.maneuver_mix.items() if w > 0}
     norm = sum(shares.values())
     specs: list[tuple[str, float]] = []
-    for maneuver in MANEUVERS:
+    for maneuver in MANEUVER_NAMES:
         if maneuver not in shares:
             continue
         budget = total * shares[maneuver] / norm

@@ -13,25 +13,60 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from uahl.config import Config, Constraints, Interval, Options, Predicate, positive
+from uahl.errors import ConfigError
 from uahl.physics.params import VehicleParams
-from uahl.signals import DEG, KMH
+from uahl.signals import DEG, KMH, G
 
-G = 9.81
+__all__ = [
+    "DEG", "KMH", "G", "DURATION_RANGE", "MANEUVER_NAMES", "PRESETS", "BenchmarkConfig",
+    "SensorParams", "SimVehicle", "TyreParams", "VariationParams", "VehicleVariation",
+]
+
+MANEUVER_NAMES: tuple[str, ...] = (
+    # the paper's maneuvers (test-track driving at speed)
+    "step_steer", "sine_with_dwell", "double_lane_change", "slalom", "constant_radius",
+    "figure_eight", "track",
+    # the low-speed half of a test-track day
+    "slow_circle", "slow_figure_eight", "turnaround", "site_roads", "stop_and_go",
+    "slow_slalom", "slow_lane_change",
+)
+"""Every maneuver :mod:`uahl.simulate.maneuvers` can build (its registry is checked against
+this tuple by a test); configs are validated against it without importing the builders."""
+
+DURATION_RANGE: dict[str, tuple[float, float]] = {
+    **{name: (45.0, 65.0) for name in MANEUVER_NAMES},
+    "constant_radius": (50.0, 70.0),
+    "track": (50.0, 70.0),
+    "site_roads": (50.0, 70.0),
+}
+"""Scenario durations, s: similar lengths batch well (little padding)."""
 
 
-def _check_positive(obj: Any, names: tuple[str, ...]) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-            raise ValueError(f"{type(obj).__name__}.{name} must be positive, got {value!r}")
+def _unit_range(lo: float, hi: float, closed: str = "both") -> Interval:
+    return Interval(float, lo, hi, closed=closed)  # type: ignore[arg-type]
+
+
+def _ordered_pair(lo: float | None = None, hi: float | None = None) -> Predicate:
+    def test(v: Any) -> bool:
+        return (len(v) == 2 and all(math.isfinite(x) for x in v) and v[0] <= v[1]
+                and (lo is None or v[0] >= lo) and (hi is None or v[1] < hi))
+
+    bounds = f" within [{lo}, {hi})" if lo is not None or hi is not None else ""
+    return Predicate(test, f"a (low, high) pair with low ≤ high{bounds}")
+
+
+def _positive_triple() -> Predicate:
+    return Predicate(lambda v: len(v) == 3 and all(math.isfinite(x) for x in v),
+                     "an (x, y, z) position in m")
 
 
 @dataclass(frozen=True)
-class TyreParams:
+class TyreParams(Config):
     """Pacejka Magic Formula (pure slip) + cosine combined-slip weights + relaxation.
 
     Values are typical passenger-car tyre values (facts file: C ≈ 1.3–1.5, relaxation
@@ -63,18 +98,23 @@ class TyreParams:
     rolling_resistance: float = 0.012
     """f_r, rolling resistance torque f_r F_z R."""
 
-    def __post_init__(self) -> None:
-        _check_positive(
-            self,
-            ("c_lat", "c_long", "long_stiffness_per_load", "combined_b_lat",
-             "combined_b_long", "relaxation_length"),
-        )
-        if not -2.0 < self.e_lat < 1.0 or not -2.0 < self.e_long < 1.0:
-            raise ValueError("TyreParams: Magic Formula E must lie in (-2, 1)")
+    _constraints: ClassVar[Constraints] = {
+        **{name: [positive()] for name in (
+            "c_lat", "c_long", "long_stiffness_per_load", "combined_b_lat", "combined_b_long",
+            "relaxation_length")},
+        "e_lat": [_unit_range(-2.0, 1.0, "neither")],
+        "e_long": [_unit_range(-2.0, 1.0, "neither")],
+        "load_sensitivity_mu": [_unit_range(0.0, 1.0)],
+        "load_sensitivity_stiffness": [_unit_range(0.0, 1.0)],
+        "rolling_resistance": [_unit_range(0.0, 0.1)],
+    }
+
+
+DRIVEN_AXLES = ("rear", "front")
 
 
 @dataclass(frozen=True)
-class SimVehicle:
+class SimVehicle(Config):
     """The simulated car: :class:`VehicleParams` plus the parameters only the simulator needs.
 
     Defaults: Smart Fortwo 453, rear-wheel drive. ``lr = 0.80`` m (a 43/57 split, within
@@ -112,21 +152,42 @@ class SimVehicle:
     drag_area: float = 0.72
     """c_d A, m² (0.37 × 1.95 m²)."""
     air_density: float = 1.2
+    driven_axle: str = "rear"
+    """``"rear"`` (Smart: rear engine) or ``"front"`` (front-drive compact); an open
+    differential splits the torque equally between the driven axle's wheels."""
+    max_steer: float = 40.0 * DEG
+    """Mean road-wheel angle at full lock, rad (sets the minimum turning circle; the Smart
+    453's 6.95 m kerb-to-kerb circle needs ≈ 40°)."""
 
-    def __post_init__(self) -> None:
-        _check_positive(
-            self,
-            ("roll_stiffness_share_front", "roll_gradient", "roll_inertia",
-             "roll_damping_ratio", "wheel_inertia_front", "wheel_inertia_rear",
-             "max_drive_force", "max_drive_power", "brake_gain_front", "brake_gain_rear",
-             "drag_area", "air_density"),
-        )
-        if not 0 < self.roll_stiffness_share_front < 1:
-            raise ValueError("SimVehicle.roll_stiffness_share_front must lie in (0, 1)")
-        if not 0 <= self.ackermann <= 1:
-            raise ValueError("SimVehicle.ackermann must lie in [0, 1]")
-        if not 0 <= self.roll_axis_height < self.params.cog_height:
-            raise ValueError("SimVehicle.roll_axis_height must lie below the CoG")
+    _constraints: ClassVar[Constraints] = {
+        "params": [VehicleParams],
+        "tyre": [TyreParams],
+        **{name: [positive()] for name in (
+            "roll_gradient", "roll_inertia", "roll_damping_ratio", "wheel_inertia_front",
+            "wheel_inertia_rear", "max_drive_force", "max_drive_power", "brake_gain_front",
+            "brake_gain_rear", "drag_area", "air_density")},
+        "roll_stiffness_share_front": [_unit_range(0.0, 1.0, "neither")],
+        "ackermann": [_unit_range(0.0, 1.0)],
+        "roll_axis_height": [_unit_range(0.0, 2.0, "left")],
+        "driven_axle": [Options(DRIVEN_AXLES)],
+        "max_steer": [_unit_range(10.0 * DEG, 60.0 * DEG)],
+    }
+
+    def _check(self) -> None:
+        if not self.roll_axis_height < self.params.cog_height:
+            raise ConfigError("SimVehicle.roll_axis_height must lie below the CoG "
+                              f"({self.params.cog_height} m), got {self.roll_axis_height}")
+
+    @property
+    def max_steering_wheel_angle(self) -> float:
+        """Steering-wheel angle at full lock, rad."""
+        return self.max_steer * self.params.steering_ratio
+
+    @property
+    def min_turning_radius(self) -> float:
+        """Radius of the CoG's path at full lock (kinematic), m."""
+        p = self.params
+        return math.hypot(p.wheelbase / math.tan(self.max_steer), p.lr)
 
     @property
     def roll_lever(self) -> float:
@@ -154,7 +215,7 @@ class SimVehicle:
 
 
 @dataclass(frozen=True)
-class SensorParams:
+class SensorParams(Config):
     """Onboard CAN sensors and the Correvit reference.
 
     Resolutions marked "sample" are measured on the real ReV-StED sample (the smallest
@@ -217,12 +278,30 @@ class SensorParams:
     imu_acc_noise: float = 0.005 * G
     imu_rate_noise: float = 0.02 * DEG
 
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+    _constraints: ClassVar[Constraints] = {
+        **{name: [Interval(float, 0, None)] for name in (
+            "yaw_rate_noise", "yaw_rate_bias_max", "lat_acc_noise", "lat_acc_bias_max",
+            "steering_noise", "steering_offset_max", "wheel_speed_noise",
+            "wheel_radius_error_max", "brake_pressure_noise", "can_latency",
+            "correvit_velocity_noise", "correvit_latency", "imu_acc_noise", "imu_rate_noise")},
+        **{name: [positive()] for name in (
+            "yaw_rate_resolution", "yaw_rate_bandwidth_hz", "lat_acc_resolution",
+            "lat_acc_bandwidth_hz", "steering_resolution", "wheel_speed_resolution",
+            "speedometer_resolution", "speedometer_time_constant",
+            "brake_pressure_resolution")},
+        "speedometer_gain_range": [_ordered_pair(0.0, 0.1)],
+        "speedometer_offset_range": [_ordered_pair(0.0)],
+        "brake_pressure_offset_range": [_ordered_pair(0.0)],
+        "can_periods": [Predicate(lambda d: all(v > 0 for v in d.values()),
+                                  "a mapping of CAN signal to a positive period in s")],
+        "correvit_position": [_positive_triple()],
+        "acc_sensor_position": [_positive_triple()],
+        "imu_position": [_positive_triple()],
+    }
 
 
 @dataclass(frozen=True)
-class VehicleVariation:
+class VehicleVariation(Config):
     """The drawn state of the car and road in one scenario (nominal: the defaults).
 
     Applied on top of :class:`SimVehicle` by :class:`uahl.simulate.vehicle.TwoTrackModel`;
@@ -244,12 +323,15 @@ class VehicleVariation:
     """rad, steer angle of both rear wheels (thrust angle + the tyres' ply steer), positive
     left: the car crabs, β = this angle when driving straight."""
 
-    def __post_init__(self) -> None:
-        _check_positive(self, ("stiffness_factor_front", "stiffness_factor_rear"))
-        if abs(self.rear_steer_offset) > 2.0 * DEG:
-            raise ValueError("VehicleVariation.rear_steer_offset must stay within ±2°")
-        if self.payload_mass < 0 or not 0 <= self.road_slope < 0.2:
-            raise ValueError("VehicleVariation: payload_mass ≥ 0 and 0 ≤ road_slope < 0.2")
+    _constraints: ClassVar[Constraints] = {
+        "stiffness_factor_front": [positive()],
+        "stiffness_factor_rear": [positive()],
+        "payload_mass": [Interval(float, 0, None)],
+        "payload_x": [Interval(float, None, None)],
+        "road_slope": [_unit_range(0.0, 0.2, "left")],
+        "road_slope_direction": [Interval(float, None, None)],
+        "rear_steer_offset": [_unit_range(-2.0 * DEG, 2.0 * DEG)],
+    }
 
     @property
     def is_nominal(self) -> bool:
@@ -260,7 +342,7 @@ class VehicleVariation:
 
 
 @dataclass(frozen=True)
-class VariationParams:
+class VariationParams(Config):
     """How the real car and test site differ from any fixed-parameter model.
 
     Drawn per recording (= test session: one tyre set at one pressure/temperature, one
@@ -300,23 +382,20 @@ class VariationParams:
     ply_steer_session_range: float = 0.08 * DEG
     """rad, half-width of the per-session rear tyre-set ply steer."""
 
-    def __post_init__(self) -> None:
-        if abs(self.rear_thrust_angle) + self.ply_steer_session_range > 2.0 * DEG or (
-                self.ply_steer_session_range < 0):
-            raise ValueError("VariationParams: |rear_thrust_angle| + ply_steer_session_range "
-                             "must stay within 2° (and the range ≥ 0)")
-        if not 0 <= self.stiffness_session_range < 0.5:
-            raise ValueError("VariationParams.stiffness_session_range must lie in [0, 0.5)")
-        if not 0 <= self.stiffness_scenario_sigma < 0.3:
-            raise ValueError("VariationParams.stiffness_scenario_sigma must lie in [0, 0.3)")
-        for name in ("payload_mass_range", "payload_x_range", "road_slope_range"):
-            lo, hi = getattr(self, name)
-            if not lo <= hi:
-                raise ValueError(f"VariationParams.{name} must be (low, high) with low ≤ high")
-        if self.payload_mass_range[0] < 0 or self.road_slope_range[0] < 0:
-            raise ValueError("VariationParams: payload mass and road slope must be ≥ 0")
-        if self.road_slope_range[1] >= 0.2:
-            raise ValueError("VariationParams.road_slope_range must stay below 20 %")
+    _constraints: ClassVar[Constraints] = {
+        "stiffness_session_range": [_unit_range(0.0, 0.5, "left")],
+        "stiffness_scenario_sigma": [_unit_range(0.0, 0.3, "left")],
+        "payload_mass_range": [_ordered_pair(0.0)],
+        "payload_x_range": [_ordered_pair()],
+        "road_slope_range": [_ordered_pair(0.0, 0.2)],
+        "rear_thrust_angle": [_unit_range(-2.0 * DEG, 2.0 * DEG)],
+        "ply_steer_session_range": [_unit_range(0.0, 2.0 * DEG)],
+    }
+
+    def _check(self) -> None:
+        if abs(self.rear_thrust_angle) + self.ply_steer_session_range > 2.0 * DEG:
+            raise ConfigError("VariationParams: |rear_thrust_angle| + ply_steer_session_range "
+                              "must stay within 2°")
 
     @classmethod
     def nominal(cls) -> VariationParams:
@@ -361,28 +440,49 @@ class VariationParams:
 
 PRESETS = ("default", "small")
 
+DEFAULT_MIX: dict[str, float] = {
+    # at speed: the paper's maneuvers
+    "track": 0.17,
+    "double_lane_change": 0.05,
+    "step_steer": 0.05,
+    "sine_with_dwell": 0.04,
+    "slalom": 0.04,
+    "constant_radius": 0.035,
+    "figure_eight": 0.015,
+    # the low-speed half of a test-track day
+    "site_roads": 0.13,
+    "slow_circle": 0.15,
+    "stop_and_go": 0.11,
+    "slow_figure_eight": 0.09,
+    "slow_slalom": 0.055,
+    "slow_lane_change": 0.055,
+    "turnaround": 0.02,
+}
+"""Shares of the total duration, planned so that the samples fall into Table 2's four
+conditions as in ReV-StED (c1 ≈ 50 %, c2 ≈ 2 %, c3 ≈ 40 %, c4 ≈ 8 %; see
+:mod:`uahl.data.conditions` and docs/simulate.md for the measured shares)."""
+
+
+def _mix_ok(mix: Any) -> bool:
+    return (isinstance(mix, dict) and set(mix) <= set(MANEUVER_NAMES)
+            and all(isinstance(v, int | float) and math.isfinite(v) and v >= 0
+                    for v in mix.values())
+            and sum(mix.values()) > 0)
+
 
 @dataclass(frozen=True)
-class BenchmarkConfig:
+class BenchmarkConfig(Config):
     """What the generator produces. ``default``: ≈ 5 h ReV-StED-like mix; ``small``: tests.
 
     ``maneuver_mix`` maps a maneuver name (see :mod:`uahl.simulate.maneuvers`) to its share
-    of the total duration; ``wet_fraction`` of the scenarios use a wet μ.
+    of the total duration; ``wet_fraction`` of the scenarios use a wet μ. ``vehicle_name``
+    names the car (:mod:`uahl.simulate.vehicles`); ``vehicle`` and ``sensors`` hold its
+    parameters (:func:`uahl.simulate.vehicles.benchmark_config` sets all three).
     """
 
     hours: float = 5.0
     seed: int = 0
-    maneuver_mix: dict[str, float] = field(
-        default_factory=lambda: {
-            "track": 0.45,
-            "constant_radius": 0.10,
-            "figure_eight": 0.06,
-            "slalom": 0.09,
-            "double_lane_change": 0.10,
-            "step_steer": 0.11,
-            "sine_with_dwell": 0.09,
-        }
-    )
+    maneuver_mix: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_MIX))
     wet_fraction: float = 0.2
     dry_friction: tuple[float, float] = (0.95, 1.05)
     wet_friction: tuple[float, float] = (0.6, 0.7)
@@ -401,22 +501,35 @@ class BenchmarkConfig:
     variation: VariationParams = field(default_factory=VariationParams)
     """Per-session / per-scenario tyre, payload and road variation
     (``VariationParams.nominal()``: the nominal car on a flat road)."""
+    vehicle_name: str = "smart_fortwo"
 
-    def __post_init__(self) -> None:
-        _check_positive(self, ("hours", "dt", "output_rate_hz", "scenarios_per_recording",
-                               "batch_size"))
-        unknown = set(self.maneuver_mix) - set(_known_maneuvers())
-        if unknown:
-            raise ValueError(f"BenchmarkConfig: unknown maneuver(s) {sorted(unknown)}")
-        if any(v < 0 for v in self.maneuver_mix.values()) or sum(
-            self.maneuver_mix.values()
-        ) <= 0:
-            raise ValueError("BenchmarkConfig.maneuver_mix needs non-negative shares")
-        if not 0 <= self.wet_fraction <= 1:
-            raise ValueError("BenchmarkConfig.wet_fraction must lie in [0, 1]")
+    _constraints: ClassVar[Constraints] = {
+        "hours": [positive()],
+        "seed": [Interval(int, 0, None)],
+        "maneuver_mix": [Predicate(
+            _mix_ok, "a mapping of known maneuver names "
+            f"({', '.join(MANEUVER_NAMES)}) to non-negative shares, not all zero")],
+        "wet_fraction": [_unit_range(0.0, 1.0)],
+        "dry_friction": [_ordered_pair(0.05, 2.0)],
+        "wet_friction": [_ordered_pair(0.05, 2.0)],
+        "scenarios_per_recording": [positive(int)],
+        "max_scenario_duration": [None, Interval(float, 10.0, None)],
+        "batch_size": [positive(int)],
+        "dt": [_unit_range(1e-4, 0.02)],
+        "output_rate_hz": [positive()],
+        "raw_streams": [bool],
+        "start_time": [Interval(float, None, None)],
+        "vehicle": [SimVehicle],
+        "sensors": [SensorParams],
+        "variation": [VariationParams],
+        "vehicle_name": [str],
+    }
+
+    def _check(self) -> None:
         steps = 1.0 / (self.dt * self.output_rate_hz)
         if abs(steps - round(steps)) > 1e-9:
-            raise ValueError("BenchmarkConfig: 1/(dt·output_rate) must be an integer")
+            raise ConfigError("BenchmarkConfig: 1/(dt·output_rate_hz) must be an integer, "
+                              f"got {steps:g}")
 
     @property
     def substeps(self) -> int:
@@ -425,14 +538,14 @@ class BenchmarkConfig:
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> BenchmarkConfig:
-        """``default`` (≈ 5 h) or ``small`` (every maneuver and driver, ≈ 4 min)."""
+        """``default`` (≈ 5 h) or ``small`` (every maneuver and driver, ≈ 7 min)."""
         if name == "default":
             return cls(**overrides)
         if name == "small":
-            base = {"hours": 0.07, "scenarios_per_recording": 4, "max_scenario_duration": 30.0}
+            base = {"hours": 0.12, "scenarios_per_recording": 4, "max_scenario_duration": 30.0}
             base.update(overrides)
             return cls(**base)
-        raise ValueError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
+        raise ConfigError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
 
     def to_dict(self) -> dict[str, Any]:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -441,8 +554,3 @@ class BenchmarkConfig:
         out["variation"] = self.variation.to_dict()
         return out
 
-
-def _known_maneuvers() -> tuple[str, ...]:
-    from uahl.simulate.maneuvers import MANEUVERS
-
-    return tuple(MANEUVERS)

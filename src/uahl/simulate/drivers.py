@@ -17,7 +17,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from uahl.simulate.config import DEG, G, SimVehicle
+from uahl.signals import DEG, G
+from uahl.simulate.config import SimVehicle
 
 
 @dataclass(frozen=True)

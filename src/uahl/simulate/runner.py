@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from uahl.simulate.config import BenchmarkConfig, G
+from uahl.signals import G
+from uahl.simulate.config import BenchmarkConfig
 from uahl.simulate.drivers import DRIVERS, pure_pursuit, speed_control
 from uahl.simulate.maneuvers import DS, ScenarioPlan, ScenarioSpec
 from uahl.simulate.sensors import (
@@ -164,8 +165,9 @@ def simulate_batch(
                         g, row_dt)
         for d, pl, g in zip(drivers, plans, noise_rngs, strict=True)
     ])
-    preview_time = np.array([d.preview_time for d in drivers])
-    min_preview = np.array([d.min_preview for d in drivers])
+    preview_scale = np.array([pl.preview_scale for pl in plans])
+    preview_time = np.array([d.preview_time for d in drivers]) * preview_scale
+    min_preview = np.array([d.min_preview for d in drivers]) * preview_scale
     delay_rows = np.array([
         int(round(d.reaction_delay / row_dt)) if pl.closed_loop else 0
         for d, pl in zip(drivers, plans, strict=True)
@@ -178,6 +180,7 @@ def simulate_batch(
     mu = np.array([s.friction for s in specs])
     max_decel = np.array([d.max_decel for d in drivers]) * mu * G
     k_us = p.understeer_gradient()
+    lock = vehicle.max_steering_wheel_angle
 
     # CAN message ages per row and ring channel, (n_rows, n_channels, n).
     group_of = np.array([CAN_GROUPS.index(g) for g in RING_CHANNELS.values()])
@@ -305,7 +308,8 @@ def simulate_batch(
                 min_preview, DS, p.wheelbase,
             )
             steer_closed = p.steering_ratio * delta_pp * (1 + k_us * s.vx**2 / p.wheelbase)
-            command = np.where(closed, steer_closed, steer_prog[:, k]) + noise[:, k]
+            command = np.clip(np.where(closed, steer_closed, steer_prog[:, k]) + noise[:, k],
+                              -lock, lock)
             delay_buf[:, k % delay_buf.shape[1]] = command
             goal_prev = goal_next
             goal_next = delay_buf[cols, (k - delay_rows) % delay_buf.shape[1]]

@@ -22,8 +22,8 @@ Physics (facts file, ``../shared/docs/vehicle-facts.md``):
   the small roll-displacement term).
 - Roll: ``I_φ φ̈ = m h' (a_y cos φ + g sin φ) − K_φ φ − D_φ φ̇`` with ``K_φ`` set from the
   roll gradient (≈ 5 °/g).
-- Wheels: ``J ω̇ = T_drive − T_brake − R F_x − f_r F_z R``; rear-wheel drive through an
-  open differential (equal torque left/right). Integrated linearly-implicitly (the
+- Wheels: ``J ω̇ = T_drive − T_brake − R F_x − f_r F_z R``; rear- or front-wheel drive
+  (``SimVehicle.driven_axle``) through an open differential (equal torque left/right). Integrated linearly-implicitly (the
   tyre's slip stiffness enters the denominator), so the stiff wheel mode (time constant
   ``J v / (K_x R²)``, a few ms at low speed) is stable at the 2 ms step.
 - Body: ``m (v̇x − r vy) = ΣF_x − ½ρ c_d A vx|vx| + m g_x``, ``m (v̇y + r vx) = ΣF_y +
@@ -46,7 +46,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uahl.simulate.config import G, SimVehicle, VehicleVariation
+from uahl.signals import G
+from uahl.simulate.config import SimVehicle, VehicleVariation
 from uahl.simulate.tyres import combined_forces, relax
 
 V_FLOOR = 1.0
@@ -161,7 +162,10 @@ class TwoTrackModel:
         self.brake_gain = np.array(
             [[vehicle.brake_gain_front]] * 2 + [[vehicle.brake_gain_rear]] * 2
         )
-        self.drive_share = np.array([[0.0], [0.0], [0.5], [0.5]])
+        # Open differential on the driven axle: equal torque left and right.
+        front = vehicle.driven_axle == "front"
+        self.drive_share = np.array([[0.5 * front], [0.5 * front], [0.5 * (not front)],
+                                     [0.5 * (not front)]])
         self._cos = np.ones((4, n)) * col
         self._sin = np.zeros((4, n))
         if variations is not None and any(v.rear_steer_offset != 0 for v in variations):
@@ -230,7 +234,7 @@ class TwoTrackModel:
     ) -> StepOutputs:
         """Advance ``s`` in place by ``dt``.
 
-        ``drive_torque``: total rear-axle torque, N m (≥ 0); ``brake_pressure``: bar (≥ 0);
+        ``drive_torque``: total torque at the driven axle, N m (≥ 0); ``brake_pressure``: bar (≥ 0);
         ``mu``: road friction per scenario; ``wheel_brake_torque``: optional ``(4, n)``
         extra per-wheel brake torque, N m (the stability control's interventions).
         """
