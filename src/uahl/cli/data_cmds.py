@@ -18,12 +18,18 @@ def data() -> None:
 
 
 @data.command("inspect")
-@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("file", type=click.Path(path_type=Path))
 def inspect_cmd(file: Path) -> None:
     """Print duration, rate, channel ranges, gaps and problems of FILE.
 
+    On a dataset folder: its Table 2 condition shares next to ReV-StED's.
     Exits with status 2 and a one-line error when the file would not load as it is.
     """
+    if file.is_dir():
+        from uahl.data.conditions import condition_shares, shares_table
+
+        click.echo(shares_table(condition_shares(io.load_dataset(file)), file.name))
+        return
     report = inspect_file(file)
     click.echo(report.to_text())
     if report.error is not None:

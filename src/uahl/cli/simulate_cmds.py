@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from uahl.errors import UahlError
+from uahl.simulate.vehicles import VEHICLES
 
 
 @click.command("simulate")
@@ -25,22 +26,26 @@ from uahl.errors import UahlError
               show_default=True)
 @click.option("--include-truth", is_flag=True,
               help="Append the exact simulator states (sim_*) to every file.")
+@click.option("--vehicle", type=click.Choice(list(VEHICLES)), default=next(iter(VEHICLES)),
+              show_default=True,
+              help="The simulated car: " + "; ".join(f"{k}: {p.description}"
+                                                    for k, p in VEHICLES.items()) + ".")
 @click.option("--workers", type=click.IntRange(min=1), default=min(2, os.cpu_count() or 1),
               show_default=True, help="Processes.")
-def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_truth, workers):
-    """Simulate the benchmark: Smart Fortwo, 7 maneuvers, 5 drivers, dry and wet."""
+def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_truth, vehicle,
+             workers):
+    """Simulate the benchmark: the paper's maneuvers and a test-track day's low-speed driving,
+    5 drivers, dry and wet; prints its Table 2 condition shares next to ReV-StED's."""
     from tqdm import tqdm
 
+    from uahl.data.conditions import condition_shares, shares_table
     from uahl.simulate.benchmark import generate_benchmark_full, plan_scenarios, write_benchmark
-    from uahl.simulate.config import BenchmarkConfig
+    from uahl.simulate.vehicles import benchmark_config
 
     overrides = {"seed": seed, "raw_streams": raw_streams}
     if hours is not None:
         overrides["hours"] = hours
-    try:
-        config = BenchmarkConfig.preset(preset, **overrides)
-    except ValueError as exc:
-        raise UahlError(str(exc)) from exc
+    config = benchmark_config(preset, vehicle, **overrides)
     # Fail before minutes of simulation, not after, when the folder cannot be written.
     try:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
@@ -64,6 +69,7 @@ def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_tru
         f"({rows / config.output_rate_hz / 3600:.2f} h) to {out_dir} "
         f"(simulated in {simulated:.1f} s, total {time.perf_counter() - start:.1f} s)"
     )
+    click.echo(shares_table(condition_shares(bench.recordings), f"{vehicle}, seed {seed}"))
 
 
 COMMANDS: list[click.Command] = [simulate]

@@ -15,16 +15,21 @@ from uahl.simulate.config import (
     VehicleVariation,
 )
 from uahl.simulate.replay import replay
+from uahl.simulate.vehicles import VEHICLES, VehiclePreset, benchmark_config, vehicle_preset
 
 __all__ = [
     "BenchmarkConfig",
     "SensorParams",
     "SimVehicle",
     "TyreParams",
+    "VEHICLES",
     "VariationParams",
+    "VehiclePreset",
     "VehicleVariation",
+    "benchmark_config",
     "generate_benchmark",
     "generate_benchmark_full",
     "replay",
+    "vehicle_preset",
     "write_benchmark",
 ]

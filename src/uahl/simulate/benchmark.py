@@ -424,7 +424,7 @@ def write_benchmark(bench: Benchmark, out_dir: str | os.PathLike, *, file_format
     manifest = DatasetManifest(
         recordings=entries,
         seed=bench.config.seed,
-        vehicle=bench.config.vehicle.to_dict(),
+        vehicle={"name": bench.config.vehicle_name, **bench.config.vehicle.to_dict()},
         simulator={
             "generator": "uahl.simulate",
             "config": _jsonable(bench.config.to_dict()),

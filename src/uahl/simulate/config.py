@@ -442,20 +442,20 @@ PRESETS = ("default", "small")
 
 DEFAULT_MIX: dict[str, float] = {
     # at speed: the paper's maneuvers
-    "track": 0.17,
+    "track": 0.16,
     "double_lane_change": 0.05,
-    "step_steer": 0.05,
+    "step_steer": 0.045,
     "sine_with_dwell": 0.04,
-    "slalom": 0.04,
-    "constant_radius": 0.035,
-    "figure_eight": 0.015,
+    "slalom": 0.035,
+    "constant_radius": 0.025,
+    "figure_eight": 0.012,
     # the low-speed half of a test-track day
     "site_roads": 0.13,
-    "slow_circle": 0.15,
-    "stop_and_go": 0.11,
+    "slow_circle": 0.16,
+    "stop_and_go": 0.115,
     "slow_figure_eight": 0.09,
-    "slow_slalom": 0.055,
-    "slow_lane_change": 0.055,
+    "slow_slalom": 0.06,
+    "slow_lane_change": 0.06,
     "turnaround": 0.02,
 }
 """Shares of the total duration, planned so that the samples fall into Table 2's four

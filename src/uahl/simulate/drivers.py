@@ -7,7 +7,7 @@ the integration rate through the driver's steering-rate limit. Pure pursuit (fac
 command reaches the wheel after the driver's reaction delay (a ring buffer of commands).
 
 Speed control: ``F = m (k_p e + k_i ∫e)`` on the error to the reference speed read at
-the preview point, split into rear-axle drive torque (power- and traction-limited by the
+the preview point, split into driven-axle torque (power- and traction-limited by the
 vehicle) and brake pressure.
 """
 
@@ -125,7 +125,7 @@ def speed_control(
     vehicle: SimVehicle,
     feedforward: np.ndarray | float = 0.0,
 ) -> SpeedCommand:
-    """PI speed control split into drive torque (N m, rear axle) and brake pressure (bar).
+    """PI speed control split into drive torque (N m, driven axle) and brake pressure (bar).
 
     ``feedforward``: the reference's own acceleration, m/s² (known for time-based
     references, e.g. a replayed speed profile).

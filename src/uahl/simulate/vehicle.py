@@ -23,8 +23,9 @@ Physics (facts file, ``../shared/docs/vehicle-facts.md``):
 - Roll: ``I_φ φ̈ = m h' (a_y cos φ + g sin φ) − K_φ φ − D_φ φ̇`` with ``K_φ`` set from the
   roll gradient (≈ 5 °/g).
 - Wheels: ``J ω̇ = T_drive − T_brake − R F_x − f_r F_z R``; rear- or front-wheel drive
-  (``SimVehicle.driven_axle``) through an open differential (equal torque left/right). Integrated linearly-implicitly (the
-  tyre's slip stiffness enters the denominator), so the stiff wheel mode (time constant
+  (``SimVehicle.driven_axle``) through an open differential (equal torque left/right).
+  Integrated linearly-implicitly (the tyre's slip stiffness enters the denominator), so
+  the stiff wheel mode (time constant
   ``J v / (K_x R²)``, a few ms at low speed) is stable at the 2 ms step.
 - Body: ``m (v̇x − r vy) = ΣF_x − ½ρ c_d A vx|vx| + m g_x``, ``m (v̇y + r vx) = ΣF_y +
   m g_y``, ``I_z ṙ = Σ(x_i F_y,i − y_i F_x,i)``; semi-implicit (symplectic) Euler at 500 Hz.
