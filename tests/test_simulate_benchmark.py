@@ -40,7 +40,7 @@ def test_small_preset_covers_every_maneuver_and_driver_and_some_wet(small):
     assert wet and all(0.6 <= s.friction <= 0.7 for s in wet)
     assert all(0.95 <= s.friction <= 1.05 for s in specs if not s.wet)
     total = sum(len(r) for r in small.recordings) / 50.0
-    assert total == pytest.approx(0.07 * 3600, rel=0.02)
+    assert total == pytest.approx(small.config.hours * 3600, rel=0.02)
     # Scenarios tile each recording exactly, with their metadata.
     for rec in small.recordings:
         assert rec.scenarios[0].start == 0 and rec.scenarios[-1].stop == len(rec)
@@ -56,9 +56,9 @@ def test_no_nan_no_divergence_and_plausible_ranges(small):
             lo, hi = ch.plausible_si
             assert lo <= rec.inputs[:, j].min() and rec.inputs[:, j].max() <= hi, ch.key
         beta = rec.extra["sim_beta"]
-        assert np.abs(beta).max() < 20 * DEG
+        assert np.abs(beta).max() < 25 * DEG  # full lock: asin(l_r/R) ≈ 20°
         speed = rec.extra["sim_speed"]
-        assert 1.5 < speed.min() and speed.max() < 45.0
+        assert 1.0 < speed.min() and speed.max() < 45.0  # stop and go crawls at ≥ 1.5 m/s
         assert np.abs(rec.extra["sim_lat_acc_cog"]).max() < 1.05 * 9.81
 
 
@@ -263,20 +263,24 @@ def test_raw_streams_sync_back_to_the_50hz_rows():
 
 
 @pytest.mark.slow
-def test_default_benchmark_meets_the_issue_targets():
-    """≈ 5 h, ≥ 10 % of samples at |a_y| > 3 m/s², β beyond ±7.5° present but rare, no
-    divergence, the mix as configured (≈ 1 min on two cores)."""
-    cfg = BenchmarkConfig.preset("default")
+@pytest.mark.parametrize("seed", [0, 1])
+def test_default_benchmark_meets_the_issue_targets(seed):
+    """≈ 5 h in ReV-StED's shape: Table 2's condition shares and the |β| > 7.5° tail inside
+    the issue's ranges, no divergence, the mix as configured (≈ 1 min CPU per seed)."""
+    from uahl.data.conditions import TARGET_RANGES, condition_shares
+
+    cfg = BenchmarkConfig.preset("default", seed=seed)
     bench = generate_benchmark_full(cfg, workers=2)
     recs = bench.recordings
     hours = sum(len(r) for r in recs) / 50 / 3600
     assert hours == pytest.approx(5.0, rel=0.01)
-    ay = _cat(recs, "lateral_acceleration")
-    beta = np.rad2deg(np.concatenate([r.target for r in recs]))
-    assert np.mean(np.abs(ay) > 3.0) >= 0.10
-    assert 0 < np.mean(np.abs(beta) > 7.5) < 0.005
+    shares = condition_shares(recs).as_dict()
+    for key, (lo, hi) in TARGET_RANGES.items():
+        assert lo <= shares[key] <= hi, (key, shares[key])
     assert all(np.isfinite(r.inputs).all() for r in recs)
-    assert max(np.abs(r.extra["sim_beta"]).max() for r in recs) < 20 * DEG
+    # Full-lock circles reach the kinematic asin(l_r/R) ≈ 20°; a spin would go far beyond.
+    assert max(np.abs(r.extra["sim_beta"]).max() for r in recs) < 25 * DEG
+    assert min(r.extra["sim_vx"].min() for r in recs) > 0.5
     share = {}
     for r in recs:
         for sc in r.scenarios:

@@ -6,6 +6,7 @@ import numpy as np
 from click.testing import CliRunner
 
 from uahl.cli import main
+from uahl.simulate.config import MANEUVER_NAMES
 
 
 def test_simulate_command_writes_revsted_files_and_manifest(tmp_path):
@@ -31,8 +32,38 @@ def test_simulate_command_writes_revsted_files_and_manifest(tmp_path):
 
     specs = plan_scenarios(BenchmarkConfig.preset("small", hours=0.006, seed=11))
     assert rows == sum(round(s.duration * 50) for s in specs)
-    assert len(specs) == 7 and min(s.duration for s in specs) >= 10.0
+    assert len(specs) == len(MANEUVER_NAMES) and min(s.duration for s in specs) >= 10.0
     assert all(np.isfinite(r.inputs).all() and r.has_target for r in recs)
+    # The condition shares are printed next to ReV-StED's and they are this data's.
+    from uahl.data.conditions import condition_shares
+
+    shares = condition_shares(recs)
+    line = next(ln for ln in result.output.splitlines() if ln.startswith("c1:"))
+    assert f"{100 * shares.c1:.2f} %" in line and "50 %" in line
+    assert manifest["vehicle"]["name"] == "smart_fortwo"
+    inspect = CliRunner().invoke(main, ["data", "inspect", str(out)])
+    assert inspect.exit_code == 0, inspect.output
+    assert line in inspect.output
+    assert f"{100 * shares.c4:.2f} %" in inspect.output
+
+
+def test_simulate_vehicle_option_is_listed_and_named_in_the_manifest(tmp_path):
+    from uahl.simulate.vehicles import VEHICLES
+
+    help_text = CliRunner().invoke(main, ["simulate", "--help"]).output
+    assert all(name in help_text for name in VEHICLES)
+    out = tmp_path / "golf"
+    result = CliRunner().invoke(
+        main, ["simulate", "--preset", "small", "--hours", "0.003", "--seed", "2",
+               "--vehicle", "vw_golf", "--out", str(out), "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["vehicle"]["name"] == "vw_golf"
+    assert manifest["vehicle"]["driven_axle"] == "front"
+    golf = VEHICLES["vw_golf"].vehicle.params
+    assert manifest["vehicle"]["params"]["wheelbase"] == golf.wheelbase
+    bad = CliRunner().invoke(main, ["simulate", "--vehicle", "tractor", "--out", str(tmp_path)])
+    assert bad.exit_code == 2 and "tractor" in bad.output
 
 
 def test_simulate_rejects_a_bad_preset(tmp_path):

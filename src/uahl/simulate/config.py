@@ -453,7 +453,7 @@ DEFAULT_MIX: dict[str, float] = {
     "site_roads": 0.13,
     "slow_circle": 0.16,
     "stop_and_go": 0.115,
-    "slow_figure_eight": 0.09,
+    "slow_figure_eight": 0.088,
     "slow_slalom": 0.06,
     "slow_lane_change": 0.06,
     "turnaround": 0.02,

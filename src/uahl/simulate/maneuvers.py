@@ -35,7 +35,7 @@ The low-speed half of a test-track day (5–20 km/h, what ReV-StED's c1/c2 sampl
 - ``site_roads``: approach and return laps on the site's roads (25–40 km/h, junction
   turns of 6–12 m radius, stops at junctions).
 - ``stop_and_go``: queueing behind other test cars: accelerate to 8–25 km/h, cruise,
-  brake to a crawl (1.2–2 m/s), repeat.
+  brake to a crawl (1.5–2.2 m/s), repeat.
 - ``slow_slalom``: cones every 9–14 m at 2.5–5.3 m/s; ``slow_lane_change``: single lane
   changes of 3–3.5 m over 12–20 m at 10–20 km/h.
 
@@ -67,7 +67,7 @@ from uahl.simulate.drivers import DriverProfile
 DS = 0.5
 """Path sampling, m."""
 DRIVER_RATE_HZ = 50.0
-CRAWL_SPEED = 1.2
+CRAWL_SPEED = 1.5
 """m/s, the slowest the low-speed maneuvers drive (a 'stop' in stop and go): the Correvit's
 β and the slip definitions need motion."""
 ROBOT_STEER_RATE = 1200 * DEG
@@ -550,7 +550,7 @@ def stop_and_go(spec, driver, vehicle, rng) -> ScenarioPlan:
     v = np.empty(0)
     while len(v) < n:
         top = _pace(driver, 6.0 * KMH, 20.0 * KMH, rng)
-        stop = rng.uniform(CRAWL_SPEED, 2.0)
+        stop = rng.uniform(CRAWL_SPEED, 2.2)
         accel, decel = rng.uniform(1.0, 2.0), rng.uniform(1.0, 2.5)
         phases = [np.linspace(stop, top, int((top - stop) / accel * DRIVER_RATE_HZ) + 2),
                   np.full(int(rng.uniform(3.0, 10.0) * DRIVER_RATE_HZ), top),
