@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from uahl.errors import ConfigError
 from uahl.signals import G
 from uahl.simulate.config import BenchmarkConfig
 from uahl.simulate.drivers import DRIVERS, pure_pursuit, speed_control
@@ -26,7 +27,7 @@ from uahl.simulate.sensors import (
     ScenarioTiming,
     correvit_row_steps,
 )
-from uahl.simulate.vehicle import TwoTrackModel
+from uahl.simulate.vehicle import StepOutputs, TwoTrackModel
 
 RING = 32
 """Ring-buffer length in integration steps (64 ms ≥ the oldest CAN message a row uses)."""
@@ -128,6 +129,325 @@ def _steering_noise(n_rows: int, sigma: float, rng: np.random.Generator, dt: flo
     return lfilter([1.0], [1.0, -a], w)
 
 
+@dataclass
+class DriverTask:
+    """A batch's driver tasks and profiles as arrays over its ``n`` scenarios."""
+
+    path_x: np.ndarray
+    """(n, m) paths every DS metres, padded with their last point."""
+    path_y: np.ndarray
+    path_v: np.ndarray
+    """(n, m) reference speed along the path, m/s."""
+    steer_prog: np.ndarray
+    """(n, rows + 2) open-loop steering-wheel programs, rad."""
+    speed_prog: np.ndarray
+    """(n, rows + 2) time-based speed references, m/s."""
+    closed: np.ndarray
+    from_path: np.ndarray
+    noise: np.ndarray
+    """(n, rows + 2) the driver's slow steering wander, rad."""
+    preview_time: np.ndarray
+    min_preview: np.ndarray
+    delay_rows: np.ndarray
+    rate: np.ndarray
+    """Steering-wheel rate limit per integration step, rad."""
+    gain: np.ndarray
+    mu: np.ndarray
+    max_decel: np.ndarray
+    """m/s²."""
+
+
+def driver_task(specs: list[ScenarioSpec], plans: list[ScenarioPlan],
+                noise_rngs: list[np.random.Generator], config: BenchmarkConfig,
+                n_rows: int) -> DriverTask:
+    """Pad the plans to common shapes and tabulate each scenario's driver profile."""
+    dt, row_dt = config.dt, config.dt * config.substeps
+    drivers = [DRIVERS[s.driver] for s in specs]
+    path_x = _pad([pl.path_x for pl in plans], max(len(pl.path_x) for pl in plans))
+    scale = np.array([pl.preview_scale for pl in plans])
+    pairs = list(zip(drivers, plans, strict=True))
+    mu = np.array([s.friction for s in specs])
+    return DriverTask(
+        path_x=path_x,
+        path_y=_pad([pl.path_y for pl in plans], path_x.shape[1]),
+        path_v=_pad([pl.path_speed for pl in plans], path_x.shape[1]),
+        steer_prog=_pad([pl.steer_program for pl in plans], n_rows + 2),
+        speed_prog=_pad([pl.speed_program for pl in plans], n_rows + 2),
+        closed=np.array([pl.closed_loop for pl in plans]),
+        from_path=np.array([pl.speed_from_path for pl in plans]),
+        noise=np.stack([
+            _steering_noise(n_rows + 2,
+                            d.steering_noise * (1.0 if pl.closed_loop else 0.3) * pl.driver_noise,
+                            g, row_dt)
+            for (d, pl), g in zip(pairs, noise_rngs, strict=True)
+        ]),
+        preview_time=np.array([d.preview_time for d in drivers]) * scale,
+        min_preview=np.array([d.min_preview for d in drivers]) * scale,
+        delay_rows=np.array([int(round(d.reaction_delay / row_dt)) if pl.closed_loop else 0
+                             for d, pl in pairs]),
+        rate=np.array([pl.steer_rate_limit if pl.steer_rate_limit > 0 else d.steer_rate_limit
+                       for d, pl in pairs]) * dt,
+        gain=np.array([d.speed_gain for d in drivers]),
+        mu=mu,
+        max_decel=np.array([d.max_decel for d in drivers]) * mu * G,
+    )
+
+
+@dataclass
+class DriverState:
+    """What the driver carries from one 50 Hz decision to the next."""
+
+    goal_prev: np.ndarray
+    goal_next: np.ndarray
+    """Steering-wheel goals of the last two rows (interpolated between them per step)."""
+    delay_buf: np.ndarray
+    """(n, 32) ring of past steering commands: the reaction delay."""
+    path_index: np.ndarray
+    integral: np.ndarray
+    drive_cmd: np.ndarray
+    brake_cmd: np.ndarray
+
+    @classmethod
+    def zeros(cls, n: int) -> DriverState:
+        z = np.zeros(n)
+        return cls(z, z.copy(), np.zeros((n, 32)), np.zeros(n, dtype=np.intp), z.copy(),
+                   z.copy(), z.copy())
+
+
+def driver_decision(k: int, s, task: DriverTask, st: DriverState, vehicle,
+                    row_dt: float) -> None:
+    """Row ``k``: pure-pursuit steering with understeer compensation (or the open-loop
+    program), clipped to full lock, through the reaction delay; PI speed control on the
+    reference at the preview point."""
+    p = vehicle.params
+    n = len(task.mu)
+    cols = np.arange(n)
+    delta_pp, st.path_index = pure_pursuit(
+        s.x, s.y, s.psi, s.vx, task.path_x, task.path_y, st.path_index, task.preview_time,
+        task.min_preview, DS, p.wheelbase,
+    )
+    k_us = p.understeer_gradient()
+    steer_closed = p.steering_ratio * delta_pp * (1 + k_us * s.vx**2 / p.wheelbase)
+    lock = vehicle.max_steering_wheel_angle
+    command = np.clip(np.where(task.closed, steer_closed, task.steer_prog[:, k])
+                      + task.noise[:, k], -lock, lock)
+    width = st.delay_buf.shape[1]
+    st.delay_buf[:, k % width] = command
+    st.goal_prev = st.goal_next
+    st.goal_next = st.delay_buf[cols, (k - task.delay_rows) % width]
+    ahead = np.minimum(st.path_index + (task.preview_time * s.vx / DS).astype(np.intp),
+                       task.path_x.shape[1] - 1)
+    v_ref = np.where(task.from_path, task.path_v[cols, ahead], task.speed_prog[:, k])
+    error = v_ref - s.vx
+    st.integral = np.clip(st.integral + error * row_dt, -5.0, 5.0)
+    ff = np.where(task.from_path, 0.0,
+                  (task.speed_prog[:, k + 1] - task.speed_prog[:, k]) / row_dt)
+    cmd = speed_control(error, st.integral, s.vx, task.gain, task.max_decel, vehicle, ff)
+    st.drive_cmd, st.brake_cmd = cmd.drive_torque, cmd.brake_pressure
+
+
+@dataclass
+class SensorSchedule:
+    """Which integration step each 50 Hz row reads, per sensor."""
+
+    ages: np.ndarray
+    """(rows, ring channels, n) age in steps of the CAN message each row holds."""
+    corr_step: np.ndarray
+    imu_index: np.ndarray
+    imu_every: int
+    corr_age: np.ndarray
+    imu_age: np.ndarray
+    ref_phases: set[int]
+    """Step phases (mod substeps) at which the Correvit/IMU values are needed."""
+
+
+def sensor_schedule(timings: list[ScenarioTiming], n_rows: int, config: BenchmarkConfig
+                    ) -> SensorSchedule:
+    """CAN message ages per row and channel; the Correvit/IMU samples the rows pick.
+    Refuses timings older than the ring buffer (it would silently hand out newer values)."""
+    dt, sub = config.dt, config.substeps
+    group_of = np.array([CAN_GROUPS.index(g) for g in RING_CHANNELS.values()])
+    ages = np.zeros((n_rows, len(RING_CHANNELS), len(timings)), dtype=np.int64)
+    for i, t in enumerate(timings):
+        a = t.age_steps[:n_rows]
+        ages[: len(a), :, i] = a[:, group_of]
+        ages[len(a):, :, i] = a[-1, group_of]
+    corr_step, imu_index, imu_every = correvit_row_steps(n_rows, sub, dt, config.sensors)
+    row_steps = np.arange(n_rows) * sub
+    corr_age = row_steps - corr_step
+    imu_age = row_steps - imu_index * imu_every
+    oldest = max(int(ages.max(initial=0)), int(corr_age.max(initial=0)),
+                 int(imu_age.max(initial=0)))
+    if oldest >= RING:
+        raise ConfigError(
+            f"sensor messages up to {oldest * dt * 1e3:.0f} ms old exceed the {RING}-step "
+            f"({RING * dt * 1e3:.0f} ms) ring buffer: shorten SensorParams.can_periods or "
+            f"the latencies"
+        )
+    ref_phases = {int(a) % sub for a in np.concatenate([-corr_age[1:], -imu_age[1:]])}
+    return SensorSchedule(ages, corr_step, imu_index, imu_every, corr_age, imu_age,
+                          ref_phases)
+
+
+@dataclass
+class Actuators:
+    """Steering wheel (rate-limited towards the driver's goal) and the drive/brake lags."""
+
+    theta: np.ndarray
+    drive: np.ndarray
+    brake: np.ndarray
+
+    def step(self, frac: float, st: DriverState, rate: np.ndarray, dt: float) -> None:
+        goal = st.goal_prev + frac * (st.goal_next - st.goal_prev)
+        self.theta = self.theta + np.clip(goal - self.theta, -rate, rate)
+        self.drive = self.drive + dt / DRIVE_TIME_CONSTANT * (st.drive_cmd - self.drive)
+        self.brake = self.brake + dt / BRAKE_TIME_CONSTANT * (st.brake_cmd - self.brake)
+
+
+@dataclass
+class SensorFilters:
+    """First-order bandwidth of the yaw-rate and a_y sensors (the values CAN sends)."""
+
+    k_yaw: float
+    k_ay: float
+    position: tuple[float, float, float]
+    yaw: np.ndarray
+    ay: np.ndarray
+
+    @classmethod
+    def create(cls, sensors, dt: float, n: int) -> SensorFilters:
+        return cls(k_yaw=1 - np.exp(-2 * np.pi * sensors.yaw_rate_bandwidth_hz * dt),
+                   k_ay=1 - np.exp(-2 * np.pi * sensors.lat_acc_bandwidth_hz * dt),
+                   position=sensors.acc_sensor_position, yaw=np.zeros(n), ay=np.zeros(n))
+
+    def update(self, s, out, r_before: np.ndarray) -> None:
+        """Accelerometer at the ESC cluster: specific force (tyre forces / m, i.e. the CoG
+        a_y + g sin(bank)), lever arm, roll/gravity, roll acceleration."""
+        xs, ys, zs = self.position
+        ay_sensor = (out.ay_specific + out.yaw_acc * xs - r_before**2 * ys
+                     + G * np.sin(s.roll) - zs * out.roll_acc)
+        self.yaw = self.yaw + self.k_yaw * (s.r - self.yaw)
+        self.ay = self.ay + self.k_ay * (ay_sensor - self.ay)
+
+
+TRUTH_KEYS = ("beta", "vx", "vy", "yaw_rate", "lat_acc_cog", "long_acc", "roll", "x", "y",
+              "psi", "steering_wheel_angle", "speed", "bank")
+
+
+class Recorder:
+    """The 32-step ring buffer of sensor values and the 50 Hz rows taken from it."""
+
+    def __init__(self, n: int, n_rows: int, sched: SensorSchedule, config: BenchmarkConfig):
+        sensors, sub = config.sensors, config.substeps
+        self.sched, self.sub, self.n = sched, sub, n
+        self.cols = np.arange(n)
+        self.ring = np.zeros((RING, len(RING_CHANNELS), n))
+        self.ring_v = np.zeros((RING, 3, n))
+        self.chan_rows = np.arange(len(RING_CHANNELS))[:, None]
+        self.can = np.zeros((n_rows, len(RING_CHANNELS), n))
+        self.truth = {k: np.zeros((n_rows, n)) for k in TRUTH_KEYS}
+        self.corr = {k: np.zeros((n_rows, n)) for k in ("vx_poi", "vy_poi", "imu_yaw_rate")}
+        self.correvit_position = sensors.correvit_position
+        self.imu_position = sensors.imu_position
+        self.raw = config.raw_streams
+        if self.raw:
+            self.corr_vx = np.zeros((n_rows * sub, n), dtype=np.float64)
+            self.corr_vy = np.zeros_like(self.corr_vx)
+            n_imu = n_rows * sub // sched.imu_every
+            self.imu = {k: np.zeros((n_imu, n))
+                        for k in ("acc_x", "acc_y", "acc_z", "roll_rate", "yaw_rate")}
+
+    def push(self, j: int, s, filt: SensorFilters, act: Actuators, last) -> None:
+        """Step ``j``'s sensor values into the ring (and the raw streams)."""
+        jm = j % RING
+        self.ring[jm, 0] = filt.yaw
+        self.ring[jm, 1] = filt.ay
+        self.ring[jm, 2] = act.theta
+        self.ring[jm, 3:7] = s.omega
+        self.ring[jm, 7] = act.brake
+        self.ring[jm, 8] = s.speed
+        # Correvit / IMU values are needed only at the steps the rows pick (and for raw).
+        if self.raw or (j % self.sub) in self.sched.ref_phases or j < self.sub:
+            cx, cy, _ = self.correvit_position
+            vx_poi = s.vx - s.r * cy
+            vy_poi = s.vy + s.r * cx
+            self.ring_v[jm, 0] = vx_poi
+            self.ring_v[jm, 1] = vy_poi
+            self.ring_v[jm, 2] = s.r
+            if self.raw:
+                self.corr_vx[j] = vx_poi
+                self.corr_vy[j] = vy_poi
+                if j % self.sched.imu_every == 0:
+                    self._imu_sample(j // self.sched.imu_every, s, last)
+
+    def _imu_sample(self, q: int, s, last) -> None:
+        """Specific force at the IMU in the (rolled) body frame."""
+        ix, iy, _ = self.imu_position
+        imu = self.imu
+        imu["acc_x"][q] = last.ax_specific - last.yaw_acc * iy - s.r**2 * ix
+        imu["acc_y"][q] = (last.ay_specific + last.yaw_acc * ix - s.r**2 * iy
+                           + G * np.sin(s.roll))
+        imu["acc_z"][q] = G * np.cos(s.roll)
+        imu["roll_rate"][q] = s.roll_rate
+        imu["yaw_rate"][q] = s.r
+
+    def row(self, k: int, j: int, s, theta: np.ndarray, last, model: TwoTrackModel) -> None:
+        """Row ``k`` (at step ``j``): the CAN messages it holds, the Correvit/IMU samples
+        it picks and the exact states."""
+        sched = self.sched
+        self.can[k] = self.ring[(j - sched.ages[k]) % RING, self.chan_rows, self.cols]
+        jc = (j - sched.corr_age[k]) % RING
+        self.corr["vx_poi"][k] = self.ring_v[jc, 0]
+        self.corr["vy_poi"][k] = self.ring_v[jc, 1]
+        self.corr["imu_yaw_rate"][k] = self.ring_v[(j - sched.imu_age[k]) % RING, 2]
+        tr = self.truth
+        tr["beta"][k] = s.beta
+        tr["vx"][k] = s.vx
+        tr["vy"][k] = s.vy
+        tr["yaw_rate"][k] = s.r
+        tr["lat_acc_cog"][k] = last.ay
+        tr["long_acc"][k] = last.ax
+        tr["roll"][k] = s.roll
+        tr["x"][k] = s.x
+        tr["y"][k] = s.y
+        tr["psi"][k] = s.psi
+        tr["steering_wheel_angle"][k] = theta
+        tr["speed"][k] = s.speed
+        if model.slope_x is not None:
+            tr["bank"][k] = model.bank(s.psi)
+
+    def runs(self, specs, plans, n_rows_each: list[int], dt: float) -> list[ScenarioRun]:
+        """Cut the padded batch into one :class:`ScenarioRun` per scenario."""
+        names = list(RING_CHANNELS)
+        sub, sched = self.sub, self.sched
+        out = []
+        for i, (spec, plan) in enumerate(zip(specs, plans, strict=True)):
+            m = n_rows_each[i]
+            run = ScenarioRun(
+                spec=spec, plan=plan,
+                can={name: self.can[:m, c, i].copy() for c, name in enumerate(names)},
+                truth={key: v[:m, i].copy() for key, v in self.truth.items()},
+                correvit={**{key: v[:m, i].copy() for key, v in self.corr.items()},
+                          "step": sched.corr_step[:m], "imu_index": sched.imu_index[:m]},
+            )
+            if self.raw:
+                run.raw = {
+                    "correvit_vx_poi": self.corr_vx[: m * sub, i].copy(),
+                    "correvit_vy_poi": self.corr_vy[: m * sub, i].copy(),
+                    **{f"imu_{k}": v[: m * sub // sched.imu_every, i].copy()
+                       for k, v in self.imu.items()},
+                    "imu_period": np.array(sched.imu_every * dt),
+                }
+            out.append(run)
+        return out
+
+
+def _resting_outputs(n: int) -> StepOutputs:
+    z = np.zeros(n)
+    return StepOutputs(ax=z, ay=z, ax_specific=z, ay_specific=z, yaw_acc=z, roll_acc=z,
+                       fz=np.zeros((4, n)), delta=z)
+
+
 def simulate_batch(
     specs: list[ScenarioSpec],
     plans: list[ScenarioPlan],
@@ -138,236 +458,47 @@ def simulate_batch(
 ) -> list[ScenarioRun]:
     """Integrate all scenarios of one batch together.
 
-    ``on_progress(fraction)`` is called after every second of simulated data with the
-    fraction of this batch just done.
+    Per integration step: sensor values into the ring; at each 50 Hz row the row's
+    messages and states, then the driver's decision; actuators; the ESC (100 Hz); the
+    vehicle model; the sensor filters. ``on_progress(fraction)`` is called after every
+    second of simulated data with the fraction of this batch just done.
     """
-    vehicle, sensors = config.vehicle, config.sensors
-    p = vehicle.params
+    vehicle = config.vehicle
     n = len(specs)
     dt, sub = config.dt, config.substeps
     row_dt = dt * sub
     n_rows_each = [int(round(s.duration * config.output_rate_hz)) for s in specs]
     n_rows = max(n_rows_each)
-    drivers = [DRIVERS[s.driver] for s in specs]
-    cols = np.arange(n)
-
-    # Plans padded to common shapes.
-    path_x = _pad([pl.path_x for pl in plans], max(len(pl.path_x) for pl in plans))
-    path_y = _pad([pl.path_y for pl in plans], path_x.shape[1])
-    path_v = _pad([pl.path_speed for pl in plans], path_x.shape[1])
-    steer_prog = _pad([pl.steer_program for pl in plans], n_rows + 2)
-    speed_prog = _pad([pl.speed_program for pl in plans], n_rows + 2)
-    closed = np.array([pl.closed_loop for pl in plans])
-    from_path = np.array([pl.speed_from_path for pl in plans])
-    noise = np.stack([
-        _steering_noise(n_rows + 2,
-                        d.steering_noise * (1.0 if pl.closed_loop else 0.3) * pl.driver_noise,
-                        g, row_dt)
-        for d, pl, g in zip(drivers, plans, noise_rngs, strict=True)
-    ])
-    preview_scale = np.array([pl.preview_scale for pl in plans])
-    preview_time = np.array([d.preview_time for d in drivers]) * preview_scale
-    min_preview = np.array([d.min_preview for d in drivers]) * preview_scale
-    delay_rows = np.array([
-        int(round(d.reaction_delay / row_dt)) if pl.closed_loop else 0
-        for d, pl in zip(drivers, plans, strict=True)
-    ])
-    rate = np.array([
-        pl.steer_rate_limit if pl.steer_rate_limit > 0 else d.steer_rate_limit
-        for d, pl in zip(drivers, plans, strict=True)
-    ]) * dt
-    gain = np.array([d.speed_gain for d in drivers])
-    mu = np.array([s.friction for s in specs])
-    max_decel = np.array([d.max_decel for d in drivers]) * mu * G
-    k_us = p.understeer_gradient()
-    lock = vehicle.max_steering_wheel_angle
-
-    # CAN message ages per row and ring channel, (n_rows, n_channels, n).
-    group_of = np.array([CAN_GROUPS.index(g) for g in RING_CHANNELS.values()])
-    ages = np.zeros((n_rows, len(RING_CHANNELS), n), dtype=np.int64)
-    for i, t in enumerate(timings):
-        a = t.age_steps[:n_rows]
-        ages[: len(a), :, i] = a[:, group_of]
-        ages[len(a):, :, i] = a[-1, group_of]
-    corr_step, imu_index, imu_every = correvit_row_steps(n_rows, sub, dt, sensors)
-    row_steps = np.arange(n_rows) * sub
-    corr_age = row_steps - corr_step
-    imu_age = row_steps - imu_index * imu_every
-    oldest = max(int(ages.max(initial=0)), int(corr_age.max(initial=0)),
-                 int(imu_age.max(initial=0)))
-    if oldest >= RING:  # the ring buffer would silently hand out a newer value
-        raise ValueError(
-            f"sensor messages up to {oldest * dt * 1e3:.0f} ms old exceed the {RING}-step "
-            f"({RING * dt * 1e3:.0f} ms) ring buffer: shorten SensorParams.can_periods or "
-            f"the latencies"
-        )
-    cx, cy, _ = sensors.correvit_position
-    ref_phases = {int(a) % sub for a in np.concatenate([-corr_age[1:], -imu_age[1:]])}
+    task = driver_task(specs, plans, noise_rngs, config, n_rows)
+    sched = sensor_schedule(timings, n_rows, config)
+    rec = Recorder(n, n_rows, sched, config)
 
     model = TwoTrackModel(vehicle, n, [sp.variation for sp in specs])
     v0 = np.array([pl.initial_speed for pl in plans])
-    heading0 = np.arctan2(path_y[:, 1] - path_y[:, 0], path_x[:, 1] - path_x[:, 0])
-    s = model.initial_state(v0, x=path_x[:, 0], y=path_y[:, 0], psi=heading0)
-
-    theta = np.zeros(n)
-    goal_prev = np.zeros(n)
-    goal_next = np.zeros(n)
-    delay_buf = np.zeros((n, 32))
-    path_index = np.zeros(n, dtype=np.intp)
-    integral = np.zeros(n)
-    drive = np.zeros(n)
-    brake = np.zeros(n)
-    drive_cmd = np.zeros(n)
-    brake_cmd = np.zeros(n)
-    yaw_f = np.zeros(n)
-    ay_f = np.zeros(n)
-    ay_sensor = np.zeros(n)
-    k_yaw = 1 - np.exp(-2 * np.pi * sensors.yaw_rate_bandwidth_hz * dt)
-    k_ay = 1 - np.exp(-2 * np.pi * sensors.lat_acc_bandwidth_hz * dt)
-    xs, ys, zs = sensors.acc_sensor_position
-    last_ay = np.zeros(n)
-    last_yaw_acc = np.zeros(n)
-
-    ring = np.zeros((RING, len(RING_CHANNELS), n))
-    ring_v = np.zeros((RING, 3, n))
-    chan_rows = np.arange(len(RING_CHANNELS))[:, None]
-    can_out = np.zeros((n_rows, len(RING_CHANNELS), n))
-    truth_keys = ("beta", "vx", "vy", "yaw_rate", "lat_acc_cog", "long_acc", "roll", "x",
-                  "y", "psi", "steering_wheel_angle", "speed", "bank")
-    truth = {k: np.zeros((n_rows, n)) for k in truth_keys}
-    corr = {k: np.zeros((n_rows, n)) for k in ("vx_poi", "vy_poi", "imu_yaw_rate")}
-    raw = config.raw_streams
-    if raw:
-        ix, iy, _ = sensors.imu_position
-        corr_vx = np.zeros((n_rows * sub, n), dtype=np.float64)
-        corr_vy = np.zeros_like(corr_vx)
-        n_imu = n_rows * sub // imu_every
-        imu = {k: np.zeros((n_imu, n)) for k in ("acc_x", "acc_y", "acc_z", "roll_rate",
-                                                    "yaw_rate")}
-    last_ax = np.zeros(n)
-    last_ax_spec = np.zeros(n)
-    last_ay_spec = np.zeros(n)
+    heading0 = np.arctan2(task.path_y[:, 1] - task.path_y[:, 0],
+                          task.path_x[:, 1] - task.path_x[:, 0])
+    s = model.initial_state(v0, x=task.path_x[:, 0], y=task.path_y[:, 0], psi=heading0)
+    driver = DriverState.zeros(n)
+    act = Actuators(np.zeros(n), np.zeros(n), np.zeros(n))
+    filt = SensorFilters.create(config.sensors, dt, n)
+    last = _resting_outputs(n)
     esc_torque = np.zeros((4, n))
-
     report_every = int(config.output_rate_hz)  # rows (1 s of data)
 
     for j in range(n_rows * sub):
-        jm = j % RING
-        ring[jm, 0] = yaw_f
-        ring[jm, 1] = ay_f
-        ring[jm, 2] = theta
-        ring[jm, 3:7] = s.omega
-        ring[jm, 7] = brake
-        ring[jm, 8] = s.speed
-        # Correvit / IMU values are needed only at the steps the rows pick (and for raw).
-        if raw or (j % sub) in ref_phases or j < sub:
-            vx_poi = s.vx - s.r * cy
-            vy_poi = s.vy + s.r * cx
-            ring_v[jm, 0] = vx_poi
-            ring_v[jm, 1] = vy_poi
-            ring_v[jm, 2] = s.r
-        if raw:
-            corr_vx[j] = vx_poi
-            corr_vy[j] = vy_poi
-            if j % imu_every == 0:
-                q = j // imu_every
-                # Specific force at the IMU in the (rolled) body frame.
-                imu["acc_x"][q] = last_ax_spec - last_yaw_acc * iy - s.r**2 * ix
-                imu["acc_y"][q] = (last_ay_spec + last_yaw_acc * ix - s.r**2 * iy
-                                   + G * np.sin(s.roll))
-                imu["acc_z"][q] = G * np.cos(s.roll)
-                imu["roll_rate"][q] = s.roll_rate
-                imu["yaw_rate"][q] = s.r
+        rec.push(j, s, filt, act, last)
         if j % sub == 0:
             k = j // sub
-            idx = (j - ages[k]) % RING
-            can_out[k] = ring[idx, chan_rows, cols]
-            jc = (j - corr_age[k]) % RING
-            corr["vx_poi"][k] = ring_v[jc, 0]
-            corr["vy_poi"][k] = ring_v[jc, 1]
-            corr["imu_yaw_rate"][k] = ring_v[(j - imu_age[k]) % RING, 2]
-            tr = truth
-            tr["beta"][k] = s.beta
-            tr["vx"][k] = s.vx
-            tr["vy"][k] = s.vy
-            tr["yaw_rate"][k] = s.r
-            tr["lat_acc_cog"][k] = last_ay
-            tr["long_acc"][k] = last_ax
-            tr["roll"][k] = s.roll
-            tr["x"][k] = s.x
-            tr["y"][k] = s.y
-            tr["psi"][k] = s.psi
-            tr["steering_wheel_angle"][k] = theta
-            tr["speed"][k] = s.speed
-            if model.slope_x is not None:
-                tr["bank"][k] = model.bank(s.psi)
-
-            # Driver: steering.
-            delta_pp, path_index = pure_pursuit(
-                s.x, s.y, s.psi, s.vx, path_x, path_y, path_index, preview_time,
-                min_preview, DS, p.wheelbase,
-            )
-            steer_closed = p.steering_ratio * delta_pp * (1 + k_us * s.vx**2 / p.wheelbase)
-            command = np.clip(np.where(closed, steer_closed, steer_prog[:, k]) + noise[:, k],
-                              -lock, lock)
-            delay_buf[:, k % delay_buf.shape[1]] = command
-            goal_prev = goal_next
-            goal_next = delay_buf[cols, (k - delay_rows) % delay_buf.shape[1]]
-            # Driver: speed, from the reference at the preview point.
-            ahead = np.minimum(path_index + (preview_time * s.vx / DS).astype(np.intp),
-                               path_x.shape[1] - 1)
-            v_ref = np.where(from_path, path_v[cols, ahead], speed_prog[:, k])
-            error = v_ref - s.vx
-            integral = np.clip(integral + error * row_dt, -5.0, 5.0)
-            ff = np.where(from_path, 0.0, (speed_prog[:, k + 1] - speed_prog[:, k]) / row_dt)
-            cmd = speed_control(error, integral, s.vx, gain, max_decel, vehicle, ff)
-            drive_cmd, brake_cmd = cmd.drive_torque, cmd.brake_pressure
+            rec.row(k, j, s, act.theta, last, model)
+            driver_decision(k, s, task, driver, vehicle, row_dt)
             if on_progress is not None and k % report_every == report_every - 1:
                 on_progress(report_every / n_rows)
-
-        frac = (j % sub + 1) / sub
-        goal = goal_prev + frac * (goal_next - goal_prev)
-        theta = theta + np.clip(goal - theta, -rate, rate)
-        drive = drive + dt / DRIVE_TIME_CONSTANT * (drive_cmd - drive)
-        brake = brake + dt / BRAKE_TIME_CONSTANT * (brake_cmd - brake)
+        act.step((j % sub + 1) / sub, driver, task.rate, dt)
         r_before = s.r
         if j % ESC_EVERY == 0:  # the ESC controller runs at 100 Hz
-            esc_torque, esc_active = stability_control(s, theta, mu, model, esc_torque)
-        out = model.step(s, theta, np.where(esc_active, 0.0, drive), brake, mu, dt, esc_torque)
-        last_ax, last_ay = out.ax, out.ay
-        last_ax_spec, last_ay_spec = out.ax_specific, out.ay_specific
-        last_yaw_acc = out.yaw_acc
-        # Accelerometer at the ESC cluster: specific force (tyre forces / m, i.e. the CoG
-        # a_y + g sin(bank)), lever arm, roll/gravity, roll acceleration.
-        ay_sensor = (
-            out.ay_specific + out.yaw_acc * xs - r_before**2 * ys + G * np.sin(s.roll)
-            - zs * out.roll_acc
-        )
-        yaw_f = yaw_f + k_yaw * (s.r - yaw_f)
-        ay_f = ay_f + k_ay * (ay_sensor - ay_f)
-
-
-    names = list(RING_CHANNELS)
-    runs = []
-    for i, (spec, plan) in enumerate(zip(specs, plans, strict=True)):
-        m = n_rows_each[i]
-        run = ScenarioRun(
-            spec=spec,
-            plan=plan,
-            can={name: can_out[:m, c, i].copy() for c, name in enumerate(names)},
-            truth={key: v[:m, i].copy() for key, v in truth.items()},
-            correvit={
-                **{key: v[:m, i].copy() for key, v in corr.items()},
-                "step": corr_step[:m],
-                "imu_index": imu_index[:m],
-            },
-        )
-        if raw:
-            run.raw = {
-                "correvit_vx_poi": corr_vx[: m * sub, i].copy(),
-                "correvit_vy_poi": corr_vy[: m * sub, i].copy(),
-                **{f"imu_{k}": v[: m * sub // imu_every, i].copy() for k, v in imu.items()},
-                "imu_period": np.array(imu_every * dt),
-            }
-        runs.append(run)
-    return runs
+            esc_torque, esc_active = stability_control(s, act.theta, task.mu, model,
+                                                       esc_torque)
+        last = model.step(s, act.theta, np.where(esc_active, 0.0, act.drive), act.brake,
+                          task.mu, dt, esc_torque)
+        filt.update(s, last, r_before)
+    return rec.runs(specs, plans, n_rows_each, dt)
