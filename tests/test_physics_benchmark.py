@@ -1,4 +1,4 @@
-"""Physics on the simulator's benchmark (engineer B's uahl.simulate): slow integration test."""
+"""Physics on the simulator's benchmark (uahl.simulate): slow integration test."""
 
 from __future__ import annotations
 
@@ -20,7 +20,9 @@ def test_identification_and_vmms_on_simulated_benchmark():
     recordings = generate_benchmark(cfg)
     truth = cfg.vehicle.params
     train, val, _ = split_for_fit(recordings, seed=1)
-    ident = identify(train, config=IdentificationConfig(n_boot=20))
+    # Quasi-steady samples above 6 m/s: in the benchmark's slow tight circles the mean of
+    # the four wheel speeds over-reads the rear axle's speed and biases r_s by +3–6 %.
+    ident = identify(train, config=IdentificationConfig(n_boot=20, min_speed=6.0))
     assert ident.params.steering_ratio == pytest.approx(truth.steering_ratio, rel=0.03)
     assert ident.params.lr == pytest.approx(truth.lr, rel=0.05)
     fit = fit_vmm2(ident.params, train, val)

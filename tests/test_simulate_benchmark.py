@@ -145,10 +145,16 @@ def test_signals_are_quantised_like_the_real_sample(small):
 def test_reference_sideslip_is_correvit_like(small):
     target = np.concatenate([rec.target for rec in small.recordings])
     beta = np.concatenate([rec.extra["sim_beta"] for rec in small.recordings])
+    speed = np.concatenate([rec.extra["sim_speed"] for rec in small.recordings])
     err = np.rad2deg(target - beta)
-    # ±0.1° accuracy class; 6 ms latency adds a little in fast transients.
-    assert 0.01 < np.sqrt(np.mean(err**2)) < 0.1
-    assert np.abs(err).max() < 1.0
+    # ±0.1° accuracy class at speed; 6 ms latency adds a little in fast transients.
+    fast = speed > 5.0
+    assert 0.01 < np.sqrt(np.mean(err[fast] ** 2)) < 0.1
+    # Slower, the 0.01 m/s velocity noise per component is a larger angle: σ_β ≈ 0.01/v.
+    slow = ~fast
+    bound = np.rad2deg(np.sqrt(2) * 0.01 / speed[slow])
+    assert np.sqrt(np.mean((err[slow] / bound) ** 2)) < 1.5
+    assert np.abs(err[fast]).max() < 1.0
 
 
 def test_sign_conventions_are_iso(small):
