@@ -239,24 +239,39 @@ class TwoTrackModel:
         ``mu``: road friction per scenario; ``wheel_brake_torque``: optional ``(4, n)``
         extra per-wheel brake torque, N m (the stability control's interventions).
         """
-        veh = self.vehicle
-        tyre = veh.tyre
-        delta = steering_wheel_angle / veh.params.steering_ratio
+        tyre = self.vehicle.tyre
+        delta = steering_wheel_angle / self.vehicle.params.steering_ratio
+        v_long, v_lat, v_den = self.wheel_velocities(s, delta)
+        alpha_ss = -np.arctan(v_lat / v_den)
+        s.alpha = relax(s.alpha, alpha_ss, v_long, dt, tyre.relaxation_length)
+        kappa = (s.omega * self.radius - v_long) / v_den
+        fz = self.vertical_loads(s)
+        fx, fy, _ = combined_forces(s.alpha, kappa, fz, mu, self.c_alpha0, self.fz_rated, tyre)
+        torque = self.wheel_torques(fx, fz, drive_torque, brake_pressure, wheel_brake_torque)
+        self.integrate_wheels(s, torque, fz, v_den, dt)
+        acc = self.body_accelerations(s, fx, fy)
+        self.integrate_body(s, acc, dt)
+        return StepOutputs(**acc, fz=fz, delta=delta)
+
+    # -- the physics: pure functions of the state and the inputs ---------------------------
+
+    def wheel_velocities(self, s: VehicleState, delta: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Each wheel centre's velocity ``(vx − r y_i, vy + r x_i)`` in its own (steered)
+        frame: longitudinal, lateral and the floored slip denominator. Sets the wheels'
+        steer-angle cosines/sines used by :meth:`body_accelerations`."""
         d_fl, d_fr = self.wheel_steer(delta)
         cs, sn = self._cos, self._sin
         cs[0], cs[1] = np.cos(d_fl), np.cos(d_fr)
         sn[0], sn[1] = np.sin(d_fl), np.sin(d_fr)
-
         vxw = s.vx - s.r * self.yw
         vyw = s.vy + s.r * self.xw
         v_long = vxw * cs + vyw * sn
         v_lat = vyw * cs - vxw * sn
-        v_den = np.maximum(np.abs(v_long), V_FLOOR)
-        alpha_ss = -np.arctan(v_lat / v_den)
-        s.alpha = relax(s.alpha, alpha_ss, v_long, dt, tyre.relaxation_length)
-        kappa = (s.omega * self.radius - v_long) / v_den
+        return v_long, v_lat, np.maximum(np.abs(v_long), V_FLOOR)
 
-        # Vertical loads (roll-centre + elastic lateral transfer, quasi-static pitch).
+    def vertical_loads(self, s: VehicleState) -> np.ndarray:
+        """(4, n) F_z: static loads, roll-centre + elastic lateral transfer, quasi-static
+        pitch ``m a_x h / (2 l)`` per wheel (a_x, a_y low-passed), floored at 1 N."""
         roll_moment = self.k_roll * s.roll + self.d_roll * s.roll_rate
         may = self.m * s.ay_filt * self.h_rc
         dfz_f = (may * (self.lr / self.l) + self.chi_f * roll_moment) / self.tf
@@ -269,10 +284,11 @@ class TwoTrackModel:
         fz[2] = fs[2] + dfz_x - dfz_r
         fz[3] = fs[3] + dfz_x + dfz_r
         np.maximum(fz, 1.0, out=fz)
+        return fz
 
-        fx, fy, _ = combined_forces(s.alpha, kappa, fz, mu, self.c_alpha0, self.fz_rated, tyre)
-
-        # Wheel spin, linearly implicit in the slip stiffness.
+    def wheel_torques(self, fx, fz, drive_torque, brake_pressure, wheel_brake_torque):
+        """Net torque on each wheel: ``T_drive − T_brake − R F_x − f_r F_z R``, N m."""
+        tyre = self.vehicle.tyre
         torque = (
             self.drive_share * drive_torque
             - self.brake_gain * brake_pressure
@@ -280,10 +296,13 @@ class TwoTrackModel:
         )
         if wheel_brake_torque is not None:
             torque = torque - wheel_brake_torque
-        k_slip = tyre.long_stiffness_per_load * fz
-        denom = self.inertia + dt * self.radius**2 * k_slip / v_den
-        s.omega = np.maximum(s.omega + dt * torque / denom, 0.0)
+        return torque
 
+    def body_accelerations(self, s: VehicleState, fx: np.ndarray,
+                           fy: np.ndarray) -> dict[str, np.ndarray]:
+        """Tyre forces into the body frame; ``a = ΣF/m + g_road``, ``ṙ = M_z/I_z``, and
+        ``I_φ φ̈ = m h' (a_y,spec cos φ + g sin φ) − K_φ φ − D_φ φ̇``."""
+        cs, sn = self._cos, self._sin
         fxb = fx * cs - fy * sn
         fyb = fx * sn + fy * cs
         fx_tot = fxb.sum(axis=0) - self.drag * s.vx * np.abs(s.vx)
@@ -292,24 +311,34 @@ class TwoTrackModel:
         ax_spec = fx_tot / self.m
         ay_spec = fy_tot / self.m
         gx, gy = self.gravity(s.psi)
-        ax = ax_spec + gx
-        ay = ay_spec + gy
-        yaw_acc = mz / self.iz
+        roll_moment = self.k_roll * s.roll + self.d_roll * s.roll_rate
         roll_acc = (
             self.m * self.h_roll * (ay_spec * np.cos(s.roll) + G * np.sin(s.roll)) - roll_moment
-        ) / veh.roll_inertia
+        ) / self.vehicle.roll_inertia
+        return {"ax": ax_spec + gx, "ay": ay_spec + gy, "ax_specific": ax_spec,
+                "ay_specific": ay_spec, "yaw_acc": mz / self.iz, "roll_acc": roll_acc}
 
-        s.vx = s.vx + dt * (ax + s.r * s.vy)
-        s.vy = s.vy + dt * (ay - s.r * s.vx)
-        s.r = s.r + dt * yaw_acc
-        s.roll_rate = s.roll_rate + dt * roll_acc
+    # -- the integration -------------------------------------------------------------------
+
+    def integrate_wheels(self, s: VehicleState, torque: np.ndarray, fz: np.ndarray,
+                         v_den: np.ndarray, dt: float) -> None:
+        """``J ω̇ = T``, linearly implicit in the slip stiffness (stable stiff wheel mode)."""
+        k_slip = self.vehicle.tyre.long_stiffness_per_load * fz
+        denom = self.inertia + dt * self.radius**2 * k_slip / v_den
+        s.omega = np.maximum(s.omega + dt * torque / denom, 0.0)
+
+    @staticmethod
+    def integrate_body(s: VehicleState, acc: dict[str, np.ndarray], dt: float) -> None:
+        """Semi-implicit (symplectic) Euler: each update uses the states already advanced."""
+        s.vx = s.vx + dt * (acc["ax"] + s.r * s.vy)
+        s.vy = s.vy + dt * (acc["ay"] - s.r * s.vx)
+        s.r = s.r + dt * acc["yaw_acc"]
+        s.roll_rate = s.roll_rate + dt * acc["roll_acc"]
         s.roll = s.roll + dt * s.roll_rate
         s.psi = s.psi + dt * s.r
         c, si = np.cos(s.psi), np.sin(s.psi)
         s.x = s.x + dt * (s.vx * c - s.vy * si)
         s.y = s.y + dt * (s.vx * si + s.vy * c)
         k = dt / LOAD_TRANSFER_TIME_CONSTANT
-        s.ax_filt = s.ax_filt + k * (ax_spec - s.ax_filt)
-        s.ay_filt = s.ay_filt + k * (ay_spec - s.ay_filt)
-        return StepOutputs(ax=ax, ay=ay, ax_specific=ax_spec, ay_specific=ay_spec,
-                           yaw_acc=yaw_acc, roll_acc=roll_acc, fz=fz, delta=delta)
+        s.ax_filt = s.ax_filt + k * (acc["ax_specific"] - s.ax_filt)
+        s.ay_filt = s.ay_filt + k * (acc["ay_specific"] - s.ay_filt)
