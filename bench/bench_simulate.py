@@ -3,10 +3,12 @@
     python bench/bench_simulate.py [--workers 2] [--repeats 1] [--out /tmp/uahl_bench]
                                    [--figure docs/figures/benchmark_distribution.png]
 
-Prints wall time (simulation, then file writing), peak resident memory of this process
-and its workers, the per-step cost of the integrator for several batch sizes, and the
-benchmark's statistics: total duration, fraction |a_y| > 3 m/s², fraction |β| > 7.5°,
-mix by maneuver / driver / wet. The default dataset is written to ``--out`` (not the repo).
+Prints wall time (simulation, then file writing) and CPU time, peak resident memory of
+this process and its workers, the per-step cost of the integrator for several batch sizes,
+and the benchmark's statistics: Table 2's condition shares next to ReV-StED's (c1–c4,
+|a_y| > 3 m/s², |β| > 7.5°), mix by maneuver / driver / wet. ``--seeds 0 1`` generates
+several seeds (timing reported for the first). The default dataset is written to ``--out``
+(not the repo).
 """
 
 from __future__ import annotations
@@ -122,11 +124,29 @@ def figure(recordings, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    from uahl.data.conditions import REVSTED, condition_shares
 
     beta = np.rad2deg(np.concatenate([r.target for r in recordings]))
     ay = np.concatenate([r.channel("lateral_acceleration") for r in recordings])
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), dpi=90)
-    axes[0].hist(beta, bins=np.arange(-14, 14.01, 0.25), color="tab:blue",
+    v = np.concatenate([r.channel("speedometer") for r in recordings]) * 3.6
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), dpi=90)
+    h = axes[2].hist2d(v, np.abs(ay), bins=[np.arange(0, 131, 2.0), np.arange(0, 10.01, 0.2)],
+                       norm=LogNorm(), cmap="viridis",
+                       weights=np.full(len(v), 100.0 / len(v)))
+    fig.colorbar(h[3], ax=axes[2], label="share of samples [%]")
+    axes[2].axvline(20, color="w", lw=1)
+    axes[2].axhline(3, color="w", lw=1)
+    sh = condition_shares(recordings)
+    for key, (x, y) in {"c1": (2, 1.0), "c2": (2, 8.5), "c3": (70, 1.0),
+                        "c4": (70, 8.5)}.items():
+        axes[2].text(x, y, f"{key} {100 * getattr(sh, key):.1f} % (ReV-StED "
+                     f"{100 * REVSTED[key]:.0f} %)", color="w", fontsize=7,
+                     bbox={"facecolor": "k", "alpha": 0.4, "pad": 1})
+    axes[2].set_xlabel("v_s (speedometer) [km/h]")
+    axes[2].set_ylabel("|a_y| [m/s²]")
+    axes[0].hist(beta, bins=np.arange(-22, 22.01, 0.25), color="tab:blue",
                  weights=np.full(len(beta), 100.0 / len(beta)))
     axes[0].set_yscale("log")
     axes[0].axvline(-7.5, color="k", lw=0.8, ls="--")
@@ -139,8 +159,8 @@ def figure(recordings, path: Path) -> None:
     axes[1].axvline(-3, color="k", lw=0.8, ls="--")
     axes[1].axvline(3, color="k", lw=0.8, ls="--")
     axes[1].set_xlabel("a_y (onboard sensor, ISO sign) [m/s²]")
-    fig.suptitle(f"uahl default benchmark: {len(beta) / 50 / 3600:.2f} h, {len(beta):,} samples",
-                 fontsize=10)
+    fig.suptitle(f"uahl default benchmark: {len(beta) / 50 / 3600:.2f} h, {len(beta):,} samples"
+                 f" (|β| > 7.5°: {100 * sh.beta_tail:.2f} %)", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
@@ -193,6 +213,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--hours", type=float, default=5.0)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--vehicle", default="smart_fortwo")
     ap.add_argument("--out", type=Path, default=Path("/tmp/uahl_bench"))
     ap.add_argument("--figure", type=Path, default=None)
     ap.add_argument("--no-step-cost", action="store_true")
@@ -204,11 +226,14 @@ def main() -> None:
                     / "shared" / "data" / "revsted-sample" / "OBD_Sample.csv")
     args = ap.parse_args()
 
+    from uahl.data.conditions import condition_shares, shares_table
     from uahl.simulate.benchmark import generate_benchmark_full, write_benchmark
-    from uahl.simulate.config import BenchmarkConfig, VariationParams
+    from uahl.simulate.config import VariationParams
+    from uahl.simulate.vehicles import benchmark_config
 
     extra = {"variation": VariationParams.nominal()} if args.nominal else {}
-    cfg = BenchmarkConfig.preset("default", hours=args.hours, **extra)
+    cfg = benchmark_config("default", args.vehicle, hours=args.hours, seed=args.seeds[0],
+                           **extra)
     times = []
     bench = None
     cpu = []
@@ -228,6 +253,7 @@ def main() -> None:
           f"load average now {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"write CSV + manifest to {args.out}: {t_write:.1f} s")
     print(f"peak RSS: main process {own:.0f} MB, largest worker {children:.0f} MB")
+    print(shares_table(condition_shares(bench.recordings), f"seed {args.seeds[0]}"))
     for key, value in stats(bench.recordings).items():
         print(f"{key}: {value}")
     for key, value in variation_summary(bench.specs).items():
@@ -239,6 +265,12 @@ def main() -> None:
         for key, value in replay_figure(args.sample, args.replay_figure).items():
             print(f"replay {key}: {value:.3f}")
         print(f"figure: {args.replay_figure}")
+    for seed in args.seeds[1:]:
+        c0, t0 = _cpu_seconds(), time.perf_counter()
+        other = generate_benchmark_full(replace(cfg, seed=seed), workers=args.workers)
+        print(f"seed {seed}: {time.perf_counter() - t0:.1f} s wall, "
+              f"{_cpu_seconds() - c0:.1f} s CPU")
+        print(shares_table(condition_shares(other.recordings), f"seed {seed}"))
     if not args.no_step_cost:
         for n, (us, us_flat) in step_cost().items():
             print(f"step cost (median of 3), batch of {n:4d} scenarios: {us:7.1f} µs/step "
