@@ -139,11 +139,12 @@ def figure(recordings, path: Path) -> None:
     axes[2].axvline(20, color="w", lw=1)
     axes[2].axhline(3, color="w", lw=1)
     sh = condition_shares(recordings)
-    for key, (x, y) in {"c1": (2, 1.0), "c2": (2, 8.5), "c3": (70, 1.0),
-                        "c4": (70, 8.5)}.items():
-        axes[2].text(x, y, f"{key} {100 * getattr(sh, key):.1f} % (ReV-StED "
-                     f"{100 * REVSTED[key]:.0f} %)", color="w", fontsize=7,
-                     bbox={"facecolor": "k", "alpha": 0.4, "pad": 1})
+    for key, (x, y) in {"c1": (1, 0.3), "c2": (1, 9.2), "c3": (60, 0.3),
+                        "c4": (60, 9.2)}.items():
+        axes[2].text(x, y, f"{key} {100 * getattr(sh, key):.1f} %", color="w", fontsize=8,
+                     bbox={"facecolor": "k", "alpha": 0.5, "pad": 1})
+    axes[2].set_title("Table 2 conditions; ReV-StED: " + ", ".join(
+        f"{k} {100 * REVSTED[k]:.0f} %" for k in ("c1", "c2", "c3", "c4")), fontsize=8)
     axes[2].set_xlabel("v_s (speedometer) [km/h]")
     axes[2].set_ylabel("|a_y| [m/s²]")
     axes[0].hist(beta, bins=np.arange(-22, 22.01, 0.25), color="tab:blue",
