@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from uahl import signals
+from uahl.signals import G
 from uahl.simulate import BenchmarkConfig, generate_benchmark
 from uahl.simulate.benchmark import generate_benchmark_full, plan_scenarios, raw_streams_of
 from uahl.simulate.config import DEG, KMH, SimVehicle
@@ -59,7 +60,7 @@ def test_no_nan_no_divergence_and_plausible_ranges(small):
         assert np.abs(beta).max() < 25 * DEG  # full lock: asin(l_r/R) ≈ 20°
         speed = rec.extra["sim_speed"]
         assert 1.0 < speed.min() and speed.max() < 45.0  # stop and go crawls at ≥ 1.5 m/s
-        assert np.abs(rec.extra["sim_lat_acc_cog"]).max() < 1.05 * 9.81
+        assert np.abs(rec.extra["sim_lat_acc_cog"]).max() < 1.05 * G
 
 
 def test_lateral_acceleration_never_exceeds_the_scenario_friction(small):
@@ -68,7 +69,7 @@ def test_lateral_acceleration_never_exceeds_the_scenario_friction(small):
             ay = np.abs(rec.extra["sim_lat_acc_cog"][sc.start:sc.stop])
             # Quasi-steady limit μ g; the load-sensitive μ lets a lightly loaded tyre
             # exceed μ by a few per cent for a moment.
-            assert ay.max() <= 1.08 * sc.friction * 9.81, sc.scenario_id
+            assert ay.max() <= 1.08 * sc.friction * G, sc.scenario_id
 
 
 def test_lateral_acceleration_is_v_times_beta_dot_plus_yaw_rate(small):
@@ -91,7 +92,7 @@ def test_lateral_acceleration_is_v_times_beta_dot_plus_yaw_rate(small):
             bank = rec.extra["sim_bank"][s]
             if np.abs(ay).max() > 2:
                 assert np.corrcoef(roll, ay)[0, 1] > 0.9  # rolls outward (positive, left turn)
-            resid = meas - (ay + 9.81 * np.sin(roll + bank))
+            resid = meas - (ay + G * np.sin(roll + bank))
             resid -= np.mean(resid)  # the per-scenario bias
             assert np.sqrt(np.mean(resid**2)) < 0.08 + 0.03 * np.abs(ay).max()
             if np.abs(ay).max() > 3.0:

@@ -159,40 +159,39 @@ def apply_can_sensors(
             rng.normal(0.0, sigma, (n_msgs[g[group]], k))
 
     out = np.zeros((n, signals.N_INPUTS))
-    col = signals.IDX
 
     yaw_bias = rng.uniform(-1, 1) * sensors.yaw_rate_bias_max
     yaw = _per_message(can["yaw_rate"] + yaw_bias, idx[:, g["yaw_rate"]],
                        noise("yaw_rate", sensors.yaw_rate_noise))
-    out[:, col["yaw_rate"]] = _quantise(yaw, sensors.yaw_rate_resolution)
+    out[:, signals.I_YAW_RATE] = _quantise(yaw, sensors.yaw_rate_resolution)
 
     ay_bias = rng.uniform(-1, 1) * sensors.lat_acc_bias_max
     ay = _per_message(can["lat_acc"] + ay_bias, idx[:, g["lateral_acceleration"]],
                       noise("lateral_acceleration", sensors.lat_acc_noise))
-    out[:, col["lateral_acceleration"]] = _quantise(ay, sensors.lat_acc_resolution)
+    out[:, signals.I_LAT_ACC] = _quantise(ay, sensors.lat_acc_resolution)
 
     sw_offset = rng.uniform(-1, 1) * sensors.steering_offset_max
     sw = _per_message(can["steering_wheel_angle"] + sw_offset,
                       idx[:, g["steering_wheel_angle"]],
                       noise("steering_wheel_angle", sensors.steering_noise))
-    out[:, col["steering_wheel_angle"]] = _quantise(sw, sensors.steering_resolution)
+    out[:, signals.I_STEERING] = _quantise(sw, sensors.steering_resolution)
 
     radius = vehicle.params.wheel_radius
     wheel_noise = noise("wheel_speeds", sensors.wheel_speed_noise, 4)
     wi = idx[:, g["wheel_speeds"]]
-    for w, (key, corner) in enumerate(zip(signals.WHEEL_SPEED_KEYS, ("fl", "fr", "rl", "rr"),
-                                         strict=True)):
+    for w, (column, corner) in enumerate(zip(signals.I_WHEELS, ("fl", "fr", "rl", "rr"),
+                                            strict=True)):
         v = can[f"omega_{corner}"] * radius * (1 + calibration.radius_error[w])
         v = v + wheel_noise[wi, w]
-        out[:, col[key]] = np.maximum(_quantise(v, sensors.wheel_speed_resolution), 0.0)
+        out[:, column] = np.maximum(_quantise(v, sensors.wheel_speed_resolution), 0.0)
 
     offset = rng.uniform(*sensors.brake_pressure_offset_range)
     bp = _per_message(can["brake_pressure"] + offset, idx[:, g["brake_pressure"]],
                       noise("brake_pressure", sensors.brake_pressure_noise))
-    out[:, col["brake_pressure"]] = np.maximum(_quantise(bp, sensors.brake_pressure_resolution),
+    out[:, signals.I_BRAKE] = np.maximum(_quantise(bp, sensors.brake_pressure_resolution),
                                                0.0)
 
-    out[:, col["speedometer"]] = speedometer(
+    out[:, signals.I_SPEEDOMETER] = speedometer(
         can["speed"], true_speed, idx[:, g["speedometer"]], n_msgs[g["speedometer"]],
         sensors, calibration,
     )
