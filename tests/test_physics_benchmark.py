@@ -20,15 +20,16 @@ def test_identification_and_vmms_on_simulated_benchmark():
     recordings = generate_benchmark(cfg)
     truth = cfg.vehicle.params
     train, val, _ = split_for_fit(recordings, seed=1)
-    # Quasi-steady samples above 6 m/s: in the benchmark's slow tight circles the mean of
-    # the four wheel speeds over-reads the rear axle's speed and biases r_s by +3–6 %.
-    ident = identify(train, config=IdentificationConfig(n_boot=20, min_speed=6.0))
+    ident = identify(train, config=IdentificationConfig(n_boot=20))
     assert ident.params.steering_ratio == pytest.approx(truth.steering_ratio, rel=0.03)
     assert ident.params.lr == pytest.approx(truth.lr, rel=0.05)
     fit = fit_vmm2(ident.params, train, val)
     ok = [r for r in recordings if np.max(np.abs(r.target)) < np.deg2rad(45)]  # no spin
     q = vmm_quality(ok, vmm_outputs(ok, ident.params, fit.model))
     vmm1, vmm2 = q["VMM-1"], q["VMM-2"]
-    # the paper's pattern: VMM-1 fails at high lateral acceleration, VMM-2 does not
+    # The paper's pattern (Table 1/2: VMM-1 0.41° overall, 1.95° in c4; VMM-2 0.25°,
+    # 0.48°): VMM-1 fails at high lateral acceleration, VMM-2 does not, and with
+    # ReV-StED's condition mix VMM-2 is better overall by a factor of ≈ 0.6, not more.
     assert vmm1["c4"]["mae"] > 3 * vmm1["c3"]["mae"]
-    assert vmm2["all"]["mae"] < 0.5 * vmm1["all"]["mae"]
+    assert vmm2["c4"]["mae"] < 0.5 * vmm1["c4"]["mae"]
+    assert vmm2["all"]["mae"] < 0.8 * vmm1["all"]["mae"]
