@@ -1,22 +1,27 @@
 """VMM-1 / VMM-2 quality on a simulated benchmark (test split) and on the real sample.
 
-    .venv/bin/python bench/eval_vmm_quality.py [--hours 1.0] [--seed 0] [--data DIR]
+    python bench/eval_vmm_quality.py [--hours 1.0] [--seed 0] [--data DIR]
         [--figure docs/figures/physics_hypothesis1.png]
 
 Procedure (what a user without the true parameters would do): seeded scenario split
 70:10:20 (uahl.data.splits); identify r_s, l_r, C_f, C_r on the training scenarios;
-fit VMM-2's R on train and Q on validation for both measurement variants; report MAE,
-MSE, MaxE (deg) on the test scenarios overall and in Table 2's conditions, plus
-Hypothesis 1 on the test scenarios. The real sample: identified on itself (20 s only).
+fit VMM-2's R on train and Q on validation for the three measurement variants; report MAE,
+MSE, MaxE (deg) on the test scenarios overall and in Table 2's conditions, Spearman(δ, |e|)
+of δ_vm1, δ_vm2 and δ_vm2_adaptive, and Hypothesis 1 on the test scenarios. The real
+sample (``$UAHL_SHARED/data/revsted-sample``, default ../shared from the repository):
+identified on itself (20 s only), scored with the identified steering offset θ_0 and with
+θ_0 = 0.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
 
 from uahl.data.io import load_dataset, read_recording
 from uahl.data.splits import split_scenarios
@@ -28,10 +33,23 @@ from uahl.physics.quality import errors_deg, format_table
 from uahl.physics.vmm1 import vmm1
 from uahl.signals import IDX
 
-SAMPLE = Path(__file__).parents[2] / "shared" / "data" / "revsted-sample" / "OBD_Sample.csv"
+SHARED = Path(os.environ.get("UAHL_SHARED", Path(__file__).parents[2] / "shared"))
+SAMPLE = SHARED / "data" / "revsted-sample" / "OBD_Sample.csv"
 
 
 MAX_VALID_BETA = np.deg2rad(45.0)
+
+
+def uncertainty_spearman(recs, outs) -> dict[str, float]:
+    """Spearman rank correlation of each VMM uncertainty with its model's |error|."""
+    truth = np.concatenate([r.target for r in recs])
+    cat = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+    e1, e2 = np.abs(cat["beta_vm1"] - truth), np.abs(cat["beta_vm2"] - truth)
+    return {
+        "delta_vm1": float(spearmanr(cat["delta_vm1"], e1).statistic),
+        "delta_vm2": float(spearmanr(cat["delta_vm2"], e2).statistic),
+        "delta_vm2_adaptive": float(spearmanr(cat["delta_vm2_adaptive"], e2).statistic),
+    }
 
 
 def scenario_recordings(recordings, ids):
@@ -73,6 +91,8 @@ def evaluate(train, val, test, label: str, figure: str | None = None) -> None:
         if not results:
             results["VMM-1"] = q["VMM-1"]
         results[f"VMM-2 ({name})"] = q["VMM-2"]
+        rho = uncertainty_spearman(test, outs)
+        print("  Spearman(δ, |e|) on test: " + ", ".join(f"{k} {v:.3f}" for k, v in rho.items()))
     print(f"test: {sum(len(r) for r in test)} samples, {len(test)} scenarios")
     print(format_table(results))
     parts = []
@@ -124,25 +144,50 @@ def main() -> None:
     else:
         print("\n(no scenario with reference |β| > 45°: nothing to leave out)")
     if SAMPLE.exists():
-        rec = read_recording(SAMPLE)
-        ident = identify([rec], config=IdentificationConfig(n_boot=50))
-        from uahl.physics.api import split_for_fit
+        real_sample(read_recording(SAMPLE))
+    else:
+        print(f"\n(real sample not found at {SAMPLE}; set UAHL_SHARED)")
 
-        tr, va, how = split_for_fit([rec])
-        fit = fit_vmm2(ident.params, tr, va)
-        print(f"\n== real sample ({how}; parameters identified on the whole 20 s)")
-        print(ident.report())
-        results = {}
-        for name, model in fit.variants.items():
-            outs = vmm_outputs([rec], ident.params, model)
-            if not results:
-                results["VMM-1"] = errors_deg(
-                    rec.target, outs[0]["beta_vm1"], rec.inputs[:, 0], rec.inputs[:, 3]
-                )
-            results[f"VMM-2 ({name})"] = errors_deg(
-                rec.target, outs[0]["beta_vm2"], rec.inputs[:, 0], rec.inputs[:, 3]
-            )
-        print(format_table(results))
+
+def variant_errors(params, train, val, test, label: str) -> dict:
+    """VMM-1 and every fitted VMM-2 variant on ``test``, VMM-2 fitted on train/val."""
+    fit = fit_vmm2(params, train, val)
+    truth = np.concatenate([r.target for r in test])
+    vs = np.concatenate([r.inputs[:, IDX["speedometer"]] for r in test])
+    ay = np.concatenate([r.inputs[:, IDX["lateral_acceleration"]] for r in test])
+    results = {}
+    for name, model in fit.variants.items():
+        outs = vmm_outputs(test, params, model)
+        if not results:
+            beta1 = np.concatenate([o["beta_vm1"] for o in outs])
+            results[f"VMM-1 {label}"] = errors_deg(truth, beta1, vs, ay)
+        beta2 = np.concatenate([o["beta_vm2"] for o in outs])
+        results[f"VMM-2 ({name}) {label}"] = errors_deg(truth, beta2, vs, ay)
+        rho = uncertainty_spearman(test, outs)
+        print(f"  {label} {name}: Spearman(δ, |e|) "
+              + ", ".join(f"{k} {v:.3f}" for k, v in rho.items()))  # fmt: skip
+    print(f"{label}: VMM-2 validation MAE (deg) {fit.validation_mae_deg} -> "
+          f"{fit.model.config.measurement}")  # fmt: skip
+    return results
+
+
+def real_sample(rec) -> None:
+    """Identified on the whole 20 s; VMM-2 noise on its first 70 %; scored on all of it,
+    with the identified steering offset θ_0 applied and with θ_0 = 0 (the models before
+    the offset was applied)."""
+    from uahl.physics.api import split_for_fit
+
+    ident = identify([rec], config=IdentificationConfig(n_boot=50))
+    tr, va, how = split_for_fit([rec])
+    print(f"\n== real sample ({how}; parameters identified on the whole 20 s)")
+    print(ident.report())
+    results = {}
+    for label, params in (
+        ("[θ0]", ident.params),
+        ("[θ0=0]", ident.params.with_(steering_offset=0.0)),
+    ):
+        results.update(variant_errors(params, tr, va, [rec], label))
+    print(format_table(results))
 
 
 if __name__ == "__main__":

@@ -6,7 +6,15 @@ from pathlib import Path
 
 import click
 
-from uahl.data import io
+from uahl.cli._options import OutPath
+from uahl.cli.vehicle_log_cmds import (
+    VEHICLE_LOG_COMMANDS,
+    inspect_vehicle_log,
+    is_vehicle_log,
+    read_input,
+    vehicle_log_options,
+)
+from uahl.data import io, resample
 from uahl.data.inspect import inspect_file
 from uahl.data.splits import split_scenarios, write_split
 from uahl.errors import UahlError
@@ -19,7 +27,8 @@ def data() -> None:
 
 @data.command("inspect")
 @click.argument("file", type=click.Path(path_type=Path))
-def inspect_cmd(file: Path) -> None:
+@vehicle_log_options
+def inspect_cmd(file: Path, channel_map: Path | None, dbc: Path | None, gaps: str) -> None:
     """Print duration, rate, channel ranges, gaps and problems of FILE.
 
     On a dataset folder: its Table 2 condition shares next to ReV-StED's.
@@ -30,6 +39,8 @@ def inspect_cmd(file: Path) -> None:
 
         click.echo(shares_table(condition_shares(io.load_dataset(file)), file.name))
         return
+    if channel_map is not None or is_vehicle_log(file):  # docs/vehicle-logs.md
+        return inspect_vehicle_log(file, channel_map, dbc, gaps)
     report = inspect_file(file)
     click.echo(report.to_text())
     if report.error is not None:
@@ -38,7 +49,7 @@ def inspect_cmd(file: Path) -> None:
 
 @data.command("convert")
 @click.argument("source", type=click.Path(dir_okay=False, path_type=Path))
-@click.argument("target", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("target", type=OutPath("file"))
 @click.option(
     "--fill-gaps",
     is_flag=True,
@@ -51,12 +62,36 @@ def inspect_cmd(file: Path) -> None:
     show_default=True,
     help="canonical: SI columns named by the signal keys; revsted: dataset names and units.",
 )
-def convert_cmd(source: Path, target: Path, fill_gaps: bool, schema: str) -> None:
+@click.option(
+    "--resample",
+    "rate_hz",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Put the recording on a regular grid at this rate (Hz), each grid time taking the "
+    "closest preceding sample (uahl.data.resample).",
+)
+@vehicle_log_options
+def convert_cmd(
+    source: Path,
+    target: Path,
+    fill_gaps: bool,
+    schema: str,
+    rate_hz: float | None,
+    channel_map,
+    dbc,
+    gaps,
+) -> None:
     """Read SOURCE (ReV-StED or canonical, CSV or Parquet) and write TARGET.
 
-    The output format follows TARGET's suffix (.csv or .parquet); written atomically.
+    The output format follows TARGET's suffix (.csv or .parquet); written atomically
+    (an existing TARGET is replaced; a folder is refused, see uahl.cli._options).
+    SOURCE may be an MDF4/BLF/ASC vehicle log read through --map (and --dbc).
     """
-    rec = io.read_recording(source, fill_gaps=fill_gaps)
+    rec = read_input(source, channel_map, dbc, gaps, fill_gaps=fill_gaps)
+    if rate_hz is not None:
+        rec, _ = resample(rec, rate_hz)
+    for note in rec.notes:
+        click.echo(f"note: {note}")
     writer = io.write_canonical if schema == "canonical" else io.write_revsted
     try:
         writer(rec, target)
@@ -69,7 +104,7 @@ def convert_cmd(source: Path, target: Path, fill_gaps: bool, schema: str) -> Non
 
 @data.command("split")
 @click.argument("dataset", type=click.Path(file_okay=False, path_type=Path))
-@click.argument("output", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("output", type=OutPath("file"))
 @click.option("--seed", type=int, default=0, show_default=True)
 def split_cmd(dataset: Path, output: Path, seed: int) -> None:
     """Split the scenarios of DATASET 70/10/20 by duration and write the OUTPUT manifest."""
@@ -86,5 +121,8 @@ def split_cmd(dataset: Path, output: Path, seed: int) -> None:
     )
     click.echo(f"wrote {output}: {parts} of {total:.1f} s")
 
+
+for _command in VEHICLE_LOG_COMMANDS:
+    data.add_command(_command)
 
 COMMANDS: list[click.Command] = [data]

@@ -1,4 +1,5 @@
-"""Estimating VMM-2's noise covariances R and Q from data (SPEC "VMM-2": not hand-typed).
+"""Estimating VMM-2's noise covariances R and Q from data (estimated, not hand-typed:
+docs/physics.md, "Design decisions").
 
 Procedure (:func:`fit_vmm2`):
 
@@ -7,17 +8,19 @@ Procedure (:func:`fit_vmm2`):
    :func:`uahl.physics.vmm1.wheel_speeds_consistent`), here and in step 2.
    R_ββ = mean((β̃ − β)²), the mean squared error of the rough measurement against the
    reference β (bias included: the filter treats it as noise, so its full size counts).
-   R_ψψ: against the true yaw rate when a recording carries one (``extra["sim_yaw_rate"]``,
-   simulated data); otherwise from consistency — the white-noise variance of ψ̇_obd from
-   its second differences, σ² = mean(Δ²ψ̇²) / 6 (a smooth signal's Δ² at 50 Hz is
-   negligible; Var Δ²w = 6σ² for white w; extreme 0.5 % left out).
+   R_ψψ: from the onboard yaw rate alone — the white-noise variance of ψ̇_obd from its
+   second differences, σ² = mean(Δ²ψ̇²) / 6 (a smooth signal's Δ² at 50 Hz is
+   negligible; Var Δ²w = 6σ² for white w; extreme 0.5 % left out). Never from a
+   simulator's true yaw rate, even when a recording carries one: the model must be the
+   same whether recordings come from memory or from files (docs/physics.md).
    R is diagonal (the two sensors are separate).
 2. **Q by minimising the validation error.** Q = diag(q_β, q_ψ) per step; log10 q on a
    coarse grid, then Nelder-Mead from the best grid point. Objective ``"mse"``: mean squared
    β error on the validation scenarios (needs β); ``"nll"``: the innovation negative
    log-likelihood (needs only onboard signals).
-3. **Measurement variant** (``"paper"`` Eq. 6 or ``"steady_state"``): both are fitted; the
-   one with the lower validation MAE of β is the default (both are reported).
+3. **Measurement variant** (``"paper"`` Eq. 6 as printed, ``"paper_fitted"`` Eq. 6 with a
+   gain and offset fitted on the training split, or ``"steady_state"``): all are fitted;
+   the one with the lower validation MAE of β is the default (all are reported).
 
 P0 = R. The result is a :class:`uahl.physics.vmm2.Vmm2` whose JSON holds Q, R, P0 and this
 procedure's record (objective values, sample counts).
@@ -26,20 +29,20 @@ procedure's record (objective values, sample counts).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import minimize
 
 from uahl.data.recording import Recording
-from uahl.errors import DataError
+from uahl.errors import ConfigError, DataError
 from uahl.physics.params import VehicleParams
-from uahl.physics.vmm1 import _YAW, wheel_speeds_consistent
+from uahl.physics.vmm1 import vehicle_speed, wheel_speeds_consistent
 from uahl.physics.vmm2 import MEASUREMENTS, PreparedBatch, Vmm2, Vmm2Config, Vmm2Noise
-from uahl.signals import DEG
+from uahl.physics.vmm2.measurement import fit_paper_gain
+from uahl.signals import DEG, I_YAW_RATE
 
-YAW_TRUTH_KEYS = ("sim_yaw_rate", "yaw_rate_true")
-"""Names under which a recording's ``extra`` may carry the true yaw rate (simulator)."""
+OBJECTIVES = ("mse", "nll")
 
 
 def yaw_rate_noise_variance(yaw_rates: Sequence[np.ndarray]) -> float:
@@ -68,15 +71,8 @@ def estimate_r(model: Vmm2, train: Sequence[Recording]) -> tuple[tuple[float, fl
     if err.size < 10:
         raise DataError("estimating R: fewer than 10 samples with consistent wheel speeds")
     r_bb = float(np.mean(err**2))
-    key = next((k for k in YAW_TRUTH_KEYS if all(k in r.extra for r in train)), None)
-    if key is not None:
-        yaw_err = np.concatenate(
-            [(r.inputs[:, _YAW] - r.extra[key])[k] for r, k in zip(train, ok, strict=True)]
-        )
-        r_yy, how = float(np.mean(yaw_err**2)), "mean squared error against the true yaw rate"
-    else:
-        r_yy = yaw_rate_noise_variance([r.inputs[:, _YAW] for r in train])
-        how = "white-noise variance from second differences of the measured yaw rate"
+    r_yy = yaw_rate_noise_variance([r.inputs[:, I_YAW_RATE] for r in train])
+    how = "white-noise variance from second differences of the measured yaw rate"
     r_bb = max(r_bb, 1e-12)
     r_yy = max(r_yy, 1e-12)
     info = {
@@ -94,11 +90,11 @@ def _objective(
 ) -> float:
     res = model.filter_prepared(prep, with_nll=objective == "nll")
     if objective == "nll":
-        return float(np.sum(res["nll_sum"]) / np.sum(res["n"]))
+        return float(np.sum(res.nll_sum) / np.sum(res.n))
     err = np.concatenate(
         [
-            (res["beta"][i, :n] - t)[k]
-            for i, (n, t, k) in enumerate(zip(res["n"], targets, masks, strict=True))
+            (res.beta[i, :n] - t)[k]
+            for i, (n, t, k) in enumerate(zip(res.n, targets, masks, strict=True))
         ]
     )
     return float(np.mean(err**2))
@@ -114,8 +110,8 @@ def fit_q(
     max_evals: int = 40,
 ) -> tuple[tuple[float, float, float], dict]:
     """Q = diag(q_β, q_ψ) minimising the validation objective (procedure step 2)."""
-    if objective not in ("mse", "nll"):
-        raise ValueError(f"objective must be 'mse' or 'nll', got {objective!r}")
+    if objective not in OBJECTIVES:
+        raise ConfigError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     if objective == "mse" and not all(r.has_target for r in val):
         raise DataError("objective 'mse' needs ground-truth β in every validation recording")
     cache: dict[tuple[float, float], float] = {}
@@ -129,7 +125,7 @@ def fit_q(
         if key not in cache:
             q = (10.0 ** key[0], 0.0, 10.0 ** key[1])
             cache[key] = _objective(
-                model.with_(noise=_with_q(model.noise, q)), prep, targets, masks, objective
+                model.with_(noise=model.noise.with_q(q)), prep, targets, masks, objective
             )
         return cache[key]
 
@@ -163,8 +159,24 @@ def fit_q(
     return q, info
 
 
-def _with_q(noise: Vmm2Noise, q: tuple[float, float, float]) -> Vmm2Noise:
-    return Vmm2Noise(q=q, r=noise.r, p0=noise.p0, procedure=noise.procedure)
+def fitting_period(recordings: Sequence[Recording]) -> float:
+    """The one sample period (s) of the recordings VMM-2 is fitted on (Q is per step).
+
+    Recordings at different rates are refused: Q fitted on a mix would be right for none.
+    """
+    from uahl.physics.api import sample_period
+
+    periods = {r.name: p for r in recordings if (p := sample_period(r)) is not None}
+    if not periods:
+        return Vmm2Config().dt
+    lo, hi = min(periods.values()), max(periods.values())
+    if hi > lo * (1.0 + 0.01):
+        slow, fast = max(periods, key=periods.get), min(periods, key=periods.get)
+        raise DataError(
+            f"fitting VMM-2 on recordings at different sample rates ({fast}: {1 / lo:.4g} Hz, "
+            f"{slow}: {1 / hi:.4g} Hz); resample them to one rate first"
+        )
+    return float(np.median(list(periods.values())))
 
 
 @dataclass
@@ -188,29 +200,12 @@ def fit_vmm2(
     """Fit R (train) and Q (validation) for each measurement variant; pick by validation MAE."""
     if not train or not val:
         raise DataError("fitting VMM-2 needs training and validation recordings")
-    base = config if config is not None else Vmm2Config()
+    base = config if config is not None else Vmm2Config(dt=fitting_period([*train, *val]))
     fit = Vmm2Fit(model=None)  # type: ignore[arg-type]
     for measurement in measurements:
-        model = Vmm2(params, Vmm2Noise.prior(), Vmm2Config(
-            measurement=measurement, v_min=base.v_min, dt=base.dt
-        ))  # fmt: skip
-        r, r_info = estimate_r(model, train)
-        model = model.with_(noise=Vmm2Noise(q=model.noise.q, r=r, p0=r))
-        q, q_info = fit_q(model, val, objective=objective)
-        model = model.with_(noise=Vmm2Noise(q=q, r=r, p0=r, procedure={**r_info, **q_info}))
-        outs = model.run_batch([rec.inputs for rec in val])
-        if all(rec.has_target for rec in val):
-            err = np.concatenate(
-                [
-                    (o.beta - rec.target)[wheel_speeds_consistent(rec.inputs)]
-                    for o, rec in zip(outs, val, strict=True)
-                ]
-            )
-            mae = float(np.mean(np.abs(err)) / DEG)
-        else:
-            mae = float("nan")
+        model = fit_variant(params, replace(base, measurement=measurement), train, val, objective)
         fit.variants[measurement] = model
-        fit.validation_mae_deg[measurement] = mae
+        fit.validation_mae_deg[measurement] = validation_mae_deg(model, val)
     ranked = sorted(fit.variants, key=lambda k: np.nan_to_num(fit.validation_mae_deg[k], nan=1e9))
     chosen = ranked[0]
     model = fit.variants[chosen]
@@ -224,3 +219,43 @@ def fit_vmm2(
         noise=Vmm2Noise(q=model.noise.q, r=model.noise.r, p0=model.noise.p0, procedure=procedure)
     )
     return fit
+
+
+def fit_variant(
+    params: VehicleParams,
+    config: Vmm2Config,
+    train: Sequence[Recording],
+    val: Sequence[Recording],
+    objective: str = "mse",
+) -> Vmm2:
+    """One measurement variant: (its gain and offset,) R on train, Q on validation."""
+    info: dict = {}
+    if config.measurement == "paper_fitted":
+        if not all(r.has_target for r in train):
+            raise DataError("the paper_fitted measurement needs ground-truth β in training")
+        inputs = np.concatenate([r.inputs for r in train])
+        use = wheel_speeds_consistent(inputs) & (vehicle_speed(inputs) >= config.v_min)
+        gain, offset = fit_paper_gain(inputs, np.concatenate([r.target for r in train]), use)
+        config = replace(config, measurement_gain=gain, measurement_offset=offset)
+        info["measurement_fit"] = (
+            f"beta ~ gain * Eq. 6 + offset, least squares on {int(use.sum())} training samples"
+        )
+    model = Vmm2(params, Vmm2Noise.prior(), config)
+    r, r_info = estimate_r(model, train)
+    model = model.with_(noise=Vmm2Noise(q=model.noise.q, r=r, p0=r))
+    q, q_info = fit_q(model, val, objective=objective)
+    return model.with_(noise=Vmm2Noise(q=q, r=r, p0=r, procedure={**info, **r_info, **q_info}))
+
+
+def validation_mae_deg(model: Vmm2, val: Sequence[Recording]) -> float:
+    """MAE of β (deg) on the validation recordings (consistent wheel speeds); NaN without β."""
+    if not all(rec.has_target for rec in val):
+        return float("nan")
+    outs = model.run_batch([rec.inputs for rec in val])
+    err = np.concatenate(
+        [
+            (o.beta - rec.target)[wheel_speeds_consistent(rec.inputs)]
+            for o, rec in zip(outs, val, strict=True)
+        ]
+    )
+    return float(np.mean(np.abs(err)) / DEG)
