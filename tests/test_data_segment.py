@@ -183,6 +183,15 @@ EXPECTED_CLASS = {
     "sine_with_dwell": {"slalom_lane_change"},
     "figure_eight": {"mixed", "constant_radius"},
     "track": {"mixed", "constant_radius", "straight"},
+    # The low-speed half: at walking pace |a_y| mostly stays below the labeller's 1 m/s²
+    # turning threshold, so slow circles and lane changes read as straight.
+    "slow_circle": {"straight", "constant_radius"},
+    "slow_figure_eight": {"mixed", "constant_radius"},
+    "turnaround": {"mixed", "slalom_lane_change", "constant_radius", "straight"},
+    "site_roads": {"straight", "mixed"},
+    "stop_and_go": {"straight"},
+    "slow_slalom": {"slalom_lane_change", "straight"},
+    "slow_lane_change": {"straight", "slalom_lane_change"},
 }
 
 
