@@ -70,6 +70,12 @@ DRIVER_RATE_HZ = 50.0
 CRAWL_SPEED = 1.5
 """m/s, the slowest the low-speed maneuvers drive (a 'stop' in stop and go): the Correvit's
 β and the slip definitions need motion."""
+SLOW_TOP_SPEED = 17.0 * KMH
+"""Top of the slow maneuvers' speeds: the speedometer over-reads by up to 10 % + 4 km/h,
+so 17 km/h keeps them in Table 2's v_s ≤ 20 km/h."""
+P_TIGHT_CIRCLE = 0.15
+"""Share of slow circles driven at (nearly) full lock: there |β| > 7.5°, ReV-StED's rare
+long tail."""
 ROBOT_STEER_RATE = 1200 * DEG
 """Scripted maneuvers are steered as by a steering robot / trained test driver."""
 
@@ -425,13 +431,6 @@ def _slow_ay(spec: ScenarioSpec, driver: DriverProfile, rng: np.random.Generator
     return driver.aggressiveness * rng.uniform(2.4, 4.6) * min(spec.friction, 1.0)
 
 
-def _laps_path(radius: float, signs: list[float], entry: float = 15.0):
-    """Entry straight, a half-curvature lead-in, then full circles with the given signs."""
-    segments = [(entry, 0.0), (0.25 * np.pi * radius, signs[0] * 0.5 / radius)]
-    segments += [(2 * np.pi * radius, sg / radius) for sg in signs]
-    return path_from_curvature(segments)
-
-
 def slow_circle(spec, driver, vehicle, rng) -> ScenarioPlan:
     """Half-lap speed steps up to the driver's a_y (ISO 4138 at parking-lot pace); with
     probability P_TIGHT_CIRCLE the driver then winds in to (nearly) full lock."""
@@ -610,12 +609,6 @@ def slow_lane_change(spec, driver, vehicle, rng) -> ScenarioPlan:
                         preview_scale=0.8, info={"speed": speed})
 
 
-SLOW_TOP_SPEED = 17.0 * KMH
-"""Top of the slow maneuvers' speeds: the speedometer over-reads by up to 10 % + 4 km/h,
-so 17 km/h keeps them in Table 2's v_s ≤ 20 km/h."""
-P_TIGHT_CIRCLE = 0.15
-"""Share of slow circles driven at (nearly) full lock: there |β| > 7.5°, ReV-StED's rare
-long tail."""
 
 
 Builder = Callable[[ScenarioSpec, DriverProfile, SimVehicle, np.random.Generator], ScenarioPlan]
