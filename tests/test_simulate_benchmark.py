@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from uahl import signals
+from uahl.signals import G
 from uahl.simulate import BenchmarkConfig, generate_benchmark
 from uahl.simulate.benchmark import generate_benchmark_full, plan_scenarios, raw_streams_of
 from uahl.simulate.config import DEG, KMH, SimVehicle
@@ -40,7 +41,7 @@ def test_small_preset_covers_every_maneuver_and_driver_and_some_wet(small):
     assert wet and all(0.6 <= s.friction <= 0.7 for s in wet)
     assert all(0.95 <= s.friction <= 1.05 for s in specs if not s.wet)
     total = sum(len(r) for r in small.recordings) / 50.0
-    assert total == pytest.approx(0.07 * 3600, rel=0.02)
+    assert total == pytest.approx(small.config.hours * 3600, rel=0.02)
     # Scenarios tile each recording exactly, with their metadata.
     for rec in small.recordings:
         assert rec.scenarios[0].start == 0 and rec.scenarios[-1].stop == len(rec)
@@ -56,10 +57,10 @@ def test_no_nan_no_divergence_and_plausible_ranges(small):
             lo, hi = ch.plausible_si
             assert lo <= rec.inputs[:, j].min() and rec.inputs[:, j].max() <= hi, ch.key
         beta = rec.extra["sim_beta"]
-        assert np.abs(beta).max() < 20 * DEG
+        assert np.abs(beta).max() < 25 * DEG  # full lock: asin(l_r/R) ≈ 20°
         speed = rec.extra["sim_speed"]
-        assert 1.5 < speed.min() and speed.max() < 45.0
-        assert np.abs(rec.extra["sim_lat_acc_cog"]).max() < 1.05 * 9.81
+        assert 1.0 < speed.min() and speed.max() < 45.0  # stop and go crawls at ≥ 1.5 m/s
+        assert np.abs(rec.extra["sim_lat_acc_cog"]).max() < 1.05 * G
 
 
 def test_lateral_acceleration_never_exceeds_the_scenario_friction(small):
@@ -68,7 +69,7 @@ def test_lateral_acceleration_never_exceeds_the_scenario_friction(small):
             ay = np.abs(rec.extra["sim_lat_acc_cog"][sc.start:sc.stop])
             # Quasi-steady limit μ g; the load-sensitive μ lets a lightly loaded tyre
             # exceed μ by a few per cent for a moment.
-            assert ay.max() <= 1.08 * sc.friction * 9.81, sc.scenario_id
+            assert ay.max() <= 1.08 * sc.friction * G, sc.scenario_id
 
 
 def test_lateral_acceleration_is_v_times_beta_dot_plus_yaw_rate(small):
@@ -91,7 +92,7 @@ def test_lateral_acceleration_is_v_times_beta_dot_plus_yaw_rate(small):
             bank = rec.extra["sim_bank"][s]
             if np.abs(ay).max() > 2:
                 assert np.corrcoef(roll, ay)[0, 1] > 0.9  # rolls outward (positive, left turn)
-            resid = meas - (ay + 9.81 * np.sin(roll + bank))
+            resid = meas - (ay + G * np.sin(roll + bank))
             resid -= np.mean(resid)  # the per-scenario bias
             assert np.sqrt(np.mean(resid**2)) < 0.08 + 0.03 * np.abs(ay).max()
             if np.abs(ay).max() > 3.0:
@@ -145,10 +146,16 @@ def test_signals_are_quantised_like_the_real_sample(small):
 def test_reference_sideslip_is_correvit_like(small):
     target = np.concatenate([rec.target for rec in small.recordings])
     beta = np.concatenate([rec.extra["sim_beta"] for rec in small.recordings])
+    speed = np.concatenate([rec.extra["sim_speed"] for rec in small.recordings])
     err = np.rad2deg(target - beta)
-    # ±0.1° accuracy class; 6 ms latency adds a little in fast transients.
-    assert 0.01 < np.sqrt(np.mean(err**2)) < 0.1
-    assert np.abs(err).max() < 1.0
+    # ±0.1° accuracy class at speed; 6 ms latency adds a little in fast transients.
+    fast = speed > 5.0
+    assert 0.01 < np.sqrt(np.mean(err[fast] ** 2)) < 0.1
+    # Slower, the 0.01 m/s velocity noise per component is a larger angle: σ_β ≈ 0.01/v.
+    slow = ~fast
+    bound = np.rad2deg(np.sqrt(2) * 0.01 / speed[slow])
+    assert np.sqrt(np.mean((err[slow] / bound) ** 2)) < 1.5
+    assert np.abs(err[fast]).max() < 1.0
 
 
 def test_sign_conventions_are_iso(small):
@@ -263,20 +270,24 @@ def test_raw_streams_sync_back_to_the_50hz_rows():
 
 
 @pytest.mark.slow
-def test_default_benchmark_meets_the_issue_targets():
-    """≈ 5 h, ≥ 10 % of samples at |a_y| > 3 m/s², β beyond ±7.5° present but rare, no
-    divergence, the mix as configured (≈ 1 min on two cores)."""
-    cfg = BenchmarkConfig.preset("default")
+@pytest.mark.parametrize("seed", [0, 1])
+def test_default_benchmark_meets_the_issue_targets(seed):
+    """≈ 5 h in ReV-StED's shape: Table 2's condition shares and the |β| > 7.5° tail inside
+    the issue's ranges, no divergence, the mix as configured (≈ 1 min CPU per seed)."""
+    from uahl.data.conditions import TARGET_RANGES, condition_shares
+
+    cfg = BenchmarkConfig.preset("default", seed=seed)
     bench = generate_benchmark_full(cfg, workers=2)
     recs = bench.recordings
     hours = sum(len(r) for r in recs) / 50 / 3600
     assert hours == pytest.approx(5.0, rel=0.01)
-    ay = _cat(recs, "lateral_acceleration")
-    beta = np.rad2deg(np.concatenate([r.target for r in recs]))
-    assert np.mean(np.abs(ay) > 3.0) >= 0.10
-    assert 0 < np.mean(np.abs(beta) > 7.5) < 0.005
+    shares = condition_shares(recs).as_dict()
+    for key, (lo, hi) in TARGET_RANGES.items():
+        assert lo <= shares[key] <= hi, (key, shares[key])
     assert all(np.isfinite(r.inputs).all() for r in recs)
-    assert max(np.abs(r.extra["sim_beta"]).max() for r in recs) < 20 * DEG
+    # Full-lock circles reach the kinematic asin(l_r/R) ≈ 20°; a spin would go far beyond.
+    assert max(np.abs(r.extra["sim_beta"]).max() for r in recs) < 25 * DEG
+    assert min(r.extra["sim_vx"].min() for r in recs) > 0.5
     share = {}
     for r in recs:
         for sc in r.scenarios:

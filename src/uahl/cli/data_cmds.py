@@ -26,13 +26,19 @@ def data() -> None:
 
 
 @data.command("inspect")
-@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("file", type=click.Path(path_type=Path))
 @vehicle_log_options
 def inspect_cmd(file: Path, channel_map: Path | None, dbc: Path | None, gaps: str) -> None:
     """Print duration, rate, channel ranges, gaps and problems of FILE.
 
+    On a dataset folder: its Table 2 condition shares next to ReV-StED's.
     Exits with status 2 and a one-line error when the file would not load as it is.
     """
+    if file.is_dir():
+        from uahl.data.conditions import condition_shares, shares_table
+
+        click.echo(shares_table(condition_shares(io.load_dataset(file)), file.name))
+        return
     if channel_map is not None or is_vehicle_log(file):  # docs/vehicle-logs.md
         return inspect_vehicle_log(file, channel_map, dbc, gaps)
     report = inspect_file(file)

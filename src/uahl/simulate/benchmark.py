@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from uahl.data.recording import Recording, Scenario
-from uahl.simulate.config import BenchmarkConfig
+from uahl.simulate.config import DURATION_RANGE, MANEUVER_NAMES, BenchmarkConfig
 from uahl.simulate.drivers import DRIVERS
-from uahl.simulate.maneuvers import DURATION_RANGE, MANEUVERS, ScenarioSpec, build_plan
+from uahl.simulate.maneuvers import ScenarioSpec, build_plan
 from uahl.simulate.runner import ScenarioRun, simulate_batch
 from uahl.simulate.sensors import (
     IMU_LATENCY,
@@ -65,7 +65,7 @@ def plan_scenarios(config: BenchmarkConfig) -> list[ScenarioSpec]:
     shares = {m: w for m, w in config.maneuver_mix.items() if w > 0}
     norm = sum(shares.values())
     specs: list[tuple[str, float]] = []
-    for maneuver in MANEUVERS:
+    for maneuver in MANEUVER_NAMES:
         if maneuver not in shares:
             continue
         budget = total * shares[maneuver] / norm
@@ -424,7 +424,7 @@ def write_benchmark(bench: Benchmark, out_dir: str | os.PathLike, *, file_format
     manifest = DatasetManifest(
         recordings=entries,
         seed=bench.config.seed,
-        vehicle=bench.config.vehicle.to_dict(),
+        vehicle={"name": bench.config.vehicle_name, **bench.config.vehicle.to_dict()},
         simulator={
             "generator": "uahl.simulate",
             "config": _jsonable(bench.config.to_dict()),
