@@ -71,10 +71,19 @@ def prob_sparse_active(
     scores = torch.matmul(q, k.transpose(-2, -1))  # (N, H, L_Q, L_K), unscaled
     u_keys = key_sample.shape[1]
     with torch.no_grad():  # the selection is discrete: no gradient flows through it
-        sampled = scores.detach().gather(-1, key_sample.expand(n, h, l_q, u_keys))  # (N,H,L_Q,U)
+        # index_select on the flattened (query, key) axis instead of gather with an
+        # expanded index: the same values, several times faster on CPU.
+        flat_sample = (torch.arange(l_q, device=q.device).unsqueeze(-1) * l_k + key_sample).view(-1)
+        sampled = (scores.detach().reshape(n, h, l_q * l_k).index_select(-1, flat_sample)).view(
+            n, h, l_q, u_keys
+        )  # (N, H, L_Q, U)
         sparsity = sampled.amax(-1) - sampled.mean(-1)  # (N, H, L_Q), Eq. 3 on the sample
         top = sparsity.topk(n_top, dim=-1, sorted=False).indices  # (N, H, u)
-    rows = scores.gather(2, top.unsqueeze(-1).expand(n, h, n_top, l_k)) * scale  # (N,H,u,L_K)
+    # The active rows as whole rows of the (N·H·L_Q, L_K) matrix (indices are unique per
+    # sample and head, so the backward pass adds each gradient once, as gather's does).
+    row_index = top + torch.arange(n * h, device=q.device).view(n, h, 1) * l_q
+    rows = scores.reshape(n * h * l_q, l_k).index_select(0, row_index.view(-1))
+    rows = rows.view(n, h, n_top, l_k) * scale  # (N, H, u, L_K)
     if causal:
         key_pos = torch.arange(l_k, device=q.device)
         rows = rows.masked_fill(key_pos > top.unsqueeze(-1), float("-inf"))
@@ -256,11 +265,19 @@ class AttentionLayer(nn.Module):
         else:
             raise ValueError(f"unknown attention kind {kind!r}; use 'prob' or 'full'")
 
-    def forward(self, x_q: Tensor, x_kv: Tensor, *, keep_last: int | None = None) -> Tensor:
-        """x_q (N, L_Q, d), x_kv (N, L_K, d) → (N, L_Q, d), or (N, keep_last, d).
+    def forward(
+        self,
+        x_q: Tensor,
+        x_kv: Tensor,
+        *,
+        keep_last: int | None = None,
+        keep: slice | None = None,
+    ) -> Tensor:
+        """x_q (N, L_Q, d), x_kv (N, L_K, d) → (N, L_Q, d), or only the rows ``keep``.
 
-        ``keep_last`` projects only the last rows: all queries still take part in the
-        ProbSparse selection, but the output projection (position-wise) skips the rest.
+        ``keep_last`` (the last rows) or ``keep`` (a slice of rows) projects only those
+        rows: all queries still take part in the ProbSparse selection, but the output
+        projection (position-wise) skips the rest.
 
         Two re-associations give the same values with fewer FLOPs: unmasked ProbSparse
         projects the lazy rows' common mean(V) once (:meth:`_sparse_output`), and full
@@ -270,22 +287,24 @@ class AttentionLayer(nn.Module):
         n, l_q, d_model = x_q.shape
         l_k = x_kv.shape[1]
         h = self.n_heads
+        if keep_last is not None:
+            keep = slice(l_q - keep_last, l_q)
         q = self.query(x_q).view(n, l_q, h, -1).transpose(1, 2)  # (N, H, L_Q, D)
-        if keep_last is None and self._folds(l_q, l_k, d_model):
+        if keep is None and self._folds(l_q, l_k, d_model):
             context = self._folded_attention(q, x_kv)
         else:
             k, v = self.key_value(x_kv).view(n, l_k, 2, h, -1).permute(2, 0, 3, 1, 4).unbind(0)
             inner = self.inner
             if (
-                keep_last is None
+                keep is None
                 and isinstance(inner, ProbAttention)
                 and not inner.causal
                 and not inner.all_active(l_q)
             ):
                 return self._sparse_output(*inner.active(q, k, v), v, l_q)
             context = inner(q, k, v)  # (N, H, L_Q, D)
-        if keep_last is not None:
-            context = context[:, :, l_q - keep_last :]
+        if keep is not None:
+            context = context[:, :, keep]
         context = context.transpose(1, 2).reshape(n, context.shape[2], d_model)
         return self.out(context)
 

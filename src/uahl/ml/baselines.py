@@ -2,41 +2,50 @@
 was published): Dynamic Neural Network, ANN-SSE and RANN.
 
 All see the same windows as Informer* (only the encoder window ``x_enc``, i.e. the
-onboard inputs up to and including t = L; β is never an input), predict a point estimate
-for t = L … L+F and train with MSE. Sizes live in the typed configs below.
+onboard inputs up to and including t = L; β is never an input) and predict t = L … L+F.
+``output="point"`` (the default, as the paper) gives a point estimate trained with MSE;
+``output="student_t"`` widens the last layer to (μ, σ, ν) per step, trained by the
+Student-t NLL of Eq. 4 like Informer*, so any baseline can supply (β_ml, δ_ml) to the
+fusion. Sizes live in the typed configs below.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import ClassVar
 
 from torch import Tensor, nn
 
+from uahl.config import Constraints, Interval, Options, positive
+from uahl.errors import ConfigError
 from uahl.ml.dropout import Dropout
-from uahl.ml.interface import SideslipModel, WindowSpec
+from uahl.ml.interface import OUTPUT_KINDS, Horizon, OutputKind, SideslipModel, WindowSpec
+from uahl.ml.student_t import student_t_params
 from uahl.signals import N_INPUTS
+
+_UNIT_DROPOUT = [Interval(float, 0.0, 1.0, closed="left")]
+_AT_LEAST_ONE = [Interval(int, 1, None)]
 
 
 @dataclass(frozen=True)
 class PointModelConfig(WindowSpec):
     """What the three baselines share: training defaults (lr 1e-3; their papers give
-    none) and the validation of their size fields."""
+    none) and the output head (``point`` or ``student_t``)."""
 
     learning_rate: float = 1e-3
     batch_size: int = 128
     epochs: int = 20
+    output: OutputKind = "point"
+    sigma_eps: float = 1e-3
 
-    def _check(self, checks: dict[str, bool]) -> None:
-        """Raise one ValueError naming every field whose check is False."""
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            fields = ", ".join(f"{k}={getattr(self, k)!r}" for k in bad)
-            raise ValueError(f"invalid {type(self).__name__}: {fields}")
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+    _constraints: ClassVar[Constraints] = {
+        **WindowSpec._constraints,
+        "learning_rate": [positive()],
+        "batch_size": _AT_LEAST_ONE,
+        "epochs": _AT_LEAST_ONE,
+        "output": [Options(OUTPUT_KINDS)],
+        "sigma_eps": [positive()],
+    }
 
 
 @dataclass(frozen=True)
@@ -47,16 +56,30 @@ class DNNConfig(PointModelConfig):
     hidden: tuple[int, ...] = (64, 64)
     dropout: float = 0.0
 
+    _constraints: ClassVar[Constraints] = {
+        **PointModelConfig._constraints,
+        "taps": _AT_LEAST_ONE,
+        "dropout": _UNIT_DROPOUT,
+    }
+
     def __post_init__(self) -> None:
+        try:
+            hidden = tuple(int(h) for h in self.hidden)
+        except (TypeError, ValueError):
+            raise ConfigError(
+                f"DNNConfig.hidden must be two layer sizes, got {self.hidden!r}"
+            ) from None
+        object.__setattr__(self, "hidden", hidden)
         super().__post_init__()
-        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-        self._check(
-            {
-                "taps": 1 <= self.taps <= self.encoder_length,
-                "hidden": len(self.hidden) == 2 and all(h >= 1 for h in self.hidden),
-                "dropout": 0.0 <= self.dropout < 1.0,
-            }
-        )
+
+    def _check(self) -> None:
+        super()._check()
+        if self.taps > self.encoder_length:
+            raise ConfigError(
+                f"DNNConfig.taps must be <= encoder_length = {self.encoder_length}, got {self.taps}"
+            )
+        if len(self.hidden) != 2 or any(h < 1 for h in self.hidden):
+            raise ConfigError(f"DNNConfig.hidden must be two sizes >= 1, got {self.hidden!r}")
 
 
 @dataclass(frozen=True)
@@ -67,15 +90,12 @@ class ANNSSEConfig(PointModelConfig):
     layers: int = 2
     dropout: float = 0.0
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        self._check(
-            {
-                "hidden": self.hidden >= 1,
-                "layers": self.layers >= 1,
-                "dropout": 0.0 <= self.dropout < 1.0,
-            }
-        )
+    _constraints: ClassVar[Constraints] = {
+        **PointModelConfig._constraints,
+        "hidden": _AT_LEAST_ONE,
+        "layers": _AT_LEAST_ONE,
+        "dropout": _UNIT_DROPOUT,
+    }
 
 
 @dataclass(frozen=True)
@@ -87,24 +107,42 @@ class RANNConfig(PointModelConfig):
     head_hidden: int = 32
     layers: int = 1
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        self._check(
-            {
-                "projection": self.projection >= 1,
-                "hidden": self.hidden >= 1,
-                "head_hidden": self.head_hidden >= 1,
-                "layers": self.layers >= 1,
-            }
-        )
+    _constraints: ClassVar[Constraints] = {
+        **PointModelConfig._constraints,
+        "projection": _AT_LEAST_ONE,
+        "hidden": _AT_LEAST_ONE,
+        "head_hidden": _AT_LEAST_ONE,
+        "layers": _AT_LEAST_ONE,
+    }
 
 
-class DynamicNN(SideslipModel):
+class _Baseline(SideslipModel):
+    """Output head of the baselines: the last layer gives F+1 values (point) or
+    3·(F+1) raw values that become (μ, σ, ν) per step (Student-t)."""
+
+    def __init__(self, config: PointModelConfig) -> None:
+        super().__init__(config)
+        self.config = config
+        self.output = config.output  # instance attribute shadows the class default
+
+    def head_width(self) -> int:
+        n = self.config.n_outputs
+        return 3 * n if self.output == "student_t" else n
+
+    def outputs(self, raw: Tensor, horizon: Horizon) -> dict[str, Tensor]:
+        """Last layer's (N, F+1) or (N, 3·(F+1)) → the model outputs for ``horizon``."""
+        steps = self.output_steps(horizon)
+        if self.output != "student_t":
+            return {"mu": raw[:, :steps]}
+        raw = raw.view(raw.shape[0], self.config.n_outputs, 3)[:, :steps]
+        return student_t_params(raw, sigma_eps=self.config.sigma_eps)
+
+
+class DynamicNN(_Baseline):
     """x_{L−taps+1} … x_L flattened (N, taps·9) → FFN (two hidden tanh layers) → (N, F+1)."""
 
     def __init__(self, config: DNNConfig) -> None:
         super().__init__(config)
-        self.config = config
         h1, h2 = config.hidden
         self.net = nn.Sequential(
             nn.Linear(config.taps * N_INPUTS, h1),
@@ -112,21 +150,20 @@ class DynamicNN(SideslipModel):
             Dropout(config.dropout),
             nn.Linear(h1, h2),
             nn.Tanh(),
-            nn.Linear(h2, config.n_outputs),
+            nn.Linear(h2, self.head_width()),
         )
 
-    def forward(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+    def forward(self, batch: dict[str, Tensor], *, horizon: Horizon = "all") -> dict[str, Tensor]:
         x_enc, _ = self.check_batch(batch)
         taps = x_enc[:, -self.config.taps :, :].flatten(1)  # (N, taps·9)
-        return {"mu": self.net(taps)}
+        return self.outputs(self.net(taps), horizon)
 
 
-class ANNSSE(SideslipModel):
+class ANNSSE(_Baseline):
     """LSTM (N, L, 9) → last hidden state of the top layer (N, h) → Linear → (N, F+1)."""
 
     def __init__(self, config: ANNSSEConfig) -> None:
         super().__init__(config)
-        self.config = config
         self.lstm = nn.LSTM(
             N_INPUTS,
             config.hidden,
@@ -134,20 +171,19 @@ class ANNSSE(SideslipModel):
             batch_first=True,
             dropout=config.dropout if config.layers > 1 else 0.0,
         )
-        self.head = nn.Linear(config.hidden, config.n_outputs)
+        self.head = nn.Linear(config.hidden, self.head_width())
 
-    def forward(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+    def forward(self, batch: dict[str, Tensor], *, horizon: Horizon = "all") -> dict[str, Tensor]:
         x_enc, _ = self.check_batch(batch)
         _, (h_n, _) = self.lstm(x_enc)  # h_n (layers, N, h)
-        return {"mu": self.head(h_n[-1])}
+        return self.outputs(self.head(h_n[-1]), horizon)
 
 
-class RANN(SideslipModel):
+class RANN(_Baseline):
     """tanh(Linear(9 → p)) → GRU (N, L, h) → MLP on the last state → (N, F+1)."""
 
     def __init__(self, config: RANNConfig) -> None:
         super().__init__(config)
-        self.config = config
         self.projection = nn.Sequential(nn.Linear(N_INPUTS, config.projection), nn.Tanh())
         self.gru = nn.GRU(
             config.projection, config.hidden, num_layers=config.layers, batch_first=True
@@ -155,10 +191,10 @@ class RANN(SideslipModel):
         self.head = nn.Sequential(
             nn.Linear(config.hidden, config.head_hidden),
             nn.ReLU(),
-            nn.Linear(config.head_hidden, config.n_outputs),
+            nn.Linear(config.head_hidden, self.head_width()),
         )
 
-    def forward(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+    def forward(self, batch: dict[str, Tensor], *, horizon: Horizon = "all") -> dict[str, Tensor]:
         x_enc, _ = self.check_batch(batch)
         _, h_n = self.gru(self.projection(x_enc))  # h_n (layers, N, h)
-        return {"mu": self.head(h_n[-1])}
+        return self.outputs(self.head(h_n[-1]), horizon)

@@ -54,8 +54,13 @@ def save_model(
     name: str,
     normalizer: Normalizer,
     metadata: dict[str, Any] | None = None,
+    sample_rate_hz: float | None = None,
 ) -> Path:
-    """Write weights, config and normaliser into ``directory`` (each file atomically)."""
+    """Write weights, config and normaliser into ``directory`` (each file atomically).
+
+    ``sample_rate_hz``: the rate of the training recordings; windows count samples, so
+    the model is only valid at that rate (:func:`uahl.ml.pipeline.check_sample_rate`).
+    """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     _save_tensors(directory / MODEL_FILE, dict(model.state_dict()), {"format": CHECKPOINT_FORMAT})
@@ -65,6 +70,8 @@ def save_model(
         "config": model.config.to_dict(),
         "metadata": metadata or {},
     }
+    if sample_rate_hz is not None:
+        config["sample_rate_hz"] = float(sample_rate_hz)
     write_text_atomic(directory / CONFIG_FILE, json.dumps(config, indent=2) + "\n")
     normalizer.save(directory / NORMALIZER_FILE)
     return directory
@@ -88,11 +95,15 @@ def read_config(directory: str | os.PathLike) -> dict[str, Any]:
 def load_model(
     directory: str | os.PathLike, *, map_location: str | torch.device = "cpu"
 ) -> tuple[SideslipModel, Normalizer, dict[str, Any]]:
-    """(model in eval mode, normaliser, config.json contents) of a model folder."""
+    """(model in eval mode, normaliser, config.json contents) of a model folder.
+
+    ``config.json["sample_rate_hz"]`` is the training rate (absent in checkpoints written
+    before it was stored; :data:`uahl.signals.SAMPLE_RATE_HZ` is assumed for those).
+    """
     directory = Path(directory)
     data = read_config(directory)
     try:
-        config = config_from_dict(data["model"], data["config"])
+        config = config_from_dict(data["model"], data["config"], source=str(directory))
     except (KeyError, TypeError, ValueError) as exc:
         raise DataError(f"bad model config: {exc}", file=str(directory / CONFIG_FILE)) from exc
     model = build_model(data["model"], config)

@@ -29,15 +29,25 @@ class DecoderLayer(EncoderLayer):
         )
         self.norm3 = nn.LayerNorm(d_model)
 
-    def forward(self, x: Tensor, memory: Tensor, *, keep_last: int | None = None) -> Tensor:
-        """x (N, L_dec, d), memory (N, L_enc, d) → (N, L_dec or keep_last, d).
+    def forward(
+        self,
+        x: Tensor,
+        memory: Tensor,
+        *,
+        keep_last: int | None = None,
+        keep: slice | None = None,
+    ) -> Tensor:
+        """x (N, L_dec, d), memory (N, L_enc, d) → (N, L_dec, d), or the rows kept.
 
         Everything after the self-attention is position-wise in the queries, so with
-        ``keep_last`` only the rows that are returned are computed (same values).
+        ``keep_last`` (the last rows) or ``keep`` (a slice of rows) only the rows that are
+        returned are computed (same values).
         """
-        attended = self.attention(x, x, keep_last=keep_last)
         if keep_last is not None:
-            x = x[:, x.shape[1] - keep_last :]
+            keep = slice(x.shape[1] - keep_last, x.shape[1])
+        attended = self.attention(x, x, keep=keep)
+        if keep is not None:
+            x = x[:, keep]
         x = self.norm1(x + self.dropout(attended))
         x = self.norm2(x + self.dropout(self.cross_attention(x, memory)))
         return self.norm3(x + self.feed_forward(x))
@@ -74,9 +84,13 @@ class Decoder(nn.Module):
         )
         self.norm = nn.LayerNorm(d_model)
 
-    def forward(self, x: Tensor, memory: Tensor, *, keep_last: int) -> Tensor:
-        """(N, B+F+1, d), (N, ⌈L/2⌉, d) → (N, keep_last, d)."""
+    def forward(
+        self, x: Tensor, memory: Tensor, *, keep_last: int | None = None, keep: slice | None = None
+    ) -> Tensor:
+        """(N, B+F+1, d), (N, ⌈L/2⌉, d) → (N, keep_last, d) or the rows ``keep``."""
+        if keep_last is not None:
+            keep = slice(x.shape[1] - keep_last, x.shape[1])
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
-            x = layer(x, memory, keep_last=keep_last if i == last else None)
+            x = layer(x, memory, keep=keep if i == last else None)
         return self.norm(x)

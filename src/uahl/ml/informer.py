@@ -8,18 +8,19 @@ same network and windows with a point output trained by MSE.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
 
+from uahl.config import Constraints, Interval, Options, positive
+from uahl.errors import ConfigError
 from uahl.ml.attention import AttentionKind, ProbAttention
 from uahl.ml.decoder import Decoder
 from uahl.ml.embedding import DataEmbedding
 from uahl.ml.encoder import Encoder
-from uahl.ml.interface import OutputKind, SideslipModel, WindowSpec
+from uahl.ml.interface import OUTPUT_KINDS, Horizon, OutputKind, SideslipModel, WindowSpec
 from uahl.ml.student_t import StudentTHead
 
 
@@ -44,27 +45,30 @@ class InformerConfig(WindowSpec):
     batch_size: int = 128
     epochs: int = 20
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        checks = {
-            "d_model": self.d_model >= 1,
-            "n_heads": self.n_heads >= 1 and self.d_model % self.n_heads == 0,
-            "d_ff": self.d_ff >= 1,
-            "encoder_layers": self.encoder_layers >= 1,
-            "decoder_layers": self.decoder_layers >= 1,
-            "factor": self.factor >= 1,
-            "dropout": 0.0 <= self.dropout < 1.0,
-            "attention": self.attention in ("prob", "full"),
-            "output": self.output in ("student_t", "point"),
-            "sigma_eps": self.sigma_eps > 0,
-            "learning_rate": self.learning_rate > 0,
-            "batch_size": self.batch_size >= 1,
-            "epochs": self.epochs >= 1,
-        }
-        bad = [name for name, ok in checks.items() if not ok]
-        if bad:
-            values = ", ".join(f"{n}={getattr(self, n)!r}" for n in bad)
-            raise ValueError(f"invalid InformerConfig: {values}")
+    _constraints: ClassVar[Constraints] = {
+        **WindowSpec._constraints,
+        "d_model": [Interval(int, 1, None)],
+        "n_heads": [Interval(int, 1, None)],
+        "d_ff": [Interval(int, 1, None)],
+        "encoder_layers": [Interval(int, 1, None)],
+        "decoder_layers": [Interval(int, 1, None)],
+        "factor": [Interval(int, 1, None)],
+        "dropout": [Interval(float, 0.0, 1.0, closed="left")],
+        "attention": [Options(("prob", "full"))],
+        "distil": [bool],
+        "output": [Options(OUTPUT_KINDS)],
+        "sigma_eps": [positive()],
+        "learning_rate": [positive()],
+        "batch_size": [Interval(int, 1, None)],
+        "epochs": [Interval(int, 1, None)],
+    }
+
+    def _check(self) -> None:
+        super()._check()
+        if self.d_model % self.n_heads:
+            raise ConfigError(
+                f"InformerConfig.n_heads must divide d_model = {self.d_model}, got {self.n_heads}"
+            )
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> InformerConfig:
@@ -74,11 +78,8 @@ class InformerConfig(WindowSpec):
             "compact": {"d_model": 64, "n_heads": 4, "d_ff": 256},
         }
         if name not in presets:
-            raise ValueError(f"unknown preset {name!r}; known: {', '.join(presets)}")
+            raise ConfigError(f"unknown preset {name!r}; known: {', '.join(presets)}")
         return cls(**{**presets[name], **overrides})
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 class Informer(SideslipModel):
@@ -118,13 +119,14 @@ class Informer(SideslipModel):
             if isinstance(module, ProbAttention):
                 module.generator = generator
 
-    def forward(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
-        """{"x_enc": (N, L, 9), "x_dec": (N, B+F+1, 9)} → outputs (N, F+1) (normalised)."""
+    def forward(self, batch: dict[str, Tensor], *, horizon: Horizon = "all") -> dict[str, Tensor]:
+        """{"x_enc": (N, L, 9), "x_dec": (N, B+F+1, 9)} → outputs (N, F+1) (normalised);
+        ``horizon="L"``: (N, 1), and the decoder computes only the row of t = L."""
         x_enc, x_dec = self.check_batch(batch)
         memory = self.encoder(self.embedding(x_enc))  # (N, ⌈L/2⌉, d)
-        h = self.decoder(
-            self.embedding(x_dec), memory, keep_last=self.window.n_outputs
-        )  # (N, F+1, d)
+        b = self.window.context_length  # decoder row of t = L
+        keep = slice(b, b + self.output_steps(horizon))
+        h = self.decoder(self.embedding(x_dec), memory, keep=keep)  # (N, F+1 or 1, d)
         if self.output == "student_t":
             return self.head(h)
         return {"mu": self.head(h).squeeze(-1)}

@@ -16,29 +16,37 @@ from typing import ClassVar, Literal
 import torch
 from torch import Tensor, nn
 
+from uahl.config import Config, Constraints, Interval
+from uahl.errors import ConfigError
 from uahl.ml.student_t import delta_ml, predictive_variance, student_t_nll
 from uahl.signals import N_INPUTS
 
 OutputKind = Literal["student_t", "point"]
+OUTPUT_KINDS: tuple[str, ...] = ("student_t", "point")
+Horizon = Literal["L", "all"]
+"""Which outputs a forward pass returns: t = L only (N, 1) or t = L … L+F (N, F+1)."""
 
 
 @dataclass(frozen=True)
-class WindowSpec:
+class WindowSpec(Config):
     """Window lengths (SPEC "Signals and conventions"): L, B, F at 50 Hz."""
 
     encoder_length: int = 100
     context_length: int = 25
     forecast_length: int = 5
 
-    def __post_init__(self) -> None:
-        if self.encoder_length < 1:
-            raise ValueError(f"encoder_length must be >= 1, got {self.encoder_length}")
-        if not 0 <= self.context_length < self.encoder_length:
-            raise ValueError(
-                f"context_length must be in [0, encoder_length), got {self.context_length}"
+    _constraints: ClassVar[Constraints] = {
+        "encoder_length": [Interval(int, 1, None)],
+        "context_length": [Interval(int, 0, None)],
+        "forecast_length": [Interval(int, 0, None)],
+    }
+
+    def _check(self) -> None:
+        if self.context_length >= self.encoder_length:
+            raise ConfigError(
+                f"{type(self).__name__}.context_length must be in [0, encoder_length = "
+                f"{self.encoder_length}), got {self.context_length}"
             )
-        if self.forecast_length < 0:
-            raise ValueError(f"forecast_length must be >= 0, got {self.forecast_length}")
 
     @property
     def decoder_length(self) -> int:
@@ -95,6 +103,14 @@ class SideslipModel(nn.Module):
                 )
         return x_enc, x_dec
 
+    def output_steps(self, horizon: Horizon) -> int:
+        """1 for ``horizon="L"``, F+1 for ``"all"``."""
+        if horizon == "L":
+            return 1
+        if horizon == "all":
+            return self.window.n_outputs
+        raise ConfigError(f"horizon must be 'L' or 'all', got {horizon!r}")
+
     def normalise_target(self, y: Tensor) -> Tensor:
         return (y - self.target_loc) / self.target_scale
 
@@ -124,12 +140,12 @@ class SideslipModel(nn.Module):
             beta=beta, variance=variance, delta=delta_ml(variance), sigma=sigma, nu=out["nu"]
         )
 
-    def predict(self, batch: dict[str, Tensor]) -> Prediction:
+    def predict(self, batch: dict[str, Tensor], *, horizon: Horizon = "all") -> Prediction:
         """Deterministic SI prediction (eval mode, no autograd)."""
         was_training = self.training
         self.eval()
         try:
             with torch.inference_mode():
-                return self.to_si(self(batch))
+                return self.to_si(self(batch, horizon=horizon))
         finally:
             self.train(was_training)

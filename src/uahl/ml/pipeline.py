@@ -19,14 +19,73 @@ from uahl.data.io import load_dataset
 from uahl.data.recording import Recording
 from uahl.data.splits import SplitManifest, read_split, split_scenarios, write_split
 from uahl.data.windows import Normalizer, WindowDataset
-from uahl.errors import DataError
+from uahl.errors import ConfigError, DataError
 from uahl.ml.checkpoint import load_model
-from uahl.ml.interface import SideslipModel, WindowSpec
+from uahl.ml.interface import Horizon, SideslipModel, WindowSpec
 from uahl.ml.registry import make_config
 from uahl.ml.trainer import TrainConfig, TrainResult, train
-from uahl.signals import DEG
+from uahl.signals import DEG, SAMPLE_RATE_HZ, TARGET
 
 SPLIT_FILE = "split.json"
+
+
+RATE_TOLERANCE = 0.01
+"""Relative difference allowed between a recording's rate and the model's training rate."""
+
+
+def recording_rate(rec: Recording) -> float | None:
+    """Measured sample rate in Hz: 1 / median of the time steps (None below 2 rows)."""
+    if len(rec) < 2:
+        return None
+    return float(1.0 / np.median(np.diff(rec.time)))
+
+
+def training_rate(recordings: list[Recording]) -> float:
+    """The one sample rate of training recordings (the windows refuse mixed rates)."""
+    rates = [r for r in (recording_rate(rec) for rec in recordings) if r is not None]
+    return float(np.median(rates)) if rates else SAMPLE_RATE_HZ
+
+
+def checkpoint_rate(config_json: dict[str, Any]) -> float:
+    """The training rate stored in a checkpoint's config.json (50 Hz for older ones)."""
+    return float(config_json.get("sample_rate_hz", SAMPLE_RATE_HZ))
+
+
+def check_sample_rate(recordings: list[Recording], rate_hz: float) -> None:
+    """Refuse a recording whose measured rate is not the model's training rate.
+
+    The models count samples (L = 100 is 2 s only at 50 Hz), so a window of another rate
+    spans another time and the network was never trained on it. Refused, not resampled:
+    resample with ``uahl.data`` first.
+    """
+    for rec in recordings:
+        rate = recording_rate(rec)
+        if rate is not None and abs(rate / rate_hz - 1) > RATE_TOLERANCE:
+            raise DataError(
+                f"measured sample rate {rate:.4g} Hz (median time step {1e3 / rate:.4g} ms) "
+                f"differs from the {rate_hz:.4g} Hz the ML model was trained at; its windows "
+                f"count samples, so resample the recording to {rate_hz:.4g} Hz first",
+                file=rec.source or rec.name,
+                column="time",
+            )
+
+
+def check_targets(recordings: list[Recording], scenario_ids: list[str], split: str) -> None:
+    """Training and validation scenarios need β: refuse one without it (no NaN windows)."""
+    wanted = set(scenario_ids)
+    for rec in recordings:
+        for sc in rec.scenarios:
+            if sc.scenario_id not in wanted:
+                continue
+            if rec.target is None or not np.isfinite(rec.target[sc.start : sc.stop]).any():
+                what = "has no β column" if rec.target is None else "has β = NaN throughout"
+                raise DataError(
+                    f"{split} scenario {sc.scenario_id!r} {what} ({TARGET.key!r}); ML training "
+                    f"and validation need the reference β (leave the recording out, or use it "
+                    f"for prediction only)",
+                    file=rec.source or rec.name,
+                    column=TARGET.key,
+                )
 
 
 @dataclass
@@ -54,6 +113,8 @@ def prepare_data(
             f"need training and validation scenarios, got {len(split.train)} and "
             f"{len(split.validation)} (more or shorter scenarios are needed)"
         )
+    check_targets(recordings, list(split.train), "training")
+    check_targets(recordings, list(split.validation), "validation")
     normalizer = Normalizer.fit(recordings, split.train)
     kw = {
         "encoder_length": window.encoder_length,
@@ -111,21 +172,53 @@ def train_on_folder(
     )
 
 
+PREDICTION_KEYS = ("beta", "variance", "delta", "sigma", "nu")
+PREDICT_BATCH_SIZE = 256
+"""Windows per forward pass: at d = 64 a batch of 256 keeps the activations in the CPU
+caches (batches of 512 and more ran up to 3× slower per window, bench/bench_predict.py)."""
+
+
 def predict_windows(
-    model: SideslipModel, dataset: WindowDataset, *, batch_size: int = 512
+    model: SideslipModel,
+    dataset: WindowDataset,
+    *,
+    batch_size: int = PREDICT_BATCH_SIZE,
+    horizon: Horizon = "L",
 ) -> dict[str, np.ndarray]:
-    """SI predictions at t = L for every window: beta (rad), variance/delta (rad²), sigma, nu."""
-    parts: dict[str, list[np.ndarray]] = {}
+    """SI predictions for every window: beta (rad), variance/delta (rad²), sigma, nu.
+
+    ``horizon="L"``: arrays (N,) at t = L (the decoder computes only that row);
+    ``"all"``: arrays (N, F+1) for t = L … L+F. ``variance`` is the unclipped ν/(ν−2)·σ²,
+    ``delta`` = min(variance, 1 deg²); the last four only for Student-t models. Runs in
+    eval mode without autograd and restores the model's mode.
+    """
+    if batch_size < 1:
+        raise ConfigError(f"batch_size must be >= 1, got {batch_size}")
+    steps = model.output_steps(horizon)
+    n = len(dataset)
     device = next(model.parameters()).device
-    for start in range(0, len(dataset), batch_size):
-        idx = np.arange(start, min(start + batch_size, len(dataset)))
-        batch = {k: v.to(device) for k, v in dataset.get_batch(idx).items()}
-        pred = model.predict(batch)
-        for key in ("beta", "variance", "delta", "sigma", "nu"):
-            value = getattr(pred, key)
-            if value is not None:
-                parts.setdefault(key, []).append(value[:, 0].double().cpu().numpy())
-    return {k: np.concatenate(v) for k, v in parts.items()}
+    out: dict[str, np.ndarray] = {}
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.inference_mode():
+            for start in range(0, n, batch_size):
+                stop = min(start + batch_size, n)
+                batch = dataset.get_batch(np.arange(start, stop))
+                inputs = {k: batch[k].to(device) for k in ("x_enc", "x_dec")}
+                pred = model.to_si(model(inputs, horizon=horizon))
+                for key in PREDICTION_KEYS:
+                    value = getattr(pred, key)
+                    if value is not None:
+                        if key not in out:
+                            out[key] = np.empty((n, steps), dtype=np.float64)
+                        out[key][start:stop] = value.double().cpu().numpy()
+    finally:
+        model.train(was_training)
+    if not out:  # no windows: empty arrays of the model's outputs
+        keys = PREDICTION_KEYS if model.output == "student_t" else ("beta",)
+        out = {k: np.empty((0, steps)) for k in keys}
+    return {k: v[:, 0] if horizon == "L" else v for k, v in out.items()}
 
 
 def predict_folder(
@@ -134,15 +227,16 @@ def predict_folder(
     out_file: str | os.PathLike,
     *,
     scenarios: str = "all",
-    batch_size: int = 512,
+    batch_size: int = PREDICT_BATCH_SIZE,
 ) -> pd.DataFrame:
     """Write β (deg) and δ (deg²) at t = L for every window of ``data_dir`` to a CSV.
 
     ``scenarios``: ``all`` or a split name (``train``, ``validation``, ``test``,
     ``fusion_fit``, ``fusion_check``) of the checkpoint's ``split.json``.
     """
-    model, normalizer, _ = load_model(checkpoint)
+    model, normalizer, config_json = load_model(checkpoint)
     recordings = load_dataset(data_dir)
+    check_sample_rate(recordings, checkpoint_rate(config_json))
     ids = None
     if scenarios != "all":
         split_path = Path(checkpoint) / SPLIT_FILE
@@ -163,8 +257,7 @@ def predict_folder(
             f"no window of {w.encoder_length + w.forecast_length} rows fits in any scenario",
             file=str(data_dir),
         )
-    with torch.inference_mode():
-        pred = predict_windows(model, dataset, batch_size=batch_size)
+    pred = predict_windows(model, dataset, batch_size=batch_size)
     table = dataset.window_table()
     frame = pd.DataFrame(
         {
@@ -180,7 +273,8 @@ def predict_folder(
         frame["variance_ml_deg2"] = pred["variance"] / DEG**2
         frame["sigma_ml_deg"] = pred["sigma"] / DEG
         frame["nu_ml"] = pred["nu"]
-    target = dataset.get_batch(np.arange(len(dataset)))["y"][:, 0].double().numpy()
+    # β at t = L straight from the dataset's arrays (no copy of every window's inputs).
+    target = dataset.target[dataset.starts + (w.encoder_length - 1)].astype(np.float64)
     if not np.all(np.isnan(target)):
         frame["beta_true_deg"] = target / DEG
     # Unix times need more digits than the predictions: format them apart.
@@ -191,6 +285,12 @@ def predict_folder(
 
 
 __all__ = [
+    "check_sample_rate",
+    "check_targets",
+    "checkpoint_rate",
+    "recording_rate",
+    "training_rate",
+    "PREDICTION_KEYS",
     "PreparedData",
     "predict_folder",
     "predict_windows",

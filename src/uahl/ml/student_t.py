@@ -34,13 +34,17 @@ class StudentTHead(nn.Module):
         self.sigma_eps = sigma_eps
 
     def forward(self, h: Tensor) -> dict[str, Tensor]:
-        raw = self.projection(h)  # (N, T, 3)
-        mu, sigma_raw, nu_raw = raw.unbind(-1)
-        return {
-            "mu": mu,
-            "sigma": F.softplus(sigma_raw) + self.sigma_eps,
-            "nu": NU_MIN + F.softplus(nu_raw),
-        }
+        return student_t_params(self.projection(h), sigma_eps=self.sigma_eps)  # (N, T, 3)
+
+
+def student_t_params(raw: Tensor, *, sigma_eps: float) -> dict[str, Tensor]:
+    """Raw outputs (..., 3) → μ, σ = softplus(·) + ε, ν = 3 + softplus(·), each (...)."""
+    mu, sigma_raw, nu_raw = raw.unbind(-1)
+    return {
+        "mu": mu,
+        "sigma": F.softplus(sigma_raw) + sigma_eps,
+        "nu": NU_MIN + F.softplus(nu_raw),
+    }
 
 
 def student_t_nll(y: Tensor, mu: Tensor, sigma: Tensor, nu: Tensor) -> Tensor:

@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import torch
 import torch.distributed as dist
@@ -36,7 +36,9 @@ from torch import Tensor
 from tqdm.auto import tqdm
 
 from uahl.atomic import write_text_atomic
+from uahl.config import Config, Constraints, Interval, positive
 from uahl.data.windows import Normalizer
+from uahl.errors import ConfigError, DataError, UahlError
 from uahl.ml import checkpoint as ckpt
 from uahl.ml.distributed import (
     DistInfo,
@@ -70,7 +72,7 @@ class BatchSource(Protocol):
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(Config):
     """Optimisation settings; defaults are the paper's ("Implementation details")."""
 
     epochs: int = 20
@@ -87,22 +89,18 @@ class TrainConfig:
     eval_batch_size: int = 1024
     progress: bool = True
 
-    def __post_init__(self) -> None:
-        checks = {
-            "epochs": self.epochs >= 1,
-            "batch_size": self.batch_size >= 1,
-            "learning_rate": self.learning_rate > 0,
-            "patience": self.patience >= 1,
-            "train_stride": self.train_stride >= 1,
-            "val_stride": self.val_stride >= 1,
-            "checkpoint_every": self.checkpoint_every >= 0,
-            "eval_batch_size": self.eval_batch_size >= 1,
-        }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise ValueError(
-                "invalid TrainConfig: " + ", ".join(f"{k}={getattr(self, k)!r}" for k in bad)
-            )
+    _constraints: ClassVar[Constraints] = {
+        "epochs": [Interval(int, 1, None)],
+        "batch_size": [Interval(int, 1, None)],
+        "learning_rate": [positive()],
+        "patience": [Interval(int, 1, None)],
+        "train_stride": [Interval(int, 1, None)],
+        "val_stride": [Interval(int, 1, None)],
+        "seed": [Interval(int, 0, None)],
+        "checkpoint_every": [Interval(int, 0, None)],
+        "eval_batch_size": [Interval(int, 1, None)],
+        "progress": [bool],
+    }
 
     @classmethod
     def preset(cls, name: str, model_config: WindowSpec, **overrides: Any) -> TrainConfig:
@@ -124,11 +122,8 @@ class TrainConfig:
                 "val_stride": 20,
             }
         else:
-            raise ValueError(f"unknown preset {name!r}; known: paper, compact")
+            raise ConfigError(f"unknown preset {name!r}; known: paper, compact")
         return cls(**{**base, **extra, **overrides})
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 @dataclass
@@ -216,6 +211,302 @@ def evaluate_loss(
     return float(sums[0]) / count, float(sums[1]) / count / DEG
 
 
+class NonFiniteLossError(UahlError):
+    """Training produced a non-finite loss or gradient; names where it happened."""
+
+    def __init__(self, what: str, *, epoch: int, step: int, global_step: int) -> None:
+        self.epoch, self.step, self.global_step = epoch, step, global_step
+        super().__init__(
+            f"non-finite {what} at epoch {epoch}, step {step} (global step {global_step}); "
+            f"training stopped before the optimiser step (check the data for NaN/inf, or "
+            f"lower the learning rate); the checkpoint holds the last good best epoch"
+        )
+
+
+@dataclass
+class TrainState:
+    """Progress of a run; saved as ``last/state.json`` and restored on resume."""
+
+    epoch: int = 0
+    """Epochs finished."""
+    step: int = 0
+    """Optimiser steps finished in the current epoch."""
+    global_step: int = 0
+    loss_sum: float = 0.0
+    """Sum of the training losses of the current epoch's windows so far."""
+    loss_count: int = 0
+    best_val_loss: float = math.inf
+    best_epoch: int = -1
+    """0-based epoch of the best validation loss (−1: none yet)."""
+    bad_epochs: int = 0
+    history: list[dict[str, Any]] = field(default_factory=list)
+    done: bool = False
+    """Early stopping has fired."""
+    elapsed: float = 0.0
+    """Training seconds so far, over all resumed runs."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_saved(cls, saved: dict[str, Any]) -> TrainState:
+        """The fields of a saved state.json (its other keys are the run's identity)."""
+        return cls(**{f.name: saved[f.name] for f in dataclasses.fields(cls) if f.name in saved})
+
+
+@dataclass
+class _Run:
+    """What one call of :func:`train` holds while it runs."""
+
+    name: str
+    config: TrainConfig
+    model: SideslipModel
+    ddp_model: torch.nn.Module
+    optimizer: torch.optim.Optimizer
+    key_gen: torch.Generator
+    info: DistInfo
+    normalizer: Normalizer
+    out_dir: Path
+    sample_rate_hz: float | None
+    state: TrainState = field(default_factory=TrainState)
+    start_time: float = 0.0
+
+    @property
+    def last(self) -> Path:
+        return self.out_dir / LAST_DIR
+
+    def note_elapsed(self) -> None:
+        self.state.elapsed = time.perf_counter() - self.start_time
+
+    def save_resume_state(self) -> None:
+        rng = _rng_state(self.key_gen, self.info)  # collective: every rank takes part
+        if self.info.is_main:
+            ckpt.save_training_state(
+                self.last,
+                model=self.model,
+                name=self.name,
+                normalizer=self.normalizer,
+                optimizer=self.optimizer,
+                rng=rng,
+                state={
+                    **self.state.to_dict(),
+                    "model": self.name,
+                    "train_config": self.config.to_dict(),
+                },
+            )
+
+
+def _check_data(train_data: BatchSource, val_data: BatchSource, window: WindowSpec) -> None:
+    if len(train_data) == 0 or len(val_data) == 0:
+        raise DataError(
+            f"need training and validation windows, got {len(train_data)} and {len(val_data)}"
+            f" (a window needs L + F = {window.encoder_length + window.forecast_length}"
+            " consecutive rows inside one scenario)"
+        )
+
+
+def _data_rate(data: BatchSource) -> float | None:
+    """Sample rate of a WindowDataset's recordings (None for other batch sources)."""
+    recordings = getattr(data, "recordings", None)
+    if not recordings:
+        return None
+    from uahl.ml.pipeline import training_rate
+
+    return training_rate(list(recordings))
+
+
+def _build(
+    name: str,
+    model_config: WindowSpec,
+    normalizer: Normalizer,
+    config: TrainConfig,
+    info: DistInfo,
+) -> tuple[SideslipModel, torch.optim.Optimizer, torch.Generator]:
+    """Seeded model, optimiser and key-sample generator (this order fixes the weights)."""
+    torch.manual_seed(config.seed)  # identical initial weights on every rank
+    model = build_model(name, model_config)
+    model.set_target_scaling(normalizer.target_mean, normalizer.target_std)
+    key_gen = torch.Generator().manual_seed(config.seed + 1)
+    if isinstance(model, Informer):
+        model.set_key_generator(key_gen)
+    if info.active:
+        model = convert_global_batchnorm(model)
+    model.to(info.device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, foreach=True)
+    torch.manual_seed(config.seed + 7919 * (info.rank + 1))  # dropout stream of this rank
+    return model, optimizer, key_gen
+
+
+def _restore(run: _Run) -> None:
+    """Weights, optimiser, every RNG and the progress from ``last/``."""
+    found = ckpt.find_training_state(run.last)
+    if found is None:
+        raise FileNotFoundError(f"no resume state in {run.last}")
+    weights, opt_tensors, rng, saved = ckpt.load_training_state(found)
+    if saved.get("model") != run.name:
+        raise DataError(
+            f"resume state is for model {saved.get('model')!r}, not {run.name!r}", file=str(found)
+        )
+    run.model.load_state_dict(weights)
+    ckpt.optimizer_from_tensors(run.optimizer, opt_tensors, saved.pop("optimizer"))
+    run.key_gen.set_state(rng["key_sampling"])
+    info = run.info
+    if f"torch.rank{info.rank}" in rng:
+        torch.set_rng_state(rng[f"torch.rank{info.rank}"])
+    if f"cuda.rank{info.rank}" in rng:
+        torch.cuda.set_rng_state(rng[f"cuda.rank{info.rank}"], info.device)
+    run.state = TrainState.from_saved(saved)
+
+
+def _epoch_batches(n_train: int, run: _Run) -> tuple[Tensor, ...]:
+    """The seeded order of epoch ``state.epoch``, cut into global batches."""
+    order_gen = torch.Generator().manual_seed(run.config.seed * 1_000_003 + run.state.epoch)
+    order = torch.randperm(n_train, generator=order_gen)
+    batches = order.split(run.config.batch_size)
+    if run.info.active and len(batches[-1]) < run.info.world_size:
+        batches = batches[:-1]  # a rank would get no rows
+    return batches
+
+
+def _gradients_finite(model: SideslipModel) -> bool:
+    norms = [p.grad.detach().abs().amax() for p in model.parameters() if p.grad is not None]
+    return not norms or bool(torch.isfinite(torch.stack(norms)).all())
+
+
+def _training_step(run: _Run, train_data: BatchSource, global_idx: Tensor) -> None:
+    """One optimiser step on a global batch; stops at a non-finite loss or gradient."""
+    info, state = run.info, run.state
+    batch = _to_device(train_data.get_batch(shard(global_idx, info)), info.device)
+    losses = run.model.sample_losses(run.ddp_model(batch), batch["y"])
+    # Scaled so that DDP's average over ranks is the global batch mean.
+    loss = losses.sum() * (info.world_size / len(global_idx))
+    run.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    batch_sum = float(all_reduce_sum(losses.detach().sum().double().cpu(), info))
+    where = {"epoch": state.epoch + 1, "step": state.step + 1, "global_step": state.global_step + 1}
+    if not math.isfinite(batch_sum):
+        raise NonFiniteLossError("training loss", **where)
+    if not _gradients_finite(run.model):
+        raise NonFiniteLossError("gradient", **where)
+    run.optimizer.step()
+    state.loss_sum += batch_sum
+    state.loss_count += len(global_idx)
+    state.step += 1
+    state.global_step += 1
+
+
+def _train_epoch(
+    run: _Run,
+    train_data: BatchSource,
+    stop: _GracefulStop,
+    on_step: Callable[[int], None] | None,
+) -> int:
+    """The remaining steps of the current epoch; returns its number of steps."""
+    config, state = run.config, run.state
+    batches = _epoch_batches(len(train_data), run)
+    run.model.train()
+    bar = tqdm(
+        total=len(batches),
+        initial=state.step,
+        desc=f"{run.name} epoch {state.epoch + 1}/{config.epochs}",
+        disable=not (config.progress and run.info.is_main),
+        leave=False,
+    )
+    for step in range(state.step, len(batches)):
+        _training_step(run, train_data, batches[step])
+        bar.update(1)
+        bar.set_postfix(loss=f"{state.loss_sum / state.loss_count:.4f}")
+        if config.checkpoint_every and state.global_step % config.checkpoint_every == 0:
+            run.note_elapsed()
+            run.save_resume_state()
+        if on_step is not None:
+            on_step(state.global_step)
+        if stop.requested:
+            raise KeyboardInterrupt(f"signal {stop.requested}")
+    bar.close()
+    return len(batches)
+
+
+def _validate_and_keep_best(run: _Run, val_data: BatchSource) -> tuple[float, float, bool]:
+    """(validation loss, MAE in deg, improved); saves the model when it improved."""
+    state, info = run.state, run.info
+    val_loss, val_mae = evaluate_loss(
+        run.model, val_data, batch_size=run.config.eval_batch_size, info=info
+    )
+    if not math.isfinite(val_loss):
+        raise NonFiniteLossError(
+            "validation loss", epoch=state.epoch + 1, step=state.step, global_step=state.global_step
+        )
+    improved = val_loss < state.best_val_loss
+    if not improved:
+        state.bad_epochs += 1
+        return val_loss, val_mae, False
+    state.best_val_loss, state.best_epoch, state.bad_epochs = val_loss, state.epoch, 0
+    if info.is_main:
+        ckpt.save_model(
+            run.out_dir,
+            run.model,
+            name=run.name,
+            normalizer=run.normalizer,
+            metadata={
+                "epoch": state.epoch + 1,
+                "val_loss": val_loss,
+                "val_mae_deg": val_mae,
+                "train_config": run.config.to_dict(),
+                "world_size": info.world_size,
+            },
+            sample_rate_hz=run.sample_rate_hz,
+        )
+    return val_loss, val_mae, True
+
+
+def _end_epoch(run: _Run, row: dict[str, Any]) -> None:
+    """Log the epoch, move on, apply early stopping, save the resume state."""
+    state = run.state
+    state.history.append(row)
+    state.epoch, state.step, state.loss_sum, state.loss_count = state.epoch + 1, 0, 0.0, 0
+    if state.bad_epochs >= run.config.patience:
+        state.done = True
+    run.note_elapsed()
+    if run.info.is_main:
+        _write_log(run.out_dir, state.history)
+    run.save_resume_state()
+
+
+def _run_epochs(
+    run: _Run,
+    train_data: BatchSource,
+    val_data: BatchSource,
+    on_step: Callable[[int], None] | None,
+) -> None:
+    """Epochs until the budget or early stopping; an interrupt saves the last step."""
+    state = run.state
+    stop = _GracefulStop()
+    try:
+        while not state.done and state.epoch < run.config.epochs:
+            epoch_start = time.perf_counter()
+            n_steps = _train_epoch(run, train_data, stop, on_step)
+            train_loss = state.loss_sum / max(state.loss_count, 1)
+            val_loss, val_mae, improved = _validate_and_keep_best(run, val_data)
+            row = {
+                "epoch": state.epoch + 1,
+                "train_loss": train_loss,
+                "val_loss": val_loss,
+                "val_mae_deg": val_mae,
+                "best": int(improved),
+                "epoch_seconds": round(time.perf_counter() - epoch_start, 3),
+                "steps": n_steps,
+            }
+            _end_epoch(run, row)
+    except KeyboardInterrupt:
+        # Keep everything up to the last finished step, then let the interrupt through.
+        run.note_elapsed()
+        run.save_resume_state()
+        raise
+    finally:
+        stop.restore()
+
+
 def train(
     name: str,
     model_config: WindowSpec,
@@ -228,6 +519,7 @@ def train(
     resume: bool = False,
     device: str | None = None,
     on_step: Callable[[int], None] | None = None,
+    sample_rate_hz: float | None = None,
 ) -> TrainResult:
     """Train model ``name`` and write its checkpoint to ``out_dir``.
 
@@ -235,182 +527,44 @@ def train(
     ``normalizer.json``), ``train_log.csv`` and the resume state ``last/``. With
     ``resume=True`` training continues from ``last/`` (same data and config expected).
     ``on_step(global_step)`` is called after each optimiser step (progress hooks, tests).
-    Under torchrun each process calls this with the same arguments.
+    ``sample_rate_hz`` (default: measured from ``train_data.recordings`` where it has
+    them) is stored in config.json as the model's rate. A non-finite loss or gradient
+    stops training with :class:`NonFiniteLossError`. Under torchrun each process calls
+    this with the same arguments.
     """
     config = config or TrainConfig()
-    out_dir = Path(out_dir)
     info = init_distributed(device)
-    if len(train_data) == 0 or len(val_data) == 0:
-        raise ValueError(
-            f"need training and validation windows, got {len(train_data)} and {len(val_data)}"
-            f" (a window needs L + F = {model_config.encoder_length + model_config.forecast_length}"
-            " consecutive rows inside one scenario)"
-        )
-
-    torch.manual_seed(config.seed)  # identical initial weights on every rank
-    model = build_model(name, model_config)
-    model.set_target_scaling(normalizer.target_mean, normalizer.target_std)
-    key_gen = torch.Generator().manual_seed(config.seed + 1)
-    if isinstance(model, Informer):
-        model.set_key_generator(key_gen)
-    if info.active:
-        model = convert_global_batchnorm(model)
-    model.to(info.device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate, foreach=True)
-    torch.manual_seed(config.seed + 7919 * (info.rank + 1))  # dropout stream of this rank
-
-    state: dict[str, Any] = {
-        "epoch": 0,
-        "step": 0,
-        "global_step": 0,
-        "loss_sum": 0.0,
-        "loss_count": 0,
-        "best_val_loss": math.inf,
-        "best_epoch": -1,
-        "bad_epochs": 0,
-        "history": [],
-        "done": False,
-        "elapsed": 0.0,
-    }
-    last = out_dir / LAST_DIR
-    if resume:
-        found = ckpt.find_training_state(last)
-        if found is None:
-            raise FileNotFoundError(f"no resume state in {last}")
-        weights, opt_tensors, rng, saved = ckpt.load_training_state(found)
-        if saved.get("model") != name:
-            raise ValueError(f"resume state is for model {saved.get('model')!r}, not {name!r}")
-        model.load_state_dict(weights)
-        ckpt.optimizer_from_tensors(optimizer, opt_tensors, saved.pop("optimizer"))
-        key_gen.set_state(rng["key_sampling"])
-        rank_key = f"torch.rank{info.rank}"
-        if rank_key in rng:
-            torch.set_rng_state(rng[rank_key])
-        if f"cuda.rank{info.rank}" in rng:
-            torch.cuda.set_rng_state(rng[f"cuda.rank{info.rank}"], info.device)
-        state.update({k: saved[k] for k in state if k in saved})
-
+    _check_data(train_data, val_data, model_config)
+    model, optimizer, key_gen = _build(name, model_config, normalizer, config, info)
     ddp_model: torch.nn.Module = model
+    run = _Run(
+        name=name,
+        config=config,
+        model=model,
+        ddp_model=model,
+        optimizer=optimizer,
+        key_gen=key_gen,
+        info=info,
+        normalizer=normalizer,
+        out_dir=Path(out_dir),
+        sample_rate_hz=sample_rate_hz if sample_rate_hz is not None else _data_rate(train_data),
+    )
+    if resume:
+        _restore(run)
     if info.active:
         ddp_model = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[info.device.index] if info.device.type == "cuda" else None
         )
-
-    def save_resume_state() -> None:
-        rng = _rng_state(key_gen, info)  # collective: every rank takes part
-        if info.is_main:
-            ckpt.save_training_state(
-                last,
-                model=model,
-                name=name,
-                normalizer=normalizer,
-                optimizer=optimizer,
-                rng=rng,
-                state={**state, "model": name, "train_config": config.to_dict()},
-            )
-
-    n_train = len(train_data)
-    start_time = time.perf_counter() - float(state["elapsed"])
-    stopped_early = False
-    stop = _GracefulStop()
-    try:
-        while not state["done"] and state["epoch"] < config.epochs:
-            epoch = state["epoch"]
-            order_gen = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch)
-            order = torch.randperm(n_train, generator=order_gen)
-            batches = order.split(config.batch_size)
-            if info.active and len(batches[-1]) < info.world_size:
-                batches = batches[:-1]  # a rank would get no rows
-            model.train()
-            epoch_start = time.perf_counter()
-            bar = tqdm(
-                total=len(batches),
-                initial=state["step"],
-                desc=f"{name} epoch {epoch + 1}/{config.epochs}",
-                disable=not (config.progress and info.is_main),
-                leave=False,
-            )
-            for step in range(state["step"], len(batches)):
-                global_idx = batches[step]
-                batch = _to_device(train_data.get_batch(shard(global_idx, info)), info.device)
-                losses = model.sample_losses(ddp_model(batch), batch["y"])
-                # Scaled so that DDP's average over ranks is the global batch mean.
-                loss = losses.sum() * (info.world_size / len(global_idx))
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-                batch_sum = all_reduce_sum(losses.detach().sum().double().cpu(), info)
-                state["loss_sum"] += float(batch_sum)
-                state["loss_count"] += len(global_idx)
-                state["step"] = step + 1
-                state["global_step"] += 1
-                bar.update(1)
-                bar.set_postfix(loss=f"{state['loss_sum'] / state['loss_count']:.4f}")
-                if config.checkpoint_every and state["global_step"] % config.checkpoint_every == 0:
-                    state["elapsed"] = time.perf_counter() - start_time
-                    save_resume_state()
-                if on_step is not None:
-                    on_step(state["global_step"])
-                if stop.requested:
-                    raise KeyboardInterrupt(f"signal {stop.requested}")
-            bar.close()
-            val_loss, val_mae = evaluate_loss(
-                model, val_data, batch_size=config.eval_batch_size, info=info
-            )
-            improved = val_loss < state["best_val_loss"]
-            if improved:
-                state["best_val_loss"], state["best_epoch"], state["bad_epochs"] = (
-                    val_loss,
-                    epoch,
-                    0,
-                )
-                if info.is_main:
-                    ckpt.save_model(
-                        out_dir,
-                        model,
-                        name=name,
-                        normalizer=normalizer,
-                        metadata={
-                            "epoch": epoch + 1,
-                            "val_loss": val_loss,
-                            "val_mae_deg": val_mae,
-                            "train_config": config.to_dict(),
-                            "world_size": info.world_size,
-                        },
-                    )
-            else:
-                state["bad_epochs"] += 1
-            state["history"].append(
-                {
-                    "epoch": epoch + 1,
-                    "train_loss": state["loss_sum"] / max(state["loss_count"], 1),
-                    "val_loss": val_loss,
-                    "val_mae_deg": val_mae,
-                    "best": int(improved),
-                    "epoch_seconds": round(time.perf_counter() - epoch_start, 3),
-                    "steps": len(batches),
-                }
-            )
-            state.update({"epoch": epoch + 1, "step": 0, "loss_sum": 0.0, "loss_count": 0})
-            if state["bad_epochs"] >= config.patience:
-                state["done"] = stopped_early = True
-            state["elapsed"] = time.perf_counter() - start_time
-            if info.is_main:
-                _write_log(out_dir, state["history"])
-            save_resume_state()
-    except KeyboardInterrupt:
-        # Keep everything up to the last finished step, then let the interrupt through.
-        state["elapsed"] = time.perf_counter() - start_time
-        save_resume_state()
-        raise
-    finally:
-        stop.restore()
+        run.ddp_model = ddp_model
+    run.start_time = time.perf_counter() - run.state.elapsed
+    _run_epochs(run, train_data, val_data, on_step)
+    state = run.state
     return TrainResult(
-        out_dir=out_dir,
-        history=list(state["history"]),
-        best_epoch=int(state["best_epoch"]) + 1,
-        best_val_loss=float(state["best_val_loss"]),
-        stopped_early=stopped_early or bool(state["done"]),
-        train_seconds=float(state["elapsed"]),
+        out_dir=run.out_dir,
+        history=list(state.history),
+        best_epoch=int(state.best_epoch) + 1,
+        best_val_loss=float(state.best_val_loss),
+        stopped_early=bool(state.done),
+        train_seconds=float(state.elapsed),
         final_state={k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
     )
