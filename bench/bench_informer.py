@@ -20,12 +20,16 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from uahl.ml.attention import AttentionLayer
 from uahl.ml.informer import Informer, InformerConfig
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the shared tests.helpers
+from tests.helpers.attention_reference import unfused_layer_forward  # noqa: E402
 
 L, B, F = 100, 25, 5
 
@@ -78,22 +82,6 @@ def flops(fn: Callable[[], object]) -> int:
     with counter:
         fn()
     return counter.get_total_flops()
-
-
-def unfused_layer_forward(
-    layer: AttentionLayer, x_q: torch.Tensor, x_kv: torch.Tensor, *, keep_last: int | None = None
-) -> torch.Tensor:
-    """The attention layer without its two FLOP cuts (lazy rows projected once, K/V folded
-    into few queries): Q, K, V and the output projection for every row. For the
-    before/after comparison; the values are the same (tests/test_ml_model.py)."""
-    n, l_q, d_model = x_q.shape
-    h = layer.n_heads
-    q = layer.query(x_q).view(n, l_q, h, -1).transpose(1, 2)
-    k, v = layer.key_value(x_kv).view(n, x_kv.shape[1], 2, h, -1).permute(2, 0, 3, 1, 4).unbind(0)
-    context = layer.inner(q, k, v)
-    if keep_last is not None:
-        context = context[:, :, l_q - keep_last :]
-    return layer.out(context.transpose(1, 2).reshape(n, context.shape[2], d_model))
 
 
 class Ours:

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from tests.helpers.attention_reference import reference_prob_sparse, unfused_layer_forward
 
 from uahl.ml.attention import (
     AttentionLayer,
@@ -35,13 +36,7 @@ from uahl.signals import DEG
 TINY = {"d_model": 16, "n_heads": 2, "d_ff": 32, "dropout": 0.0}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny models: one thread avoids OpenMP contention on the shared 2-core machine."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _qkv(n=2, h=2, l_q=12, l_k=12, d=8, seed=0, dtype=torch.float64):
@@ -59,28 +54,6 @@ def _batch(n=3, cfg: InformerConfig | None = None, seed=0):
         "x_dec": torch.randn(n, cfg.decoder_length, 9, generator=g),
         "y": 0.02 * torch.randn(n, cfg.n_outputs, generator=g),
     }
-
-
-def _reference_prob_sparse(q, k, v, n_top, key_sample, causal):
-    """Loop-by-loop ProbSparse written from the equations (independent of the vectorised)."""
-    n, h, l_q, d = q.shape
-    out = torch.empty_like(q)
-    for b in range(n):
-        for hh in range(h):
-            m = []
-            for i in range(l_q):
-                s = torch.stack([q[b, hh, i] @ k[b, hh, j] for j in key_sample[i]])
-                m.append(float(s.max() - s.mean()))
-            active = set(np.argsort(-np.asarray(m), kind="stable")[:n_top].tolist())
-            for i in range(l_q):
-                if i in active:
-                    keys = range(i + 1) if causal else range(k.shape[2])
-                    scores = torch.stack([q[b, hh, i] @ k[b, hh, j] for j in keys]) / math.sqrt(d)
-                    w = torch.softmax(scores, 0)
-                    out[b, hh, i] = sum(w[t] * v[b, hh, j] for t, j in enumerate(keys))
-                else:
-                    out[b, hh, i] = v[b, hh, : i + 1].mean(0) if causal else v[b, hh].mean(0)
-    return out
 
 
 # ------------------------------------------------------------------ attention
@@ -114,7 +87,7 @@ def test_prob_sparse_matches_loop_reference(causal):
     q, k, v = _qkv(n=2, h=2, l_q=16, l_k=16, d=4, seed=3)
     sample = torch.randint(16, (16, 6), generator=torch.Generator().manual_seed(2))
     got = prob_sparse_attention(q, k, v, n_top=5, key_sample=sample, causal=causal)
-    want = _reference_prob_sparse(q, k, v, 5, sample.tolist(), causal)
+    want = reference_prob_sparse(q, k, v, 5, sample.tolist(), causal)
     torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-10)
 
 
@@ -455,19 +428,6 @@ def test_eval_model_exports_to_onnx_and_matches_onnxruntime():
         np.testing.assert_allclose(g, w.numpy(), rtol=1e-5, atol=1e-6)
 
 
-def _unfused_layer_forward(self, x_q, x_kv, *, keep_last=None):
-    """AttentionLayer as written from the equations: project Q, K, V for every row, attend,
-    project every context row (the layer's own forward re-associates this)."""
-    n, l_q, d_model = x_q.shape
-    h = self.n_heads
-    q = self.query(x_q).view(n, l_q, h, -1).transpose(1, 2)
-    k, v = self.key_value(x_kv).view(n, x_kv.shape[1], 2, h, -1).permute(2, 0, 3, 1, 4).unbind(0)
-    context = self.inner(q, k, v)
-    if keep_last is not None:
-        context = context[:, :, l_q - keep_last :]
-    return self.out(context.transpose(1, 2).reshape(n, context.shape[2], d_model))
-
-
 @pytest.mark.parametrize(
     ("kind", "l_q", "l_k"), [("prob", 100, 100), ("prob", 50, 50), ("full", 6, 50)]
 )
@@ -483,7 +443,7 @@ def test_lazy_row_and_folded_kv_projections_equal_the_unfused_layer(kind, l_q, l
     else:
         assert not layer.inner.all_active(l_q)
     got = layer(x_q, x_kv)
-    want = _unfused_layer_forward(layer, x_q, x_kv)
+    want = unfused_layer_forward(layer, x_q, x_kv)
     torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)
     params = [x_q, *layer.parameters()]
     g_got = torch.autograd.grad(got.square().sum(), params)
@@ -511,7 +471,7 @@ def test_paper_width_informer_equals_the_unfused_layers(monkeypatch):
         return out, loss, torch.autograd.grad(loss, list(model.parameters()), allow_unused=True)
 
     got, loss_got, grads_got = run()
-    monkeypatch.setattr(AttentionLayer, "forward", _unfused_layer_forward)
+    monkeypatch.setattr(AttentionLayer, "forward", unfused_layer_forward)
     want, loss_want, grads_want = run()
     for key in ("mu", "sigma", "nu"):
         torch.testing.assert_close(got[key], want[key], rtol=1e-4, atol=1e-5)

@@ -21,13 +21,7 @@ WINDOW = {"encoder_length": 20, "context_length": 5}
 TINY = {"d_model": 16, "n_heads": 2, "d_ff": 32, **WINDOW}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny models: one thread avoids OpenMP contention on the shared 2-core machine."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _data(seed: int = 0):
