@@ -7,8 +7,6 @@ from pathlib import Path
 
 import click
 
-from uahl.errors import UahlError
-
 MODEL_CHOICES = ("informer_star", "informer", "dnn", "ann_sse", "rann")
 
 
@@ -64,6 +62,13 @@ MODEL_CHOICES = ("informer_star", "informer", "dnn", "ann_sse", "rann")
     default=None,
     help="Informer attention (default: prob, the paper's ProbSparse).",
 )
+@click.option(
+    "--output",
+    type=click.Choice(["student_t", "point"]),
+    default=None,
+    help="Output head: student_t (NLL, gives δ_ml) or point (MSE). Default: informer_star "
+    "student_t, the others point (the paper's).",
+)
 @click.option("--resume", is_flag=True, help="Continue from OUT/last exactly where it stopped.")
 @click.option("--device", default=None, help="cpu or cuda[:i] (default: cuda if available).")
 @click.option("--no-progress", is_flag=True)
@@ -81,6 +86,7 @@ def train_cmd(
     checkpoint_every,
     split_file,
     attention,
+    output,
     resume,
     device,
     no_progress,
@@ -107,20 +113,19 @@ def train_cmd(
     if no_progress:
         train_overrides["progress"] = False
     model_overrides = {"attention": attention} if attention and model.startswith("informer") else {}
-    try:
-        result = train_on_folder(
-            data,
-            out_dir,
-            model=model,
-            preset=preset,
-            split_file=split_file,
-            model_overrides=model_overrides,
-            train_overrides=train_overrides,
-            resume=resume,
-            device=device,
-        )
-    except ValueError as exc:
-        raise UahlError(str(exc)) from exc
+    if output is not None:
+        model_overrides["output"] = output
+    result = train_on_folder(
+        data,
+        out_dir,
+        model=model,
+        preset=preset,
+        split_file=split_file,
+        model_overrides=model_overrides,
+        train_overrides=train_overrides,
+        resume=resume,
+        device=device,
+    )
     if int(os.environ.get("RANK", "0")) != 0:
         return  # under torchrun, one summary
     best = result.history[result.best_epoch - 1] if result.history else None
