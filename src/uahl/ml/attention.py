@@ -3,11 +3,11 @@
 Shapes: ``N`` batch, ``H`` heads, ``L_Q``/``L_K`` query/key lengths, ``D`` head dim,
 ``d = H·D`` model dim.
 
-ProbSparse (Zhou et al. 2021, SPEC "ML model"): ``U = c·⌈ln L_K⌉`` keys are sampled per
+ProbSparse (Zhou et al. 2021; docs/ml.md, "Decisions"): ``U = c·⌈ln L_K⌉`` keys are sampled per
 query, the sparsity measure ``M(q_i, K) = max_j s_ij − mean_j s_ij`` (Eq. 3) is taken on that
 sample, the top ``u = c·⌈ln L_Q⌉`` queries attend to all keys (Eq. 2) and the lazy ones
 get ``mean(V)`` (unmasked) or the running MEAN of ``V`` (masked). Differences to the
-official Informer2020 code, all deliberate (see docs/informer-notes.md):
+official Informer2020 code, all deliberate (docs/ml.md, "Decisions"):
 
 - the mean in ``M`` is the mean over the sampled keys (Eq. 3's estimator), not the sampled
   sum divided by ``L_K``;

@@ -1,5 +1,5 @@
-"""Data-driven baselines (paper "Baselines"; SPEC "Baselines": reconstructions, no code
-was published): Dynamic Neural Network, ANN-SSE and RANN.
+"""Data-driven baselines (paper "Baselines"; reconstructions, as no code was published:
+docs/ml.md, "Decisions"): Dynamic Neural Network, ANN-SSE and RANN.
 
 All see the same windows as Informer* (only the encoder window ``x_enc``, i.e. the
 onboard inputs up to and including t = L; β is never an input) and predict t = L … L+F.

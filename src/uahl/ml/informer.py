@@ -2,7 +2,7 @@
 
 Informer*: embedding Φ + PE → encoder (2 ProbSparse layers, distilling between) →
 decoder (masked ProbSparse self-attention, full cross-attention) → Student-t head for
-t = L … L+F (Eq. 4, 5). β is never an input. Vanilla Informer (SPEC "Baselines"): the
+t = L … L+F (Eq. 4, 5). β is never an input. Vanilla Informer (docs/ml.md, "Decisions"): the
 same network and windows with a point output trained by MSE.
 """
 

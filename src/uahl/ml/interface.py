@@ -1,11 +1,11 @@
 """The interface every model of the ML branch implements (Informer*, Informer, baselines).
 
 A model takes a batch ``{"x_enc": (N, L, 9), "x_dec": (N, B+F+1, 9)}`` of normalised
-inputs (the measured β is never part of it, SPEC) and returns its outputs for
+inputs (the measured β is never part of it, docs/ml.md "Decisions") and returns its outputs for
 t = L … L+F, i.e. ``(N, F+1)`` tensors, in normalised target units:
 ``{"mu", "sigma", "nu"}`` for a Student-t model, ``{"mu"}`` for a point model.
 :meth:`SideslipModel.predict` converts to SI (rad, rad²). The target scaling (mean/std of
-β on the training split, SPEC) lives in buffers, so it is saved with the weights.
+β on the training split) lives in buffers, so it is saved with the weights.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ Horizon = Literal["L", "all"]
 
 @dataclass(frozen=True)
 class WindowSpec(Config):
-    """Window lengths (SPEC "Signals and conventions"): L, B, F at 50 Hz."""
+    """Window lengths L, B, F in samples (100, 25, 5 at 50 Hz; docs/ml.md "Decisions")."""
 
     encoder_length: int = 100
     context_length: int = 25
@@ -66,7 +66,7 @@ class Prediction:
     variance: Tensor | None = None
     """Unclipped predictive variance ν/(ν−2)·σ² (Student-t models)."""
     delta: Tensor | None = None
-    """δ_ml = min(variance, 1 deg²) (SPEC)."""
+    """δ_ml = min(variance, 1 deg²) (docs/ml.md "Decisions": min, not the printed max)."""
     sigma: Tensor | None = None
     nu: Tensor | None = None
 

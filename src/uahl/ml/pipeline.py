@@ -106,7 +106,10 @@ def prepare_data(
     train_stride: int = 1,
     val_stride: int = 1,
 ) -> PreparedData:
-    """Scenario split (seeded, SPEC "Splits"), train-only normaliser, window datasets."""
+    """Scenario split (seeded, 70/10/20 by duration), train-only normaliser, window datasets.
+
+    Every training and validation scenario must carry β (:func:`check_targets`).
+    """
     split = split or split_scenarios(recordings, seed=seed)
     if not split.train or not split.validation:
         raise DataError(

@@ -1,11 +1,11 @@
-"""Student-t output head, its negative log-likelihood (paper Eq. 4) and δ_ml (Eq. 5, SPEC).
+"""Student-t output head, its negative log-likelihood (paper Eq. 4) and δ_ml (Eq. 5).
 
 The final fully connected layer predicts μ_t, σ_t, ν_t per output step with
 σ = softplus(·) + ε (σ > 0) and ν = 3 + softplus(·) (ν ≥ 3, so the variance
 ν/(ν−2)·σ² exists). The loss is the Student-t NLL summed over t = L … L+F and averaged
-over the batch. δ_ml = min(ν/(ν−2)·σ², 1 deg²): SPEC replaces the paper's max(…, 1),
-which would make δ_ml ≥ 1 and the expert-fusion blend meaningless; the unclipped
-predictive variance is returned as well.
+over the batch. δ_ml = min(ν/(ν−2)·σ², 1 deg²) replaces the paper's max(…, 1), which
+would make δ_ml ≥ 1 and the expert-fusion blend meaningless (docs/ml.md, "Decisions");
+the unclipped predictive variance is returned as well.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def predictive_variance(sigma: Tensor, nu: Tensor) -> Tensor:
 
 
 def delta_ml(variance_rad2: Tensor) -> Tensor:
-    """δ_ml = min(variance, 1 deg²) from a variance in rad² (SPEC), in rad²."""
+    """δ_ml = min(variance, 1 deg²) from a variance in rad², in rad²."""
     return variance_rad2.clamp(max=DELTA_CLIP_RAD2)
 
 
