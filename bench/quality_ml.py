@@ -58,6 +58,9 @@ def main() -> None:
     parser.add_argument("--preset", default="compact")
     parser.add_argument("--epochs", type=int, default=None)
     parser.add_argument("--lr", type=float, default=None, help="override every model's lr")
+    parser.add_argument(
+        "--output", choices=("student_t", "point"), default=None, help="head (default: model's)"
+    )
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -66,7 +69,7 @@ def main() -> None:
     recordings = load_dataset(args.data)
     rows = []
     for name in args.models.split(","):
-        model_config = make_config(name, args.preset)
+        model_config = make_config(name, args.preset, output=args.output)
         overrides = {"seed": args.seed, "progress": False}
         if args.epochs:
             overrides["epochs"] = args.epochs
@@ -101,9 +104,8 @@ def main() -> None:
             forecast_length=model_config.forecast_length,
             normalizer=normalizer,
         )
-        with torch.inference_mode():
-            pred = predict_windows(model, test)
-        y = test.get_batch(np.arange(len(test)))["y"][:, 0].double().numpy()
+        pred = predict_windows(model, test)  # t = L, eval mode, no autograd
+        y = test.target[test.starts + (model_config.encoder_length - 1)].astype(np.float64)
         row = {
             "model": name,
             **_point_row(pred["beta"], y),
