@@ -20,7 +20,7 @@ from uahl.ml import checkpoint as ckpt
 from uahl.ml.baselines import ANNSSEConfig, DNNConfig, RANNConfig
 from uahl.ml.informer import InformerConfig
 from uahl.ml.interface import WindowSpec
-from uahl.ml.pipeline import check_sample_rate, predict_folder, prepare_data
+from uahl.ml.pipeline import check_sample_rate, predict_folder, predict_windows, prepare_data
 from uahl.ml.registry import build_model, config_from_dict, make_config
 from uahl.ml.trainer import NonFiniteLossError, TrainConfig, _gradients_finite, train
 from uahl.signals import TARGET
@@ -179,7 +179,9 @@ def test_non_finite_gradient_is_detected():
 @pytest.mark.parametrize("rate", [10.0, 25.0, 100.0, 49.0])
 def test_other_rate_than_the_training_rate_is_refused(rate):
     rec = synthetic_recording(100, name="other", rate_hz=rate)
-    with pytest.raises(DataError, match=f"rate {rate:.4g} Hz .* 50 Hz the ML model was trained at") as info:
+    with pytest.raises(
+        DataError, match=f"rate {rate:.4g} Hz .* 50 Hz the ML model was trained at"
+    ) as info:
         check_sample_rate([rec], 50.0)
     assert info.value.column == "time"
 
@@ -273,3 +275,19 @@ def test_checkpoint_with_an_unknown_config_key_is_a_data_error(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps(meta))
     with pytest.raises(DataError, match="future_key"):
         ckpt.load_model(tmp_path)
+
+
+def test_predict_windows_refuses_another_rate_than_the_loaded_models(tmp_path):
+    norm = Normalizer.fit(_recs())
+    model = build_model(
+        "dnn", make_config("dnn", "compact", encoder_length=12, context_length=4, forecast_length=2)
+    )
+    ckpt.save_model(tmp_path, model, name="dnn", normalizer=norm, sample_rate_hz=50.0)
+    loaded, _, _ = ckpt.load_model(tmp_path)
+    assert loaded.sample_rate_hz == 50.0
+    kw = dict(normalizer=norm, encoder_length=12, context_length=4, forecast_length=2)
+    fast = WindowDataset([synthetic_recording(100, name="fast", rate_hz=100.0)], **kw)
+    with pytest.raises(DataError, match="rate 100 Hz"):
+        predict_windows(loaded, fast)
+    ok = WindowDataset([synthetic_recording(100, name="ok")], **kw)
+    assert predict_windows(loaded, ok)["beta"].shape == (len(ok),)

@@ -26,6 +26,7 @@ from uahl.data.windows import Normalizer
 from uahl.errors import DataError
 from uahl.ml.interface import SideslipModel
 from uahl.ml.registry import build_model, config_from_dict
+from uahl.signals import SAMPLE_RATE_HZ
 
 CHECKPOINT_FORMAT = "uahl-ml-checkpoint/1"
 MODEL_FILE, CONFIG_FILE, NORMALIZER_FILE = "model.safetensors", "config.json", "normalizer.json"
@@ -114,6 +115,7 @@ def load_model(
     except RuntimeError as exc:
         raise DataError(f"weights do not fit the config: {exc}", file=str(weights_path)) from exc
     normalizer = Normalizer.load(directory / NORMALIZER_FILE)
+    model.sample_rate_hz = float(data.get("sample_rate_hz", SAMPLE_RATE_HZ))
     return model.to(map_location).eval(), normalizer, data
 
 

@@ -79,6 +79,9 @@ class SideslipModel(nn.Module):
     def __init__(self, window: WindowSpec) -> None:
         super().__init__()
         self.window = window
+        self.sample_rate_hz: float | None = None
+        """Rate of the training recordings (set by the trainer and by the checkpoint
+        loader); predictions refuse recordings at another rate."""
         self.register_buffer("target_loc", torch.zeros(()))
         self.register_buffer("target_scale", torch.ones(()))
 

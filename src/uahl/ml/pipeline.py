@@ -175,6 +175,16 @@ def train_on_folder(
     )
 
 
+def _check_dataset_rate(model: SideslipModel, dataset: WindowDataset) -> None:
+    """A WindowDataset's recordings must be at the model's training rate (where known)."""
+    rate = getattr(model, "sample_rate_hz", None)
+    recordings = getattr(dataset, "recordings", None)
+    if rate is None or recordings is None or len(dataset) == 0:
+        return
+    used = np.unique(dataset.recording_index)
+    check_sample_rate([recordings[int(i)] for i in used], rate)
+
+
 PREDICTION_KEYS = ("beta", "variance", "delta", "sigma", "nu")
 PREDICT_BATCH_SIZE = 256
 """Windows per forward pass: at d = 64 a batch of 256 keeps the activations in the CPU
@@ -193,11 +203,13 @@ def predict_windows(
     ``horizon="L"``: arrays (N,) at t = L (the decoder computes only that row);
     ``"all"``: arrays (N, F+1) for t = L … L+F. ``variance`` is the unclipped ν/(ν−2)·σ²,
     ``delta`` = min(variance, 1 deg²); the last four only for Student-t models. Runs in
-    eval mode without autograd and restores the model's mode.
+    eval mode without autograd and restores the model's mode. A model that knows its
+    training rate (trained or loaded here) refuses recordings at another rate.
     """
     if batch_size < 1:
         raise ConfigError(f"batch_size must be >= 1, got {batch_size}")
     steps = model.output_steps(horizon)
+    _check_dataset_rate(model, dataset)
     n = len(dataset)
     device = next(model.parameters()).device
     out: dict[str, np.ndarray] = {}

@@ -549,6 +549,7 @@ def train(
         out_dir=Path(out_dir),
         sample_rate_hz=sample_rate_hz if sample_rate_hz is not None else _data_rate(train_data),
     )
+    model.sample_rate_hz = run.sample_rate_hz
     if resume:
         _restore(run)
     if info.active:
