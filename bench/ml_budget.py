@@ -62,8 +62,9 @@ def run_one(name: str, output: str, stride: int, epochs: list[int], data, args) 
         )
         start = time.perf_counter()
         for k, e in enumerate(epochs):
+            lr = {"learning_rate": args.lr} if args.lr else {}
             config = TrainConfig.preset(
-                "compact", cfg, epochs=e, train_stride=stride, patience=1000, progress=False
+                "compact", cfg, epochs=e, train_stride=stride, patience=1000, progress=False, **lr
             )
             train(
                 name,
@@ -100,6 +101,7 @@ def main() -> None:
     parser.add_argument("--strides", default="20,5", help="training strides (every N-th window)")
     parser.add_argument("--epochs", default="1,2,4", help="epoch counts, increasing")
     parser.add_argument("--test-stride", type=int, default=1)
+    parser.add_argument("--lr", type=float, default=None, help="override every model's lr")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
@@ -122,7 +124,8 @@ def main() -> None:
     for r in rows:
         loss = "NLL" if r["output"] == "student_t" else "MSE"
         print(
-            f"{r['model']:14s} {loss:9s} {r['train_stride']:6d} {r['epochs']:6d} "
+            f"{r['model']:14s} {loss:5s} {r['learning_rate']:7.0e} {r['train_stride']:6d} "
+            f"{r['epochs']:6d} "
             f"{r['windows_seen']:8d} {r['mae_deg']:7.3f} {r['maxe_deg']:7.2f}"
         )
 
