@@ -173,6 +173,8 @@ def test_predict_windows_equals_the_old_path(name, output, windows):
             np.testing.assert_allclose(got[key], value, rtol=0, atol=beta_tol)
         else:
             np.testing.assert_allclose(got[key], value, rtol=1e-5, atol=0)
-    every = predict_windows(model, ds, horizon="all")
+    threads = torch.get_num_threads()
+    every = predict_windows(model, ds, horizon="all", num_threads=2)
+    assert torch.get_num_threads() == threads
     assert every["beta"].shape == (len(ds), 3)
     np.testing.assert_allclose(every["beta"][:, 0], want["beta"], rtol=0, atol=beta_tol)

@@ -197,6 +197,7 @@ def predict_windows(
     *,
     batch_size: int = PREDICT_BATCH_SIZE,
     horizon: Horizon = "L",
+    num_threads: int | None = None,
 ) -> dict[str, np.ndarray]:
     """SI predictions for every window: beta (rad), variance/delta (rad²), sigma, nu.
 
@@ -205,6 +206,9 @@ def predict_windows(
     ``delta`` = min(variance, 1 deg²); the last four only for Student-t models. Runs in
     eval mode without autograd and restores the model's mode. A model that knows its
     training rate (trained or loaded here) refuses recordings at another rate.
+    ``num_threads``: torch threads for this call only (restored after; None: unchanged).
+    On a machine shared with other jobs one thread used a third of the CPU time per
+    window of two (docs/ml.md, "Measured batch-prediction speed").
     """
     if batch_size < 1:
         raise ConfigError(f"batch_size must be >= 1, got {batch_size}")
@@ -213,8 +217,10 @@ def predict_windows(
     n = len(dataset)
     device = next(model.parameters()).device
     out: dict[str, np.ndarray] = {}
-    was_training = model.training
+    was_training, threads = model.training, torch.get_num_threads()
     model.eval()
+    if num_threads is not None:
+        torch.set_num_threads(num_threads)
     try:
         with torch.inference_mode():
             for start in range(0, n, batch_size):
@@ -230,6 +236,7 @@ def predict_windows(
                         out[key][start:stop] = value.double().cpu().numpy()
     finally:
         model.train(was_training)
+        torch.set_num_threads(threads)
     if not out:  # no windows: empty arrays of the model's outputs
         keys = PREDICTION_KEYS if model.output == "student_t" else ("beta",)
         out = {k: np.empty((0, steps)) for k in keys}
