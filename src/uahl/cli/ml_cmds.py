@@ -154,7 +154,7 @@ def train_cmd(
     show_default=True,
     help="Which scenarios (split of the checkpoint).",
 )
-@click.option("--batch-size", type=click.IntRange(min=1), default=256, show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=1), default=512, show_default=True)
 def predict_cmd(checkpoint, data, out_file, scenarios, batch_size):
     """β (deg) and δ_ml (deg², clipped at 1) at t = L for every window of DATA."""
     from uahl.ml.pipeline import predict_folder

@@ -186,9 +186,9 @@ def _check_dataset_rate(model: SideslipModel, dataset: WindowDataset) -> None:
 
 
 PREDICTION_KEYS = ("beta", "variance", "delta", "sigma", "nu")
-PREDICT_BATCH_SIZE = 256
-"""Windows per forward pass: at d = 64 a batch of 256 keeps the activations in the CPU
-caches (batches of 512 and more ran up to 3× slower per window, bench/bench_predict.py)."""
+PREDICT_BATCH_SIZE = 512
+"""Windows per forward pass. With two threads 512 was faster than 256 (the parallel
+regions of a smaller batch wait more on a shared machine; bench/bench_predict.py)."""
 
 
 def predict_windows(
