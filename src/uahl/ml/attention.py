@@ -3,11 +3,11 @@
 Shapes: ``N`` batch, ``H`` heads, ``L_Q``/``L_K`` query/key lengths, ``D`` head dim,
 ``d = H·D`` model dim.
 
-ProbSparse (Zhou et al. 2021, SPEC "ML model"): ``U = c·⌈ln L_K⌉`` keys are sampled per
+ProbSparse (Zhou et al. 2021; docs/ml.md, "Decisions"): ``U = c·⌈ln L_K⌉`` keys are sampled per
 query, the sparsity measure ``M(q_i, K) = max_j s_ij − mean_j s_ij`` (Eq. 3) is taken on that
 sample, the top ``u = c·⌈ln L_Q⌉`` queries attend to all keys (Eq. 2) and the lazy ones
 get ``mean(V)`` (unmasked) or the running MEAN of ``V`` (masked). Differences to the
-official Informer2020 code, all deliberate (see docs/informer-notes.md):
+official Informer2020 code, all deliberate (docs/ml.md, "Decisions"):
 
 - the mean in ``M`` is the mean over the sampled keys (Eq. 3's estimator), not the sampled
   sum divided by ``L_K``;
@@ -74,7 +74,13 @@ def prob_sparse_active(
         sampled = scores.detach().gather(-1, key_sample.expand(n, h, l_q, u_keys))  # (N,H,L_Q,U)
         sparsity = sampled.amax(-1) - sampled.mean(-1)  # (N, H, L_Q), Eq. 3 on the sample
         top = sparsity.topk(n_top, dim=-1, sorted=False).indices  # (N, H, u)
-    rows = scores.gather(2, top.unsqueeze(-1).expand(n, h, n_top, l_k)) * scale  # (N,H,u,L_K)
+    # The active rows as whole rows of the (N·H·L_Q, L_K) matrix: index_select copies rows,
+    # about 3× faster on CPU than gather with an expanded index, same values (the indices
+    # are unique per sample and head, so the backward pass adds each gradient once, as
+    # gather's does).
+    row_index = top + torch.arange(n * h, device=q.device).view(n, h, 1) * l_q
+    rows = scores.reshape(n * h * l_q, l_k).index_select(0, row_index.view(-1))
+    rows = rows.view(n, h, n_top, l_k) * scale  # (N, H, u, L_K)
     if causal:
         key_pos = torch.arange(l_k, device=q.device)
         rows = rows.masked_fill(key_pos > top.unsqueeze(-1), float("-inf"))
@@ -256,11 +262,19 @@ class AttentionLayer(nn.Module):
         else:
             raise ValueError(f"unknown attention kind {kind!r}; use 'prob' or 'full'")
 
-    def forward(self, x_q: Tensor, x_kv: Tensor, *, keep_last: int | None = None) -> Tensor:
-        """x_q (N, L_Q, d), x_kv (N, L_K, d) → (N, L_Q, d), or (N, keep_last, d).
+    def forward(
+        self,
+        x_q: Tensor,
+        x_kv: Tensor,
+        *,
+        keep_last: int | None = None,
+        keep: slice | None = None,
+    ) -> Tensor:
+        """x_q (N, L_Q, d), x_kv (N, L_K, d) → (N, L_Q, d), or only the rows ``keep``.
 
-        ``keep_last`` projects only the last rows: all queries still take part in the
-        ProbSparse selection, but the output projection (position-wise) skips the rest.
+        ``keep_last`` (the last rows) or ``keep`` (a slice of rows) projects only those
+        rows: all queries still take part in the ProbSparse selection, but the output
+        projection (position-wise) skips the rest.
 
         Two re-associations give the same values with fewer FLOPs: unmasked ProbSparse
         projects the lazy rows' common mean(V) once (:meth:`_sparse_output`), and full
@@ -270,22 +284,24 @@ class AttentionLayer(nn.Module):
         n, l_q, d_model = x_q.shape
         l_k = x_kv.shape[1]
         h = self.n_heads
+        if keep_last is not None:
+            keep = slice(l_q - keep_last, l_q)
         q = self.query(x_q).view(n, l_q, h, -1).transpose(1, 2)  # (N, H, L_Q, D)
-        if keep_last is None and self._folds(l_q, l_k, d_model):
+        if keep is None and self._folds(l_q, l_k, d_model):
             context = self._folded_attention(q, x_kv)
         else:
             k, v = self.key_value(x_kv).view(n, l_k, 2, h, -1).permute(2, 0, 3, 1, 4).unbind(0)
             inner = self.inner
             if (
-                keep_last is None
+                keep is None
                 and isinstance(inner, ProbAttention)
                 and not inner.causal
                 and not inner.all_active(l_q)
             ):
                 return self._sparse_output(*inner.active(q, k, v), v, l_q)
             context = inner(q, k, v)  # (N, H, L_Q, D)
-        if keep_last is not None:
-            context = context[:, :, l_q - keep_last :]
+        if keep is not None:
+            context = context[:, :, keep]
         context = context.transpose(1, 2).reshape(n, context.shape[2], d_model)
         return self.out(context)
 

@@ -1,11 +1,11 @@
 """The interface every model of the ML branch implements (Informer*, Informer, baselines).
 
 A model takes a batch ``{"x_enc": (N, L, 9), "x_dec": (N, B+F+1, 9)}`` of normalised
-inputs (the measured β is never part of it, SPEC) and returns its outputs for
+inputs (the measured β is never part of it, docs/ml.md "Decisions") and returns its outputs for
 t = L … L+F, i.e. ``(N, F+1)`` tensors, in normalised target units:
 ``{"mu", "sigma", "nu"}`` for a Student-t model, ``{"mu"}`` for a point model.
 :meth:`SideslipModel.predict` converts to SI (rad, rad²). The target scaling (mean/std of
-β on the training split, SPEC) lives in buffers, so it is saved with the weights.
+β on the training split) lives in buffers, so it is saved with the weights.
 """
 
 from __future__ import annotations
@@ -16,29 +16,37 @@ from typing import ClassVar, Literal
 import torch
 from torch import Tensor, nn
 
+from uahl.config import Config, Constraints, Interval
+from uahl.errors import ConfigError
 from uahl.ml.student_t import delta_ml, predictive_variance, student_t_nll
 from uahl.signals import N_INPUTS
 
 OutputKind = Literal["student_t", "point"]
+OUTPUT_KINDS: tuple[str, ...] = ("student_t", "point")
+Horizon = Literal["L", "all"]
+"""Which outputs a forward pass returns: t = L only (N, 1) or t = L … L+F (N, F+1)."""
 
 
 @dataclass(frozen=True)
-class WindowSpec:
-    """Window lengths (SPEC "Signals and conventions"): L, B, F at 50 Hz."""
+class WindowSpec(Config):
+    """Window lengths L, B, F in samples (100, 25, 5 at 50 Hz; docs/ml.md "Decisions")."""
 
     encoder_length: int = 100
     context_length: int = 25
     forecast_length: int = 5
 
-    def __post_init__(self) -> None:
-        if self.encoder_length < 1:
-            raise ValueError(f"encoder_length must be >= 1, got {self.encoder_length}")
-        if not 0 <= self.context_length < self.encoder_length:
-            raise ValueError(
-                f"context_length must be in [0, encoder_length), got {self.context_length}"
+    _constraints: ClassVar[Constraints] = {
+        "encoder_length": [Interval(int, 1, None)],
+        "context_length": [Interval(int, 0, None)],
+        "forecast_length": [Interval(int, 0, None)],
+    }
+
+    def _check(self) -> None:
+        if self.context_length >= self.encoder_length:
+            raise ConfigError(
+                f"{type(self).__name__}.context_length must be in [0, encoder_length = "
+                f"{self.encoder_length}), got {self.context_length}"
             )
-        if self.forecast_length < 0:
-            raise ValueError(f"forecast_length must be >= 0, got {self.forecast_length}")
 
     @property
     def decoder_length(self) -> int:
@@ -58,7 +66,7 @@ class Prediction:
     variance: Tensor | None = None
     """Unclipped predictive variance ν/(ν−2)·σ² (Student-t models)."""
     delta: Tensor | None = None
-    """δ_ml = min(variance, 1 deg²) (SPEC)."""
+    """δ_ml = min(variance, 1 deg²) (docs/ml.md "Decisions": min, not the printed max)."""
     sigma: Tensor | None = None
     nu: Tensor | None = None
 
@@ -71,6 +79,9 @@ class SideslipModel(nn.Module):
     def __init__(self, window: WindowSpec) -> None:
         super().__init__()
         self.window = window
+        self.sample_rate_hz: float | None = None
+        """Rate of the training recordings (set by the trainer and by the checkpoint
+        loader); predictions refuse recordings at another rate."""
         self.register_buffer("target_loc", torch.zeros(()))
         self.register_buffer("target_scale", torch.ones(()))
 
@@ -94,6 +105,14 @@ class SideslipModel(nn.Module):
                     f"only), got {tuple(x.shape)}"
                 )
         return x_enc, x_dec
+
+    def output_steps(self, horizon: Horizon) -> int:
+        """1 for ``horizon="L"``, F+1 for ``"all"``."""
+        if horizon == "L":
+            return 1
+        if horizon == "all":
+            return self.window.n_outputs
+        raise ConfigError(f"horizon must be 'L' or 'all', got {horizon!r}")
 
     def normalise_target(self, y: Tensor) -> Tensor:
         return (y - self.target_loc) / self.target_scale
@@ -124,12 +143,12 @@ class SideslipModel(nn.Module):
             beta=beta, variance=variance, delta=delta_ml(variance), sigma=sigma, nu=out["nu"]
         )
 
-    def predict(self, batch: dict[str, Tensor]) -> Prediction:
+    def predict(self, batch: dict[str, Tensor], *, horizon: Horizon = "all") -> Prediction:
         """Deterministic SI prediction (eval mode, no autograd)."""
         was_training = self.training
         self.eval()
         try:
             with torch.inference_mode():
-                return self.to_si(self(batch))
+                return self.to_si(self(batch, horizon=horizon))
         finally:
             self.train(was_training)
