@@ -14,9 +14,10 @@ from uahl.simulate.vehicle import TwoTrackModel
 
 #: Published kerb-to-kerb turning circles, m (docs/simulate.md, "Vehicle presets").
 TURNING_CIRCLE = {"smart_fortwo": 6.95, "vw_golf": 10.9, "mercedes_sprinter": 13.6}
-#: Quasi-steady samples above 6 m/s: below, the wheel-speed mean over-reads the rear
-#: axle's speed in tight turns ((R_front − R_rear)/2R) and biases r_s by +3–6 %.
-IDENT = IdentificationConfig(n_boot=20, min_speed=6.0)
+#: The default selection (v ≥ 2 m/s). Identification takes v_x from the rear axle
+#: (uahl.physics.vmm1.rear_axle_speed): with the four-wheel mean, which over-reads v_x in
+#: tight slow circles, r_s came out 3–6 % high on 0.5 h of each car (now within 2 %).
+IDENT = IdentificationConfig(n_boot=20)
 
 
 def test_every_preset_is_a_valid_distinct_car():

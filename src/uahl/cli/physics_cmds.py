@@ -24,15 +24,10 @@ def _load(data: str):
 
 
 def _params(path: str | None):
-    from uahl.errors import UahlError
     from uahl.physics.params import VehicleParams
 
-    if path is None:
-        return VehicleParams()
-    try:
-        return VehicleParams.load(path)
-    except ValueError as exc:
-        raise UahlError(str(exc)) from exc
+    # A bad file is a DataError/ConfigError from the loader itself (uahl.config).
+    return VehicleParams() if path is None else VehicleParams.load(path)
 
 
 _DATA = click.argument("data", type=click.Path(exists=True, dir_okay=True))

@@ -43,7 +43,12 @@ from uahl.config import Config, Constraints, Interval, positive
 from uahl.data.recording import Recording
 from uahl.errors import DataError
 from uahl.physics.params import VehicleParams
-from uahl.physics.vmm1 import ackermann_angle, vehicle_speed, wheel_speeds_consistent
+from uahl.physics.vmm1 import (
+    ackermann_angle,
+    rear_axle_speed,
+    vehicle_speed,
+    wheel_speeds_consistent,
+)
 from uahl.signals import DEG, I_LAT_ACC, I_STEERING, I_YAW_RATE, SAMPLE_RATE_HZ
 
 
@@ -210,7 +215,7 @@ def identify_steering_ratio(
     inputs: np.ndarray, yaw_accel: np.ndarray, params: VehicleParams, cfg: IdentificationConfig
 ) -> tuple[dict[str, Estimate], list[str]]:
     """Step 1 (onboard only): r_s, and K_us and the steering offset where separable."""
-    v = vehicle_speed(inputs)
+    v = rear_axle_speed(inputs)  # v_x, see rear_axle_speed
     yaw, ay, sw = inputs[:, I_YAW_RATE], inputs[:, I_LAT_ACC], inputs[:, I_STEERING]
     sel = _quasi_steady_cornering(inputs, v, yaw_accel, cfg)
     if sel.size < cfg.min_samples:
@@ -265,7 +270,7 @@ def identify_lr(
     cfg: IdentificationConfig,
 ) -> tuple[dict[str, Estimate], list[str]]:
     """Step 2 (needs β): l_r from the steady-state relation β = l_r ψ̇/v − c a_y + β_0."""
-    v = vehicle_speed(inputs)
+    v = rear_axle_speed(inputs)  # v_x, see rear_axle_speed
     yaw, ay = inputs[:, I_YAW_RATE], inputs[:, I_LAT_ACC]
     sel = _quasi_steady_cornering(inputs, v, yaw_accel, cfg)
     if sel.size < cfg.min_samples:

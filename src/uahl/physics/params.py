@@ -104,7 +104,9 @@ class VehicleParams(Config):
     @classmethod
     def load(cls, path: str | os.PathLike) -> VehicleParams:
         data = read_json(path, what="vehicle parameters")
-        return cls.from_dict(data.get("vehicle_params", data), source=str(path))
+        if isinstance(data, dict):
+            data = data.get("vehicle_params", data)
+        return cls.from_dict(data, source=str(path))
 
 
 SMART_FORTWO = VehicleParams()

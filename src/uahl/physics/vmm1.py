@@ -33,6 +33,18 @@ from uahl.signals import (
 )
 
 
+def rear_axle_speed(inputs: np.ndarray) -> np.ndarray:
+    """v_x in m/s: mean of the two rear wheel speeds.
+
+    The rear axle's centre has no kinematic side slip and a rigid body's v_x is the same
+    along its x axis, so this is v_x even at full lock, where the front wheels run
+    1/cos(θ_A) faster and the four-wheel mean over-reads v_x (by 11 % at 35° road wheel
+    angle) — which biases an identified steering ratio high in slow tight circles.
+    """
+    inputs = np.asarray(inputs, dtype=np.float64)
+    return 0.5 * (inputs[..., I_WHEEL_RL] + inputs[..., I_WHEEL_RR])
+
+
 def vehicle_speed(inputs: np.ndarray) -> np.ndarray:
     """v in m/s: mean of the four wheel speeds of ``inputs`` (..., 9), :mod:`uahl.signals` order."""
     inputs = np.asarray(inputs, dtype=np.float64)
