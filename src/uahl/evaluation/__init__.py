@@ -1,0 +1,6 @@
+"""One evaluator for every estimator (Tables 1-3, uncertainty scores, figures, report)."""
+
+from uahl.evaluation.core import Evaluation, WindowSet, evaluate, mae_by_beta_bin, window_set
+from uahl.evaluation.scores import Prediction
+
+__all__ = ["Evaluation", "Prediction", "WindowSet", "evaluate", "mae_by_beta_bin", "window_set"]

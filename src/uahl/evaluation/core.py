@@ -1,0 +1,198 @@
+"""One evaluator: every estimator scored on the same windows at t = L (SPEC "Evaluation").
+
+:func:`window_set` lists the windows of a set of recordings exactly as
+:class:`uahl.data.windows.WindowDataset` does (one per start, every ``stride``-th, none
+across a scenario boundary, none whose F+1 targets hold a NaN) and keeps what the tables
+need at t = L: truth, speedometer, lateral acceleration, recording, row, maneuver.
+:func:`evaluate` scores a mapping name → :class:`Prediction` (or a callable producing one
+from the window set) with the point metrics of Table 1, Table 2 by condition and, for every
+estimator with a predictive distribution, NLL, 90 % coverage and width, CRPS, Spearman(δ,
+|e|) and the reliability curve.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from uahl import metrics
+from uahl.data.recording import Recording
+from uahl.errors import DataError
+from uahl.evaluation import scores
+from uahl.evaluation.scores import Prediction
+from uahl.signals import DEG, IDX
+
+#: Table 1's point-metric keys in ``tables.json``.
+POINT_KEYS = ("mae_deg", "mse_deg2", "maxe_deg")
+
+
+@dataclass
+class WindowSet:
+    """The evaluated windows, one entry per window at t = L."""
+
+    recordings: list[Recording]
+    recording_index: np.ndarray
+    row: np.ndarray
+    """Row of t = L in its recording."""
+    truth: np.ndarray
+    speed: np.ndarray
+    """Speedometer v_s, m/s (Table 2)."""
+    lat_acc: np.ndarray
+    scenario: np.ndarray
+    window: tuple[int, int, int]
+    """(L, B, F)."""
+    stride: int = 1
+
+    def __len__(self) -> int:
+        return int(self.row.size)
+
+    def at(self, per_recording: Sequence[np.ndarray]) -> np.ndarray:
+        """Per-sample arrays (one per recording) sampled at the windows' rows."""
+        out = np.empty(len(self))
+        for i in np.unique(self.recording_index):
+            sel = self.recording_index == i
+            out[sel] = np.asarray(per_recording[int(i)])[self.row[sel]]
+        return out
+
+    def maneuvers(self, names: Mapping[str, str]) -> np.ndarray:
+        return np.array([names.get(s, "") for s in self.scenario], dtype=object)
+
+
+def window_set(
+    recordings: Sequence[Recording],
+    window: tuple[int, int, int],
+    *,
+    scenario_ids: Sequence[str] | None = None,
+    stride: int = 1,
+) -> WindowSet:
+    """The windows (encoder L, context B, forecast F) of the given scenarios (None: all)."""
+    L, _B, F = window
+    wanted = None if scenario_ids is None else set(scenario_ids)
+    rec_idx, rows, scen = [], [], []
+    for i, rec in enumerate(recordings):
+        if not rec.has_target:
+            raise DataError("evaluation needs ground-truth β", file=rec.source or rec.name)
+        nan_rows = np.concatenate(([0], np.cumsum(np.isnan(rec.target))))
+        for sc in rec.scenarios:
+            if wanted is not None and sc.scenario_id not in wanted:
+                continue
+            t = sc.start + np.arange(0, max(sc.n_samples - (L + F) + 1, 0), stride) + (L - 1)
+            t = t[nan_rows[t + F + 1] == nan_rows[t]]  # no NaN target in rows t … t+F
+            rec_idx.append(np.full(t.size, i))
+            rows.append(t)
+            scen += [sc.scenario_id] * t.size
+    if not rows or not sum(r.size for r in rows):
+        raise DataError(f"no window of {L + F} rows with a complete target in the chosen data")
+    rec_idx, row = np.concatenate(rec_idx), np.concatenate(rows)
+    ws = WindowSet(
+        recordings=list(recordings),
+        recording_index=rec_idx,
+        row=row,
+        truth=np.empty(0),
+        speed=np.empty(0),
+        lat_acc=np.empty(0),
+        scenario=np.array(scen, dtype=object),
+        window=(int(L), int(_B), int(F)),
+        stride=stride,
+    )
+    ws.truth = ws.at([r.target for r in recordings])
+    ws.speed = ws.at([r.inputs[:, IDX["speedometer"]] for r in recordings])
+    ws.lat_acc = ws.at([r.inputs[:, IDX["lateral_acceleration"]] for r in recordings])
+    return ws
+
+
+Estimator = Callable[[WindowSet], Prediction]
+
+
+@dataclass
+class Evaluation:
+    """Everything :func:`evaluate` measured; ``to_tables`` is ``tables.json``."""
+
+    n_windows: int
+    table1: dict[str, dict[str, float]] = field(default_factory=dict)
+    table2: dict[str, dict[str, float]] = field(default_factory=dict)
+    condition_shares: dict[str, float] = field(default_factory=dict)
+    uncertainty: dict[str, dict[str, float]] = field(default_factory=dict)
+    spearman: dict[str, float] = field(default_factory=dict)
+    reliability: dict[str, list[float]] = field(default_factory=dict)
+    predictions: dict[str, Prediction] = field(default_factory=dict, repr=False)
+
+    def to_tables(self) -> dict:
+        return {
+            "n_windows": self.n_windows,
+            "table1": self.table1,
+            "table2": self.table2,
+            "condition_shares": self.condition_shares,
+            "uncertainty": self.uncertainty,
+            "spearman_delta_abs_error": self.spearman,
+            "reliability": {
+                "levels": list(scores.RELIABILITY_LEVELS),
+                "observed": self.reliability,
+            },
+        }
+
+
+def _finite(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def point_row(beta: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    m = metrics.point_metrics(beta, truth)
+    return {"mae_deg": m.mae_deg, "mse_deg2": m.mse_deg2, "maxe_deg": m.maxe_deg}
+
+
+def evaluate(
+    estimators: Mapping[str, Prediction | Estimator],
+    windows: WindowSet,
+    *,
+    spearman_only: Mapping[str, np.ndarray] | None = None,
+) -> Evaluation:
+    """Score every estimator on ``windows`` (see the module docstring).
+
+    ``spearman_only`` adds uncertainty signals that are not a predictive distribution
+    (δ_vm1 in rad/s, an alternative δ_vm2) to the Spearman table, keyed by label.
+    """
+    truth = windows.truth
+    result = Evaluation(n_windows=len(windows))
+    masks = metrics.table2_masks(windows.speed, windows.lat_acc)
+    result.condition_shares = {c: float(np.mean(m)) for c, m in masks.items()}
+    for name, est in estimators.items():
+        pred = est if isinstance(est, Prediction) else est(windows)
+        if pred.beta.shape != truth.shape:
+            raise ValueError(f"{name}: {pred.beta.shape[0]} estimates for {truth.size} windows")
+        result.predictions[name] = pred
+        result.table1[name] = point_row(pred.beta, truth)
+        result.table2[name] = {
+            c: metrics.point_metrics(pred.beta[m], truth[m]).mae_deg for c, m in masks.items()
+        }
+        abs_err = np.abs(pred.beta - truth)
+        if pred.delta is not None:
+            result.spearman[name] = scores.spearman(pred.delta, abs_err)
+        if pred.has_distribution:
+            result.uncertainty[name] = scores.uncertainty_scores(pred, truth)
+            result.reliability[name] = scores.reliability(pred, truth)
+    for label, delta in (spearman_only or {}).items():
+        # The first estimator whose name the label starts with gives the error.
+        owner = next((n for n in result.predictions if label.startswith(n)), None)
+        if owner is not None:
+            err = np.abs(result.predictions[owner].beta - truth)
+            result.spearman[label] = scores.spearman(delta, err)
+    return result
+
+
+def mae_by_beta_bin(
+    beta: np.ndarray, truth: np.ndarray, width_deg: float = 0.125
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(bin left edges in deg, MAE in deg per bin (NaN if empty), sample share per bin)."""
+    t = truth / DEG
+    lo = math.floor(float(np.min(t)) / width_deg) * width_deg
+    idx = np.floor((t - lo) / width_deg + 1e-9).astype(int)
+    n_bins = int(idx.max()) + 1
+    counts = np.bincount(idx, minlength=n_bins)
+    sums = np.bincount(idx, weights=np.abs(beta - truth) / DEG, minlength=n_bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mae = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+    return lo + width_deg * np.arange(n_bins), mae, counts / counts.sum()

@@ -1,0 +1,338 @@
+"""The trained virtual sensor as one object and one folder; the batch reference estimate.
+
+A :class:`SensorBundle` holds everything the UAHL sensor needs at run time: the ML model
+with its normaliser and window, the vehicle parameters, VMM-2 (noise included), the fitted
+fusions (EF, DF, GF and variants) with the H columns each one reads, and a manifest saying
+how it was made. :func:`save` / :func:`load` write and read a folder holding only JSON
+and safetensors::
+
+    manifest.json            format, versions, config, seed, data fingerprint, fusions
+    ml/                      the ML checkpoint (model.safetensors, config.json, normalizer.json)
+    vehicle_params.json
+    vmm2.json
+    fusions/NAME.json, NAME.safetensors
+    baselines/NAME/          optional baseline checkpoints (Table 1), same format as ml/
+    split.json               the scenario split the sensor was fitted on
+
+:func:`batch_estimate` computes, for every sample t ≥ L−1 of a recording, the window that
+ends at t (encoder rows t−L+1 … t; the decoder's F future rows are zero, so no future
+sample is used) and the components and fusions on it — the reference the streaming sensor
+must reproduce.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from uahl.atomic import read_json, write_text_atomic
+from uahl.data.recording import Recording
+from uahl.data.windows import Normalizer, WindowDataset
+from uahl.errors import DataError
+from uahl.ml.interface import SideslipModel, WindowSpec
+from uahl.physics.params import VehicleParams
+from uahl.physics.vmm2 import Vmm2
+from uahl.signals import IDX
+
+BUNDLE_FORMAT = "uahl-sensor/1"
+MANIFEST_FILE = "manifest.json"
+
+#: Columns of the fusion input matrix H (CONTRACTS; uahl.fusion.H_COLUMNS).
+H_COLUMNS = ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2")
+EF_COLUMNS = (*H_COLUMNS, "speed")
+
+
+@dataclass
+class Baseline:
+    """A Table 1 baseline model kept beside the sensor (scored, never fused)."""
+
+    name: str
+    """Registry name (``dnn``, ``ann_sse``, ``rann``, ``informer``)."""
+    model: SideslipModel
+    normalizer: Normalizer
+
+
+@dataclass
+class SensorBundle:
+    ml_name: str
+    ml_model: SideslipModel
+    ml_config: WindowSpec
+    normalizer: Normalizer
+    window: WindowSpec
+    params: VehicleParams
+    vmm2: Vmm2
+    fusions: dict[str, Any]
+    default_fusion: str = "DF"
+    uncertainty_key: str = "delta_vm2"
+    """Which VMM-2 δ fills H's ``delta_vm2`` column: ``delta_vm2`` or ``delta_vm2_adaptive``."""
+    manifest: dict = field(default_factory=dict)
+    fusion_columns: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    """H columns each fusion reads, in order (EF: EF_COLUMNS; default H_COLUMNS)."""
+    baselines: dict[str, Baseline] = field(default_factory=dict)
+    """Display name (``DNN``, ``ANN-SSE``, …) → baseline."""
+
+    def columns_of(self, name: str) -> tuple[str, ...]:
+        default = EF_COLUMNS if name == "EF" else H_COLUMNS
+        return tuple(self.fusion_columns.get(name, default))
+
+
+# ------------------------------------------------------------------ estimates
+
+
+def _padded(rec: Recording, forecast: int) -> Recording:
+    """The recording with F copies of its last row appended and no target.
+
+    The decoder zeroes its F future rows, so the padding values never reach a model; they
+    only let the windows of the last F samples exist.
+    """
+    pad = np.repeat(rec.inputs[-1:], forecast, axis=0)
+    dt = 1.0 / rec.sample_rate
+    time = np.concatenate([rec.time, rec.time[-1] + dt * np.arange(1, forecast + 1)])
+    return Recording(name=rec.name, time=time, inputs=np.concatenate([rec.inputs, pad]))
+
+
+def ml_estimates(
+    model: SideslipModel,
+    normalizer: Normalizer,
+    recordings: Sequence[Recording],
+    *,
+    stride: int = 1,
+) -> list[dict[str, np.ndarray]]:
+    """Per recording and sample: the model's outputs for the window ending there (NaN where
+    no window was evaluated: before L−1 and off the stride grid)."""
+    from uahl.ml.pipeline import predict_windows
+
+    w = model.window
+    long_enough = [len(r) >= w.encoder_length for r in recordings]
+    padded = [_padded(r, w.forecast_length) for r, ok in zip(recordings, long_enough, strict=True)
+              if ok]  # fmt: skip
+    out = [{} for _ in recordings]
+    if not padded:
+        return out
+    ds = WindowDataset(
+        padded,
+        encoder_length=w.encoder_length,
+        context_length=w.context_length,
+        forecast_length=w.forecast_length,
+        normalizer=normalizer,
+        stride=stride,
+        skip_nan_target=False,
+    )
+    with torch.inference_mode():
+        pred = predict_windows(model, ds)
+    where = [i for i, ok in enumerate(long_enough) if ok]
+    for k, i in enumerate(where):
+        sel = ds.recording_index == k
+        rows = ds.row_t[sel]
+        for key, values in pred.items():
+            full = np.full(len(recordings[i]), np.nan)
+            full[rows] = values[sel]
+            out[i][key] = full
+    return out
+
+
+def vmm_estimates(bundle: SensorBundle, recordings: Sequence[Recording]) -> list[dict]:
+    """Per recording: VMM-1 and VMM-2 outputs per sample (uahl.physics.api.vmm_outputs)."""
+    from uahl.physics.api import vmm_outputs
+
+    return [dict(o) for o in vmm_outputs(list(recordings), bundle.params, bundle.vmm2)]
+
+
+def fusion_input(components: dict[str, np.ndarray], columns: Sequence[str]) -> np.ndarray:
+    """(N, k) matrix of the named component arrays (uahl.fusion.fusion_matrix's layout)."""
+    return np.column_stack([np.asarray(components[c], dtype=np.float64) for c in columns])
+
+
+def component_arrays(
+    ml: dict[str, np.ndarray], vmm: dict[str, np.ndarray], rec: Recording, uncertainty_key: str
+) -> dict[str, np.ndarray]:
+    """The named per-sample components; ``delta_vm2`` holds the chosen VMM-2 δ."""
+    if uncertainty_key not in vmm:
+        raise DataError(f"VMM-2 gives no {uncertainty_key!r} (keys: {sorted(vmm)})")
+    comp = {
+        "beta_ml": ml["beta"],
+        "delta_ml": ml["delta"],
+        "variance_ml": ml["variance"],
+        "sigma_ml": ml["sigma"],
+        "nu_ml": ml["nu"],
+        "beta_vm1": vmm["beta_vm1"],
+        "delta_vm1": vmm["delta_vm1"],
+        "beta_vm2": vmm["beta_vm2"],
+        "delta_vm2": vmm[uncertainty_key],
+        "delta_vm2_paper": vmm["delta_vm2"],
+        "speed": rec.inputs[:, IDX["speedometer"]],
+    }
+    if "delta_vm2_adaptive" in vmm:
+        comp["delta_vm2_adaptive"] = vmm["delta_vm2_adaptive"]
+    return comp
+
+
+def _apply_fusions(bundle: SensorBundle, comp: dict[str, np.ndarray], names) -> None:
+    n = comp["beta_ml"].size
+    ok = np.isfinite(comp["beta_ml"])
+    for name in names:
+        est = bundle.fusions[name]
+        beta, var = np.full(n, np.nan), np.full(n, np.nan)
+        if ok.any():
+            X = fusion_input(comp, bundle.columns_of(name))[ok]
+            b, v = est.predict(X, return_var=True)
+            beta[ok], var[ok] = b, v
+        comp[f"beta_{name}"], comp[f"variance_{name}"] = beta, var
+
+
+def batch_estimates(
+    bundle: SensorBundle,
+    recordings: Sequence[Recording],
+    *,
+    fusion: str | None = None,
+    stride: int = 1,
+    fusions: Sequence[str] | None = None,
+) -> list[dict[str, np.ndarray]]:
+    """:func:`batch_estimate` for many recordings at once (one ML batch, one VMM-2 batch).
+
+    ``stride`` > 1 evaluates only every stride-th window (t = L−1, L−1+stride, …);
+    ``fusions`` restricts which fusions run (default: all).
+    """
+    fusion = fusion or bundle.default_fusion
+    if fusion not in bundle.fusions:
+        raise DataError(f"no fusion {fusion!r} in the sensor (has {sorted(bundle.fusions)})")
+    names = list(bundle.fusions) if fusions is None else list(dict.fromkeys([*fusions, fusion]))
+    ml = ml_estimates(bundle.ml_model, bundle.normalizer, recordings, stride=stride)
+    vmm = vmm_estimates(bundle, recordings)
+    out = []
+    for rec, m, v in zip(recordings, ml, vmm, strict=True):
+        if not m:
+            nan = np.full(len(rec), np.nan)
+            m = {k: nan for k in ("beta", "delta", "variance", "sigma", "nu")}
+        comp = component_arrays(m, v, rec, bundle.uncertainty_key)
+        _apply_fusions(bundle, comp, names)
+        comp["beta"], comp["variance"] = comp[f"beta_{fusion}"], comp[f"variance_{fusion}"]
+        out.append(comp)
+    return out
+
+
+def batch_estimate(
+    bundle: SensorBundle, recording: Recording, fusion: str | None = None
+) -> dict[str, np.ndarray]:
+    """Per sample of ``recording`` (NaN before t = L−1): ``beta`` and ``variance`` of the
+    chosen fusion (default: the bundle's), every component (``beta_ml``, ``delta_ml``,
+    ``beta_vm1``, …) and every fusion's ``beta_NAME`` / ``variance_NAME``. SI units."""
+    return batch_estimates(bundle, [recording], fusion=fusion)[0]
+
+
+# ------------------------------------------------------------------ persistence
+
+
+def _versions() -> dict[str, str]:
+    import numpy
+    import scipy
+    import sklearn
+
+    import uahl
+
+    return {
+        "uahl": uahl.__version__,
+        "torch": torch.__version__,
+        "numpy": numpy.__version__,
+        "scipy": scipy.__version__,
+        "scikit-learn": sklearn.__version__,
+    }
+
+
+def _save_estimator(est: Any, stem: Path) -> None:
+    from uahl.fusion import save_fusion
+
+    save_fusion(est, stem)
+
+
+def _load_estimator(stem: Path) -> Any:
+    from uahl.fusion import load_fusion
+
+    return load_fusion(stem)
+
+
+def save(bundle: SensorBundle, directory: str | os.PathLike) -> Path:
+    """Write the bundle to ``directory`` (JSON and safetensors only; the manifest last)."""
+    from uahl.ml.checkpoint import save_model
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    save_model(directory / "ml", bundle.ml_model, name=bundle.ml_name, normalizer=bundle.normalizer)
+    bundle.params.save(directory / "vehicle_params.json")
+    bundle.vmm2.save(directory / "vmm2.json")
+    (directory / "fusions").mkdir(exist_ok=True)
+    fusions = {}
+    for name, est in bundle.fusions.items():
+        _save_estimator(est, directory / "fusions" / name)
+        fusions[name] = {"file": f"fusions/{name}", "columns": list(bundle.columns_of(name))}
+    baselines = {}
+    for display, base in bundle.baselines.items():
+        folder = f"baselines/{base.name}"
+        save_model(directory / folder, base.model, name=base.name, normalizer=base.normalizer)
+        baselines[display] = {"model": base.name, "dir": folder}
+    manifest = {
+        **bundle.manifest,
+        "format": BUNDLE_FORMAT,
+        "versions": bundle.manifest.get("versions", _versions()),
+        "ml": {"model": bundle.ml_name, "dir": "ml"},
+        "window": {
+            "encoder_length": bundle.window.encoder_length,
+            "context_length": bundle.window.context_length,
+            "forecast_length": bundle.window.forecast_length,
+        },
+        "fusions": fusions,
+        "default_fusion": bundle.default_fusion,
+        "uncertainty_key": bundle.uncertainty_key,
+        "baselines": baselines,
+    }
+    bundle.manifest = manifest
+    write_text_atomic(directory / MANIFEST_FILE, json.dumps(manifest, indent=2) + "\n")
+    return directory
+
+
+def load(directory: str | os.PathLike, *, baselines: bool = True) -> SensorBundle:
+    """Read a sensor folder written by :func:`save`."""
+    from uahl.ml.checkpoint import load_model
+
+    directory = Path(directory)
+    path = directory / MANIFEST_FILE
+    if not path.is_file():
+        raise DataError("not a sensor folder (no manifest.json)", file=str(directory))
+    manifest = read_json(path, what="sensor manifest")
+    if manifest.get("format") != BUNDLE_FORMAT:
+        raise DataError(
+            f"not a uahl sensor (format {manifest.get('format')!r}, expected {BUNDLE_FORMAT!r})",
+            file=str(path),
+        )
+    model, normalizer, _ = load_model(directory / manifest["ml"]["dir"])
+    fusions, columns = {}, {}
+    for name, entry in manifest["fusions"].items():
+        fusions[name] = _load_estimator(directory / entry["file"])
+        columns[name] = tuple(entry["columns"])
+    base = {}
+    if baselines:
+        for display, entry in manifest.get("baselines", {}).items():
+            m, norm, _ = load_model(directory / entry["dir"])
+            base[display] = Baseline(entry["model"], m, norm)
+    return SensorBundle(
+        ml_name=manifest["ml"]["model"],
+        ml_model=model,
+        ml_config=model.config,
+        normalizer=normalizer,
+        window=model.window,
+        params=VehicleParams.load(directory / "vehicle_params.json"),
+        vmm2=Vmm2.load(directory / "vmm2.json"),
+        fusions=fusions,
+        default_fusion=manifest["default_fusion"],
+        uncertainty_key=manifest["uncertainty_key"],
+        manifest=manifest,
+        fusion_columns=columns,
+        baselines=base,
+    )

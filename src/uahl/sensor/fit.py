@@ -1,0 +1,450 @@
+"""``uahl fit``: data → split → vehicle → VMM-2 → ML → D_f → EF, DF, GF → a sensor folder.
+
+Steps (SPEC "Splits", "Fusion"):
+
+1. Scenario split 70:10:20 (seeded), the validation scenarios split again into
+   fusion-fit / fusion-check (:func:`uahl.data.splits.split_fusion`).
+2. Vehicle parameters identified on train; VMM-2's R on train, Q on validation.
+3. The ML model (Informer* by default; any registered model with a Student-t head) trained
+   on train, early-stopped on validation. Baselines for Table 1 get the very same budget:
+   the same windows (stride), epochs, patience and early stopping.
+4. The fusion dataset D_f: h = [β_ml, δ_ml, β_vm1, δ_vm1, β_vm2, δ_vm2] (plus v_s for EF)
+   and y at t = L for every window of the fusion-fit and fusion-check scenarios, which
+   the ML model never trained on.
+5. EF, DF, GF and variants fitted on fusion-fit; GF's component count chosen by the MAE
+   on fusion-check; each fusion's variance recalibrated on fusion-check.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from uahl.config import Config, Constraints, Interval, Options
+from uahl.data.recording import Recording
+from uahl.data.splits import SplitManifest, split_scenarios, write_split
+from uahl.errors import ConfigError, DataError
+from uahl.evaluation.core import window_set
+from uahl.sensor.bundle import (
+    EF_COLUMNS,
+    H_COLUMNS,
+    Baseline,
+    SensorBundle,
+    component_arrays,
+    fusion_input,
+    ml_estimates,
+    save,
+    vmm_estimates,
+)
+
+#: Table 1 display names of the registered ML models.
+DISPLAY_NAMES = {
+    "dnn": "DNN",
+    "ann_sse": "ANN-SSE",
+    "rann": "RANN",
+    "informer": "Informer",
+    "informer_star": "Informer*",
+}
+BASELINES = ("dnn", "ann_sse", "rann", "informer")
+
+#: Table 3: DF on two of the three components.
+ABLATIONS = {
+    "DF[ML+VMM-1]": ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1"),
+    "DF[ML+VMM-2]": ("beta_ml", "delta_ml", "beta_vm2", "delta_vm2"),
+    "DF[VMM-1+VMM-2]": ("beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2"),
+}
+
+
+def ml_display_name(model: str) -> str:
+    """``ML (Informer*)`` for the paper's model; ``ML (ANN-SSE*)`` etc. otherwise."""
+    base = DISPLAY_NAMES.get(model, model)
+    return f"ML ({base if base.endswith('*') else base + '*'})"
+
+
+@dataclass(frozen=True)
+class FitConfig(Config):
+    """What ``uahl fit`` runs; the ML budget applies to the sensor's model and baselines."""
+
+    preset: str = "compact"
+    ml_model: str = "informer_star"
+    seed: int = 0
+    epochs: int | None = None
+    """Override the preset's epochs (every Table 1 model gets the same)."""
+    train_stride: int | None = None
+    """Override the preset's training-window stride."""
+    patience: int | None = None
+    baselines: tuple[str, ...] = ()
+    """Registry names of baselines to train with the same budget (Table 1)."""
+    fusion_stride: int = 1
+    """Every how many windows of fusion-fit / fusion-check enter D_f."""
+    uncertainty_key: str = "auto"
+    """VMM-2 δ for the fusions: ``delta_vm2`` (P_ββ), ``delta_vm2_adaptive`` (the onboard
+    remedy, where physics provides it), ``auto`` (the remedy when present)."""
+    default_fusion: str = "DF"
+    gf_components: tuple[int, ...] = (1, 2, 3, 4, 6, 8)
+    ablations: bool = True
+    model_overrides: dict | None = None
+    """Config overrides of the sensor's ML model (e.g. a tiny Informer* for tests)."""
+    progress: bool = True
+    device: str | None = None
+
+    _constraints: ClassVar[Constraints] = {
+        "preset": [Options(("compact", "paper"))],
+        "seed": [Interval(int, 0, None)],
+        "epochs": [None, Interval(int, 1, None)],
+        "train_stride": [None, Interval(int, 1, None)],
+        "patience": [None, Interval(int, 1, None)],
+        "fusion_stride": [Interval(int, 1, None)],
+        "uncertainty_key": [Options(("auto", "delta_vm2", "delta_vm2_adaptive"))],
+        "default_fusion": [Options(("EF", "DF", "GF"))],
+    }
+
+    def _check(self) -> None:
+        from uahl.ml.registry import MODEL_NAMES
+
+        unknown = [m for m in (self.ml_model, *self.baselines) if m not in MODEL_NAMES]
+        if unknown:
+            raise ConfigError(f"FitConfig: unknown model(s) {unknown}; known: {MODEL_NAMES}")
+        if not self.gf_components or min(self.gf_components) < 1:
+            raise ConfigError("FitConfig.gf_components needs positive component counts")
+
+    def train_overrides(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"seed": self.seed, "progress": self.progress}
+        for key in ("epochs", "train_stride", "patience"):
+            if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
+        return out
+
+
+@dataclass
+class FitReport:
+    timings_s: dict[str, float] = field(default_factory=dict)
+    budget: dict[str, Any] = field(default_factory=dict)
+    training: dict[str, dict[str, Any]] = field(default_factory=dict)
+    fusion_data: dict[str, int] = field(default_factory=dict)
+    choices: dict[str, Any] = field(default_factory=dict)
+
+
+def fingerprint(recordings: Sequence[Recording]) -> str:
+    """SHA-256 over every recording's name, time, inputs, target and scenarios."""
+    h = hashlib.sha256()
+    for rec in recordings:
+        h.update(rec.name.encode())
+        for a in (rec.time, rec.inputs, rec.target if rec.has_target else np.empty(0)):
+            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+        for sc in rec.scenarios:
+            h.update(f"{sc.scenario_id}:{sc.start}:{sc.stop}:{sc.maneuver}".encode())
+    return h.hexdigest()
+
+
+def scenarios_of(recordings: Sequence[Recording], ids: Sequence[str]) -> list[Recording]:
+    """The scenarios ``ids`` as recordings of their own, in the order given."""
+    where = {sc.scenario_id: rec for rec in recordings for sc in rec.scenarios}
+    missing = [s for s in ids if s not in where]
+    if missing:
+        raise DataError(f"scenario id(s) not in the data: {missing[:5]}")
+    return [where[s].scenario(s) for s in ids]
+
+
+# ------------------------------------------------------------------ ML training
+
+
+def train_model(
+    name: str,
+    recordings: Sequence[Recording],
+    split: SplitManifest,
+    work_dir: Path,
+    config: FitConfig,
+    *,
+    output: str | None = None,
+    resume: bool = False,
+):
+    """Train one registered model on the split; (model, normaliser, train info)."""
+    from uahl.ml.checkpoint import load_model
+    from uahl.ml.pipeline import prepare_data
+    from uahl.ml.registry import make_config
+    from uahl.ml.trainer import TrainConfig, train
+
+    kw = {} if output is None else {"output": output}
+    if name == config.ml_model:
+        kw.update(config.model_overrides or {})
+    model_config = make_config(name, config.preset, **kw)
+    tc = TrainConfig.preset(config.preset, model_config, **config.train_overrides())
+    data = prepare_data(
+        list(recordings),
+        model_config,
+        split=split,
+        seed=config.seed,
+        train_stride=tc.train_stride,
+        val_stride=tc.val_stride,
+    )
+    folder = work_dir / name
+    result = train(
+        name,
+        model_config,
+        data.train,
+        data.validation,
+        normalizer=data.normalizer,
+        out_dir=folder,
+        config=tc,
+        resume=resume,
+        device=config.device,
+    )
+    model, normalizer, _ = load_model(folder)
+    info = {
+        "train_windows": len(data.train),
+        "validation_windows": len(data.validation),
+        "train_stride": tc.train_stride,
+        "val_stride": tc.val_stride,
+        "epochs_max": tc.epochs,
+        "epochs_run": len(result.history),
+        "patience": tc.patience,
+        "batch_size": tc.batch_size,
+        "learning_rate": tc.learning_rate,
+        "best_epoch": result.best_epoch,
+        "stopped_early": result.stopped_early,
+        "seconds": round(result.train_seconds, 1),
+    }
+    return model, normalizer, info
+
+
+# ------------------------------------------------------------------ fusion data
+
+
+def components(bundle: SensorBundle, recordings: Sequence[Recording], *, stride: int = 1):
+    """Per recording: the named component arrays per sample (no fusion)."""
+    ml = ml_estimates(bundle.ml_model, bundle.normalizer, recordings, stride=stride)
+    vmm = vmm_estimates(bundle, recordings)
+    return [
+        component_arrays(m, v, rec, bundle.uncertainty_key)
+        for rec, m, v in zip(recordings, ml, vmm, strict=True)
+    ]
+
+
+@dataclass
+class FusionData:
+    """D_f at t = L: the component columns and y for a set of windows."""
+
+    columns: dict[str, np.ndarray]
+    y: np.ndarray
+
+    def X(self, names: Sequence[str]) -> np.ndarray:
+        return fusion_input(self.columns, names)
+
+    def __len__(self) -> int:
+        return int(self.y.size)
+
+
+def fusion_data(
+    bundle: SensorBundle, recordings: Sequence[Recording], *, stride: int = 1
+) -> FusionData:
+    """D_f of the given scenario recordings at every stride-th window's t = L."""
+    w = bundle.window
+    ws = window_set(
+        recordings, (w.encoder_length, w.context_length, w.forecast_length), stride=stride
+    )
+    comp = components(bundle, recordings, stride=stride)
+    keys = comp[0].keys()
+    columns = {k: ws.at([c[k] for c in comp]) for k in keys}
+    return FusionData(columns, ws.truth)
+
+
+# ------------------------------------------------------------------ fusions
+
+
+def _mae(est: Any, X: np.ndarray, y: np.ndarray) -> float:
+    return float(np.mean(np.abs(est.predict(X) - y)))
+
+
+def fit_fusions(
+    fit: FusionData, check: FusionData, config: FitConfig, *, has_adaptive: bool
+) -> tuple[dict[str, Any], dict[str, tuple[str, ...]], dict[str, Any]]:
+    """EF, DF, GF (GF's components chosen on fusion-check), variants and Table 3's
+    ablations; every one recalibrated on fusion-check. (fusions, columns, choices)."""
+    from uahl.fusion import DeepFusion, ExpertFusion, GaussianMixtureFusion
+
+    seed = config.seed
+    specs: dict[str, tuple[Callable[[], Any], tuple[str, ...]]] = {
+        "EF": (ExpertFusion, EF_COLUMNS),
+        "DF": (lambda: DeepFusion(random_state=seed), H_COLUMNS),
+        "DF-NLL": (lambda: DeepFusion(loss="gaussian_nll", random_state=seed), H_COLUMNS),
+    }
+    if has_adaptive:
+        # The same DF fed the paper's P_ββ instead of the adaptive δ_vm2 (the remedy's effect).
+        paper_cols = (*H_COLUMNS[:5], "delta_vm2_paper")
+        specs["DF[P_bb]"] = (lambda: DeepFusion(random_state=seed), paper_cols)
+    if config.ablations:
+        for name, cols in ABLATIONS.items():
+            specs[name] = (lambda: DeepFusion(random_state=seed), cols)
+    fusions, columns, choices = {}, {}, {}
+    for name, (make, cols) in specs.items():
+        est = make().fit(fit.X(cols), fit.y)
+        fusions[name], columns[name] = est.recalibrate(check.X(cols), check.y), cols
+    # GF: the number of mixture components by MAE on fusion-check.
+    scores = {}
+    best = None
+    for k in config.gf_components:
+        est = GaussianMixtureFusion(n_components=k, random_state=seed).fit(fit.X(H_COLUMNS), fit.y)
+        scores[k] = _mae(est, check.X(H_COLUMNS), check.y)
+        if best is None or scores[k] < scores[best[0]]:
+            best = (k, est)
+    assert best is not None
+    fusions["GF"] = best[1].recalibrate(check.X(H_COLUMNS), check.y)
+    columns["GF"] = H_COLUMNS
+    choices["gf_components"] = {"chosen": best[0], "check_mae_deg": {
+        str(k): float(np.degrees(v)) for k, v in scores.items()}}  # fmt: skip
+    return fusions, columns, choices
+
+
+# ------------------------------------------------------------------ the whole fit
+
+
+def fit_sensor(
+    recordings: Sequence[Recording],
+    out_dir: str | Path,
+    config: FitConfig | None = None,
+    *,
+    split: SplitManifest | None = None,
+    work_dir: str | Path | None = None,
+    resume: bool = False,
+    echo: Callable[[str], None] = print,
+) -> tuple[SensorBundle, FitReport]:
+    """Fit the whole sensor on ``recordings`` and save it to ``out_dir`` (module docstring).
+
+    ``work_dir`` (default: ``OUT_DIR-training`` beside it) keeps the training folders,
+    so that a rerun with ``resume=True`` continues an interrupted training.
+    """
+    from uahl.physics.identification import identify
+    from uahl.physics.noise import fit_vmm2
+    from uahl.physics.params import VehicleParams
+
+    config = config or FitConfig()
+    out_dir = Path(out_dir)
+    work_dir = Path(work_dir) if work_dir is not None else out_dir.with_name(
+        out_dir.name + "-training")  # fmt: skip
+    report = FitReport()
+    clock = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        report.timings_s[name] = round(now - clock, 2)
+        clock = now
+
+    recordings = list(recordings)
+    split = split or split_scenarios(recordings, seed=config.seed)
+    if not split.fusion_fit or not split.fusion_check:
+        raise DataError(
+            "the split has no fusion-fit or no fusion-check scenarios (more validation "
+            "scenarios are needed to fit the fusions)"
+        )
+    train_recs = scenarios_of(recordings, split.train)
+    val_recs = scenarios_of(recordings, split.validation)
+    echo(f"  split: {len(split.train)} train / {len(split.validation)} validation "
+         f"({len(split.fusion_fit)} fusion-fit, {len(split.fusion_check)} fusion-check) / "
+         f"{len(split.test)} test scenarios")  # fmt: skip
+
+    ident = identify(train_recs, VehicleParams())
+    vfit = fit_vmm2(ident.params, train_recs, val_recs)
+    report.choices["vmm2_measurement"] = vfit.model.noise.procedure.get("measurement_choice")
+    report.choices["identified"] = {
+        e.name: [e.value, e.low, e.high] for e in ident.estimates.values()
+    }
+    echo("  identified " + ", ".join(f"{e.name} {e.value:.4g}" for e in ident.estimates.values()))
+    lap("identify+fit_vmm2")
+
+    echo(f"  training {config.ml_model} ({config.preset} preset) ...")
+    model, normalizer, info = train_model(
+        config.ml_model, recordings, split, work_dir, config, output="student_t"
+        if config.ml_model != "informer_star" else None, resume=resume,
+    )  # fmt: skip
+    if model.output != "student_t":
+        raise ConfigError(f"the sensor's ML model needs a Student-t head; {config.ml_model} has "
+                          f"output={model.output!r}")  # fmt: skip
+    report.training[ml_display_name(config.ml_model)] = info
+    lap("train_ml")
+
+    baselines = {}
+    for name in config.baselines:
+        echo(f"  training baseline {name} (same budget) ...")
+        b_model, b_norm, b_info = train_model(name, recordings, split, work_dir, config,
+                                              resume=resume)  # fmt: skip
+        display = DISPLAY_NAMES[name]
+        baselines[display] = Baseline(name, b_model, b_norm)
+        report.training[display] = b_info
+        lap(f"train_{name}")
+
+    bundle = SensorBundle(
+        ml_name=config.ml_model,
+        ml_model=model,
+        ml_config=model.config,
+        normalizer=normalizer,
+        window=model.window,
+        params=ident.params,
+        vmm2=vfit.model,
+        fusions={},
+        default_fusion=config.default_fusion,
+        baselines=baselines,
+    )
+    echo("  building the fusion dataset D_f (fusion-fit / fusion-check) ...")
+    fit_recs = scenarios_of(recordings, split.fusion_fit)
+    check_recs = scenarios_of(recordings, split.fusion_check)
+    probe = vmm_estimates(bundle, fit_recs[:1])[0]
+    has_adaptive = "delta_vm2_adaptive" in probe
+    key = config.uncertainty_key
+    if key == "auto":
+        key = "delta_vm2_adaptive" if has_adaptive else "delta_vm2"
+    elif key == "delta_vm2_adaptive" and not has_adaptive:
+        raise ConfigError("uncertainty_key 'delta_vm2_adaptive': VMM-2 gives no adaptive δ")
+    bundle.uncertainty_key = key
+    d_fit = fusion_data(bundle, fit_recs, stride=config.fusion_stride)
+    d_check = fusion_data(bundle, check_recs, stride=config.fusion_stride)
+    report.fusion_data = {"fusion_fit_windows": len(d_fit), "fusion_check_windows": len(d_check)}
+    lap("fusion_data")
+
+    echo(f"  fitting EF, DF, GF on {len(d_fit)} windows, checking on {len(d_check)} ...")
+    fusions, columns, choices = fit_fusions(d_fit, d_check, config, has_adaptive=has_adaptive)
+    bundle.fusions, bundle.fusion_columns = fusions, columns
+    report.choices.update(choices)
+    lap("fit_fusions")
+
+    report.budget = {k: v for k, v in info.items() if k in (
+        "train_windows", "validation_windows", "train_stride", "epochs_max", "patience",
+        "batch_size")}  # fmt: skip
+    bundle.manifest = {
+        "config": config.to_dict(),
+        "seed": config.seed,
+        "data_fingerprint": fingerprint(recordings),
+        "n_recordings": len(recordings),
+        "uncertainty_key": key,
+        "training": report.training,
+        "training_budget": report.budget,
+        "fusion_data": report.fusion_data,
+        "choices": _jsonable(report.choices),
+        "timings_s": report.timings_s,
+    }
+    save(bundle, out_dir)
+    write_split(out_dir / "split.json", split)
+    lap("save")
+    bundle.manifest["timings_s"] = report.timings_s
+    return bundle, report
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def with_budget(config: FitConfig, **changes: Any) -> FitConfig:
+    return replace(config, **changes)
