@@ -1,0 +1,100 @@
+"""Data path → recordings; sensor folder + data → report folder (``uahl evaluate``)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from uahl.data.recording import Recording
+from uahl.errors import DataError
+from uahl.evaluation.report import write_report
+from uahl.evaluation.sensor_eval import SensorEvaluation, evaluate_sensor
+
+
+def load_data(path: str | Path) -> list[Recording]:
+    """A dataset folder (with or without manifest.json) or one recording file.
+
+    In a folder without a manifest, files that are not onboard recordings (e.g. the
+    ReV-StED sample's raw ADMA log) are left out by their header; if none is left, the
+    error names the folder.
+    """
+    from uahl.data.io import CSV_SUFFIXES, PARQUET_SUFFIXES, detect_schema, load_dataset
+    from uahl.data.io import read_recording
+    from uahl.data.manifest import MANIFEST_NAME
+
+    path = Path(path)
+    if path.is_file():
+        return [read_recording(path, allow_target_nan=True)]
+    if not path.is_dir():
+        raise DataError("no such file or folder", file=str(path))
+    if (path / MANIFEST_NAME).is_file():
+        return load_dataset(path)
+    files = []
+    for p in sorted(path.iterdir()):
+        if p.is_file() and p.suffix.lower() in CSV_SUFFIXES + PARQUET_SUFFIXES:
+            try:
+                detect_schema(p)
+            except DataError:
+                continue
+            files.append(p)
+    if not files:
+        raise DataError("no onboard recording (ReV-StED or canonical file) found", file=str(path))
+    return [read_recording(p, allow_target_nan=True) for p in files]
+
+
+def run_evaluation(
+    sensor_dir: str | Path,
+    data: str | Path,
+    report_dir: str | Path,
+    *,
+    scenarios: str = "test",
+    stride: int = 1,
+    echo: Callable[[str], None] = print,
+    extra_context: dict | None = None,
+) -> SensorEvaluation:
+    """Load the sensor and the data, score every estimator, write report.md/tables.json.
+
+    ``scenarios``: a split name of the sensor's ``split.json`` or ``all``. Data the sensor
+    was not fitted on (a real file) has none of its scenarios: it is scored whole
+    (zero-shot) when ``scenarios`` is ``test`` and no test scenario is present.
+    """
+    from uahl.data.splits import read_split
+    from uahl.sensor import load
+
+    start = time.perf_counter()
+    bundle = load(sensor_dir)
+    recordings = load_data(data)
+    split_path = Path(sensor_dir) / "split.json"
+    split_ids = None
+    if split_path.is_file():
+        split = read_split(split_path)
+        split_ids = {k: getattr(split, k) for k in ("train", "validation", "test",
+                                                     "fusion_fit", "fusion_check")}  # fmt: skip
+    present = {sc.scenario_id for rec in recordings for sc in rec.scenarios}
+    zero_shot = split_ids is None or not present & set().union(*split_ids.values())
+    if zero_shot and scenarios == "test":
+        echo("  none of the sensor's scenarios is in the data: scoring it whole (zero-shot)")
+        scenarios = "all"
+    ev = evaluate_sensor(bundle, recordings, report_dir, scenarios=scenarios,
+                         split_ids=split_ids, stride=stride, echo=echo)  # fmt: skip
+    ev.timings_s["total"] = round(time.perf_counter() - start, 2)
+    m = bundle.manifest
+    context = {
+        "data": str(data),
+        "zero_shot": zero_shot,
+        "stride": stride,
+        "sensor": str(sensor_dir),
+        "seed": m.get("seed"),
+        "config": m.get("config"),
+        "training": m.get("training"),
+        "training_budget": m.get("training_budget"),
+        "fusion_data": m.get("fusion_data"),
+        "choices": m.get("choices"),
+        "uncertainty_key": bundle.uncertainty_key,
+        "default_fusion": bundle.default_fusion,
+        "fit_timings_s": m.get("timings_s"),
+        **(extra_context or {}),
+    }
+    write_report(ev, report_dir, context)
+    return ev

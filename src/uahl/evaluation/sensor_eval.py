@@ -1,0 +1,210 @@
+"""``uahl evaluate``: a sensor folder (and its baselines) scored on a split or a file.
+
+Every estimator is scored by :func:`uahl.evaluation.core.evaluate` on the same windows at
+t = L of the chosen scenarios, each scenario filtered as a recording of its own (VMM-2
+starts at the scenario's first sample, as in the fusion data D_f). The sensor's estimates
+are :func:`uahl.sensor.bundle.batch_estimates` sampled at the windows; a baseline is
+predicted on the same windows with its own normaliser.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uahl.data.recording import Recording
+from uahl.data.windows import WindowDataset
+from uahl.errors import DataError
+from uahl.evaluation import figures
+from uahl.evaluation.core import Evaluation, WindowSet, evaluate, window_set
+from uahl.evaluation.scores import Prediction, uncertainty_scores
+from uahl.sensor.bundle import SensorBundle, batch_estimates
+from uahl.sensor.fit import ABLATIONS, ml_display_name, scenarios_of
+
+#: Table 1 order; the ML row's name depends on the sensor's model.
+FUSION_NAMES = {"EF": "UAHL-EF", "DF": "UAHL-DF", "GF": "UAHL-GF"}
+BASELINE_ORDER = ("DNN", "ANN-SSE", "RANN", "Informer")
+VARIANT_NAMES = {"DF-NLL": "UAHL-DF (Gaussian NLL)", "DF[P_bb]": "UAHL-DF (paper P_ββ)"}
+
+
+@dataclass
+class SensorEvaluation:
+    evaluation: Evaluation
+    windows: WindowSet
+    table1_names: list[str]
+    table3: dict[str, dict[str, float]]
+    variants: list[str]
+    figures: dict[str, Path] = field(default_factory=dict)
+    timings_s: dict[str, float] = field(default_factory=dict)
+    hypothesis1: dict | None = None
+    scenarios: str = "test"
+
+
+def select_scenarios(
+    recordings: Sequence[Recording], scenarios: str, split_ids: dict[str, list[str]] | None
+) -> list[Recording]:
+    """``all``: every scenario; a split name: that split's scenarios (needs the split)."""
+    if scenarios == "all":
+        ids = [sc.scenario_id for rec in recordings for sc in rec.scenarios]
+    else:
+        if split_ids is None or scenarios not in split_ids:
+            raise DataError(f"no {scenarios!r} split for this data (use --scenarios all)")
+        present = {sc.scenario_id for rec in recordings for sc in rec.scenarios}
+        ids = [s for s in split_ids[scenarios] if s in present]
+        if not ids:
+            raise DataError(
+                f"none of the sensor's {scenarios!r} scenarios is in the data "
+                "(another data set? score it with --scenarios all)"
+            )
+    return scenarios_of(recordings, ids)
+
+
+def baseline_prediction(base, recordings: Sequence[Recording], ws: WindowSet) -> Prediction:
+    """A baseline model's β at the windows of ``ws`` (same rows, its own normaliser)."""
+    from uahl.ml.pipeline import predict_windows
+
+    w = base.model.window
+    if (w.encoder_length, w.context_length, w.forecast_length) != ws.window:
+        raise DataError(f"baseline {base.name}: window {w} differs from the sensor's {ws.window}")
+    ds = WindowDataset(
+        list(recordings),
+        encoder_length=w.encoder_length,
+        context_length=w.context_length,
+        forecast_length=w.forecast_length,
+        normalizer=base.normalizer,
+        stride=ws.stride,
+    )
+    if not (np.array_equal(ds.row_t, ws.row) and np.array_equal(ds.recording_index,
+                                                                ws.recording_index)):
+        raise AssertionError("baseline windows differ from the evaluated windows")
+    with torch.inference_mode():
+        pred = predict_windows(base.model, ds)
+    if "variance" in pred:
+        return Prediction(pred["beta"], pred["variance"], pred.get("nu"), pred.get("delta"))
+    return Prediction(pred["beta"])
+
+
+def sensor_predictions(bundle: SensorBundle, per_rec: list[dict], ws: WindowSet):
+    """(name → Prediction, extra Spearman signals) of the sensor's components and fusions."""
+    at = lambda key: ws.at([e[key] for e in per_rec])  # noqa: E731
+    preds = {
+        ml_display_name(bundle.ml_name): Prediction(
+            at("beta_ml"), at("variance_ml"), at("nu_ml"), delta=at("delta_ml")
+        ),
+        "VMM-1": Prediction(at("beta_vm1"), delta=at("delta_vm1")),
+        "VMM-2": Prediction(at("beta_vm2"), at("delta_vm2_paper")),
+    }
+    for key, name in {**FUSION_NAMES, **VARIANT_NAMES}.items():
+        if key in bundle.fusions:
+            preds[name] = Prediction(at(f"beta_{key}"), at(f"variance_{key}"))
+    for key in ABLATIONS:
+        if key in bundle.fusions:
+            preds[key] = Prediction(at(f"beta_{key}"), at(f"variance_{key}"))
+    extra = {}
+    if "delta_vm2_adaptive" in per_rec[0]:
+        extra["VMM-2 (adaptive δ)"] = at("delta_vm2_adaptive")
+    return preds, extra
+
+
+def _figure_eight(recs: Sequence[Recording], ws: WindowSet) -> int:
+    """Index of the figure-eight scenario with the largest |β| (else the largest |β|)."""
+    best, best_any = None, 0
+    peak = [float(np.nanmax(np.abs(r.target))) for r in recs]
+    for i, rec in enumerate(recs):
+        if rec.scenarios and rec.scenarios[0].maneuver == "figure_eight":
+            if best is None or peak[i] > peak[best]:
+                best = i
+        if peak[i] > peak[best_any]:
+            best_any = i
+    return best if best is not None else best_any
+
+
+def evaluate_sensor(
+    bundle: SensorBundle,
+    recordings: Sequence[Recording],
+    report_dir: str | Path,
+    *,
+    scenarios: str = "test",
+    split_ids: dict[str, list[str]] | None = None,
+    stride: int = 1,
+    echo: Callable[[str], None] = print,
+) -> SensorEvaluation:
+    """Score the sensor, its fusions and baselines; write the figures into ``report_dir``."""
+    from uahl.physics.hypothesis import hypothesis1, hypothesis1_figure
+
+    report_dir = Path(report_dir)
+    report_dir.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        timings[name] = round(now - clock, 2)
+        clock = now
+
+    recs = select_scenarios(recordings, scenarios, split_ids)
+    w = bundle.window
+    ws = window_set(recs, (w.encoder_length, w.context_length, w.forecast_length), stride=stride)
+    echo(f"  {len(recs)} scenario(s), {len(ws)} windows at t = L (stride {stride})")
+    per_rec = batch_estimates(bundle, recs, stride=stride)
+    preds, extra = sensor_predictions(bundle, per_rec, ws)
+    lap("sensor_estimates")
+    for display in BASELINE_ORDER:
+        if display in bundle.baselines:
+            preds[display] = baseline_prediction(bundle.baselines[display], recs, ws)
+    lap("baseline_estimates")
+    order = [n for n in BASELINE_ORDER if n in preds] + [
+        n for n in preds if n not in BASELINE_ORDER]  # fmt: skip
+    result = evaluate({n: preds[n] for n in order}, ws, spearman_only=extra)
+    if extra:
+        vmm2 = preds["VMM-2"]
+        adaptive = Prediction(vmm2.beta, extra["VMM-2 (adaptive δ)"])
+        result.uncertainty["VMM-2 (adaptive δ)"] = uncertainty_scores(adaptive, ws.truth)
+    ml_name = ml_display_name(bundle.ml_name)
+    table1_names = [n for n in (*BASELINE_ORDER, ml_name, "VMM-1", "VMM-2",
+                                *FUSION_NAMES.values()) if n in preds]  # fmt: skip
+    table3 = {n: {"mae_deg": result.table1[n]["mae_deg"], "maxe_deg": result.table1[n]["maxe_deg"]}
+              for n in ABLATIONS if n in preds}  # fmt: skip
+    variants = [n for n in VARIANT_NAMES.values() if n in preds]
+    out = SensorEvaluation(result, ws, table1_names, table3, variants, scenarios=scenarios)
+    lap("scores")
+
+    # Figures.
+    yaw_res = ws.at([e["delta_vm1"] for e in per_rec])
+    beta_res = np.abs(preds["VMM-1"].beta - ws.truth)
+    if len(ws) >= 3 and np.ptp(yaw_res) > 0:
+        h1 = hypothesis1(yaw_res, beta_res)
+        out.hypothesis1 = h1.to_dict()
+        out.figures["hypothesis1"] = hypothesis1_figure(
+            yaw_res, beta_res, h1, report_dir / "hypothesis1_residuals.png"
+        )
+    main = [ml_name, "VMM-1", "VMM-2", *[n for n in FUSION_NAMES.values() if n in preds]]
+    out.figures["beta_bins"] = figures.beta_bin_figure(
+        {n: preds[n].beta for n in main}, ws.truth, report_dir / "mae_per_beta_bin.png"
+    )
+    k = _figure_eight(recs, ws)
+    one = batch_estimates(bundle, [recs[k]])[0]
+    ok = np.isfinite(one["beta_ml"])
+    series = {ml_name: (one["beta_ml"][ok], one["variance_ml"][ok]),
+              "VMM-1": (one["beta_vm1"][ok], None),
+              "VMM-2": (one["beta_vm2"][ok], one["delta_vm2_paper"][ok])}  # fmt: skip
+    for key, name in FUSION_NAMES.items():
+        if key in bundle.fusions:
+            series[name] = (one[f"beta_{key}"][ok], one[f"variance_{key}"][ok])
+    maneuver = recs[k].scenarios[0].maneuver or "scenario"
+    out.figures["time_series"] = figures.time_series_figure(
+        recs[k].time[ok], recs[k].target[ok], series, report_dir / "figure_eight.png",
+        title=f"{maneuver} {recs[k].name} ({scenarios} split)",
+    )  # fmt: skip
+    rel = {n: result.reliability[n] for n in [ml_name, *FUSION_NAMES.values()]
+           if n in result.reliability}  # fmt: skip
+    out.figures["reliability"] = figures.reliability_figure(rel, report_dir / "reliability.png")
+    lap("figures")
+    out.timings_s = timings
+    return out
