@@ -1,4 +1,4 @@
-"""``uahl demo``: the main job on the embedded default benchmark."""
+"""``uahl demo``: the whole pipeline on the embedded default benchmark."""
 
 from pathlib import Path
 
@@ -14,7 +14,7 @@ COMMANDS: list[click.Command] = []
     type=click.Path(file_okay=False, path_type=Path),
     default=Path("uahl-demo"),
     show_default=True,
-    help="Output folder.",
+    help="Output folder: data/, sensor/, training/, report/.",
 )
 @click.option(
     "--benchmark",
@@ -31,9 +31,25 @@ COMMANDS: list[click.Command] = []
 @click.option(
     "--epochs",
     type=click.IntRange(1),
-    default=None,
-    help="Override the compact preset's 5 ML epochs (about 30 s each on 2 idle cores).",
+    default=3,
+    show_default=True,
+    help="Epochs of every ML model (one budget for Table 1).",
 )
+@click.option(
+    "--train-stride",
+    type=click.IntRange(1),
+    default=100,
+    show_default=True,
+    help="Every N-th training window, for every ML model.",
+)
+@click.option(
+    "--eval-stride",
+    type=click.IntRange(1),
+    default=2,
+    show_default=True,
+    help="Score every N-th test window.",
+)
+@click.option("--no-baselines", is_flag=True, help="Skip training the Table 1 baselines.")
 @click.option("--no-progress", is_flag=True, help="No progress bars.")
 def demo(
     out_dir: Path,
@@ -41,20 +57,33 @@ def demo(
     hours: float | None,
     seed: int,
     workers: int,
-    epochs: int | None,
+    epochs: int,
+    train_stride: int,
+    eval_stride: int,
+    no_baselines: bool,
     no_progress: bool,
 ) -> None:
-    """Simulate the benchmark, run VMM-1/VMM-2 and Informer*, print Tables 1-2.
+    """Simulate the benchmark, fit the sensor and the baselines, write the report.
 
-    Says which stages of the paper are not in the package yet.
+    Prints Tables 1-3 and the uncertainty scores; leaves the sensor in OUT/sensor/.
     """
     from uahl.demo import DemoConfig, run_demo
 
     run_demo(
-        DemoConfig(out_dir=out_dir, benchmark=benchmark, hours=hours, seed=seed,
-                   workers=workers, epochs=epochs, progress=not no_progress),
+        DemoConfig(
+            out_dir=out_dir,
+            benchmark=benchmark,
+            hours=hours,
+            seed=seed,
+            workers=workers,
+            epochs=epochs,
+            train_stride=train_stride,
+            eval_stride=eval_stride,
+            progress=not no_progress,
+            **({"baselines": ()} if no_baselines else {}),
+        ),
         echo=click.echo,
-    )  # fmt: skip
+    )
 
 
 COMMANDS.append(demo)

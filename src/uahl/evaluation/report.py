@@ -54,21 +54,28 @@ def quality_targets(ev: SensorEvaluation) -> dict[str, Any]:
     if baselines:
         best = min(baselines, key=lambda n: t1[n]["mae_deg"])
         out["df_mae_vs_best_baseline"] = {
-            "baseline": best, "value": df / t1[best]["mae_deg"] - 1, "target": -0.45}
+            "baseline": best,
+            "value": df / t1[best]["mae_deg"] - 1,
+            "target": -0.45,
+        }
     for name in FUSION_NAMES.values():
         if name not in t1:
             continue
         worst_ref = min(t1[r]["maxe_deg"] for r in (ml, "VMM-1", "VMM-2") if r in t1)
         out[f"{name}_maxe_below_ml_and_vmms"] = {
-            "value": t1[name]["maxe_deg"], "bound": worst_ref,
-            "holds": t1[name]["maxe_deg"] < worst_ref}
+            "value": t1[name]["maxe_deg"],
+            "bound": worst_ref,
+            "holds": t1[name]["maxe_deg"] < worst_ref,
+        }
         if name in unc:
             cov = unc[name]["coverage90"]
             out[f"{name}_coverage90"] = {"value": cov, "holds": 0.88 <= cov <= 0.92}
             if ml in unc:
                 out[f"{name}_nll_below_ml"] = {
-                    "value": unc[name]["nll"], "ml": unc[ml]["nll"],
-                    "holds": unc[name]["nll"] < unc[ml]["nll"]}
+                    "value": unc[name]["nll"],
+                    "ml": unc[ml]["nll"],
+                    "holds": unc[name]["nll"] < unc[ml]["nll"],
+                }
     for key in ("df_mae_vs_ml", "df_mae_vs_best_baseline"):
         if key in out:
             out[key]["holds"] = out[key]["value"] <= out[key]["target"]
@@ -119,39 +126,88 @@ def markdown(ev: SensorEvaluation, data: dict[str, Any]) -> str:
     budget = data.get("training_budget") or {}
     budget_text = ", ".join(f"{k} {v}" for k, v in budget.items()) or "see the manifest"
     out = [f"# UAHL evaluation: {data.get('data', '')}", ""]
-    out.append(f"{e.n_windows} windows at t = L of the **{ev.scenarios}** scenarios; "
-               "condition shares (Table 2's conditions): " + ", ".join(
-                   f"{c} {100 * s:.1f} %" for c, s in e.condition_shares.items()) + ".")
+    out.append(
+        f"{e.n_windows} windows at t = L of the **{ev.scenarios}** scenarios; "
+        "condition shares (Table 2's conditions): "
+        + ", ".join(f"{c} {100 * s:.1f} %" for c, s in e.condition_shares.items())
+        + "."
+    )
     out += ["", "## Methods", "", METHODS.format(L=L, B=B, F=F, scenarios=ev.scenarios,
                                                  budget=budget_text)]  # fmt: skip
     out += ["", "## Table 1: point errors (deg)", ""]
-    out.append(_table(["model", "MAE", "MSE (deg²)", "MaxE"], [
-        [n, *(_num(e.table1[n][k]) for k in POINT_KEYS)] for n in ev.table1_names]))
+    out.append(
+        _table(
+            ["model", "MAE", "MSE (deg²)", "MaxE"],
+            [[n, *(_num(e.table1[n][k]) for k in POINT_KEYS)] for n in ev.table1_names],
+        )
+    )
     conds = list(e.condition_shares)
     out += ["", "## Table 2: MAE (deg) by condition", ""]
-    out.append(_table(["model", *conds], [
-        [n, *(_num(e.table2[n][c]) for c in conds)] for n in ev.table1_names]))
+    out.append(
+        _table(
+            ["model", *conds],
+            [[n, *(_num(e.table2[n][c]) for c in conds)] for n in ev.table1_names],
+        )
+    )
     if ev.table3:
         out += ["", "## Table 3: DF with two components", ""]
-        out.append(_table(["inputs", "MAE", "MaxE"], [
-            [n, _num(v["mae_deg"]), _num(v["maxe_deg"])] for n, v in ev.table3.items()]))
+        out.append(
+            _table(
+                ["inputs", "MAE", "MaxE"],
+                [[n, _num(v["mae_deg"]), _num(v["maxe_deg"])] for n, v in ev.table3.items()],
+            )
+        )
     out += ["", "## Uncertainty (β in deg)", ""]
     rows = []
     for n, u in e.uncertainty.items():
-        rows.append([n, _num(u["nll"]), _num(u["coverage90"]), _num(u["width90_deg"]),
-                     _num(u["crps_deg"]), _num(e.spearman.get(n))])
-    out.append(_table(["estimator", "NLL", "coverage 90 %", "width 90 % (deg)", "CRPS (deg)",
-                       "Spearman(δ, |e|)"], rows))
+        rows.append(
+            [
+                n,
+                _num(u["nll"]),
+                _num(u["coverage90"]),
+                _num(u["width90_deg"]),
+                _num(u["crps_deg"]),
+                _num(e.spearman.get(n)),
+            ]
+        )
+    out.append(
+        _table(
+            [
+                "estimator",
+                "NLL",
+                "coverage 90 %",
+                "width 90 % (deg)",
+                "CRPS (deg)",
+                "Spearman(δ, |e|)",
+            ],
+            rows,
+        )
+    )
     others = {n: r for n, r in e.spearman.items() if n not in e.uncertainty}
     if others:
-        out += ["", "Spearman(δ, |e|) of signals without a predictive distribution: "
-                + ", ".join(f"{n} {_num(r)}" for n, r in others.items()) + "."]
+        out += [
+            "",
+            "Spearman(δ, |e|) of signals without a predictive distribution: "
+            + ", ".join(f"{n} {_num(r)}" for n, r in others.items())
+            + ".",
+        ]
     if ev.variants:
         out += ["", "## Fusion variants", ""]
-        out.append(_table(["variant", "MAE", "MaxE", "NLL", "coverage 90 %"], [
-            [n, _num(e.table1[n]["mae_deg"]), _num(e.table1[n]["maxe_deg"]),
-             _num(e.uncertainty.get(n, {}).get("nll")),
-             _num(e.uncertainty.get(n, {}).get("coverage90"))] for n in ev.variants]))
+        out.append(
+            _table(
+                ["variant", "MAE", "MaxE", "NLL", "coverage 90 %"],
+                [
+                    [
+                        n,
+                        _num(e.table1[n]["mae_deg"]),
+                        _num(e.table1[n]["maxe_deg"]),
+                        _num(e.uncertainty.get(n, {}).get("nll")),
+                        _num(e.uncertainty.get(n, {}).get("coverage90")),
+                    ]
+                    for n in ev.variants
+                ],
+            )
+        )
     targets = quality_targets(ev)
     if targets:
         out += ["", "## Quality targets (issue 11 §5) as measured", ""]
@@ -182,13 +238,18 @@ def write_report(ev: SensorEvaluation, report_dir: str | Path, context: dict[str
 def format_tables(ev: SensorEvaluation) -> str:
     """Table 1, 2, 3 and the uncertainty table as plain text (the CLI's summary)."""
     e = ev.evaluation
-    lines = [f"Table 1 ({ev.scenarios} scenarios, {e.n_windows} windows at t = L)",
-             f"  {'model':<24}{'MAE':>9}{'MSE':>9}{'MaxE':>9}"]
+    lines = [
+        f"Table 1 ({ev.scenarios} scenarios, {e.n_windows} windows at t = L)",
+        f"  {'model':<24}{'MAE':>9}{'MSE':>9}{'MaxE':>9}",
+    ]
     for n in ev.table1_names:
         lines.append(f"  {n:<24}" + "".join(f"{e.table1[n][k]:>9.3f}" for k in POINT_KEYS))
     conds = list(e.condition_shares)
-    lines.append("Table 2 (MAE by condition; shares " + ", ".join(
-        f"{100 * e.condition_shares[c]:.0f} %" for c in conds) + ")")
+    lines.append(
+        "Table 2 (MAE by condition; shares "
+        + ", ".join(f"{100 * e.condition_shares[c]:.0f} %" for c in conds)
+        + ")"
+    )
     lines.append(f"  {'model':<24}" + "".join(f"{c:>20}" for c in conds))
     for n in ev.table1_names:
         lines.append(f"  {n:<24}" + "".join(f"{_num(e.table2[n][c]):>20}" for c in conds))

@@ -19,8 +19,13 @@ def load_data(path: str | Path) -> list[Recording]:
     ReV-StED sample's raw ADMA log) are left out by their header; if none is left, the
     error names the folder.
     """
-    from uahl.data.io import CSV_SUFFIXES, PARQUET_SUFFIXES, detect_schema, load_dataset
-    from uahl.data.io import read_recording
+    from uahl.data.io import (
+        CSV_SUFFIXES,
+        PARQUET_SUFFIXES,
+        detect_schema,
+        load_dataset,
+        read_recording,
+    )
     from uahl.data.manifest import MANIFEST_NAME
 
     path = Path(path)

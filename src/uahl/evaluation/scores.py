@@ -119,7 +119,8 @@ def crps_deg(pred: Prediction, truth: np.ndarray) -> float:
     z, scale = _standard(pred, truth)
     if pred.nu is None:
         # Gneiting & Raftery (2007), Eq. 5 / Gaussian closed form.
-        std = z * (2.0 * stats.norm.cdf(z) - 1.0) + 2.0 * stats.norm.pdf(z) - 1.0 / math.sqrt(math.pi)
+        std = z * (2.0 * stats.norm.cdf(z) - 1.0) + 2.0 * stats.norm.pdf(z)
+        std = std - 1.0 / math.sqrt(math.pi)
     else:
         std = _t_crps_standard(z, pred.nu)
     return float(np.mean(scale * std))

@@ -79,8 +79,9 @@ def baseline_prediction(base, recordings: Sequence[Recording], ws: WindowSet) ->
         normalizer=base.normalizer,
         stride=ws.stride,
     )
-    if not (np.array_equal(ds.row_t, ws.row) and np.array_equal(ds.recording_index,
-                                                                ws.recording_index)):
+    if not (
+        np.array_equal(ds.row_t, ws.row) and np.array_equal(ds.recording_index, ws.recording_index)
+    ):
         raise AssertionError("baseline windows differ from the evaluated windows")
     with torch.inference_mode():
         pred = predict_windows(base.model, ds)

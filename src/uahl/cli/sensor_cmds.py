@@ -1,0 +1,169 @@
+"""``uahl fit``, ``uahl evaluate``, ``uahl reproduce`` (thin: the logic is in
+:mod:`uahl.sensor.fit`, :mod:`uahl.evaluation.run` and :mod:`uahl.demo`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+COMMANDS: list[click.Command] = []
+MODEL_CHOICES = ("informer_star", "informer", "dnn", "ann_sse", "rann")
+BASELINES = ("dnn", "ann_sse", "rann", "informer")
+
+
+@click.command("fit")
+@click.argument("data", type=click.Path(exists=True, path_type=Path))
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Sensor folder (JSON + safetensors).",
+)
+@click.option(
+    "--preset",
+    type=click.Choice(["compact", "paper"]),
+    default="compact",
+    show_default=True,
+    help="ML sizes and training budget.",
+)
+@click.option(
+    "--split",
+    "split_file",
+    type=click.Path(exists=True, dir_okay=False),
+    default=None,
+    help="Use this split.json instead of splitting (seeded) anew.",
+)
+@click.option(
+    "--ml-model",
+    type=click.Choice(MODEL_CHOICES),
+    default="informer_star",
+    show_default=True,
+    help="The sensor's ML component (given a Student-t head).",
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--epochs", type=click.IntRange(1), default=None, help="Epochs of every model.")
+@click.option(
+    "--train-stride",
+    type=click.IntRange(1),
+    default=None,
+    help="Every N-th training window, for every model.",
+)
+@click.option(
+    "--baselines",
+    default="none",
+    show_default=True,
+    help="Baselines to train with the same budget: none, all or a comma list.",
+)
+@click.option(
+    "--fusion-stride",
+    type=click.IntRange(1),
+    default=1,
+    show_default=True,
+    help="Every N-th fusion-fit / fusion-check window enters D_f.",
+)
+@click.option("--resume", is_flag=True, help="Continue interrupted trainings.")
+@click.option("--no-progress", is_flag=True)
+def fit(
+    data: Path,
+    out_dir: Path,
+    preset: str,
+    split_file,
+    ml_model: str,
+    seed: int,
+    epochs,
+    train_stride,
+    baselines: str,
+    fusion_stride: int,
+    resume: bool,
+    no_progress: bool,
+) -> None:
+    """Split, identify, fit VMM-2, train the ML model, build D_f, fit EF / DF / GF."""
+    from uahl.data.splits import read_split
+    from uahl.errors import ConfigError
+    from uahl.evaluation.run import load_data
+    from uahl.sensor.fit import FitConfig, fit_sensor
+
+    names = {"none": (), "all": BASELINES}.get(baselines)
+    if names is None:
+        names = tuple(b.strip() for b in baselines.split(",") if b.strip())
+        if not set(names) <= set(BASELINES):
+            raise ConfigError(f"--baselines: unknown {sorted(set(names) - set(BASELINES))}")
+    config = FitConfig(
+        preset=preset,
+        ml_model=ml_model,
+        seed=seed,
+        epochs=epochs,
+        train_stride=train_stride,
+        baselines=names,
+        fusion_stride=fusion_stride,
+        progress=not no_progress,
+    )
+    split = read_split(split_file) if split_file else None
+    _, report = fit_sensor(
+        load_data(data), out_dir, config, split=split, resume=resume, echo=click.echo
+    )
+    click.echo(f"wrote the sensor to {out_dir} (stages [s]: {report.timings_s})")
+
+
+@click.command("evaluate")
+@click.argument("sensor_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("data", type=click.Path(exists=True, path_type=Path))
+@click.option(
+    "--scenarios",
+    default="test",
+    show_default=True,
+    help="A split of the sensor's split.json (test, validation, …) or all. "
+    "Data without the sensor's scenarios (a real file) is scored whole.",
+)
+@click.option(
+    "--report",
+    "report_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("uahl-report"),
+    show_default=True,
+)
+@click.option(
+    "--stride",
+    type=click.IntRange(1),
+    default=1,
+    show_default=True,
+    help="Score every N-th window.",
+)
+def evaluate(sensor_dir: Path, data: Path, scenarios: str, report_dir: Path, stride: int) -> None:
+    """Score the sensor, its fusions and baselines: report.md, figures, tables.json."""
+    from uahl.evaluation.report import format_tables
+    from uahl.evaluation.run import run_evaluation
+
+    ev = run_evaluation(
+        sensor_dir, data, report_dir, scenarios=scenarios, stride=stride, echo=click.echo
+    )
+    click.echo(format_tables(ev))
+    click.echo(f"wrote {report_dir / 'report.md'} and {report_dir / 'tables.json'}")
+
+
+@click.command("reproduce")
+@click.option(
+    "--preset", type=click.Choice(["paper", "compact"]), default="paper", show_default=True
+)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("uahl-reproduce"),
+    show_default=True,
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--workers", type=click.IntRange(1), default=2, show_default=True)
+@click.option("--no-progress", is_flag=True)
+def reproduce(preset: str, out_dir: Path, seed: int, workers: int, no_progress: bool) -> None:
+    """The demo at the paper's sizes (meant for a GPU); rerun to resume."""
+    from uahl.demo import DemoConfig, run_demo
+
+    kw = dict(out_dir=out_dir, seed=seed, workers=workers, progress=not no_progress)
+    config = DemoConfig.paper(**kw) if preset == "paper" else DemoConfig(resume=True, **kw)
+    run_demo(config, echo=click.echo)
+
+
+COMMANDS += [fit, evaluate, reproduce]
