@@ -118,6 +118,9 @@ def run_demo(config: DemoConfig, echo: Callable[[str], None] = print) -> DemoRes
         train_stride=config.train_stride,
         baselines=tuple(config.baselines),
         fusion_stride=config.fusion_stride,
+        # The small benchmark's few short scenarios: a larger validation share, so that
+        # fusion-fit and fusion-check both get scenarios.
+        split_fractions=(0.7, 0.1, 0.2) if config.benchmark == "default" else (0.5, 0.3, 0.2),
         progress=config.progress,
     )
     echo(f"[2/3] fitting the sensor and {len(config.baselines)} baselines into {out / 'sensor'}")

@@ -24,12 +24,17 @@ from uahl.evaluation import figures
 from uahl.evaluation.core import Evaluation, WindowSet, evaluate, window_set
 from uahl.evaluation.scores import Prediction, uncertainty_scores
 from uahl.sensor.bundle import SensorBundle, batch_estimates
-from uahl.sensor.fit import ABLATIONS, ml_display_name, scenarios_of
+from uahl.sensor.fit import ml_display_name, scenarios_of
 
 #: Table 1 order; the ML row's name depends on the sensor's model.
 FUSION_NAMES = {"EF": "UAHL-EF", "DF": "UAHL-DF", "GF": "UAHL-GF"}
 BASELINE_ORDER = ("DNN", "ANN-SSE", "RANN", "Informer")
-VARIANT_NAMES = {"DF-NLL": "UAHL-DF (Gaussian NLL)", "DF[P_bb]": "UAHL-DF (paper P_ββ)"}
+VARIANT_NAMES = {"DF-nll": "UAHL-DF (Gaussian NLL)", "DF-pbb": "UAHL-DF (paper P_ββ)"}
+TABLE3_NAMES = {
+    "DF-ml-vm1": "DF (ML, VMM-1)",
+    "DF-ml-vm2": "DF (ML, VMM-2)",
+    "DF-vm1-vm2": "DF (VMM-1, VMM-2)",
+}
 
 
 @dataclass
@@ -103,9 +108,9 @@ def sensor_predictions(bundle: SensorBundle, per_rec: list[dict], ws: WindowSet)
     for key, name in {**FUSION_NAMES, **VARIANT_NAMES}.items():
         if key in bundle.fusions:
             preds[name] = Prediction(at(f"beta_{key}"), at(f"variance_{key}"))
-    for key in ABLATIONS:
+    for key, name in TABLE3_NAMES.items():
         if key in bundle.fusions:
-            preds[key] = Prediction(at(f"beta_{key}"), at(f"variance_{key}"))
+            preds[name] = Prediction(at(f"beta_{key}"), at(f"variance_{key}"))
     extra = {}
     if "delta_vm2_adaptive" in per_rec[0]:
         extra["VMM-2 (adaptive δ)"] = at("delta_vm2_adaptive")
@@ -171,7 +176,7 @@ def evaluate_sensor(
     table1_names = [n for n in (*BASELINE_ORDER, ml_name, "VMM-1", "VMM-2",
                                 *FUSION_NAMES.values()) if n in preds]  # fmt: skip
     table3 = {n: {"mae_deg": result.table1[n]["mae_deg"], "maxe_deg": result.table1[n]["maxe_deg"]}
-              for n in ABLATIONS if n in preds}  # fmt: skip
+              for n in TABLE3_NAMES.values() if n in preds}  # fmt: skip
     variants = [n for n in VARIANT_NAMES.values() if n in preds]
     out = SensorEvaluation(result, ws, table1_names, table3, variants, scenarios=scenarios)
     lap("scores")

@@ -53,11 +53,11 @@ DISPLAY_NAMES = {
 }
 BASELINES = ("dnn", "ann_sse", "rann", "informer")
 
-#: Table 3: DF on two of the three components.
+#: Table 3: DF on two of the three components (fusion key → H columns).
 ABLATIONS = {
-    "DF[ML+VMM-1]": ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1"),
-    "DF[ML+VMM-2]": ("beta_ml", "delta_ml", "beta_vm2", "delta_vm2"),
-    "DF[VMM-1+VMM-2]": ("beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2"),
+    "DF-ml-vm1": ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1"),
+    "DF-ml-vm2": ("beta_ml", "delta_ml", "beta_vm2", "delta_vm2"),
+    "DF-vm1-vm2": ("beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2"),
 }
 
 
@@ -81,6 +81,8 @@ class FitConfig(Config):
     patience: int | None = None
     baselines: tuple[str, ...] = ()
     """Registry names of baselines to train with the same budget (Table 1)."""
+    split_fractions: tuple[float, float, float] = (0.7, 0.1, 0.2)
+    """Train / validation / test shares by duration when no split is given (SPEC: 70:10:20)."""
     fusion_stride: int = 1
     """Every how many windows of fusion-fit / fusion-check enter D_f."""
     uncertainty_key: str = "auto"
@@ -273,12 +275,12 @@ def fit_fusions(
     specs: dict[str, tuple[Callable[[], Any], tuple[str, ...]]] = {
         "EF": (ExpertFusion, EF_COLUMNS),
         "DF": (lambda: DeepFusion(random_state=seed), H_COLUMNS),
-        "DF-NLL": (lambda: DeepFusion(loss="gaussian_nll", random_state=seed), H_COLUMNS),
+        "DF-nll": (lambda: DeepFusion(loss="gaussian_nll", random_state=seed), H_COLUMNS),
     }
     if has_adaptive:
         # The same DF fed the paper's P_ββ instead of the adaptive δ_vm2 (the remedy's effect).
         paper_cols = (*H_COLUMNS[:5], "delta_vm2_paper")
-        specs["DF[P_bb]"] = (lambda: DeepFusion(random_state=seed), paper_cols)
+        specs["DF-pbb"] = (lambda: DeepFusion(random_state=seed), paper_cols)
     if config.ablations:
         for name, cols in ABLATIONS.items():
             specs[name] = (lambda: DeepFusion(random_state=seed), cols)
@@ -338,7 +340,9 @@ def fit_sensor(
         clock = now
 
     recordings = list(recordings)
-    split = split or split_scenarios(recordings, seed=config.seed)
+    split = split or split_scenarios(
+        recordings, fractions=tuple(config.split_fractions), seed=config.seed
+    )
     if not split.fusion_fit or not split.fusion_check:
         raise DataError(
             "the split has no fusion-fit or no fusion-check scenarios (more validation "
