@@ -11,8 +11,8 @@ Steps (SPEC "Splits", "Fusion"):
 4. The fusion dataset D_f: h = [β_ml, δ_ml, β_vm1, δ_vm1, β_vm2, δ_vm2] (plus v_s for EF)
    and y at t = L for every window of the fusion-fit and fusion-check scenarios, which
    the ML model never trained on.
-5. EF, DF, GF and variants fitted on fusion-fit; GF's component count chosen by the MAE
-   on fusion-check; each fusion's variance recalibrated on fusion-check.
+5. EF, DF, GF and variants fitted on fusion-fit; GF's component count chosen by the
+   conditional log-likelihood on fusion-check; each fusion's variance recalibrated on fusion-check.
 """
 
 from __future__ import annotations
@@ -260,10 +260,6 @@ def fusion_data(
 # ------------------------------------------------------------------ fusions
 
 
-def _mae(est: Any, X: np.ndarray, y: np.ndarray) -> float:
-    return float(np.mean(np.abs(est.predict(X) - y)))
-
-
 def fit_fusions(
     fit: FusionData, check: FusionData, config: FitConfig, *, has_adaptive: bool
 ) -> tuple[dict[str, Any], dict[str, tuple[str, ...]], dict[str, Any]]:
@@ -288,19 +284,17 @@ def fit_fusions(
     for name, (make, cols) in specs.items():
         est = make().fit(fit.X(cols), fit.y)
         fusions[name], columns[name] = est.recalibrate(check.X(cols), check.y), cols
-    # GF: the number of mixture components by MAE on fusion-check.
-    scores = {}
-    best = None
-    for k in config.gf_components:
-        est = GaussianMixtureFusion(n_components=k, random_state=seed).fit(fit.X(H_COLUMNS), fit.y)
-        scores[k] = _mae(est, check.X(H_COLUMNS), check.y)
-        if best is None or scores[k] < scores[best[0]]:
-            best = (k, est)
-    assert best is not None
-    fusions["GF"] = best[1].recalibrate(check.X(H_COLUMNS), check.y)
+    # GF: the number of mixture components by the mean ln p(y | h) on fusion-check.
+    gf = GaussianMixtureFusion(
+        n_components="auto", candidates=tuple(config.gf_components), random_state=seed
+    )
+    gf.fit(fit.X(H_COLUMNS), fit.y, X_check=check.X(H_COLUMNS), y_check=check.y)
+    fusions["GF"] = gf.recalibrate(check.X(H_COLUMNS), check.y)
     columns["GF"] = H_COLUMNS
-    choices["gf_components"] = {"chosen": best[0], "check_mae_deg": {
-        str(k): float(np.degrees(v)) for k, v in scores.items()}}  # fmt: skip
+    choices["gf_components"] = {
+        "chosen": int(gf.n_components_),
+        "check_mean_log_likelihood": {str(k): float(v) for k, v in gf.selection_scores_.items()},
+    }
     return fusions, columns, choices
 
 
