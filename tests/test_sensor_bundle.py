@@ -1,0 +1,102 @@
+"""The sensor bundle: one folder of JSON + safetensors, a lossless round trip, and a batch
+reference estimate that uses no future sample."""
+
+import json
+
+import numpy as np
+import pytest
+
+from uahl.data.io import load_dataset
+from uahl.errors import DataError
+from uahl.sensor import batch_estimate, batch_estimates, load, save
+from uahl.sensor.bundle import H_COLUMNS
+from uahl.sensor.testing import tiny_bundle
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny")
+    bundle = tiny_bundle(root, seed=0)
+    return root, bundle, load_dataset(root / "data")
+
+
+def test_folder_holds_only_json_and_safetensors_and_a_complete_manifest(tiny):
+    root, bundle, _ = tiny
+    files = [p for p in (root / "sensor").rglob("*") if p.is_file()]
+    assert files and {p.suffix for p in files} == {".json", ".safetensors"}
+    manifest = json.loads((root / "sensor" / "manifest.json").read_text())
+    for key in ("versions", "config", "seed", "data_fingerprint", "default_fusion",
+                "uncertainty_key", "training_budget", "fusions"):  # fmt: skip
+        assert key in manifest, key
+    assert manifest["default_fusion"] == "DF" and bundle.default_fusion == "DF"
+    assert {"EF", "DF", "GF"} <= set(bundle.fusions)
+    assert len(manifest["data_fingerprint"]) == 64
+    assert bundle.columns_of("DF") == H_COLUMNS and bundle.columns_of("EF")[-1] == "speed"
+
+
+def test_save_load_round_trip_gives_identical_estimates(tiny, tmp_path):
+    root, bundle, recordings = tiny
+    rec = recordings[0]
+    first = batch_estimate(bundle, rec)
+    save(bundle, tmp_path / "copy")
+    again = batch_estimate(load(tmp_path / "copy"), rec)
+    assert first.keys() == again.keys()
+    for key in first:
+        np.testing.assert_array_equal(first[key], again[key], err_msg=key)
+
+
+def test_batch_estimate_covers_every_sample_from_L_minus_1(tiny):
+    _, bundle, recordings = tiny
+    rec = recordings[1]
+    est = batch_estimate(bundle, rec)
+    L = bundle.window.encoder_length
+    for key in ("beta", "variance", "beta_ml", "delta_ml", "beta_EF", "beta_GF"):
+        assert np.all(np.isnan(est[key][: L - 1])), key
+        assert np.all(np.isfinite(est[key][L - 1 :])), key
+    assert np.all(est["variance"][L - 1 :] > 0)
+    np.testing.assert_array_equal(est["beta"], est["beta_DF"])
+    np.testing.assert_array_equal(batch_estimate(bundle, rec, fusion="GF")["beta"], est["beta_GF"])
+    # δ_ml is the clipped variance (SPEC: min(ν/(ν−2)σ², 1 deg²)).
+    ok = np.isfinite(est["delta_ml"])
+    np.testing.assert_allclose(est["delta_ml"][ok],
+                               np.minimum(est["variance_ml"][ok], np.radians(1.0) ** 2),
+    )  # fmt: skip
+    with pytest.raises(DataError, match="no fusion"):
+        batch_estimate(bundle, rec, fusion="nope")
+
+
+def test_estimates_use_no_future_sample(tiny):
+    """What the streaming sensor needs: changing rows after k leaves every estimate ≤ k."""
+    _, bundle, recordings = tiny
+    rec = recordings[0]
+    k = 250
+    changed = rec.slice(0, len(rec))
+    changed.inputs = rec.inputs.copy()
+    changed.inputs[k + 1 :] += 0.5
+    a, b = batch_estimate(bundle, rec), batch_estimate(bundle, changed)
+    for key in ("beta", "variance", "beta_ml", "beta_vm2", "delta_vm2"):
+        np.testing.assert_allclose(a[key][: k + 1], b[key][: k + 1], rtol=0, atol=1e-12,
+                                   err_msg=key)  # fmt: skip
+        assert not np.allclose(a[key][k + 1 :], b[key][k + 1 :]), key
+
+
+def test_many_recordings_at_once_equal_one_by_one_and_stride_picks_a_grid(tiny):
+    _, bundle, recordings = tiny
+    both = batch_estimates(bundle, recordings[:2])
+    for rec, est in zip(recordings[:2], both, strict=True):
+        single = batch_estimate(bundle, rec)
+        np.testing.assert_allclose(est["beta"], single["beta"], rtol=1e-6, atol=1e-9)
+    strided = batch_estimates(bundle, recordings[:1], stride=7)[0]
+    L = bundle.window.encoder_length
+    done = np.flatnonzero(np.isfinite(strided["beta_ml"]))
+    assert np.array_equal(done, np.arange(L - 1, len(recordings[0]), 7))
+    np.testing.assert_allclose(strided["beta"][done], both[0]["beta"][done], rtol=1e-6,
+                               atol=1e-9)  # fmt: skip
+
+
+def test_load_refuses_a_folder_that_is_no_sensor(tmp_path):
+    with pytest.raises(DataError, match="not a sensor folder"):
+        load(tmp_path)
+    (tmp_path / "manifest.json").write_text(json.dumps({"format": "other"}))
+    with pytest.raises(DataError, match="not a uahl sensor"):
+        load(tmp_path)
