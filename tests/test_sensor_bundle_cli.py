@@ -1,0 +1,105 @@
+"""``uahl fit`` + ``uahl evaluate`` on the small benchmark with a tiny budget: the sensor
+folder, report.md / tables.json with issue 11's keys and names, the evaluator equal to the
+batch reference, and a real file scored zero-shot."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from uahl.cli import main
+from uahl.data.splits import read_split, split_scenarios, write_split
+from uahl.data.windows import WindowDataset
+from uahl.sensor import batch_estimate, load
+from uahl.sensor.fit import scenarios_of
+from uahl.sensor.testing import tiny_data
+from uahl.signals import DEG
+
+SAMPLE_DIR = Path(__file__).parents[2] / "shared" / "data" / "revsted-sample"
+TABLE1_NAMES = {"DNN", "ML (Informer*)", "VMM-1", "VMM-2", "UAHL-EF", "UAHL-DF", "UAHL-GF"}
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli")
+    recordings = tiny_data(root / "data")
+    write_split(root / "split.json",
+                split_scenarios(recordings, fractions=(0.5, 0.3, 0.2), seed=0))  # fmt: skip
+    result = CliRunner().invoke(main, [
+        "fit", str(root / "data"), "--out", str(root / "sensor"), "--split",
+        str(root / "split.json"), "--epochs", "1", "--train-stride", "50", "--baselines",
+        "dnn", "--fusion-stride", "2", "--no-progress"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    return root, recordings
+
+
+def test_fit_then_evaluate_writes_the_report_with_the_agreed_keys(fitted):
+    root, _ = fitted
+    result = CliRunner().invoke(main, ["evaluate", str(root / "sensor"), str(root / "data"),
+                                       "--report", str(root / "report")])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert "Table 1" in result.output and "UAHL-DF" in result.output
+    tables = json.loads((root / "report" / "tables.json").read_text())
+    assert set(tables["table1"]) == TABLE1_NAMES
+    for row in tables["table1"].values():
+        assert set(row) == {"mae_deg", "mse_deg2", "maxe_deg"}
+        assert 0 < row["mae_deg"] <= np.sqrt(row["mse_deg2"]) + 1e-12 <= row["maxe_deg"] + 1e-9
+    assert {"ML (Informer*)", "VMM-2", "UAHL-EF", "UAHL-DF", "UAHL-GF"} <= set(
+        tables["uncertainty"])
+    for row in tables["uncertainty"].values():
+        assert set(row) == {"nll", "coverage90", "width90_deg", "crps_deg"}
+        assert 0 <= row["coverage90"] <= 1 and row["width90_deg"] > 0
+    assert tables["training_budget"]["epochs_max"] == 1
+    assert tables["training"]["DNN"]["train_stride"] == tables["training"]["ML (Informer*)"][
+        "train_stride"] == 50  # one budget for every Table 1 model
+    report = (root / "report" / "report.md").read_text()
+    for part in ("## Table 1", "## Table 2", "## Uncertainty", "## Methods", '"seed": 0'):
+        assert part in report, part
+    for png in ("hypothesis1_residuals", "mae_per_beta_bin", "figure_eight", "reliability"):
+        assert (root / "report" / f"{png}.png").stat().st_size > 10_000, png
+        assert f"({png}.png)" in report
+
+
+def test_evaluator_equals_the_batch_reference_on_the_test_windows(fitted):
+    root, recordings = fitted
+    tables = json.loads((root / "report" / "tables.json").read_text())
+    bundle = load(root / "sensor")
+    test = scenarios_of(recordings, read_split(root / "sensor" / "split.json").test)
+    w = bundle.window
+    errors = []
+    for rec in test:
+        est = batch_estimate(bundle, rec)
+        rows = WindowDataset([rec], encoder_length=w.encoder_length,
+                             context_length=w.context_length,
+                             forecast_length=w.forecast_length,
+                             normalizer=bundle.normalizer).row_t  # fmt: skip
+        errors.append(est["beta"][rows] - rec.target[rows])
+    err = np.abs(np.concatenate(errors)) / DEG
+    assert tables["n_windows"] == err.size
+    assert tables["table1"]["UAHL-DF"]["mae_deg"] == pytest.approx(err.mean(), rel=1e-6)
+    assert tables["table1"]["UAHL-DF"]["maxe_deg"] == pytest.approx(err.max(), rel=1e-6)
+
+
+@pytest.mark.skipif(not SAMPLE_DIR.is_dir(), reason=f"real sample not found at {SAMPLE_DIR}")
+def test_real_sample_is_scored_zero_shot(fitted):
+    root, _ = fitted
+    result = CliRunner().invoke(main, ["evaluate", str(root / "sensor"), str(SAMPLE_DIR),
+                                       "--report", str(root / "real")])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert "zero-shot" in result.output
+    tables = json.loads((root / "real" / "tables.json").read_text())
+    assert tables["zero_shot"] is True
+    # 999 rows, windows of L + F = 105 rows: 895 at most (fewer where β drops out).
+    assert 800 < tables["n_windows"] <= 895
+    assert TABLE1_NAMES - {"DNN"} <= set(tables["table1"])
+
+
+def test_evaluate_refuses_a_split_the_data_lacks(fitted):
+    root, _ = fitted
+    result = CliRunner().invoke(main, ["evaluate", str(root / "sensor"), str(root / "data"),
+                                       "--scenarios", "nonsense", "--report",
+                                       str(root / "bad")])  # fmt: skip
+    assert result.exit_code == 2
+    assert "no 'nonsense' split" in result.output
