@@ -5,48 +5,62 @@ import json
 import numpy as np
 import pytest
 
-from uahl.demo import MISSING_STAGES, DemoConfig, run_demo
+from uahl.demo import DemoConfig, run_demo
+from uahl.errors import ConfigError
 
 
 def test_demo_runs_every_stage_and_reports_consistent_tables(tmp_path):
     lines: list[str] = []
     result = run_demo(
-        DemoConfig(out_dir=tmp_path, benchmark="small", epochs=1, workers=1, progress=False),
+        DemoConfig(out_dir=tmp_path, benchmark="small", epochs=1, train_stride=20,
+                   baselines=("dnn",), workers=1, progress=False),  # fmt: skip
         echo=lines.append,
     )
     text = "\n".join(lines)
     for artefact in (
         "data/manifest.json",
-        "split.json",
-        "vehicle_params.json",
-        "vmm2.json",
-        "ml/model.safetensors",
-        "summary.json",
+        "sensor/manifest.json",
+        "sensor/split.json",
+        "sensor/vmm2.json",
+        "sensor/ml/model.safetensors",
+        "sensor/fusions/DF.safetensors",
+        "sensor/baselines/dnn/model.safetensors",
+        "report/report.md",
+        "report/tables.json",
+        "report/figure_eight.png",
+        "report/timings.json",
     ):
         assert (tmp_path / artefact).is_file(), artefact
-    assert set(result.table1) == {"ML (Informer*)", "VMM-1", "VMM-2"}
-    assert result.n_test_windows > 500
-    for row in result.table1.values():
-        mae, mse, maxe = row.values()
-        # MAE <= RMSE <= MaxE holds for any error vector.
-        assert 0 < mae <= np.sqrt(mse) + 1e-12 <= maxe + 1e-9
-        assert maxe < 20.0
+    t1 = result.tables["table1"]
+    assert set(t1) == {"DNN", "ML (Informer*)", "VMM-1", "VMM-2", "UAHL-EF", "UAHL-DF",
+                       "UAHL-GF"}  # fmt: skip
+    assert result.tables["n_windows"] > 300
+    for row in t1.values():
+        assert 0 < row["mae_deg"] <= np.sqrt(row["mse_deg2"]) + 1e-12 <= row["maxe_deg"] + 1e-9
+        assert row["maxe_deg"] < 20.0
     # The physics claims the benchmark must show: VMM-1 fails at high |a_y| and speed.
-    t2 = result.table2["VMM-1"]
+    t2 = result.tables["table2"]["VMM-1"]
     assert t2["v>20km/h, |ay|>3"] > 3 * t2["v>20km/h, |ay|<=3"]
-    assert result.table1["VMM-2"]["MAE [deg]"] < result.table1["VMM-1"]["MAE [deg]"]
-    assert 0.0 <= result.uncertainty["Informer* 90% interval coverage"] <= 1.0
+    assert t1["VMM-2"]["mae_deg"] < t1["VMM-1"]["mae_deg"]
+    assert set(result.tables["table3"]) == {"DF (ML, VMM-1)", "DF (ML, VMM-2)",
+                                            "DF (VMM-1, VMM-2)"}  # fmt: skip
+    for stage in ("simulate", "fit", "evaluate", "total", "fit/train_ml", "fit/train_dnn"):
+        assert result.timings_s[stage] >= 0, stage
+    # The printed Table 1 is the saved one.
+    saved = json.loads((tmp_path / "report" / "tables.json").read_text())
+    df = saved["table1"]["UAHL-DF"]
+    assert f"{'UAHL-DF':<24}{df['mae_deg']:>9.3f}{df['mse_deg2']:>9.3f}" in text
+    assert "stage timings" in text
     # The identified steering ratio is near the simulator's 20.5.
-    assert result.identified["steering_ratio"][0] == pytest.approx(20.5, rel=0.1)
-    assert all(m.split(":")[0] in text for m in MISSING_STAGES)
-    saved = json.loads((tmp_path / "summary.json").read_text())
-    assert saved["table1"]["VMM-1"]["MAE [deg]"] == pytest.approx(
-        result.table1["VMM-1"]["MAE [deg]"]
-    )
+    identified = json.loads((tmp_path / "sensor" / "manifest.json").read_text())["choices"][
+        "identified"]
+    assert identified["steering_ratio"][0] == pytest.approx(20.5, rel=0.1)
 
 
 def test_demo_config_rejects_bad_values(tmp_path):
-    with pytest.raises(ValueError, match="benchmark"):
+    with pytest.raises(ConfigError, match="benchmark"):
         DemoConfig(out_dir=tmp_path, benchmark="huge")
-    with pytest.raises(ValueError, match="hours"):
+    with pytest.raises(ConfigError, match="hours"):
         DemoConfig(out_dir=tmp_path, hours=-1.0)
+    with pytest.raises(ConfigError, match="eval_stride"):
+        DemoConfig(out_dir=tmp_path, eval_stride=0)
