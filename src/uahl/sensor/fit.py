@@ -168,10 +168,10 @@ def train_model(
     resume: bool = False,
 ):
     """Train one registered model on the split; (model, normaliser, train info)."""
-    from uahl.ml.checkpoint import load_model
+    from uahl.ml.checkpoint import find_training_state, load_model
     from uahl.ml.pipeline import prepare_data
     from uahl.ml.registry import make_config
-    from uahl.ml.trainer import TrainConfig, train
+    from uahl.ml.trainer import LAST_DIR, TrainConfig, train
 
     kw = {} if output is None else {"output": output}
     if name == config.ml_model:
@@ -187,6 +187,8 @@ def train_model(
         val_stride=tc.val_stride,
     )
     folder = work_dir / name
+    # Resume only where an earlier run left a state (a first run starts fresh).
+    resume = resume and find_training_state(folder / LAST_DIR) is not None
     result = train(
         name,
         model_config,
