@@ -94,8 +94,10 @@ def time_series_figure(
             sd = np.sqrt(var) / DEG
             ax.fill_between(t, beta / DEG - 2 * sd, beta / DEG + 2 * sd, color=colour,
                             alpha=0.12, lw=0)  # fmt: skip
-    lo, hi = np.nanmin(truth / DEG), np.nanmax(truth / DEG)
-    pad = max(1.0, 0.3 * (hi - lo))
+    # The range of the truth and of most of every estimate (a diverging one stays visible).
+    values = [truth / DEG] + [np.nanpercentile(b / DEG, (2, 98)) for b, _ in series.values()]
+    lo, hi = min(np.nanmin(v) for v in values), max(np.nanmax(v) for v in values)
+    pad = max(0.5, 0.15 * (hi - lo))
     ax.set_ylim(lo - pad, hi + pad)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("β (deg)")
