@@ -106,7 +106,10 @@ def prepare_data(
     train_stride: int = 1,
     val_stride: int = 1,
 ) -> PreparedData:
-    """Scenario split (seeded, SPEC "Splits"), train-only normaliser, window datasets."""
+    """Scenario split (seeded, 70/10/20 by duration), train-only normaliser, window datasets.
+
+    Every training and validation scenario must carry β (:func:`check_targets`).
+    """
     split = split or split_scenarios(recordings, seed=seed)
     if not split.train or not split.validation:
         raise DataError(
@@ -172,6 +175,16 @@ def train_on_folder(
     )
 
 
+def _check_dataset_rate(model: SideslipModel, dataset: WindowDataset) -> None:
+    """A WindowDataset's recordings must be at the model's training rate (where known)."""
+    rate = getattr(model, "sample_rate_hz", None)
+    recordings = getattr(dataset, "recordings", None)
+    if rate is None or recordings is None or len(dataset) == 0:
+        return
+    used = np.unique(dataset.recording_index)
+    check_sample_rate([recordings[int(i)] for i in used], rate)
+
+
 PREDICTION_KEYS = ("beta", "variance", "delta", "sigma", "nu")
 PREDICT_BATCH_SIZE = 256
 """Windows per forward pass: at d = 64 a batch of 256 keeps the activations in the CPU
@@ -184,22 +197,30 @@ def predict_windows(
     *,
     batch_size: int = PREDICT_BATCH_SIZE,
     horizon: Horizon = "L",
+    num_threads: int | None = None,
 ) -> dict[str, np.ndarray]:
     """SI predictions for every window: beta (rad), variance/delta (rad²), sigma, nu.
 
     ``horizon="L"``: arrays (N,) at t = L (the decoder computes only that row);
     ``"all"``: arrays (N, F+1) for t = L … L+F. ``variance`` is the unclipped ν/(ν−2)·σ²,
     ``delta`` = min(variance, 1 deg²); the last four only for Student-t models. Runs in
-    eval mode without autograd and restores the model's mode.
+    eval mode without autograd and restores the model's mode. A model that knows its
+    training rate (trained or loaded here) refuses recordings at another rate.
+    ``num_threads``: torch threads for this call only (restored after; None: unchanged).
+    On a machine shared with other jobs one thread used a third of the CPU time per
+    window of two (docs/ml.md, "Measured batch-prediction speed").
     """
     if batch_size < 1:
         raise ConfigError(f"batch_size must be >= 1, got {batch_size}")
     steps = model.output_steps(horizon)
+    _check_dataset_rate(model, dataset)
     n = len(dataset)
     device = next(model.parameters()).device
     out: dict[str, np.ndarray] = {}
-    was_training = model.training
+    was_training, threads = model.training, torch.get_num_threads()
     model.eval()
+    if num_threads is not None:
+        torch.set_num_threads(num_threads)
     try:
         with torch.inference_mode():
             for start in range(0, n, batch_size):
@@ -215,6 +236,7 @@ def predict_windows(
                         out[key][start:stop] = value.double().cpu().numpy()
     finally:
         model.train(was_training)
+        torch.set_num_threads(threads)
     if not out:  # no windows: empty arrays of the model's outputs
         keys = PREDICTION_KEYS if model.output == "student_t" else ("beta",)
         out = {k: np.empty((0, steps)) for k in keys}
