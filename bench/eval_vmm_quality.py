@@ -1,13 +1,16 @@
 """VMM-1 / VMM-2 quality on a simulated benchmark (test split) and on the real sample.
 
-    .venv/bin/python bench/eval_vmm_quality.py [--hours 1.0] [--seed 0] [--data DIR]
+    python bench/eval_vmm_quality.py [--hours 1.0] [--seed 0] [--data DIR]
         [--figure docs/figures/physics_hypothesis1.png]
 
 Procedure (what a user without the true parameters would do): seeded scenario split
 70:10:20 (uahl.data.splits); identify r_s, l_r, C_f, C_r on the training scenarios;
-fit VMM-2's R on train and Q on validation for both measurement variants; report MAE,
-MSE, MaxE (deg) on the test scenarios overall and in Table 2's conditions, plus
-Hypothesis 1 on the test scenarios. The real sample: identified on itself (20 s only).
+fit VMM-2's R on train and Q on validation for the three measurement variants; report MAE,
+MSE, MaxE (deg) on the test scenarios overall and in Table 2's conditions, Spearman(δ, |e|)
+of δ_vm1, δ_vm2 and δ_vm2_adaptive, and Hypothesis 1 on the test scenarios. The real
+sample (``$UAHL_SHARED/data/revsted-sample``, default ../shared from the repository):
+identified on itself (20 s only), scored with the identified steering offset θ_0 and with
+θ_0 = 0.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
 
 from uahl.data.io import load_dataset, read_recording
 from uahl.data.splits import split_scenarios
@@ -34,6 +38,18 @@ SAMPLE = SHARED / "data" / "revsted-sample" / "OBD_Sample.csv"
 
 
 MAX_VALID_BETA = np.deg2rad(45.0)
+
+
+def uncertainty_spearman(recs, outs) -> dict[str, float]:
+    """Spearman rank correlation of each VMM uncertainty with its model's |error|."""
+    truth = np.concatenate([r.target for r in recs])
+    cat = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
+    e1, e2 = np.abs(cat["beta_vm1"] - truth), np.abs(cat["beta_vm2"] - truth)
+    return {
+        "delta_vm1": float(spearmanr(cat["delta_vm1"], e1).statistic),
+        "delta_vm2": float(spearmanr(cat["delta_vm2"], e2).statistic),
+        "delta_vm2_adaptive": float(spearmanr(cat["delta_vm2_adaptive"], e2).statistic),
+    }
 
 
 def scenario_recordings(recordings, ids):
@@ -75,6 +91,8 @@ def evaluate(train, val, test, label: str, figure: str | None = None) -> None:
         if not results:
             results["VMM-1"] = q["VMM-1"]
         results[f"VMM-2 ({name})"] = q["VMM-2"]
+        rho = uncertainty_spearman(test, outs)
+        print("  Spearman(δ, |e|) on test: " + ", ".join(f"{k} {v:.3f}" for k, v in rho.items()))
     print(f"test: {sum(len(r) for r in test)} samples, {len(test)} scenarios")
     print(format_table(results))
     parts = []
@@ -145,6 +163,9 @@ def variant_errors(params, train, val, test, label: str) -> dict:
             results[f"VMM-1 {label}"] = errors_deg(truth, beta1, vs, ay)
         beta2 = np.concatenate([o["beta_vm2"] for o in outs])
         results[f"VMM-2 ({name}) {label}"] = errors_deg(truth, beta2, vs, ay)
+        rho = uncertainty_spearman(test, outs)
+        print(f"  {label} {name}: Spearman(δ, |e|) "
+              + ", ".join(f"{k} {v:.3f}" for k, v in rho.items()))  # fmt: skip
     print(f"{label}: VMM-2 validation MAE (deg) {fit.validation_mae_deg} -> "
           f"{fit.model.config.measurement}")  # fmt: skip
     return results
