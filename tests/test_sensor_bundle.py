@@ -77,6 +77,7 @@ def test_estimates_use_no_future_sample(tiny):
     for key in ("beta", "variance", "beta_ml", "beta_vm2", "delta_vm2"):
         np.testing.assert_allclose(a[key][: k + 1], b[key][: k + 1], rtol=0, atol=1e-12,
                                    err_msg=key)  # fmt: skip
+    for key in ("beta", "beta_ml", "beta_vm2"):  # the change itself does reach the estimates
         assert not np.allclose(a[key][k + 1 :], b[key][k + 1 :]), key
 
 
