@@ -32,15 +32,15 @@ def fitted(tmp_path_factory):
         str(root / "split.json"), "--epochs", "1", "--train-stride", "50", "--baselines",
         "dnn", "--fusion-stride", "2", "--no-progress"])  # fmt: skip
     assert result.exit_code == 0, result.output
-    return root, recordings
+    evaluated = CliRunner().invoke(main, ["evaluate", str(root / "sensor"), str(root / "data"),
+                                          "--report", str(root / "report")])  # fmt: skip
+    assert evaluated.exit_code == 0, evaluated.output
+    return root, recordings, evaluated.output
 
 
 def test_fit_then_evaluate_writes_the_report_with_the_agreed_keys(fitted):
-    root, _ = fitted
-    result = CliRunner().invoke(main, ["evaluate", str(root / "sensor"), str(root / "data"),
-                                       "--report", str(root / "report")])  # fmt: skip
-    assert result.exit_code == 0, result.output
-    assert "Table 1" in result.output and "UAHL-DF" in result.output
+    root, _, output = fitted
+    assert "Table 1" in output and "UAHL-DF" in output
     tables = json.loads((root / "report" / "tables.json").read_text())
     assert set(tables["table1"]) == TABLE1_NAMES
     for row in tables["table1"].values():
@@ -63,7 +63,7 @@ def test_fit_then_evaluate_writes_the_report_with_the_agreed_keys(fitted):
 
 
 def test_evaluator_equals_the_batch_reference_on_the_test_windows(fitted):
-    root, recordings = fitted
+    root, recordings, _ = fitted
     tables = json.loads((root / "report" / "tables.json").read_text())
     bundle = load(root / "sensor")
     test = scenarios_of(recordings, read_split(root / "sensor" / "split.json").test)
@@ -84,7 +84,7 @@ def test_evaluator_equals_the_batch_reference_on_the_test_windows(fitted):
 
 @pytest.mark.skipif(not SAMPLE_DIR.is_dir(), reason=f"real sample not found at {SAMPLE_DIR}")
 def test_real_sample_is_scored_zero_shot(fitted):
-    root, _ = fitted
+    root, _, _ = fitted
     result = CliRunner().invoke(main, ["evaluate", str(root / "sensor"), str(SAMPLE_DIR),
                                        "--report", str(root / "real")])  # fmt: skip
     assert result.exit_code == 0, result.output
@@ -97,7 +97,7 @@ def test_real_sample_is_scored_zero_shot(fitted):
 
 
 def test_evaluate_refuses_a_split_the_data_lacks(fitted):
-    root, _ = fitted
+    root, _, _ = fitted
     result = CliRunner().invoke(main, ["evaluate", str(root / "sensor"), str(root / "data"),
                                        "--scenarios", "nonsense", "--report",
                                        str(root / "bad")])  # fmt: skip

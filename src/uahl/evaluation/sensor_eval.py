@@ -29,7 +29,11 @@ from uahl.sensor.fit import ml_display_name, scenarios_of
 #: Table 1 order; the ML row's name depends on the sensor's model.
 FUSION_NAMES = {"EF": "UAHL-EF", "DF": "UAHL-DF", "GF": "UAHL-GF"}
 BASELINE_ORDER = ("DNN", "ANN-SSE", "RANN", "Informer")
-VARIANT_NAMES = {"DF-nll": "UAHL-DF (Gaussian NLL)", "DF-pbb": "UAHL-DF (paper P_ββ)"}
+VARIANT_NAMES = {
+    "DF-nll": "UAHL-DF (Gaussian NLL)",
+    "DF-pbb": "UAHL-DF (paper P_ββ)",
+    "DF-adaptive": "UAHL-DF (adaptive δ_vm2)",
+}
 TABLE3_NAMES = {
     "DF-ml-vm1": "DF (ML, VMM-1)",
     "DF-ml-vm2": "DF (ML, VMM-2)",

@@ -85,9 +85,12 @@ class FitConfig(Config):
     """Train / validation / test shares by duration when no split is given (SPEC: 70:10:20)."""
     fusion_stride: int = 1
     """Every how many windows of fusion-fit / fusion-check enter D_f."""
-    uncertainty_key: str = "auto"
-    """VMM-2 δ for the fusions: ``delta_vm2`` (P_ββ), ``delta_vm2_adaptive`` (the onboard
-    remedy, where physics provides it), ``auto`` (the remedy when present)."""
+    uncertainty_key: str = "delta_vm2"
+    """VMM-2 δ for the fusions: ``delta_vm2`` (the paper's P_ββ), ``delta_vm2_adaptive``
+    (the onboard remedy of uahl.physics), ``auto`` (the remedy when present). The default
+    stays P_ββ: on the default benchmark the remedy did not improve DF (test MaxE 3.38° vs
+    3.15°) and made the zero-shot real-sample fusions worse (DF MAE 0.51° vs 0.29°); the
+    other δ is always fitted as a DF variant, so the report shows both."""
     default_fusion: str = "DF"
     gf_components: tuple[int, ...] = (1, 2, 3, 4, 6, 8)
     ablations: bool = True
@@ -263,7 +266,7 @@ def fusion_data(
 
 
 def fit_fusions(
-    fit: FusionData, check: FusionData, config: FitConfig, *, has_adaptive: bool
+    fit: FusionData, check: FusionData, config: FitConfig, *, other_delta: str | None
 ) -> tuple[dict[str, Any], dict[str, tuple[str, ...]], dict[str, Any]]:
     """EF, DF, GF (GF's components chosen on fusion-check), variants and Table 3's
     ablations; every one recalibrated on fusion-check. (fusions, columns, choices)."""
@@ -275,10 +278,10 @@ def fit_fusions(
         "DF": (lambda: DeepFusion(random_state=seed), H_COLUMNS),
         "DF-nll": (lambda: DeepFusion(loss="gaussian_nll", random_state=seed), H_COLUMNS),
     }
-    if has_adaptive:
-        # The same DF fed the paper's P_ββ instead of the adaptive δ_vm2 (the remedy's effect).
-        paper_cols = (*H_COLUMNS[:5], "delta_vm2_paper")
-        specs["DF-pbb"] = (lambda: DeepFusion(random_state=seed), paper_cols)
+    if other_delta is not None:
+        # The same DF fed the other VMM-2 δ (the remedy's effect on the fusion).
+        name = "DF-pbb" if other_delta == "delta_vm2_paper" else "DF-adaptive"
+        specs[name] = (lambda: DeepFusion(random_state=seed), (*H_COLUMNS[:5], other_delta))
     if config.ablations:
         for name, cols in ABLATIONS.items():
             specs[name] = (lambda: DeepFusion(random_state=seed), cols)
@@ -409,7 +412,10 @@ def fit_sensor(
     lap("fusion_data")
 
     echo(f"  fitting EF, DF, GF on {len(d_fit)} windows, checking on {len(d_check)} ...")
-    fusions, columns, choices = fit_fusions(d_fit, d_check, config, has_adaptive=has_adaptive)
+    other = None
+    if has_adaptive:
+        other = "delta_vm2_paper" if key == "delta_vm2_adaptive" else "delta_vm2_adaptive"
+    fusions, columns, choices = fit_fusions(d_fit, d_check, config, other_delta=other)
     bundle.fusions, bundle.fusion_columns = fusions, columns
     report.choices.update(choices)
     lap("fit_fusions")
