@@ -31,7 +31,7 @@ COMMANDS: list[click.Command] = []
 @click.option(
     "--epochs",
     type=click.IntRange(1),
-    default=3,
+    default=1,
     show_default=True,
     help="Epochs of every ML model (one budget for Table 1).",
 )
@@ -45,7 +45,7 @@ COMMANDS: list[click.Command] = []
 @click.option(
     "--eval-stride",
     type=click.IntRange(1),
-    default=2,
+    default=10,
     show_default=True,
     help="Score every N-th test window.",
 )
