@@ -1,0 +1,295 @@
+"""Fault detection and handling of the streaming sensor's inputs (one 50 Hz row at a time).
+
+A CAN bus delivers NaNs, frozen values, single-sample spikes, dead wheel-speed sensors,
+gaps and reordered frames. :class:`InputGuard` checks every row before the models see it
+and hands on a row that is always finite, together with the status :class:`Flag` bits
+and a per-row "bad" mark. A channel whose value cannot be trusted is replaced by its
+analytic substitute from the other channels (the same relations the validation's physics
+checks use: ψ̇ = v·tan(θ_sw/r_s)/l, a_y = v·ψ̇, a wheel from its axle partner) or, where
+there is none, by its last good value. The sensor counts bad rows in the ML window and
+falls back to the vehicle motion models while the window holds too many
+(:mod:`uahl.sensor.stream`).
+
+Detectors, all per channel and causal:
+
+* non-finite or physically impossible value (``signals.Channel.plausible_si``);
+* spike: a jump larger than the channel's slew limit per tick; a new level that persists
+  ``spike_confirm_ticks`` ticks is accepted as real (a genuine step);
+* stuck: the value exactly unchanged for ``stuck_ticks`` ticks while an independent
+  reference from the other channels moved by more than the channel's threshold;
+* wheel dropout: one wheel speed far from the median of the others;
+* standstill and reversing, from the wheel speeds and the speedometer.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from uahl import signals
+from uahl.config import Config, Constraints, Interval, positive
+from uahl.physics.params import VehicleParams
+from uahl.signals import (
+    I_BRAKE,
+    I_LAT_ACC,
+    I_SPEEDOMETER,
+    I_STEERING,
+    I_WHEEL_FL,
+    I_WHEEL_FR,
+    I_WHEEL_RL,
+    I_WHEEL_RR,
+    I_WHEELS,
+    I_YAW_RATE,
+    N_INPUTS,
+)
+
+
+class Flag(enum.IntFlag):
+    """Status bits of an :class:`~uahl.sensor.stream.Estimate` (0 = a clean tick)."""
+
+    OK = 0
+    COLD_START = enum.auto()
+    """The ML window is not full yet (first L−1 ticks, or after a restart)."""
+    ML_FALLBACK = enum.auto()
+    """β comes from the vehicle motion models: the ML window is invalid or stale."""
+    ML_FORECAST = enum.auto()
+    """The ML value is an F-step forecast of an earlier window (latency compensation)."""
+    RAISED_UNCERTAINTY = enum.auto()
+    """The variance was raised because of a fault in the inputs or the window."""
+    INVALID_VALUE = enum.auto()
+    """A channel was NaN, inf or physically impossible this tick; substituted."""
+    SPIKE = enum.auto()
+    STUCK = enum.auto()
+    WHEEL_FAULT = enum.auto()
+    MISSING_TICK = enum.auto()
+    """No sample for this tick: the last inputs were held."""
+    GAP_FILLED = enum.auto()
+    """Ticks were missing before this sample; they were interpolated."""
+    RESTART = enum.auto()
+    """A gap longer than ``max_gap_ticks``: window and filter state were reset."""
+    OUT_OF_ORDER = enum.auto()
+    """A sample older than the last one was dropped; the last estimate is repeated."""
+    DUPLICATE = enum.auto()
+    """A sample with the last one's time was dropped; the last estimate is repeated."""
+    LATE = enum.auto()
+    """A per-channel update arrived after its tick had been computed (``push``)."""
+    STALE_CHANNEL = enum.auto()
+    """A pushed channel has not been updated for longer than ``max_age_s``; held."""
+    STANDSTILL = enum.auto()
+    REVERSING = enum.auto()
+    FUSION_FALLBACK = enum.auto()
+    """The fusion gave a non-finite value; the fallback estimate was used."""
+
+    def names(self) -> str:
+        """``"ML_FALLBACK|SPIKE"``; ``"OK"`` for no flag."""
+        return "|".join(f.name for f in Flag if f and f in self) or "OK"
+
+
+#: Flags that are about the data, i.e. make a tick not clean.
+FAULT_FLAGS = Flag(~0) & ~(Flag.ML_FORECAST)
+
+_DEG = signals.DEG
+# Largest physical change per 20 ms tick, SI, in channel order: speedometer (50 m/s²),
+# steering wheel (1500 deg/s, a fast human), yaw rate (10 rad/s²), lateral acceleration
+# (250 m/s³), brake (not limited: units as recorded), four wheel speeds (50 m/s², locking).
+DEFAULT_SLEW_PER_TICK = (1.0, 30 * _DEG, 0.2, 5.0, math.inf, 1.0, 1.0, 1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class FaultConfig(Config):
+    """Thresholds of :class:`InputGuard` and of the sensor's fallback (SI units)."""
+
+    max_gap_ticks: int = 50
+    """Longest run of missing ticks that is bridged; a longer one restarts the sensor."""
+    max_bad_rows: int = 5
+    """Bad (substituted, held or interpolated) rows tolerated in the ML window."""
+    spike_confirm_ticks: int = 3
+    stuck_ticks: int = 50
+    slew_per_tick: tuple[float, ...] = DEFAULT_SLEW_PER_TICK
+    stuck_reference_range: tuple[float, ...] = (2.0, 0.6, 0.05, 1.0, math.inf, 2.0, 2.0, 2.0, 2.0)
+    """Range the channel's reference must span during ``stuck_ticks`` to call it stuck:
+    speedometer and wheels vs the other wheels (m/s), steering vs the steering implied by
+    ψ̇ (rad), yaw rate vs the kinematic ψ̇ (rad/s), a_y vs v·ψ̇ (m/s²); brake: never."""
+    wheel_dropout_abs: float = 2.0
+    wheel_dropout_rel: float = 0.3
+    """A wheel is dropped out when it differs from the others' median by more than
+    ``abs + rel·|median|`` (m/s)."""
+    standstill_speed: float = 0.5
+    reverse_speed: float = -0.3
+    fallback_inflation: float = 4.0
+    """Fallback variance: at least this times VMM-2's P_ββ and the recent clean variance."""
+    fallback_floor_deg: float = 1.0
+    """Fallback standard deviation floor (deg)."""
+    fault_inflation: float = 2.0
+    """Variance factor while the ML window holds a few bad rows or an input is substituted."""
+    max_age_s: float = 0.1
+    """A pushed channel older than this at a tick is stale."""
+
+    _constraints: ClassVar[Constraints] = {
+        "max_gap_ticks": [Interval(int, 1, None)],
+        "max_bad_rows": [Interval(int, 0, None)],
+        "spike_confirm_ticks": [Interval(int, 1, None)],
+        "stuck_ticks": [Interval(int, 2, None)],
+        "wheel_dropout_abs": [positive()],
+        "wheel_dropout_rel": [Interval(float, 0, None)],
+        "standstill_speed": [Interval(float, 0, None)],
+        "reverse_speed": [Interval(float, None, 0)],
+        "fallback_inflation": [Interval(float, 1, None)],
+        "fallback_floor_deg": [positive()],
+        "fault_inflation": [Interval(float, 1, None)],
+        "max_age_s": [positive()],
+    }
+
+    def _check(self) -> None:
+        from uahl.errors import ConfigError
+
+        for name in ("slew_per_tick", "stuck_reference_range"):
+            values = getattr(self, name)
+            if len(values) != N_INPUTS or not all(v > 0 for v in values):
+                raise ConfigError(f"FaultConfig.{name}: need {N_INPUTS} positive values")
+
+
+_PARTNER = {I_WHEEL_FL: I_WHEEL_FR, I_WHEEL_FR: I_WHEEL_FL, I_WHEEL_RL: I_WHEEL_RR,
+            I_WHEEL_RR: I_WHEEL_RL}  # fmt: skip
+_LOW = np.array([c.plausible_si[0] for c in signals.INPUT_CHANNELS])
+_HIGH = np.array([c.plausible_si[1] for c in signals.INPUT_CHANNELS])
+
+
+class InputGuard:
+    """Checks and repairs one input row per tick; keeps the per-channel detector state."""
+
+    def __init__(self, params: VehicleParams, config: FaultConfig | None = None) -> None:
+        self.config = config or FaultConfig()
+        self._inv_rs = 1.0 / params.steering_ratio
+        self._l = params.wheelbase
+        self._slew = np.asarray(self.config.slew_per_tick, dtype=np.float64)
+        self._stuck_range = np.asarray(self.config.stuck_reference_range, dtype=np.float64)
+        self.reset()
+
+    def reset(self) -> None:
+        self.last_good: np.ndarray | None = None
+        self._last_raw = np.full(N_INPUTS, np.nan)
+        self._spike_count = np.zeros(N_INPUTS, dtype=np.int64)
+        self._spike_level = np.full(N_INPUTS, np.nan)
+        self._same_count = np.zeros(N_INPUTS, dtype=np.int64)
+        self._ref_min = np.full(N_INPUTS, np.inf)
+        self._ref_max = np.full(N_INPUTS, -np.inf)
+        self.stuck = np.zeros(N_INPUTS, dtype=bool)
+
+    # ------------------------------------------------------------------ references
+    def _references(self, x: np.ndarray) -> np.ndarray:
+        """Per channel, a value from the other channels that moves when it should."""
+        wheels = x[list(I_WHEELS)]
+        v = float(np.mean(wheels))
+        ref = np.full(N_INPUTS, np.nan)
+        for i in (*I_WHEELS, I_SPEEDOMETER):
+            others = [x[j] for j in I_WHEELS if j != i]
+            ref[i] = float(np.mean(others))
+        if v > 5.0:  # the kinematic relations are meaningless near standstill
+            ref[I_YAW_RATE] = v * math.tan(x[I_STEERING] * self._inv_rs) / self._l
+            ref[I_LAT_ACC] = v * x[I_YAW_RATE]
+            ref[I_STEERING] = math.atan(x[I_YAW_RATE] * self._l / v) / self._inv_rs
+        return ref
+
+    def substitute(self, x: np.ndarray, i: int, bad: np.ndarray) -> float:
+        """Value for channel ``i`` from the channels not marked ``bad`` (else the last good)."""
+        wheels_ok = [j for j in I_WHEELS if not bad[j]]
+        v = float(np.mean(x[wheels_ok])) if wheels_ok else math.nan
+        if i in _PARTNER and not bad[_PARTNER[i]]:
+            return float(x[_PARTNER[i]])
+        if i in _PARTNER and wheels_ok:
+            return v
+        if i == I_SPEEDOMETER and wheels_ok and self.last_good is not None:
+            return v + float(self.last_good[I_SPEEDOMETER] - np.mean(self.last_good[list(I_WHEELS)]))
+        if i == I_YAW_RATE and wheels_ok and not bad[I_STEERING]:
+            return v * math.tan(x[I_STEERING] * self._inv_rs) / self._l
+        if i == I_LAT_ACC and wheels_ok and not bad[I_YAW_RATE]:
+            return v * float(x[I_YAW_RATE])
+        if self.last_good is not None:
+            return float(self.last_good[i])
+        return 0.0
+
+    # ------------------------------------------------------------------ one row
+    def check(self, raw: np.ndarray, ticks: int = 1) -> tuple[np.ndarray, Flag, bool]:
+        """(finite repaired row, flags, row_is_bad) for one raw SI row of 9 values.
+
+        ``ticks``: ticks since the previous row (> 1 after a gap: the slew limits scale).
+        """
+        x = np.array(raw, dtype=np.float64)
+        flags = Flag.OK
+        invalid = ~np.isfinite(x) | (x < _LOW) | (x > _HIGH)
+        if invalid.any():
+            flags |= Flag.INVALID_VALUE
+        spikes = self._spikes(x, invalid, ticks)
+        if spikes.any():
+            flags |= Flag.SPIKE
+        bad = invalid | spikes
+        wheel_bad = self._wheel_dropouts(x, bad)
+        if wheel_bad.any():
+            flags |= Flag.WHEEL_FAULT
+            bad |= wheel_bad
+        self._update_stuck(x, bad)
+        if self.stuck.any():
+            flags |= Flag.STUCK
+            bad |= self.stuck
+        for i in np.flatnonzero(bad):
+            x[i] = self.substitute(x, int(i), bad)
+        x[~np.isfinite(x)] = 0.0  # no good value ever seen (cold start): a neutral zero
+        self.last_good = x.copy()
+        return x, flags, bool(bad.any())
+
+    def _spikes(self, x: np.ndarray, invalid: np.ndarray, ticks: int) -> np.ndarray:
+        """Jumps beyond the slew limit from the last good value, until confirmed."""
+        cfg = self.config
+        if self.last_good is None:
+            return np.zeros(N_INPUTS, dtype=bool)
+        with np.errstate(invalid="ignore"):
+            jump = np.abs(x - self.last_good) > self._slew * ticks
+            near_level = np.abs(x - self._spike_level) <= self._slew
+        jump &= ~invalid
+        persisting = jump & near_level
+        self._spike_count = np.where(persisting, self._spike_count + 1, np.where(jump, 1, 0))
+        self._spike_level = np.where(jump & ~persisting, x, self._spike_level)
+        confirmed = self._spike_count >= cfg.spike_confirm_ticks
+        self._spike_count[confirmed] = 0
+        return jump & ~confirmed
+
+    def _wheel_dropouts(self, x: np.ndarray, bad: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        out = np.zeros(N_INPUTS, dtype=bool)
+        for i in I_WHEELS:
+            others = [x[j] for j in I_WHEELS if j != i and not bad[j]]
+            if bad[i] or len(others) < 2:
+                continue
+            med = float(np.median(others))
+            if abs(x[i] - med) > cfg.wheel_dropout_abs + cfg.wheel_dropout_rel * abs(med):
+                out[i] = True
+        return out
+
+    def _update_stuck(self, x: np.ndarray, bad: np.ndarray) -> None:
+        """Exactly repeated values while the channel's reference moves → stuck."""
+        cfg = self.config
+        same = (x == self._last_raw) & ~bad
+        self._last_raw = np.where(bad, self._last_raw, x)
+        ref = self._references(np.where(bad, self.last_good if self.last_good is not None
+                                        else 0.0, x))
+        self._same_count = np.where(same, self._same_count + 1, 0)
+        fresh = ~same | ~np.isfinite(ref)
+        self._ref_min = np.where(fresh, ref, np.fmin(self._ref_min, ref))
+        self._ref_max = np.where(fresh, ref, np.fmax(self._ref_max, ref))
+        moved = (self._ref_max - self._ref_min) > self._stuck_range
+        self.stuck = (self._same_count >= cfg.stuck_ticks - 1) & moved
+
+
+def motion_state(x: np.ndarray, config: FaultConfig) -> Flag:
+    """STANDSTILL / REVERSING from a repaired row (wheel speeds and speedometer)."""
+    v = 0.25 * float(x[I_WHEEL_FL] + x[I_WHEEL_FR] + x[I_WHEEL_RL] + x[I_WHEEL_RR])
+    if v < config.reverse_speed or x[I_SPEEDOMETER] < config.reverse_speed:
+        return Flag.REVERSING
+    if abs(v) < config.standstill_speed:
+        return Flag.STANDSTILL
+    return Flag.OK

@@ -1,0 +1,540 @@
+"""The virtual sensor on the car: one 50 Hz CAN row in, β and its uncertainty out.
+
+:class:`VirtualSensor` runs a sensor bundle (:mod:`uahl.sensor.bundle`) one tick at a
+time with the same arithmetic as the batch evaluation
+(:func:`uahl.sensor.bundle.batch_estimate`), so that on clean data both agree to 1e-5:
+
+* VMM-1 and VMM-2 (:class:`uahl.physics.vmm1.Vmm1`, :class:`uahl.physics.vmm2.Vmm2Stream`)
+  carry their state from tick to tick;
+* the ML model sees the last L normalised rows (a ring buffer written twice, so that the
+  window is always one contiguous slice without copying), the decoder its last B+1 rows
+  followed by F zero rows (SPEC windows);
+* the fusion gets the row h = [β_ml, δ_ml, β_vm1, δ_vm1, β_vm2, δ_vm2 (, v_s)] of the tick.
+
+Latency compensation (the paper's rolling forecast): the model predicts t = L … L+F.
+With ``ml_every=k`` the model runs only every k-th tick, and with ``ml_delay=d`` its
+result becomes usable d ticks after its window closed; in between, the tick uses the
+forecast step (age of the window) of the latest usable result, so every tick still gets
+a fused estimate. A result older than F ticks is stale: the sensor falls back to VMM-2.
+
+Faults (:mod:`uahl.sensor.faults`): every row is checked and repaired before any model
+sees it; rows that were repaired count as bad in the ML window; with more than
+``max_bad_rows`` bad rows in the window, while standing still, reversing, or before the
+window is full, β comes from VMM-2 with a raised variance. β and its variance are
+never NaN. Component values that do not exist at a tick (β_ml before the first window)
+are NaN.
+
+Asynchronous buses: :meth:`VirtualSensor.push` takes per-channel updates with their own
+timestamps; :meth:`VirtualSensor.tick` samples them on the 50 Hz tick with the
+closest-preceding rule of :mod:`uahl.data.sync` (the last update with ``t <= t_tick``).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import os
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from uahl import signals
+from uahl.errors import ConfigError, DataError
+from uahl.physics.vmm1 import Vmm1
+from uahl.sensor.faults import FAULT_FLAGS, FaultConfig, Flag, InputGuard, motion_state
+from uahl.signals import DEG, INPUT_KEYS, N_INPUTS, SAMPLE_RATE_HZ
+
+H_COLUMNS = ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2")
+EF_COLUMNS = (*H_COLUMNS, "speed")
+Z90 = 1.6448536269514722  # standard normal 95 % quantile: a central 90 % interval
+COMPONENT_KEYS = (
+    "beta_ml", "delta_ml", "variance_ml", "beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2",
+)  # fmt: skip
+
+
+@dataclass
+class Estimate:
+    """The sensor's output for one tick, SI (rad, rad²).
+
+    ``beta`` and ``variance`` are the sensor's answer (never NaN); ``beta_fused`` and
+    ``variance_fused`` the fusion's own output (NaN when it did not run); ``components``
+    the fusion inputs of this tick; ``ml_age`` the forecast step used (ticks since the ML
+    window closed, −1 without an ML value); ``flags`` the status bits.
+    """
+
+    time: float
+    beta: float
+    variance: float
+    beta_fused: float
+    variance_fused: float
+    components: dict[str, float]
+    flags: Flag
+    ml_age: int = -1
+    fusion: str = ""
+
+    @property
+    def std(self) -> float:
+        return math.sqrt(self.variance)
+
+    @property
+    def beta_low90(self) -> float:
+        """Lower end of the central 90 % interval (Gaussian), rad."""
+        return self.beta - Z90 * self.std
+
+    @property
+    def beta_high90(self) -> float:
+        return self.beta + Z90 * self.std
+
+    @property
+    def ok(self) -> bool:
+        """No fault flag (a forecast from an earlier window is not a fault)."""
+        return not (self.flags & FAULT_FLAGS)
+
+    def row(self) -> dict[str, Any]:
+        """File units for CSV output: degrees, deg², the flags as int and as names."""
+        out: dict[str, Any] = {
+            "time": self.time,
+            "beta_deg": self.beta / DEG,
+            "beta_low90_deg": self.beta_low90 / DEG,
+            "beta_high90_deg": self.beta_high90 / DEG,
+            "variance_deg2": self.variance / DEG**2,
+            "beta_fused_deg": self.beta_fused / DEG,
+            "variance_fused_deg2": self.variance_fused / DEG**2,
+        }
+        for key in COMPONENT_KEYS:
+            value = self.components.get(key, math.nan)
+            if key.startswith("beta"):
+                out[f"{key}_deg"] = value / DEG
+            elif key == "delta_vm1":
+                out["delta_vm1_deg_s"] = value / DEG
+            else:
+                out[f"{key}_deg2"] = value / DEG**2
+        out["ml_age"] = self.ml_age
+        out["status"] = int(self.flags)
+        out["flags"] = self.flags.names()
+        return out
+
+
+ROW_COLUMNS = tuple(
+    Estimate(0.0, 0.0, 1.0, 0.0, 1.0, {}, Flag.OK).row().keys()
+)  # column order of :meth:`Estimate.row`
+
+
+# ----------------------------------------------------------------------------- backends
+class TorchBackend:
+    """The ML model in PyTorch, batch 1: window arrays in, SI β and variance for t = L…L+F."""
+
+    name = "torch"
+
+    def __init__(self, model) -> None:
+        import torch
+
+        self._torch = torch
+        self.model = model.eval()
+
+    def __call__(self, x_enc: np.ndarray, x_dec: np.ndarray):
+        torch = self._torch
+        with torch.inference_mode():
+            batch = {"x_enc": torch.from_numpy(x_enc)[None], "x_dec": torch.from_numpy(x_dec)[None]}
+            pred = self.model.to_si(self.model(batch))
+        beta = pred.beta[0].double().numpy()
+        var = None if pred.variance is None else pred.variance[0].double().numpy()
+        return beta, var
+
+
+def make_backend(bundle, backend: str, onnx_dir: str | os.PathLike | None = None):
+    if backend == "torch":
+        return TorchBackend(bundle.ml_model)
+    if backend == "onnx":
+        from uahl.sensor.onnx_backend import OnnxBackend
+
+        return OnnxBackend.for_bundle(bundle, onnx_dir)
+    raise ConfigError(f"unknown backend {backend!r}; known: torch, onnx")
+
+
+# ----------------------------------------------------------------------------- fusion
+def fusion_columns(estimator, name: str, manifest: Mapping | None = None) -> tuple[str, ...]:
+    """The H columns a fitted fusion takes, in order (EF: EF_COLUMNS; others: H_COLUMNS)."""
+    for attr in ("columns_", "columns", "feature_names_in_"):
+        value = getattr(estimator, attr, None)
+        if value is not None:
+            return tuple(str(c) for c in value)
+    listed = (manifest or {}).get("fusion_columns", {}).get(name)
+    if listed:
+        return tuple(listed)
+    return EF_COLUMNS if name.upper().startswith("EF") else H_COLUMNS
+
+
+def _delta_ml(variance: float) -> float:
+    """δ_ml = min(variance, 1 deg²) (SPEC), as :func:`uahl.ml.student_t.delta_ml`."""
+    return min(variance, DEG**2)
+
+
+# ----------------------------------------------------------------------------- the sensor
+@dataclass
+class _MlResult:
+    window_tick: int
+    available_tick: int
+    beta: np.ndarray
+    variance: np.ndarray | None
+    bad_rows: int
+
+
+@dataclass
+class _Channel:
+    """Pushed updates of one channel: pending (time-sorted) and the current one."""
+
+    pending: list[tuple[float, float]] = field(default_factory=list)
+    current: tuple[float, float] | None = None
+
+
+class VirtualSensor:
+    """Streaming β estimator over a sensor bundle; see the module docstring."""
+
+    def __init__(
+        self,
+        bundle,
+        *,
+        backend: str = "torch",
+        fusion: str | None = None,
+        ml_every: int = 1,
+        ml_delay: int = 0,
+        faults: FaultConfig | None = None,
+        onnx_dir: str | os.PathLike | None = None,
+        dt: float = 1.0 / SAMPLE_RATE_HZ,
+    ) -> None:
+        self.bundle = bundle
+        w = bundle.window
+        self.L, self.B, self.F = w.encoder_length, w.context_length, w.forecast_length
+        if ml_every < 1 or ml_delay < 0:
+            raise ConfigError(f"need ml_every >= 1 and ml_delay >= 0, got {ml_every}, {ml_delay}")
+        self.ml_every, self.ml_delay, self.dt = int(ml_every), int(ml_delay), float(dt)
+        self.faults = faults or FaultConfig()
+        self.fusion_name = fusion or bundle.default_fusion
+        if self.fusion_name not in bundle.fusions:
+            raise ConfigError(
+                f"unknown fusion {self.fusion_name!r}; the bundle has {sorted(bundle.fusions)}"
+            )
+        self.fusion = bundle.fusions[self.fusion_name]
+        self.columns = fusion_columns(self.fusion, self.fusion_name, bundle.manifest)
+        self.uncertainty_key = getattr(bundle, "uncertainty_key", "delta_vm2") or "delta_vm2"
+        self.backend = make_backend(bundle, backend, onnx_dir)
+        self._mean = np.asarray(bundle.normalizer.input_mean, dtype=np.float64)
+        self._inv_std = 1.0 / np.asarray(bundle.normalizer.input_std, dtype=np.float64)
+        self._vmm1 = Vmm1(bundle.params)
+        self.reset()
+
+    @classmethod
+    def load(
+        cls, sensor_dir: str | os.PathLike, backend: str = "torch", fusion: str | None = None,
+        **kwargs,
+    ) -> VirtualSensor:
+        """Load a sensor bundle folder (``uahl fit`` output) and build the sensor on it."""
+        from uahl.sensor import load as load_bundle
+
+        onnx_dir = kwargs.pop("onnx_dir", None)
+        if backend == "onnx" and onnx_dir is None:
+            onnx_dir = os.path.join(os.fspath(sensor_dir), "onnx")
+        return cls(load_bundle(sensor_dir), backend=backend, fusion=fusion,
+                   onnx_dir=onnx_dir, **kwargs)  # fmt: skip
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget everything: empty window, fresh filters (a cold start)."""
+        self._vmm2 = self.bundle.vmm2.stream()
+        self._adaptive = _adaptive_tracker(self.bundle, self.uncertainty_key)
+        self._guard = InputGuard(self.bundle.params, self.faults)
+        self._ring = np.zeros((2 * self.L, N_INPUTS), dtype=np.float32)
+        self._bad = np.zeros(self.L, dtype=bool)
+        self._pos = 0
+        self._filled = 0
+        self._tick = -1
+        self._t_last: float | None = None
+        self._x_dec = np.zeros((self.B + self.F + 1, N_INPUTS), dtype=np.float32)
+        self._ml: _MlResult | None = None
+        self._ml_pending: deque[_MlResult] = deque()
+        self._last_run = -(10**9)
+        self._clean_var: float | None = None
+        self._last: Estimate | None = None
+        self._channels: dict[str, _Channel] = {}
+        self._push_flags = Flag.OK
+        self._last_tick_time = -math.inf
+
+    @property
+    def window_full(self) -> bool:
+        return self._filled >= self.L
+
+    @property
+    def bad_rows(self) -> int:
+        """Bad rows in the current ML window."""
+        return int(self._bad.sum())
+
+    # ------------------------------------------------------------------ input parsing
+    def _row_of(self, sample) -> tuple[np.ndarray, float | None]:
+        if isinstance(sample, Mapping):
+            t = sample.get("time")
+            x = np.array([sample.get(k, math.nan) for k in INPUT_KEYS], dtype=np.float64)
+            return x, (None if t is None else float(t))
+        x = np.asarray(sample, dtype=np.float64).reshape(-1)
+        if x.shape != (N_INPUTS,):
+            raise DataError(f"a sample needs {N_INPUTS} input values (SPEC order), got {x.size}")
+        return x, None
+
+    # ------------------------------------------------------------------ one tick
+    def step(self, sample, t: float | None = None) -> Estimate:
+        """One 50 Hz row: a mapping (canonical keys, optional ``time``), 9 SI values in
+        SPEC order, or ``None`` for a tick without a sample (the last inputs are held)."""
+        flags = Flag.OK
+        if sample is None:
+            x = np.full(N_INPUTS, np.nan) if self._guard.last_good is None else None
+            flags |= Flag.MISSING_TICK
+            if x is None:
+                x = self._guard.last_good.copy()
+        else:
+            x, t_sample = self._row_of(sample)
+            t = t_sample if t_sample is not None else t
+        if t is None:
+            t = 0.0 if self._t_last is None else self._t_last + self.dt
+        t = float(t)
+        ticks = 1
+        if self._t_last is not None:
+            elapsed = t - self._t_last
+            if not math.isfinite(t) or abs(elapsed) < 1e-6 * self.dt:
+                return self._repeat(Flag.DUPLICATE)
+            if elapsed < 0:
+                return self._repeat(Flag.OUT_OF_ORDER)
+            ticks = max(1, round(elapsed / self.dt))
+            if ticks - 1 > self.faults.max_gap_ticks:
+                self.reset()
+                flags |= Flag.RESTART
+                ticks = 1
+        elif not math.isfinite(t):
+            t = 0.0
+        row, guard_flags, bad = self._guard.check(x, ticks)
+        flags |= guard_flags
+        if sample is None:
+            bad = True
+        if ticks > 1:
+            self._fill_gap(row, ticks - 1)
+            flags |= Flag.GAP_FILLED
+        self._t_last = t
+        return self._advance(t, row, bad, flags)
+
+    def _fill_gap(self, row: np.ndarray, n: int) -> None:
+        """Bridge ``n`` missing ticks by linear interpolation (marked bad in the window)."""
+        prev = self._last_row
+        for k in range(1, n + 1):
+            xi = prev + (row - prev) * (k / (n + 1))
+            self._models(xi)
+            self._push_window(xi, True)
+            self._tick += 1
+
+    def _repeat(self, flag: Flag) -> Estimate:
+        if self._last is None:  # nothing to repeat yet: an honest "know nothing" answer
+            var = math.radians(self.faults.fallback_floor_deg) ** 2 * 100
+            return Estimate(math.nan, 0.0, var, math.nan, math.nan, {}, flag | Flag.COLD_START
+                            | Flag.ML_FALLBACK | Flag.RAISED_UNCERTAINTY, -1, self.fusion_name)
+        return replace(self._last, flags=self._last.flags | flag)
+
+    def _models(self, row: np.ndarray) -> dict[str, float]:
+        b1, _, d1 = self._vmm1.update(row)
+        b2, _, p = self._vmm2.update(row)
+        comps = {"beta_vm1": b1, "delta_vm1": d1, "beta_vm2": b2, "delta_vm2": p}
+        if self._adaptive is not None:
+            comps["delta_vm2_adaptive"] = self._adaptive(row, self._vmm2)
+        self._last_row = row
+        return comps
+
+    def _push_window(self, row: np.ndarray, bad: bool) -> None:
+        z = ((row - self._mean) * self._inv_std).astype(np.float32)
+        i = self._pos
+        self._ring[i] = z
+        self._ring[i + self.L] = z
+        self._bad[i] = bad
+        self._pos = (i + 1) % self.L
+        self._filled += 1
+
+    def _advance(self, t: float, row: np.ndarray, bad: bool, flags: Flag) -> Estimate:
+        self._tick += 1
+        comps = self._models(row)
+        self._push_window(row, bad)
+        flags |= self._push_flags
+        self._push_flags = Flag.OK
+        motion = motion_state(row, self.faults)
+        flags |= motion
+        if motion & Flag.REVERSING:
+            self._bad[(self._pos - 1) % self.L] = True
+        self._run_ml()
+        ml = self._current_ml()
+        age = -1 if ml is None else self._tick - ml.window_tick
+        comps["beta_ml"] = comps["delta_ml"] = comps["variance_ml"] = math.nan
+        if ml is not None:
+            comps["beta_ml"] = float(ml.beta[age])
+            if ml.variance is not None:
+                comps["variance_ml"] = float(ml.variance[age])
+                comps["delta_ml"] = _delta_ml(comps["variance_ml"])
+            if age > 0:
+                flags |= Flag.ML_FORECAST
+        if not self.window_full:
+            flags |= Flag.COLD_START
+        comps["speed"] = float(row[signals.I_SPEEDOMETER])
+        ml_ok = (
+            ml is not None
+            and ml.bad_rows <= self.faults.max_bad_rows
+            and math.isfinite(comps["beta_ml"])
+            and not (motion & (Flag.STANDSTILL | Flag.REVERSING))
+        )
+        beta_f = var_f = math.nan
+        if ml is not None and math.isfinite(comps["beta_ml"]):
+            beta_f, var_f = self._fuse(comps)
+        if ml_ok and math.isfinite(beta_f) and math.isfinite(var_f) and var_f >= 0:
+            beta, var = beta_f, var_f
+            if flags & FAULT_FLAGS or ml.bad_rows or self.bad_rows:
+                var *= self.faults.fault_inflation
+                flags |= Flag.RAISED_UNCERTAINTY
+            else:
+                self._track_clean(var)
+        else:
+            if ml_ok:
+                flags |= Flag.FUSION_FALLBACK
+            beta, var = self._fallback(comps)
+            flags |= Flag.ML_FALLBACK | Flag.RAISED_UNCERTAINTY
+        del comps["speed"]
+        est = Estimate(t, beta, var, beta_f, var_f, comps, flags, age, self.fusion_name)
+        self._last = est
+        return est
+
+    # ------------------------------------------------------------------ ML scheduling
+    def _run_ml(self) -> None:
+        if not self.window_full or self._tick - self._last_run < self.ml_every:
+            return
+        self._last_run = self._tick
+        window = self._ring[self._pos : self._pos + self.L]
+        self._x_dec[: self.B + 1] = window[self.L - 1 - self.B :]
+        beta, var = self.backend(window, self._x_dec)
+        result = _MlResult(self._tick, self._tick + self.ml_delay, beta, var, self.bad_rows)
+        self._ml_pending.append(result)
+
+    def _current_ml(self) -> _MlResult | None:
+        while self._ml_pending and self._ml_pending[0].available_tick <= self._tick:
+            self._ml = self._ml_pending.popleft()
+        if self._ml is not None and self._tick - self._ml.window_tick > self.F:
+            return None  # stale: older than the forecast horizon
+        return self._ml
+
+    # ------------------------------------------------------------------ fusion, fallback
+    def _fuse(self, comps: dict[str, float]) -> tuple[float, float]:
+        key = self.uncertainty_key
+        values = [comps[key] if c == "delta_vm2" and key in comps else comps[c]
+                  for c in self.columns]  # fmt: skip
+        X = np.array([values], dtype=np.float64)
+        if not np.all(np.isfinite(X)):
+            return math.nan, math.nan
+        with np.errstate(all="ignore"):
+            beta, var = self.fusion.predict(X, return_var=True)
+        return float(np.asarray(beta).reshape(-1)[0]), float(np.asarray(var).reshape(-1)[0])
+
+    def _track_clean(self, var: float) -> None:
+        """Slow average (1 s) of the clean variance: the fallback never claims less."""
+        a = self.dt / 1.0
+        self._clean_var = var if self._clean_var is None else (1 - a) * self._clean_var + a * var
+
+    def _fallback(self, comps: dict[str, float]) -> tuple[float, float]:
+        cfg = self.faults
+        p = comps.get(self.uncertainty_key, comps["delta_vm2"])
+        var = max(cfg.fallback_inflation * p, math.radians(cfg.fallback_floor_deg) ** 2)
+        if self._clean_var is not None:
+            var = max(var, cfg.fallback_inflation * self._clean_var)
+        beta = comps["beta_vm2"]
+        if not math.isfinite(beta):
+            beta = comps["beta_vm1"] if math.isfinite(comps["beta_vm1"]) else 0.0
+        if not math.isfinite(var):
+            var = math.radians(cfg.fallback_floor_deg) ** 2 * 100
+        return beta, var
+
+    # ------------------------------------------------------------------ asynchronous bus
+    def push(self, channel: str | int, value: float, t: float) -> None:
+        """One channel's update with its own timestamp (any order, any rate)."""
+        key = INPUT_KEYS[channel] if isinstance(channel, int) else channel
+        if key not in INPUT_KEYS:
+            raise DataError(f"unknown channel {channel!r}; known: {', '.join(INPUT_KEYS)}")
+        ch = self._channels.setdefault(key, _Channel())
+        t = float(t)
+        stamps = [p[0] for p in ch.pending]
+        if (ch.current is not None and t <= ch.current[0]) or not math.isfinite(t):
+            dup = ch.current is not None and t == ch.current[0]
+            self._push_flags |= Flag.DUPLICATE if dup else Flag.OUT_OF_ORDER
+            return
+        i = bisect.bisect_left(stamps, t)
+        if i < len(stamps) and stamps[i] == t:
+            self._push_flags |= Flag.DUPLICATE
+            return
+        if i < len(stamps):
+            self._push_flags |= Flag.OUT_OF_ORDER  # reordered, still in time: kept
+        if t <= self._last_tick_time:
+            self._push_flags |= Flag.LATE
+        ch.pending.insert(i, (t, float(value)))
+
+    def tick(self, t: float) -> Estimate:
+        """Sample the pushed channels at ``t`` (closest preceding update) and step."""
+        t = float(t)
+        x = np.full(N_INPUTS, np.nan)
+        stale = False
+        for j, key in enumerate(INPUT_KEYS):
+            ch = self._channels.get(key)
+            if ch is None:
+                continue
+            while ch.pending and ch.pending[0][0] <= t:
+                ch.current = ch.pending.pop(0)
+            if ch.current is None:
+                continue
+            if t - ch.current[0] > self.faults.max_age_s:
+                stale = True  # NaN: the guard substitutes it
+            else:
+                x[j] = ch.current[1]
+        if stale:
+            self._push_flags |= Flag.STALE_CHANNEL
+        self._last_tick_time = max(self._last_tick_time, t)
+        return self.step(x, t)
+
+    # ------------------------------------------------------------------ whole recordings
+    def run(self, inputs: np.ndarray, time: np.ndarray) -> list[Estimate]:
+        """Every row of a recording, in order (a fresh sensor state is not implied)."""
+        x = np.asarray(inputs, dtype=np.float64)
+        return [self.step(x[i], float(time[i])) for i in range(len(x))]
+
+
+def estimates_to_arrays(estimates: Sequence[Estimate]) -> dict[str, np.ndarray]:
+    """Per-tick arrays (SI) of a list of estimates: beta, variance, components, flags."""
+    out: dict[str, np.ndarray] = {
+        "time": np.array([e.time for e in estimates]),
+        "beta": np.array([e.beta for e in estimates]),
+        "variance": np.array([e.variance for e in estimates]),
+        "beta_fused": np.array([e.beta_fused for e in estimates]),
+        "variance_fused": np.array([e.variance_fused for e in estimates]),
+        "flags": np.array([int(e.flags) for e in estimates], dtype=np.int64),
+        "ml_age": np.array([e.ml_age for e in estimates], dtype=np.int64),
+    }
+    for key in COMPONENT_KEYS:
+        out[key] = np.array([e.components.get(key, math.nan) for e in estimates])
+    return out
+
+
+def _adaptive_tracker(bundle, key: str):
+    """Streaming form of VMM-2's onboard-only δ (``delta_vm2_adaptive``) when the bundle
+    was fitted on it; None for the plain P_ββ."""
+    if key == "delta_vm2":
+        return None
+    from uahl.physics import vmm2 as vmm2_module
+
+    factory = getattr(vmm2_module, "AdaptiveDeltaStream", None)
+    if factory is None:
+        raise ConfigError(
+            f"the bundle's fusions use {key!r}, which this version of uahl.physics cannot "
+            f"compute one sample at a time"
+        )
+    tracker = factory(bundle.vmm2)
+    return lambda row, stream: tracker.update(row, stream)

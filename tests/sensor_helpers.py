@@ -1,0 +1,94 @@
+"""Shared pieces of the streaming-sensor tests: a small bundle and the batch reference.
+
+The bundle is built from components (a tiny untrained Informer*, the default VMM-2 and a
+stand-in fusion) with the attributes of :class:`uahl.sensor.bundle.SensorBundle`; the
+batch reference is computed independently of the streaming code: windows by
+:class:`uahl.data.windows.WindowDataset`, ML by ``predict_windows``, VMMs by
+``vmm_outputs`` over the whole recording, the fusion on the stacked matrix.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import torch
+
+from uahl.data.synthetic import synthetic_recording
+from uahl.data.windows import Normalizer, WindowDataset
+from uahl.ml.pipeline import predict_windows
+from uahl.ml.registry import build_model, make_config
+from uahl.physics.api import vmm_outputs
+from uahl.physics.params import VehicleParams
+from uahl.physics.vmm2 import Vmm2
+
+TINY = {
+    "d_model": 16, "n_heads": 2, "d_ff": 32, "dropout": 0.0,
+    "encoder_length": 40, "context_length": 10, "forecast_length": 5,
+}  # fmt: skip
+
+
+def sample_dir() -> Path | None:
+    """The real ReV-StED sample: ``shared/data/revsted-sample`` beside the repository."""
+    for parent in Path(__file__).resolve().parents:
+        candidate = parent / "shared" / "data" / "revsted-sample"
+        if (candidate / "OBD_Sample.csv").is_file():
+            return candidate
+    return None
+
+
+class InverseVarianceFusion:
+    """Stand-in fusion with the fusion API: inverse-variance weights of ML and VMM-2."""
+
+    columns = ("beta_ml", "delta_ml", "beta_vm2", "delta_vm2")
+
+    def predict(self, X, return_var=False):
+        X = np.asarray(X, dtype=np.float64)
+        w1, w2 = 1.0 / X[:, 1], 1.0 / X[:, 3]
+        beta = (w1 * X[:, 0] + w2 * X[:, 2]) / (w1 + w2)
+        return (beta, 1.0 / (w1 + w2)) if return_var else beta
+
+
+def clean_recording(n: int = 1500, seed: int = 0):
+    return synthetic_recording(n, seed=seed, noise=0.002)
+
+
+def make_bundle(seed: int = 0, **config) -> SimpleNamespace:
+    rec = synthetic_recording(3000, seed=seed + 100, noise=0.002)
+    normalizer = Normalizer.fit([rec])
+    cfg = make_config("informer_star", "compact", **{**TINY, **config})
+    torch.manual_seed(seed)
+    model = build_model("informer_star", cfg)
+    model.set_target_scaling(normalizer.target_mean, normalizer.target_std)
+    model.eval()
+    params = VehicleParams()
+    fusion = InverseVarianceFusion()
+    return SimpleNamespace(
+        ml_name="informer_star", ml_model=model, ml_config=cfg, normalizer=normalizer,
+        window=cfg, params=params, vmm2=Vmm2(params), fusions={"IV": fusion, "DF": fusion},
+        default_fusion="DF", uncertainty_key="delta_vm2", manifest={},
+    )  # fmt: skip
+
+
+def batch_reference(bundle, rec, fusion_name: str | None = None) -> dict[str, np.ndarray]:
+    """Per-row batch estimates (NaN where no ML window ends)."""
+    w = bundle.window
+    ds = WindowDataset(
+        [rec], encoder_length=w.encoder_length, context_length=w.context_length,
+        forecast_length=w.forecast_length, normalizer=bundle.normalizer,
+    )  # fmt: skip
+    with torch.inference_mode():
+        pred = predict_windows(bundle.ml_model, ds)
+    n = len(rec)
+    out = {k: v.copy() for k, v in vmm_outputs([rec], bundle.params, bundle.vmm2)[0].items()}
+    for key, src in (("beta_ml", "beta"), ("delta_ml", "delta"), ("variance_ml", "variance")):
+        out[key] = np.full(n, np.nan)
+        out[key][ds.row_t] = pred[src]
+    fusion = bundle.fusions[fusion_name or bundle.default_fusion]
+    X = np.column_stack([out[c] for c in fusion.columns])
+    rows = ds.row_t
+    beta, var = fusion.predict(X[rows], return_var=True)
+    out["beta"], out["variance"] = np.full(n, np.nan), np.full(n, np.nan)
+    out["beta"][rows], out["variance"][rows] = beta, var
+    return out
