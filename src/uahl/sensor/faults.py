@@ -28,13 +28,10 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
-import numpy as np
-
 from uahl import signals
 from uahl.config import Config, Constraints, Interval, positive
 from uahl.physics.params import VehicleParams
 from uahl.signals import (
-    I_BRAKE,
     I_LAT_ACC,
     I_SPEEDOMETER,
     I_STEERING,
@@ -155,139 +152,166 @@ class FaultConfig(Config):
 
 _PARTNER = {I_WHEEL_FL: I_WHEEL_FR, I_WHEEL_FR: I_WHEEL_FL, I_WHEEL_RL: I_WHEEL_RR,
             I_WHEEL_RR: I_WHEEL_RL}  # fmt: skip
-_LOW = np.array([c.plausible_si[0] for c in signals.INPUT_CHANNELS])
-_HIGH = np.array([c.plausible_si[1] for c in signals.INPUT_CHANNELS])
+_LOW = tuple(c.plausible_si[0] for c in signals.INPUT_CHANNELS)
+_HIGH = tuple(c.plausible_si[1] for c in signals.INPUT_CHANNELS)
+_CHANNELS = range(N_INPUTS)
 
 
 class InputGuard:
-    """Checks and repairs one input row per tick; keeps the per-channel detector state."""
+    """Checks and repairs one input row per tick; keeps the per-channel detector state.
+
+    Plain Python floats (9 values a tick: cheaper than numpy, and maps to embedded code).
+    """
 
     def __init__(self, params: VehicleParams, config: FaultConfig | None = None) -> None:
         self.config = config or FaultConfig()
         self._inv_rs = 1.0 / params.steering_ratio
         self._l = params.wheelbase
-        self._slew = np.asarray(self.config.slew_per_tick, dtype=np.float64)
-        self._stuck_range = np.asarray(self.config.stuck_reference_range, dtype=np.float64)
+        self._slew = tuple(float(v) for v in self.config.slew_per_tick)
+        self._stuck_range = tuple(float(v) for v in self.config.stuck_reference_range)
         self.reset()
 
     def reset(self) -> None:
-        self.last_good: np.ndarray | None = None
-        self._last_raw = np.full(N_INPUTS, np.nan)
-        self._spike_count = np.zeros(N_INPUTS, dtype=np.int64)
-        self._spike_level = np.full(N_INPUTS, np.nan)
-        self._same_count = np.zeros(N_INPUTS, dtype=np.int64)
-        self._ref_min = np.full(N_INPUTS, np.inf)
-        self._ref_max = np.full(N_INPUTS, -np.inf)
-        self.stuck = np.zeros(N_INPUTS, dtype=bool)
+        n = N_INPUTS
+        self.last_good: list[float] | None = None
+        self._last_raw = [math.nan] * n
+        self._spike_count = [0] * n
+        self._spike_level = [math.nan] * n
+        self._same_count = [0] * n
+        self._ref_min = [math.inf] * n
+        self._ref_max = [-math.inf] * n
+        self.stuck = [False] * n
 
     # ------------------------------------------------------------------ references
-    def _references(self, x: np.ndarray) -> np.ndarray:
+    def _references(self, x: list[float]) -> list[float]:
         """Per channel, a value from the other channels that moves when it should."""
-        wheels = x[list(I_WHEELS)]
-        v = float(np.mean(wheels))
-        ref = np.full(N_INPUTS, np.nan)
-        for i in (*I_WHEELS, I_SPEEDOMETER):
-            others = [x[j] for j in I_WHEELS if j != i]
-            ref[i] = float(np.mean(others))
+        fl, fr, rl, rr = (x[i] for i in I_WHEELS)
+        total = fl + fr + rl + rr
+        v = 0.25 * total
+        ref = [math.nan] * N_INPUTS
+        for i in I_WHEELS:
+            ref[i] = (total - x[i]) / 3.0
+        ref[I_SPEEDOMETER] = v
         if v > 5.0:  # the kinematic relations are meaningless near standstill
             ref[I_YAW_RATE] = v * math.tan(x[I_STEERING] * self._inv_rs) / self._l
             ref[I_LAT_ACC] = v * x[I_YAW_RATE]
             ref[I_STEERING] = math.atan(x[I_YAW_RATE] * self._l / v) / self._inv_rs
         return ref
 
-    def substitute(self, x: np.ndarray, i: int, bad: np.ndarray) -> float:
+    def substitute(self, x: list[float], i: int, bad: list[bool]) -> float:
         """Value for channel ``i`` from the channels not marked ``bad`` (else the last good)."""
-        wheels_ok = [j for j in I_WHEELS if not bad[j]]
-        v = float(np.mean(x[wheels_ok])) if wheels_ok else math.nan
-        if i in _PARTNER and not bad[_PARTNER[i]]:
-            return float(x[_PARTNER[i]])
-        if i in _PARTNER and wheels_ok:
-            return v
-        if i == I_SPEEDOMETER and wheels_ok and self.last_good is not None:
-            return v + float(self.last_good[I_SPEEDOMETER] - np.mean(self.last_good[list(I_WHEELS)]))
-        if i == I_YAW_RATE and wheels_ok and not bad[I_STEERING]:
+        ok = [x[j] for j in I_WHEELS if not bad[j]]
+        v = sum(ok) / len(ok) if ok else math.nan
+        if i in _PARTNER:
+            return x[_PARTNER[i]] if not bad[_PARTNER[i]] else (v if ok else self._held(i))
+        if i == I_SPEEDOMETER and ok and self.last_good is not None:
+            g = self.last_good
+            return v + g[I_SPEEDOMETER] - 0.25 * sum(g[j] for j in I_WHEELS)
+        if i == I_YAW_RATE and ok and not bad[I_STEERING]:
             return v * math.tan(x[I_STEERING] * self._inv_rs) / self._l
-        if i == I_LAT_ACC and wheels_ok and not bad[I_YAW_RATE]:
-            return v * float(x[I_YAW_RATE])
-        if self.last_good is not None:
-            return float(self.last_good[i])
-        return 0.0
+        if i == I_LAT_ACC and ok and not bad[I_YAW_RATE]:
+            return v * x[I_YAW_RATE]
+        return self._held(i)
+
+    def _held(self, i: int) -> float:
+        return 0.0 if self.last_good is None else self.last_good[i]
 
     # ------------------------------------------------------------------ one row
-    def check(self, raw: np.ndarray, ticks: int = 1) -> tuple[np.ndarray, Flag, bool]:
+    def check(self, raw, ticks: int = 1) -> tuple[list[float], Flag, bool]:
         """(finite repaired row, flags, row_is_bad) for one raw SI row of 9 values.
 
         ``ticks``: ticks since the previous row (> 1 after a gap: the slew limits scale).
         """
-        x = np.array(raw, dtype=np.float64)
+        x = [float(v) for v in raw]
         flags = Flag.OK
-        invalid = ~np.isfinite(x) | (x < _LOW) | (x > _HIGH)
-        if invalid.any():
+        invalid = [not (lo <= v <= hi) for v, lo, hi in zip(x, _LOW, _HIGH)]  # NaN fails too
+        if any(invalid):
             flags |= Flag.INVALID_VALUE
         spikes = self._spikes(x, invalid, ticks)
-        if spikes.any():
+        if any(spikes):
             flags |= Flag.SPIKE
-        bad = invalid | spikes
+        bad = [a or b for a, b in zip(invalid, spikes)]
         wheel_bad = self._wheel_dropouts(x, bad)
-        if wheel_bad.any():
+        if wheel_bad:
             flags |= Flag.WHEEL_FAULT
-            bad |= wheel_bad
+            for i in wheel_bad:
+                bad[i] = True
         self._update_stuck(x, bad)
-        if self.stuck.any():
+        if any(self.stuck):
             flags |= Flag.STUCK
-            bad |= self.stuck
-        for i in np.flatnonzero(bad):
-            x[i] = self.substitute(x, int(i), bad)
-        x[~np.isfinite(x)] = 0.0  # no good value ever seen (cold start): a neutral zero
-        self.last_good = x.copy()
-        return x, flags, bool(bad.any())
+            bad = [a or b for a, b in zip(bad, self.stuck)]
+        any_bad = any(bad)
+        if any_bad:
+            for i in _CHANNELS:
+                if bad[i]:
+                    x[i] = self.substitute(x, i, bad)
+            x = [v if math.isfinite(v) else 0.0 for v in x]  # nothing good seen yet
+        self.last_good = x
+        return x, flags, any_bad
 
-    def _spikes(self, x: np.ndarray, invalid: np.ndarray, ticks: int) -> np.ndarray:
+    def _spikes(self, x: list[float], invalid: list[bool], ticks: int) -> list[bool]:
         """Jumps beyond the slew limit from the last good value, until confirmed."""
-        cfg = self.config
-        if self.last_good is None:
-            return np.zeros(N_INPUTS, dtype=bool)
-        with np.errstate(invalid="ignore"):
-            jump = np.abs(x - self.last_good) > self._slew * ticks
-            near_level = np.abs(x - self._spike_level) <= self._slew
-        jump &= ~invalid
-        persisting = jump & near_level
-        self._spike_count = np.where(persisting, self._spike_count + 1, np.where(jump, 1, 0))
-        self._spike_level = np.where(jump & ~persisting, x, self._spike_level)
-        confirmed = self._spike_count >= cfg.spike_confirm_ticks
-        self._spike_count[confirmed] = 0
-        return jump & ~confirmed
-
-    def _wheel_dropouts(self, x: np.ndarray, bad: np.ndarray) -> np.ndarray:
-        cfg = self.config
-        out = np.zeros(N_INPUTS, dtype=bool)
-        for i in I_WHEELS:
-            others = [x[j] for j in I_WHEELS if j != i and not bad[j]]
-            if bad[i] or len(others) < 2:
+        out = [False] * N_INPUTS
+        g = self.last_good
+        if g is None:
+            return out
+        confirm = self.config.spike_confirm_ticks
+        for i in _CHANNELS:
+            limit = self._slew[i] * ticks
+            if invalid[i] or not abs(x[i] - g[i]) > limit:
+                self._spike_count[i] = 0
                 continue
-            med = float(np.median(others))
-            if abs(x[i] - med) > cfg.wheel_dropout_abs + cfg.wheel_dropout_rel * abs(med):
+            if abs(x[i] - self._spike_level[i]) <= limit:  # the same new level again
+                self._spike_count[i] += 1
+            else:
+                self._spike_count[i], self._spike_level[i] = 1, x[i]
+            if self._spike_count[i] >= confirm:
+                self._spike_count[i] = 0  # a real step: accepted
+            else:
                 out[i] = True
         return out
 
-    def _update_stuck(self, x: np.ndarray, bad: np.ndarray) -> None:
-        """Exactly repeated values while the channel's reference moves → stuck."""
+    def _wheel_dropouts(self, x: list[float], bad: list[bool]) -> list[int]:
         cfg = self.config
-        same = (x == self._last_raw) & ~bad
-        self._last_raw = np.where(bad, self._last_raw, x)
-        ref = self._references(np.where(bad, self.last_good if self.last_good is not None
-                                        else 0.0, x))
-        self._same_count = np.where(same, self._same_count + 1, 0)
-        fresh = ~same | ~np.isfinite(ref)
-        self._ref_min = np.where(fresh, ref, np.fmin(self._ref_min, ref))
-        self._ref_max = np.where(fresh, ref, np.fmax(self._ref_max, ref))
-        moved = (self._ref_max - self._ref_min) > self._stuck_range
-        self.stuck = (self._same_count >= cfg.stuck_ticks - 1) & moved
+        out = []
+        for i in I_WHEELS:
+            others = sorted(x[j] for j in I_WHEELS if j != i and not bad[j])
+            if bad[i] or len(others) < 2:
+                continue
+            k = len(others)
+            med = others[k // 2] if k % 2 else 0.5 * (others[k // 2 - 1] + others[k // 2])
+            if abs(x[i] - med) > cfg.wheel_dropout_abs + cfg.wheel_dropout_rel * abs(med):
+                out.append(i)
+        return out
+
+    def _update_stuck(self, x: list[float], bad: list[bool]) -> None:
+        """Exactly repeated values while the channel's reference moves → stuck."""
+        g = self.last_good
+        seen = [g[i] if (bad[i] and g is not None) else (0.0 if bad[i] else x[i])
+                for i in _CHANNELS]  # fmt: skip
+        ref = self._references(seen)
+        need = self.config.stuck_ticks - 1
+        for i in _CHANNELS:
+            same = not bad[i] and x[i] == self._last_raw[i]
+            if not bad[i]:
+                self._last_raw[i] = x[i]
+            r = ref[i]
+            if same and r == r:  # r == r: not NaN
+                self._same_count[i] += 1
+                self._ref_min[i] = min(self._ref_min[i], r)
+                self._ref_max[i] = max(self._ref_max[i], r)
+            else:
+                self._same_count[i] = 0 if not same else self._same_count[i] + 1
+                self._ref_min[i] = self._ref_max[i] = r
+            self.stuck[i] = (
+                self._same_count[i] >= need
+                and self._ref_max[i] - self._ref_min[i] > self._stuck_range[i]
+            )
 
 
-def motion_state(x: np.ndarray, config: FaultConfig) -> Flag:
+def motion_state(x, config: FaultConfig) -> Flag:
     """STANDSTILL / REVERSING from a repaired row (wheel speeds and speedometer)."""
-    v = 0.25 * float(x[I_WHEEL_FL] + x[I_WHEEL_FR] + x[I_WHEEL_RL] + x[I_WHEEL_RR])
+    v = 0.25 * (x[I_WHEEL_FL] + x[I_WHEEL_FR] + x[I_WHEEL_RL] + x[I_WHEEL_RR])
     if v < config.reverse_speed or x[I_SPEEDOMETER] < config.reverse_speed:
         return Flag.REVERSING
     if abs(v) < config.standstill_speed:

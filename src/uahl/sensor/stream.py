@@ -124,35 +124,79 @@ ROW_COLUMNS = tuple(
 
 
 # ----------------------------------------------------------------------------- backends
+class SiModel:
+    """The model with its SI conversion as one function of (x_enc, x_dec) tensors."""
+
+    def __init__(self, model) -> None:
+        self.model = model
+
+    def __call__(self, x_enc, x_dec):
+        pred = self.model.to_si(self.model({"x_enc": x_enc, "x_dec": x_dec}))
+        return (pred.beta,) if pred.variance is None else (pred.beta, pred.variance)
+
+
+def si_module(model):
+    """:class:`SiModel` as a ``torch.nn.Module`` (for tracing and ONNX export)."""
+    import torch
+
+    class _Si(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.model = model
+
+        def forward(self, x_enc, x_dec):
+            return SiModel(self.model)(x_enc, x_dec)
+
+    return _Si().eval()
+
+
 class TorchBackend:
-    """The ML model in PyTorch, batch 1: window arrays in, SI β and variance for t = L…L+F."""
+    """The ML model in PyTorch, batch 1: window arrays in, SI β and variance for t = L…L+F.
+
+    ``trace=True`` (default) runs a TorchScript trace of the eval graph for the static
+    window shape (one graph, no Python per layer: several times faster at batch 1, same
+    arithmetic); ``trace=False`` the module itself.
+    """
 
     name = "torch"
 
-    def __init__(self, model) -> None:
+    def __init__(self, model, *, trace: bool = True) -> None:
+        import warnings
+
         import torch
 
         self._torch = torch
-        self.model = model.eval()
+        model = model.eval()
+        w = model.window
+        self.fn = si_module(model)
+        if trace:
+            example = (
+                torch.zeros(1, w.encoder_length, N_INPUTS),
+                torch.zeros(1, w.decoder_length, N_INPUTS),
+            )
+            with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
+                warnings.simplefilter("ignore")  # the tracer's notes on Python scalars
+                self.fn = torch.jit.freeze(torch.jit.trace(self.fn, example))
 
     def __call__(self, x_enc: np.ndarray, x_dec: np.ndarray):
         torch = self._torch
         with torch.inference_mode():
-            batch = {"x_enc": torch.from_numpy(x_enc)[None], "x_dec": torch.from_numpy(x_dec)[None]}
-            pred = self.model.to_si(self.model(batch))
-        beta = pred.beta[0].double().numpy()
-        var = None if pred.variance is None else pred.variance[0].double().numpy()
+            out = self.fn(torch.from_numpy(x_enc)[None], torch.from_numpy(x_dec)[None])
+        beta = out[0][0].double().numpy()
+        var = out[1][0].double().numpy() if len(out) > 1 else None
         return beta, var
 
 
 def make_backend(bundle, backend: str, onnx_dir: str | os.PathLike | None = None):
     if backend == "torch":
         return TorchBackend(bundle.ml_model)
+    if backend == "torch-eager":
+        return TorchBackend(bundle.ml_model, trace=False)
     if backend == "onnx":
         from uahl.sensor.onnx_backend import OnnxBackend
 
         return OnnxBackend.for_bundle(bundle, onnx_dir)
-    raise ConfigError(f"unknown backend {backend!r}; known: torch, onnx")
+    raise ConfigError(f"unknown backend {backend!r}; known: torch, torch-eager, onnx")
 
 
 # ----------------------------------------------------------------------------- fusion
@@ -223,7 +267,7 @@ class VirtualSensor:
         self.uncertainty_key = getattr(bundle, "uncertainty_key", "delta_vm2") or "delta_vm2"
         self.backend = make_backend(bundle, backend, onnx_dir)
         self._mean = np.asarray(bundle.normalizer.input_mean, dtype=np.float64)
-        self._inv_std = 1.0 / np.asarray(bundle.normalizer.input_std, dtype=np.float64)
+        self._std = np.asarray(bundle.normalizer.input_std, dtype=np.float64)
         self._vmm1 = Vmm1(bundle.params)
         self.reset()
 
@@ -276,12 +320,11 @@ class VirtualSensor:
     def _row_of(self, sample) -> tuple[np.ndarray, float | None]:
         if isinstance(sample, Mapping):
             t = sample.get("time")
-            x = np.array([sample.get(k, math.nan) for k in INPUT_KEYS], dtype=np.float64)
+            x = [float(sample.get(k, math.nan)) for k in INPUT_KEYS]
             return x, (None if t is None else float(t))
-        x = np.asarray(sample, dtype=np.float64).reshape(-1)
-        if x.shape != (N_INPUTS,):
-            raise DataError(f"a sample needs {N_INPUTS} input values (SPEC order), got {x.size}")
-        return x, None
+        if len(sample) != N_INPUTS:
+            raise DataError(f"a sample needs {N_INPUTS} input values (SPEC order), got {len(sample)}")
+        return sample, None
 
     # ------------------------------------------------------------------ one tick
     def step(self, sample, t: float | None = None) -> Estimate:
@@ -289,10 +332,9 @@ class VirtualSensor:
         SPEC order, or ``None`` for a tick without a sample (the last inputs are held)."""
         flags = Flag.OK
         if sample is None:
-            x = np.full(N_INPUTS, np.nan) if self._guard.last_good is None else None
+            held = self._guard.last_good
+            x = [math.nan] * N_INPUTS if held is None else list(held)
             flags |= Flag.MISSING_TICK
-            if x is None:
-                x = self._guard.last_good.copy()
         else:
             x, t_sample = self._row_of(sample)
             t = t_sample if t_sample is not None else t
@@ -325,9 +367,9 @@ class VirtualSensor:
 
     def _fill_gap(self, row: np.ndarray, n: int) -> None:
         """Bridge ``n`` missing ticks by linear interpolation (marked bad in the window)."""
-        prev = self._last_row
+        prev, new = np.asarray(self._last_row), np.asarray(row)
         for k in range(1, n + 1):
-            xi = prev + (row - prev) * (k / (n + 1))
+            xi = prev + (new - prev) * (k / (n + 1))
             self._models(xi)
             self._push_window(xi, True)
             self._tick += 1
@@ -339,7 +381,7 @@ class VirtualSensor:
                             | Flag.ML_FALLBACK | Flag.RAISED_UNCERTAINTY, -1, self.fusion_name)
         return replace(self._last, flags=self._last.flags | flag)
 
-    def _models(self, row: np.ndarray) -> dict[str, float]:
+    def _models(self, row) -> dict[str, float]:
         b1, _, d1 = self._vmm1.update(row)
         b2, _, p = self._vmm2.update(row)
         comps = {"beta_vm1": b1, "delta_vm1": d1, "beta_vm2": b2, "delta_vm2": p}
@@ -348,8 +390,9 @@ class VirtualSensor:
         self._last_row = row
         return comps
 
-    def _push_window(self, row: np.ndarray, bad: bool) -> None:
-        z = ((row - self._mean) * self._inv_std).astype(np.float32)
+    def _push_window(self, row, bad: bool) -> None:
+        # (x − mean)/std in float64, then float32: the batch windows' arithmetic exactly
+        z = ((np.asarray(row, dtype=np.float64) - self._mean) / self._std).astype(np.float32)
         i = self._pos
         self._ring[i] = z
         self._ring[i + self.L] = z
@@ -357,7 +400,7 @@ class VirtualSensor:
         self._pos = (i + 1) % self.L
         self._filled += 1
 
-    def _advance(self, t: float, row: np.ndarray, bad: bool, flags: Flag) -> Estimate:
+    def _advance(self, t: float, row, bad: bool, flags: Flag) -> Estimate:
         self._tick += 1
         comps = self._models(row)
         self._push_window(row, bad)
@@ -481,7 +524,7 @@ class VirtualSensor:
     def tick(self, t: float) -> Estimate:
         """Sample the pushed channels at ``t`` (closest preceding update) and step."""
         t = float(t)
-        x = np.full(N_INPUTS, np.nan)
+        x = [math.nan] * N_INPUTS
         stale = False
         for j, key in enumerate(INPUT_KEYS):
             ch = self._channels.get(key)
@@ -504,7 +547,7 @@ class VirtualSensor:
     def run(self, inputs: np.ndarray, time: np.ndarray) -> list[Estimate]:
         """Every row of a recording, in order (a fresh sensor state is not implied)."""
         x = np.asarray(inputs, dtype=np.float64)
-        return [self.step(x[i], float(time[i])) for i in range(len(x))]
+        return [self.step(row, t) for row, t in zip(x.tolist(), np.asarray(time).tolist())]
 
 
 def estimates_to_arrays(estimates: Sequence[Estimate]) -> dict[str, np.ndarray]:
