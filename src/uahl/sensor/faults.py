@@ -107,7 +107,7 @@ class FaultConfig(Config):
     spike_confirm_ticks: int = 3
     stuck_ticks: int = 50
     slew_per_tick: tuple[float, ...] = DEFAULT_SLEW_PER_TICK
-    stuck_reference_range: tuple[float, ...] = (2.0, 0.6, 0.05, 1.0, math.inf, 2.0, 2.0, 2.0, 2.0)
+    stuck_reference_range: tuple[float, ...] = (2.0, 0.3, 0.05, 1.0, math.inf, 2.0, 2.0, 2.0, 2.0)
     """Range the channel's reference must span during ``stuck_ticks`` to call it stuck:
     speedometer and wheels vs the other wheels (m/s), steering vs the steering implied by
     ψ̇ (rad), yaw rate vs the kinematic ψ̇ (rad/s), a_y vs v·ψ̇ (m/s²); brake: never."""
@@ -181,6 +181,7 @@ class InputGuard:
         self._ref_min = [math.inf] * n
         self._ref_max = [-math.inf] * n
         self.stuck = [False] * n
+        self._since = [1] * n  # ticks since the channel's last trusted value
 
     # ------------------------------------------------------------------ references
     def _references(self, x: list[float]) -> list[float]:
@@ -222,12 +223,14 @@ class InputGuard:
 
         ``ticks``: ticks since the previous row (> 1 after a gap: the slew limits scale).
         """
+        if ticks > 1:
+            self._since = [k + ticks - 1 for k in self._since]
         x = [float(v) for v in raw]
         flags = Flag.OK
         invalid = [not (lo <= v <= hi) for v, lo, hi in zip(x, _LOW, _HIGH)]  # NaN fails too
         if any(invalid):
             flags |= Flag.INVALID_VALUE
-        spikes = self._spikes(x, invalid, ticks)
+        spikes = self._spikes(x, invalid)
         if any(spikes):
             flags |= Flag.SPIKE
         bad = [a or b for a, b in zip(invalid, spikes)]
@@ -240,6 +243,8 @@ class InputGuard:
         if any(self.stuck):
             flags |= Flag.STUCK
             bad = [a or b for a, b in zip(bad, self.stuck)]
+        # A spike keeps its limit (it is being rejected); a missing value widens it.
+        self._since = [k + 1 if b else 1 for k, b in zip(self._since, invalid)]
         any_bad = any(bad)
         if any_bad:
             for i in _CHANNELS:
@@ -249,7 +254,12 @@ class InputGuard:
         self.last_good = x
         return x, flags, any_bad
 
-    def _spikes(self, x: list[float], invalid: list[bool], ticks: int) -> list[bool]:
+    def hold(self) -> list[float]:
+        """A tick without a sample: the last good row again (every channel untrusted)."""
+        self._since = [k + 1 for k in self._since]
+        return list(self.last_good) if self.last_good is not None else [0.0] * N_INPUTS
+
+    def _spikes(self, x: list[float], invalid: list[bool]) -> list[bool]:
         """Jumps beyond the slew limit from the last good value, until confirmed."""
         out = [False] * N_INPUTS
         g = self.last_good
@@ -257,7 +267,7 @@ class InputGuard:
             return out
         confirm = self.config.spike_confirm_ticks
         for i in _CHANNELS:
-            limit = self._slew[i] * ticks
+            limit = self._slew[i] * self._since[i]  # a longer gap allows a larger change
             if invalid[i] or not abs(x[i] - g[i]) > limit:
                 self._spike_count[i] = 0
                 continue

@@ -297,6 +297,7 @@ class VirtualSensor:
         self._filled = 0
         self._tick = -1
         self._t_last: float | None = None
+        self._t_grid = 0.0
         self._x_dec = np.zeros((self.B + self.F + 1, N_INPUTS), dtype=np.float32)
         self._ml: _MlResult | None = None
         self._ml_pending: deque[_MlResult] = deque()
@@ -331,11 +332,7 @@ class VirtualSensor:
         """One 50 Hz row: a mapping (canonical keys, optional ``time``), 9 SI values in
         SPEC order, or ``None`` for a tick without a sample (the last inputs are held)."""
         flags = Flag.OK
-        if sample is None:
-            held = self._guard.last_good
-            x = [math.nan] * N_INPUTS if held is None else list(held)
-            flags |= Flag.MISSING_TICK
-        else:
+        if sample is not None:
             x, t_sample = self._row_of(sample)
             t = t_sample if t_sample is not None else t
         if t is None:
@@ -343,22 +340,30 @@ class VirtualSensor:
         t = float(t)
         ticks = 1
         if self._t_last is not None:
-            elapsed = t - self._t_last
-            if not math.isfinite(t) or abs(elapsed) < 1e-6 * self.dt:
-                return self._repeat(Flag.DUPLICATE)
-            if elapsed < 0:
+            if not math.isfinite(t) or t < self._t_last:
                 return self._repeat(Flag.OUT_OF_ORDER)
-            ticks = max(1, round(elapsed / self.dt))
+            # Ticks on the nominal 50 Hz grid, so that timestamp jitter below half a tick
+            # neither looks like a gap nor like a duplicate.
+            ticks = round((t - self._t_grid) / self.dt)
+            if ticks < 1:
+                return self._repeat(Flag.DUPLICATE)
             if ticks - 1 > self.faults.max_gap_ticks:
                 self.reset()
                 flags |= Flag.RESTART
                 ticks = 1
         elif not math.isfinite(t):
             t = 0.0
-        row, guard_flags, bad = self._guard.check(x, ticks)
-        flags |= guard_flags
+        if self._t_last is None:
+            self._t_grid = t
+        else:  # follow a slowly drifting clock, not the jitter
+            nominal = self._t_grid + ticks * self.dt
+            self._t_grid = nominal + 0.05 * (t - nominal)
         if sample is None:
-            bad = True
+            row, bad = self._guard.hold(), True
+            flags |= Flag.MISSING_TICK
+        else:
+            row, guard_flags, bad = self._guard.check(x, ticks)
+            flags |= guard_flags
         if ticks > 1:
             self._fill_gap(row, ticks - 1)
             flags |= Flag.GAP_FILLED

@@ -1,0 +1,259 @@
+"""Each fault kind against a clean run of the same recording.
+
+For every fault: β and its variance are never NaN; the ticks of the fault carry the
+fault's flag and a variance at least the clean run's; while the ML window is invalid the
+answer is VMM-2's (ML_FALLBACK); one window length after the fault ends the estimate is
+the clean run's again (flags clear, β within 0.01°). The error against the truth during
+the fault is measured and bounded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+
+from sensor_helpers import clean_recording, make_bundle
+from uahl.sensor.faults import FAULT_FLAGS, FaultConfig, Flag, InputGuard
+from uahl.sensor.stream import VirtualSensor, estimates_to_arrays
+from uahl.physics.params import VehicleParams
+from uahl.signals import (
+    DEG, I_LAT_ACC, I_SPEEDOMETER, I_STEERING, I_WHEEL_FL, I_WHEELS, I_YAW_RATE, INPUT_KEYS,
+    N_INPUTS,
+)  # fmt: skip
+
+N = 360
+A = 120  # first faulty row
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def bundle():
+    return make_bundle()
+
+
+@pytest.fixture(scope="module")
+def clean(bundle):
+    rec = clean_recording(N, seed=1)
+    return rec, estimates_to_arrays(VirtualSensor(bundle).run(rec.inputs, rec.time))
+
+
+@dataclass
+class Outcome:
+    during_mae_deg: float
+    clean_mae_deg: float
+    max_var_ratio: float
+
+
+def _check(bundle, rec, clean, got, start, stop, flag, *, fallback=True, row_of=None):
+    """The shared assertions; ``row_of[i]``: row of the clean run for the faulty tick i."""
+    L = bundle.window.encoder_length
+    row_of = np.arange(len(got["beta"])) if row_of is None else np.asarray(row_of)
+    assert np.all(np.isfinite(got["beta"])) and np.all(np.isfinite(got["variance"]))
+    assert np.all(got["variance"] > 0)
+    rows = row_of
+    during = (rows >= start) & (rows < stop)
+    assert np.any(got["flags"][during] & flag), f"{flag!r} never raised"
+    c_var, c_beta = clean["variance"][rows], clean["beta"][rows]
+    raised = during & (got["flags"] & int(Flag.RAISED_UNCERTAINTY) > 0)
+    assert np.any(raised)
+    assert np.all(got["variance"][raised] >= c_var[raised] * (1 - 1e-12))
+    if fallback:
+        fb = got["flags"] & int(Flag.ML_FALLBACK) > 0
+        assert np.any(fb & (rows >= start))
+        np.testing.assert_allclose(got["beta"][fb & (rows >= L)], got["beta_vm2"][fb & (rows >= L)])
+    after = rows >= stop + L
+    assert np.any(after)
+    assert not np.any(got["flags"][after] & int(FAULT_FLAGS)), "not recovered within L ticks"
+    np.testing.assert_allclose(got["beta"][after], c_beta[after], atol=0.01 * DEG)
+    np.testing.assert_allclose(got["variance"][after], c_var[after], rtol=0.02)
+    truth = rec.target[rows]
+    window = during | ((rows >= stop) & (rows < stop + L))
+    out = Outcome(
+        float(np.mean(np.abs(got["beta"][window] - truth[window]))) / DEG,
+        float(np.mean(np.abs(c_beta[window] - truth[window]))) / DEG,
+        float(np.max(got["variance"][window] / c_var[window])),
+    )
+    print(f"{flag.names()}: {out}")
+    assert out.during_mae_deg < out.clean_mae_deg + 3.0
+    return out
+
+
+def _run(bundle, inputs, time, **kw):
+    return estimates_to_arrays(VirtualSensor(bundle, **kw).run(inputs, time))
+
+
+@pytest.mark.parametrize("n", [1, 10, 50])
+def test_missing_ticks_hold_the_inputs(bundle, clean, n):
+    rec, ref = clean
+    s = VirtualSensor(bundle)
+    est = [s.step(None, t) if A <= i < A + n else s.step(x, t)
+           for i, (x, t) in enumerate(zip(rec.inputs, rec.time, strict=True))]  # fmt: skip
+    got = estimates_to_arrays(est)
+    assert np.all(got["flags"][A : A + n] & Flag.MISSING_TICK)
+    _check(bundle, rec, ref, got, A, A + n, Flag.MISSING_TICK,
+           fallback=n > FaultConfig().max_bad_rows)  # fmt: skip
+
+
+@pytest.mark.parametrize("n", [1, 10, 50])
+def test_skipped_ticks_are_bridged(bundle, clean, n):
+    rec, ref = clean
+    keep = np.r_[0:A, A + n : N]
+    got = _run(bundle, rec.inputs[keep], rec.time[keep])
+    assert got["flags"][A] & Flag.GAP_FILLED
+    _check(bundle, rec, ref, got, A, A + n + 1, Flag.GAP_FILLED,
+           fallback=n > FaultConfig().max_bad_rows, row_of=keep)  # fmt: skip
+
+
+def test_a_gap_longer_than_the_limit_restarts(bundle, clean):
+    rec, ref = clean
+    keep = np.r_[0:A, A + 60 : N]
+    got = _run(bundle, rec.inputs[keep], rec.time[keep])
+    assert got["flags"][A] & Flag.RESTART and got["flags"][A] & Flag.COLD_START
+    assert np.all(np.isfinite(got["beta"]))
+
+
+@pytest.mark.parametrize(
+    ("channel", "value"),
+    [(j, np.nan) for j in range(N_INPUTS)] + [(I_YAW_RATE, np.inf), (I_WHEEL_FL, -np.inf),
+                                              (I_STEERING, 1e6)],
+)
+def test_non_finite_values_in_any_channel(bundle, clean, channel, value):
+    rec, ref = clean
+    x = rec.inputs.copy()
+    x[A : A + 10, channel] = value
+    got = _run(bundle, x, rec.time)
+    assert np.all(got["flags"][A : A + 10] & Flag.INVALID_VALUE)
+    _check(bundle, rec, ref, got, A, A + 10, Flag.INVALID_VALUE)
+
+
+@pytest.mark.parametrize("channel", [I_YAW_RATE, I_LAT_ACC, I_STEERING])
+def test_a_stuck_channel(bundle, clean, channel):
+    rec, ref = clean
+    x = rec.inputs.copy()
+    x[A : A + 100, channel] = x[A, channel]
+    got = _run(bundle, x, rec.time)
+    _check(bundle, rec, ref, got, A, A + 100, Flag.STUCK)
+
+
+@pytest.mark.parametrize(("channel", "size"), [(I_YAW_RATE, 1.0), (I_STEERING, 3.0),
+                                               (I_LAT_ACC, -15.0), (I_WHEEL_FL, 20.0)])
+def test_a_spike(bundle, clean, channel, size):
+    rec, ref = clean
+    x = rec.inputs.copy()
+    x[A, channel] += size
+    got = _run(bundle, x, rec.time)
+    assert got["flags"][A] & Flag.SPIKE
+    _check(bundle, rec, ref, got, A, A + 1, Flag.SPIKE, fallback=False)
+
+
+def test_a_real_step_is_accepted_after_the_confirmation_ticks():
+    guard = InputGuard(VehicleParams())
+    row = [10.0, 0.0, 0.0, 0.0, 0.0, 10.0, 10.0, 10.0, 10.0]
+    guard.check(row)
+    stepped = list(row)
+    stepped[I_STEERING] = 1.0  # 57° of steering wheel in 20 ms, and it stays there
+    flags = [guard.check(stepped)[1] for _ in range(4)]
+    assert [bool(f & Flag.SPIKE) for f in flags] == [True, True, False, False]
+
+
+def test_duplicated_and_out_of_order_timestamps_repeat_the_last_estimate(bundle, clean):
+    rec, ref = clean
+    s = VirtualSensor(bundle)
+    got = []
+    for i in range(N):
+        got.append(s.step(rec.inputs[i], rec.time[i]))
+        if i == A:
+            dup = s.step(rec.inputs[i] + 1.0, rec.time[i])
+            old = s.step(rec.inputs[i - 5], rec.time[i - 5])
+            assert dup.flags & Flag.DUPLICATE and old.flags & Flag.OUT_OF_ORDER
+            assert dup.beta == got[-1].beta == old.beta
+    arrays = estimates_to_arrays(got)
+    np.testing.assert_array_equal(arrays["beta"], ref["beta"])  # the run is undisturbed
+
+
+def test_late_jittered_timestamps_change_nothing(bundle, clean):
+    rec, ref = clean
+    jitter = np.random.default_rng(0).uniform(-0.4, 0.4, N) * 0.02
+    got = _run(bundle, rec.inputs, rec.time + jitter)
+    np.testing.assert_array_equal(got["beta"], ref["beta"])
+    np.testing.assert_array_equal(got["flags"], ref["flags"])
+
+
+@pytest.mark.parametrize("reading", [0.0, np.nan])
+def test_a_wheel_speed_sensor_drops_out(bundle, clean, reading):
+    rec, ref = clean
+    x = rec.inputs.copy()
+    x[A : A + 100, I_WHEEL_FL] = reading
+    got = _run(bundle, x, rec.time)
+    _check(bundle, rec, ref, got, A, A + 100, Flag.WHEEL_FAULT if reading == 0 else
+           Flag.INVALID_VALUE)  # fmt: skip
+    # The VMMs keep working on the axle partner: VMM-1 barely moves.
+    seg = slice(A, A + 100)
+    assert np.max(np.abs(got["beta_vm1"][seg] - ref["beta_vm1"][seg])) < 0.05 * DEG
+
+
+def _speed_profile(rec, low: float):
+    """The recording with the speed scaled smoothly to ``low`` × and back (rows A..A+150),
+    kept steady-state consistent: ψ̇ ∝ v, a_y ∝ v², the wheel spread ∝ ψ̇."""
+    x = rec.inputs.copy()
+    s = np.ones(N)
+    ramp = 0.5 - 0.5 * np.cos(np.linspace(0, np.pi, 40))
+    s[A : A + 40] = 1 + (low - 1) * ramp
+    s[A + 40 : A + 110] = low
+    s[A + 110 : A + 150] = low + (1 - low) * ramp
+    for j in (*I_WHEELS, I_SPEEDOMETER, I_YAW_RATE):
+        x[:, j] *= s
+    x[:, I_LAT_ACC] *= s * np.abs(s)
+    return x
+
+
+def test_standstill(bundle, clean):
+    rec, ref = clean
+    got = _run(bundle, _speed_profile(rec, 0.0), rec.time)
+    still = got["flags"] & int(Flag.STANDSTILL) > 0
+    assert np.all(still[A + 40 : A + 110])
+    _check(bundle, rec, ref, got, A, A + 150, Flag.STANDSTILL)
+
+
+def test_reversing(bundle, clean):
+    rec, ref = clean
+    got = _run(bundle, _speed_profile(rec, -0.3), rec.time)
+    rev = got["flags"] & int(Flag.REVERSING) > 0
+    assert np.all(rev[A + 40 : A + 110])
+    assert np.all(np.isfinite(got["beta"])) and np.all(got["variance"] > 0)
+    L = bundle.window.encoder_length
+    after = np.arange(N) >= A + 150 + L
+    assert not np.any(got["flags"][after] & int(FAULT_FLAGS))
+    np.testing.assert_allclose(got["beta"][after], ref["beta"][after], atol=0.01 * DEG)
+
+
+def test_cold_start_with_an_empty_window(bundle, clean):
+    rec, ref = clean
+    got = _run(bundle, rec.inputs[A:], rec.time[A:])
+    L = bundle.window.encoder_length
+    assert np.all(got["flags"][: L - 1] & Flag.COLD_START)
+    assert np.all(got["flags"][: L - 1] & Flag.ML_FALLBACK)
+    _check(bundle, rec, ref, got, A, A + L - 1, Flag.COLD_START, row_of=np.arange(A, N))
+
+
+def test_a_channel_missing_from_mapping_samples_is_substituted(bundle, clean):
+    rec, ref = clean
+    s = VirtualSensor(bundle)
+    for i in range(N):
+        sample = dict(zip(INPUT_KEYS, rec.inputs[i], strict=True))
+        if A <= i < A + 10:
+            del sample["lateral_acceleration"]
+        est = s.step(sample, rec.time[i])
+        if A <= i < A + 10:
+            assert est.flags & Flag.INVALID_VALUE
+    assert est.beta == pytest.approx(ref["beta"][-1], abs=0.01 * DEG)
