@@ -16,11 +16,18 @@ import pytest
 import torch
 
 from sensor_helpers import clean_recording, make_bundle
+from uahl.physics.params import VehicleParams
 from uahl.sensor.faults import FAULT_FLAGS, FaultConfig, Flag, InputGuard
 from uahl.sensor.stream import VirtualSensor, estimates_to_arrays
-from uahl.physics.params import VehicleParams
 from uahl.signals import (
-    DEG, I_LAT_ACC, I_SPEEDOMETER, I_STEERING, I_WHEEL_FL, I_WHEELS, I_YAW_RATE, INPUT_KEYS,
+    DEG,
+    I_LAT_ACC,
+    I_SPEEDOMETER,
+    I_STEERING,
+    I_WHEEL_FL,
+    I_WHEELS,
+    I_YAW_RATE,
+    INPUT_KEYS,
     N_INPUTS,
 )  # fmt: skip
 
@@ -124,8 +131,8 @@ def test_a_gap_longer_than_the_limit_restarts(bundle, clean):
 
 @pytest.mark.parametrize(
     ("channel", "value"),
-    [(j, np.nan) for j in range(N_INPUTS)] + [(I_YAW_RATE, np.inf), (I_WHEEL_FL, -np.inf),
-                                              (I_STEERING, 1e6)],
+    [(j, np.nan) for j in range(N_INPUTS)]
+    + [(I_YAW_RATE, np.inf), (I_WHEEL_FL, -np.inf), (I_STEERING, 1e6)],
 )
 def test_non_finite_values_in_any_channel(bundle, clean, channel, value):
     rec, ref = clean
@@ -145,8 +152,10 @@ def test_a_stuck_channel(bundle, clean, channel):
     _check(bundle, rec, ref, got, A, A + 100, Flag.STUCK)
 
 
-@pytest.mark.parametrize(("channel", "size"), [(I_YAW_RATE, 1.0), (I_STEERING, 3.0),
-                                               (I_LAT_ACC, -15.0), (I_WHEEL_FL, 20.0)])
+@pytest.mark.parametrize(
+    ("channel", "size"),
+    [(I_YAW_RATE, 1.0), (I_STEERING, 3.0), (I_LAT_ACC, -15.0), (I_WHEEL_FL, 20.0)],
+)
 def test_a_spike(bundle, clean, channel, size):
     rec, ref = clean
     x = rec.inputs.copy()

@@ -31,9 +31,17 @@ def main() -> None:
 
 
 def _register() -> None:
-    from uahl.cli import data_cmds, demo, ml_cmds, physics_cmds, sensor_cmds, simulate_cmds
+    from uahl.cli import (
+        data_cmds,
+        demo,
+        ml_cmds,
+        physics_cmds,
+        run_cmds,
+        sensor_cmds,
+        simulate_cmds,
+    )
 
-    for module in (demo, data_cmds, simulate_cmds, physics_cmds, ml_cmds, sensor_cmds):
+    for module in (demo, data_cmds, simulate_cmds, physics_cmds, ml_cmds, sensor_cmds, run_cmds):
         for command in module.COMMANDS:
             main.add_command(command)
 

@@ -166,6 +166,7 @@ class InputGuard:
     def __init__(self, params: VehicleParams, config: FaultConfig | None = None) -> None:
         self.config = config or FaultConfig()
         self._inv_rs = 1.0 / params.steering_ratio
+        self._offset = getattr(params, "steering_offset", 0.0)
         self._l = params.wheelbase
         self._slew = tuple(float(v) for v in self.config.slew_per_tick)
         self._stuck_range = tuple(float(v) for v in self.config.stuck_reference_range)
@@ -194,9 +195,9 @@ class InputGuard:
             ref[i] = (total - x[i]) / 3.0
         ref[I_SPEEDOMETER] = v
         if v > 5.0:  # the kinematic relations are meaningless near standstill
-            ref[I_YAW_RATE] = v * math.tan(x[I_STEERING] * self._inv_rs) / self._l
+            ref[I_YAW_RATE] = v * math.tan((x[I_STEERING] - self._offset) * self._inv_rs) / self._l
             ref[I_LAT_ACC] = v * x[I_YAW_RATE]
-            ref[I_STEERING] = math.atan(x[I_YAW_RATE] * self._l / v) / self._inv_rs
+            ref[I_STEERING] = math.atan(x[I_YAW_RATE] * self._l / v) / self._inv_rs + self._offset
         return ref
 
     def substitute(self, x: list[float], i: int, bad: list[bool]) -> float:
@@ -209,7 +210,7 @@ class InputGuard:
             g = self.last_good
             return v + g[I_SPEEDOMETER] - 0.25 * sum(g[j] for j in I_WHEELS)
         if i == I_YAW_RATE and ok and not bad[I_STEERING]:
-            return v * math.tan(x[I_STEERING] * self._inv_rs) / self._l
+            return v * math.tan((x[I_STEERING] - self._offset) * self._inv_rs) / self._l
         if i == I_LAT_ACC and ok and not bad[I_YAW_RATE]:
             return v * x[I_YAW_RATE]
         return self._held(i)
@@ -227,13 +228,14 @@ class InputGuard:
             self._since = [k + ticks - 1 for k in self._since]
         x = [float(v) for v in raw]
         flags = Flag.OK
-        invalid = [not (lo <= v <= hi) for v, lo, hi in zip(x, _LOW, _HIGH)]  # NaN fails too
+        # NaN fails the comparison too
+        invalid = [not (lo <= v <= hi) for v, lo, hi in zip(x, _LOW, _HIGH, strict=True)]
         if any(invalid):
             flags |= Flag.INVALID_VALUE
         spikes = self._spikes(x, invalid)
         if any(spikes):
             flags |= Flag.SPIKE
-        bad = [a or b for a, b in zip(invalid, spikes)]
+        bad = [a or b for a, b in zip(invalid, spikes, strict=True)]
         wheel_bad = self._wheel_dropouts(x, bad)
         if wheel_bad:
             flags |= Flag.WHEEL_FAULT
@@ -242,9 +244,9 @@ class InputGuard:
         self._update_stuck(x, bad)
         if any(self.stuck):
             flags |= Flag.STUCK
-            bad = [a or b for a, b in zip(bad, self.stuck)]
+            bad = [a or b for a, b in zip(bad, self.stuck, strict=True)]
         # A spike keeps its limit (it is being rejected); a missing value widens it.
-        self._since = [k + 1 if b else 1 for k, b in zip(self._since, invalid)]
+        self._since = [k + 1 if b else 1 for k, b in zip(self._since, invalid, strict=True)]
         any_bad = any(bad)
         if any_bad:
             for i in _CHANNELS:

@@ -200,14 +200,17 @@ def make_backend(bundle, backend: str, onnx_dir: str | os.PathLike | None = None
 
 
 # ----------------------------------------------------------------------------- fusion
-def fusion_columns(estimator, name: str, manifest: Mapping | None = None) -> tuple[str, ...]:
-    """The H columns a fitted fusion takes, in order (EF: EF_COLUMNS; others: H_COLUMNS)."""
-    for attr in ("columns_", "columns", "feature_names_in_"):
-        value = getattr(estimator, attr, None)
-        if value is not None:
-            return tuple(str(c) for c in value)
-    listed = (manifest or {}).get("fusion_columns", {}).get(name)
-    if listed:
+def fusion_columns(bundle, name: str) -> tuple[str, ...]:
+    """The H columns the bundle's fusion ``name`` reads, in order.
+
+    The bundle's record (:meth:`SensorBundle.columns_of`) first, then the estimator's own
+    ``columns``; otherwise the CONTRACTS default (EF: EF_COLUMNS, others: H_COLUMNS).
+    """
+    columns_of = getattr(bundle, "columns_of", None)
+    if columns_of is not None:
+        return tuple(columns_of(name))
+    listed = getattr(bundle.fusions[name], "columns", None)
+    if listed is not None:
         return tuple(listed)
     return EF_COLUMNS if name.upper().startswith("EF") else H_COLUMNS
 
@@ -263,9 +266,12 @@ class VirtualSensor:
                 f"unknown fusion {self.fusion_name!r}; the bundle has {sorted(bundle.fusions)}"
             )
         self.fusion = bundle.fusions[self.fusion_name]
-        self.columns = fusion_columns(self.fusion, self.fusion_name, bundle.manifest)
+        self.columns = fusion_columns(bundle, self.fusion_name)
         self.uncertainty_key = getattr(bundle, "uncertainty_key", "delta_vm2") or "delta_vm2"
         self.backend = make_backend(bundle, backend, onnx_dir)
+        exported = getattr(self.backend, "fusion", None)
+        if exported is not None:  # the onnx backend runs an exported DF net itself
+            self.fusion = exported(self.fusion_name, self.fusion) or self.fusion
         self._mean = np.asarray(bundle.normalizer.input_mean, dtype=np.float64)
         self._std = np.asarray(bundle.normalizer.input_std, dtype=np.float64)
         self._vmm1 = Vmm1(bundle.params)
@@ -273,12 +279,13 @@ class VirtualSensor:
 
     @classmethod
     def load(
-        cls, sensor_dir: str | os.PathLike, backend: str = "torch", fusion: str | None = None,
+        cls,
+        sensor_dir: str | os.PathLike,
+        backend: str = "torch",
+        fusion: str | None = None,
         **kwargs,
     ) -> VirtualSensor:
         """Load a sensor bundle folder (``uahl fit`` output) and build the sensor on it."""
-        from uahl.sensor import load as load_bundle
-
         onnx_dir = kwargs.pop("onnx_dir", None)
         if backend == "onnx" and onnx_dir is None:
             onnx_dir = os.path.join(os.fspath(sensor_dir), "onnx")
@@ -324,7 +331,9 @@ class VirtualSensor:
             x = [float(sample.get(k, math.nan)) for k in INPUT_KEYS]
             return x, (None if t is None else float(t))
         if len(sample) != N_INPUTS:
-            raise DataError(f"a sample needs {N_INPUTS} input values (SPEC order), got {len(sample)}")
+            raise DataError(
+                f"a sample needs {N_INPUTS} input values (SPEC order), got {len(sample)}"
+            )
         return sample, None
 
     # ------------------------------------------------------------------ one tick
@@ -382,8 +391,17 @@ class VirtualSensor:
     def _repeat(self, flag: Flag) -> Estimate:
         if self._last is None:  # nothing to repeat yet: an honest "know nothing" answer
             var = math.radians(self.faults.fallback_floor_deg) ** 2 * 100
-            return Estimate(math.nan, 0.0, var, math.nan, math.nan, {}, flag | Flag.COLD_START
-                            | Flag.ML_FALLBACK | Flag.RAISED_UNCERTAINTY, -1, self.fusion_name)
+            return Estimate(
+                math.nan,
+                0.0,
+                var,
+                math.nan,
+                math.nan,
+                {},
+                flag | Flag.COLD_START | Flag.ML_FALLBACK | Flag.RAISED_UNCERTAINTY,
+                -1,
+                self.fusion_name,
+            )
         return replace(self._last, flags=self._last.flags | flag)
 
     def _models(self, row) -> dict[str, float]:
@@ -552,7 +570,16 @@ class VirtualSensor:
     def run(self, inputs: np.ndarray, time: np.ndarray) -> list[Estimate]:
         """Every row of a recording, in order (a fresh sensor state is not implied)."""
         x = np.asarray(inputs, dtype=np.float64)
-        return [self.step(row, t) for row, t in zip(x.tolist(), np.asarray(time).tolist())]
+        return [
+            self.step(row, t) for row, t in zip(x.tolist(), np.asarray(time).tolist(), strict=True)
+        ]
+
+
+def load_bundle(sensor_dir: str | os.PathLike):
+    """The sensor bundle of a folder (:func:`uahl.sensor.load`, without the baselines)."""
+    from uahl.sensor import load
+
+    return load(sensor_dir, baselines=False)
 
 
 def estimates_to_arrays(estimates: Sequence[Estimate]) -> dict[str, np.ndarray]:

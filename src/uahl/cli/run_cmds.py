@@ -1,0 +1,170 @@
+"""``uahl run``, ``uahl stream``, ``uahl export``: the streaming sensor from the shell."""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+from pathlib import Path
+
+import click
+
+from uahl import signals
+from uahl.errors import DataError
+
+_BACKEND = click.option(
+    "--backend",
+    type=click.Choice(["torch", "onnx"]),
+    default="torch",
+    show_default=True,
+    help="ML runtime (onnx: needs `uahl export` first).",
+)
+_FUSION = click.option("--fusion", default=None, help="Fusion by name (default: the sensor's).")
+_ONNX_DIR = click.option(
+    "--onnx-dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="ONNX export folder (default: SENSOR_DIR/onnx).",
+)
+_EVERY = click.option(
+    "--ml-every",
+    type=click.IntRange(1),
+    default=1,
+    show_default=True,
+    help="Run the ML model every k-th tick (forecasts in between).",
+)
+
+
+def _sensor(sensor_dir, backend, fusion, onnx_dir, ml_every=1):
+    import torch
+
+    from uahl.sensor.stream import VirtualSensor
+
+    torch.set_num_threads(1)  # a sensor's latency: one thread (see docs/sensor.md)
+    kwargs = {"ml_every": ml_every}
+    if onnx_dir is not None:
+        kwargs["onnx_dir"] = onnx_dir
+    return VirtualSensor.load(sensor_dir, backend=backend, fusion=fusion, **kwargs)
+
+
+def _fmt(value) -> str:
+    if isinstance(value, str):
+        return value
+    if isinstance(value, int):
+        return str(value)
+    return "nan" if math.isnan(value) else f"{value:.7g}"
+
+
+def _line(row: dict, time_digits: int = 4) -> list[str]:
+    return [f"{row['time']:.{time_digits}f}" if k == "time" else _fmt(v) for k, v in row.items()]
+
+
+@click.command("run")
+@click.argument("sensor_dir", type=click.Path(exists=True, file_okay=False))
+@click.argument("file", type=click.Path(exists=True, dir_okay=False))
+@click.option(
+    "--out",
+    "out_file",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="CSV with one row per tick.",
+)
+@_BACKEND
+@_FUSION
+@_ONNX_DIR
+@_EVERY
+def run_cmd(sensor_dir, file, out_file, backend, fusion, onnx_dir, ml_every):
+    """Run one recording FILE (CSV or Parquet, ReV-StED or canonical) through the sensor.
+
+    Writes time, beta_deg, its 90 % interval, the fused and component estimates and the
+    status flags for every tick; with a reference β in FILE also beta_true_deg.
+    """
+    from uahl.atomic import atomic_path
+    from uahl.data.io import read_recording
+    from uahl.signals import DEG
+
+    rec = read_recording(file, allow_target_nan=True)
+    sensor = _sensor(sensor_dir, backend, fusion, onnx_dir, ml_every)
+    estimates = sensor.run(rec.inputs, rec.time)
+    rows = [e.row() for e in estimates]
+    if rec.has_target:
+        for row, beta in zip(rows, rec.target, strict=True):
+            row["beta_true_deg"] = beta / DEG
+    with atomic_path(out_file) as tmp, open(tmp, "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(rows[0].keys())
+        writer.writerows(_line(r) for r in rows)
+    flagged = sum(1 for e in estimates if not e.ok)
+    click.echo(f"{len(rows)} ticks → {out_file} ({flagged} with a fault flag; "
+               f"fusion {sensor.fusion_name}, backend {backend})")  # fmt: skip
+
+
+def _stdin_columns(header: list[str]):
+    """Canonical key → (column index, file-to-SI factor) of a stdin CSV header."""
+    from uahl.data.io import resolve_columns
+
+    schema, mapping = resolve_columns(header, "<stdin>")
+    index = {name: i for i, name in enumerate(header)}
+    out = {}
+    for key in (signals.TIME.key, *signals.INPUT_KEYS):
+        factor = 1.0 if schema == "canonical" else signals.BY_KEY[key].to_si
+        out[key] = (index[mapping[key]], factor)
+    return out
+
+
+def _number(cells: list[str], i: int) -> float:
+    try:
+        return float(cells[i])
+    except (IndexError, ValueError):
+        return math.nan  # a damaged cell: the sensor substitutes the channel
+
+
+@click.command("stream")
+@click.argument("sensor_dir", type=click.Path(exists=True, file_okay=False))
+@_BACKEND
+@_FUSION
+@_ONNX_DIR
+@_EVERY
+def stream_cmd(sensor_dir, backend, fusion, onnx_dir, ml_every):
+    """Read CSV rows (header first; ReV-StED or canonical columns) on stdin and write one
+    estimate line per row on stdout, flushed, for piping from a logger."""
+    from uahl.sensor.stream import ROW_COLUMNS
+
+    sensor = _sensor(sensor_dir, backend, fusion, onnx_dir, ml_every)
+    reader = csv.reader(sys.stdin)
+    header = next(reader, None)
+    if header is None:
+        raise DataError("no CSV header on stdin", file="<stdin>")
+    columns = _stdin_columns([h.strip() for h in header])
+    out = sys.stdout
+    out.write(",".join(ROW_COLUMNS) + "\n")
+    out.flush()
+    for cells in reader:
+        if not cells:
+            continue
+        t = _number(cells, columns["time"][0])
+        x = [_number(cells, i) * f for i, f in (columns[k] for k in signals.INPUT_KEYS)]
+        est = sensor.step(x, t if math.isfinite(t) else None)
+        out.write(",".join(_line(est.row())) + "\n")
+        out.flush()
+
+
+@click.command("export")
+@click.argument("sensor_dir", type=click.Path(exists=True, file_okay=False))
+@click.option(
+    "--onnx",
+    "onnx_dir",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="Output folder for ml.onnx, fusion_DF.onnx and onnx.json.",
+)
+def export_cmd(sensor_dir, onnx_dir):
+    """Export the sensor's ML model (static window) and DF net as ONNX."""
+    from uahl.sensor.onnx_backend import export_onnx
+    from uahl.sensor.stream import load_bundle
+
+    out = export_onnx(load_bundle(sensor_dir), onnx_dir)
+    click.echo(f"ONNX export → {Path(out)}: " + ", ".join(sorted(p.name for p in out.iterdir())))
+
+
+COMMANDS = [run_cmd, stream_cmd, export_cmd]
