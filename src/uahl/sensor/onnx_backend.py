@@ -57,11 +57,22 @@ def _export(module, example: tuple, names_in, names_out) -> bytes:
     return buf.getvalue()
 
 
+def _softplus(x):
+    """log(1 + eˣ) without overflow, from ops onnxruntime has in float64 (it lacks Softplus
+    there); equals torch's softplus to ~1e-9 at its threshold 20 and to rounding below."""
+    import torch
+
+    return torch.clamp(x, min=0.0) + torch.log(1.0 + torch.exp(-torch.abs(x)))
+
+
 def _df_module(est):
-    """DeepFusion's prediction before its variance map, as a float64 torch module."""
+    """DeepFusion's prediction before its variance map, as a float64 torch module
+    (the heads of :mod:`uahl.fusion.deep` written with :func:`_softplus`)."""
     import torch
 
     from uahl.fusion import deep
+
+    eps, nu_min, loss = deep._EPS, deep._NU_MIN, est.loss
 
     class _DF(torch.nn.Module):
         def __init__(self) -> None:
@@ -73,9 +84,16 @@ def _df_module(est):
 
         def forward(self, x):
             xs = (x - self.x_mean) / self.x_scale
-            out = deep._heads(self.net(xs), est.loss)
-            var = out["var"] if self.var_net is None else deep._softplus_var(self.var_net(xs))
-            return est.y_mean_ + est.y_scale_ * out["mu"], est.y_scale_**2 * var
+            raw = self.net(xs)
+            if loss == "l2":
+                var = _softplus(self.var_net(xs)[:, 0]) + eps
+            elif loss == "gaussian_nll":
+                var = _softplus(raw[:, 1]) + eps
+            else:  # student_t_nll
+                sigma = _softplus(raw[:, 1]) + eps
+                nu = nu_min + _softplus(raw[:, 2])
+                var = nu / (nu - 2) * sigma**2
+            return est.y_mean_ + est.y_scale_ * raw[:, 0], est.y_scale_**2 * var
 
     return _DF().eval()
 
