@@ -215,6 +215,69 @@ def fusion_columns(bundle, name: str) -> tuple[str, ...]:
     return EF_COLUMNS if name.upper().startswith("EF") else H_COLUMNS
 
 
+class NumpyDeepFusion:
+    """:class:`uahl.fusion.DeepFusion`'s prediction for one row in numpy (float64).
+
+    The same layers, scaling and variance map as ``DeepFusion.predict``, without its
+    per-call input validation and torch dispatch, which cost ~10× the arithmetic of a
+    20-10 MLP on one row. Equal to it to rounding (tested through the batch reference).
+    """
+
+    def __init__(self, est) -> None:
+        from uahl.fusion import deep
+
+        self._eps, self._nu_min, self.loss = deep._EPS, deep._NU_MIN, est.loss
+        self._mean, self._scale = np.asarray(est.x_mean_), np.asarray(est.x_scale_)
+        self._y = (float(est.y_mean_), float(est.y_scale_))
+        self._net = self._layers(est.net_)
+        self._var_net = None if est.var_net_ is None else self._layers(est.var_net_)
+        self.variance_map_ = getattr(est, "variance_map_", None)
+
+    @staticmethod
+    def _layers(net) -> list[tuple[np.ndarray, np.ndarray]]:
+        import torch
+
+        layers = [m for m in net if isinstance(m, torch.nn.Linear)]
+        others = [m for m in net if not isinstance(m, torch.nn.Linear | torch.nn.ReLU)]
+        if others or len(layers) * 2 - 1 != len(net):
+            raise ConfigError("DeepFusion net is not Linear/ReLU layers; use the estimator")
+        return [(m.weight.detach().double().numpy().T.copy(),
+                 m.bias.detach().double().numpy().copy()) for m in layers]  # fmt: skip
+
+    @staticmethod
+    def _forward(layers, x: np.ndarray) -> np.ndarray:
+        for i, (w, b) in enumerate(layers):
+            x = x @ w + b
+            if i < len(layers) - 1:
+                x = np.maximum(x, 0.0)
+        return x
+
+    def predict(self, X, return_var: bool = False):
+        xs = (np.asarray(X, dtype=np.float64) - self._mean) / self._scale
+        raw = self._forward(self._net, xs)
+        softplus = lambda v: np.logaddexp(0.0, v)  # noqa: E731
+        if self.loss == "l2":
+            var = softplus(self._forward(self._var_net, xs)[:, 0]) + self._eps
+        elif self.loss == "gaussian_nll":
+            var = softplus(raw[:, 1]) + self._eps
+        else:
+            sigma = softplus(raw[:, 1]) + self._eps
+            nu = self._nu_min + softplus(raw[:, 2])
+            var = nu / (nu - 2) * sigma**2
+        beta = self._y[0] + self._y[1] * raw[:, 0]
+        if not return_var:
+            return beta
+        var = self._y[1] ** 2 * var
+        return beta, (self.variance_map_(var) if self.variance_map_ is not None else var)
+
+
+def fast_fusion(est):
+    """The cheapest exact per-row form of a fitted fusion (DF: :class:`NumpyDeepFusion`)."""
+    if type(est).__name__ == "DeepFusion" and hasattr(est, "net_"):
+        return NumpyDeepFusion(est)
+    return est
+
+
 def _delta_ml(variance: float) -> float:
     """δ_ml = min(variance, 1 deg²) (SPEC), as :func:`uahl.ml.student_t.delta_ml`."""
     return min(variance, DEG**2)
@@ -265,7 +328,7 @@ class VirtualSensor:
             raise ConfigError(
                 f"unknown fusion {self.fusion_name!r}; the bundle has {sorted(bundle.fusions)}"
             )
-        self.fusion = bundle.fusions[self.fusion_name]
+        self.fusion = fast_fusion(bundle.fusions[self.fusion_name])
         self.columns = fusion_columns(bundle, self.fusion_name)
         self.uncertainty_key = getattr(bundle, "uncertainty_key", "delta_vm2") or "delta_vm2"
         self.backend = make_backend(bundle, backend, onnx_dir)

@@ -1,0 +1,228 @@
+"""Latency of the streaming sensor per 50 Hz tick, one thread (issue 12 targets).
+
+Prints, as tables:
+
+* per-tick latency p50 / p99 / max of the whole sensor (``VirtualSensor.step``: input
+  checks, VMM-1, VMM-2, ring buffer, ML model, fusion) for the torch and onnxruntime
+  backends and the compact and paper Informer* presets;
+* the cost per tick of everything except the ML model (input checks + VMMs + fusion),
+  and of VMMs + fusion alone;
+* replay throughput (a recording through the sensor, as a multiple of real time),
+  measured on ``--replay-seconds`` of 50 Hz data and extrapolated to one hour;
+* the machine: CPU, load average, measured fp32 sgemm peak of one thread.
+
+Latency does not depend on the weights, so the ML models are freshly initialised
+presets; the VMM-2, normaliser and fusions come from a sensor bundle (``--sensor DIR``,
+default: a tiny bundle fitted into a temporary folder, about a minute).
+
+    python bench/bench_sensor.py                     # ~5 min on a quiet core
+    python bench/bench_sensor.py --sensor runs/sensor --ticks 2000 --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uahl.data.synthetic import synthetic_recording
+from uahl.ml.registry import build_model, make_config
+from uahl.sensor.onnx_backend import export_onnx
+from uahl.sensor.stream import VirtualSensor, fast_fusion
+
+TARGETS_MS = {"compact p99": 1.0, "paper p50": 12.0, "VMMs + fusion": 0.2}
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def sgemm_peak(n: int = 1024, repeats: int = 7) -> float:
+    """GFLOP/s of an n³ fp32 matrix product on the current torch threads (best of)."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    best = min(_timed(lambda: a @ b) for _ in range(repeats))
+    return 2 * n**3 / best / 1e9
+
+
+def _timed(fn) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def percentiles(seconds: list[float]) -> dict[str, float]:
+    ms = np.asarray(seconds) * 1e3
+    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
+            "max": float(ms.max()), "mean": float(ms.mean())}  # fmt: skip
+
+
+def with_preset(bundle, preset: str):
+    cfg = make_config("informer_star", preset, **_window(bundle))
+    torch.manual_seed(0)
+    model = build_model("informer_star", cfg).eval()
+    n = bundle.normalizer
+    model.set_target_scaling(n.target_mean, n.target_std)
+    return dataclasses.replace(bundle, ml_model=model, ml_config=cfg, window=cfg)
+
+
+def _window(bundle) -> dict:
+    w = bundle.window
+    return {"encoder_length": w.encoder_length, "context_length": w.context_length,
+            "forecast_length": w.forecast_length}  # fmt: skip
+
+
+def tick_latencies(sensor: VirtualSensor, rec, ticks: int, warmup: int) -> list[float]:
+    rows, times = rec.inputs.tolist(), rec.time.tolist()
+    out = []
+    for i in range(warmup + ticks):
+        j = i % len(rows)
+        if j == 0 and i:
+            sensor.reset()  # a fresh pass: no jump in time
+        t = time.perf_counter()
+        sensor.step(rows[j], times[j])
+        if i >= warmup:
+            out.append(time.perf_counter() - t)
+    return out
+
+
+class _NoModel:
+    """A backend that returns a fixed forecast: the sensor's cost without the ML model."""
+
+    name = "none"
+
+    def __init__(self, forecast: int) -> None:
+        self.beta = np.full(forecast + 1, 0.01)
+        self.var = np.full(forecast + 1, 1e-4)
+
+    def __call__(self, x_enc, x_dec):
+        return self.beta, self.var
+
+
+def vmm_fusion_cost(bundle, rec, ticks: int) -> dict[str, float]:
+    """Per tick: VMM-1 + VMM-2 updates and the fusion of one row, no input checks, no ML."""
+    from uahl.physics.vmm1 import Vmm1
+
+    vmm1, vmm2 = Vmm1(bundle.params), bundle.vmm2.stream()
+    fusion = fast_fusion(bundle.fusions[bundle.default_fusion])
+    rows = rec.inputs.tolist()
+    k = len(bundle.columns_of(bundle.default_fusion))
+    h = np.full((1, k), 1e-4)
+    vm, fu = [], []
+    for i in range(ticks):
+        row = rows[i % len(rows)]
+        t0 = time.perf_counter()
+        vmm1.update(row)
+        vmm2.update(row)
+        t1 = time.perf_counter()
+        fusion.predict(h, return_var=True)
+        t2 = time.perf_counter()
+        vm.append(t1 - t0)
+        fu.append(t2 - t1)
+    total = [a + b for a, b in zip(vm, fu, strict=True)]
+    return {"VMMs": percentiles(vm), "fusion": percentiles(fu), "VMMs + fusion": percentiles(total)}
+
+
+def print_table(title: str, rows: list[tuple[str, dict]]) -> None:
+    print(f"\n{title}\n")
+    print("| case | p50 ms | p99 ms | max ms | mean ms |\n|---|---:|---:|---:|---:|")
+    for name, p in rows:
+        print(f"| {name} | {p['p50']:.3f} | {p['p99']:.3f} | {p['max']:.3f} | {p['mean']:.3f} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--sensor", type=Path, default=None, help="sensor bundle folder")
+    ap.add_argument("--ticks", type=int, default=1000, help="timed ticks (compact)")
+    ap.add_argument("--paper-ticks", type=int, default=200, help="timed ticks (paper)")
+    ap.add_argument("--replay-seconds", type=float, default=60.0)
+    ap.add_argument("--presets", default="compact,paper")
+    ap.add_argument("--backends", default="torch,onnx")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    from uahl.sensor import load
+
+    tmp = tempfile.TemporaryDirectory()
+    if args.sensor is None:
+        from uahl.sensor.testing import tiny_bundle
+
+        print("fitting a tiny sensor bundle for the VMM-2, normaliser and fusions ...")
+        base = tiny_bundle(tmp.name)
+    else:
+        base = load(args.sensor, baselines=False)
+    rec = synthetic_recording(3000, seed=7, noise=0.002)
+    machine = {"cpu": cpu_name(), "cores": os.cpu_count(), "torch": torch.__version__,
+               "load_before": os.getloadavg(), "sgemm_gflops_1thread": sgemm_peak()}  # fmt: skip
+    results: dict = {"machine": machine, "latency": {}, "replay": {}}
+    warm = 50
+    lat_rows = []
+    for preset in args.presets.split(","):
+        bundle = with_preset(base, preset)
+        onnx_dir = Path(tmp.name) / f"onnx-{preset}"
+        for backend in args.backends.split(","):
+            kw = {"onnx_dir": export_onnx(bundle, onnx_dir)} if backend == "onnx" else {}
+            sensor = VirtualSensor(bundle, backend=backend, **kw)
+            n = args.ticks if preset == "compact" else args.paper_ticks
+            p = percentiles(tick_latencies(sensor, rec, n, warm + bundle.window.encoder_length))
+            results["latency"][f"{preset}/{backend}"] = p
+            lat_rows.append((f"{preset}, {backend}, whole sensor", p))
+            if preset == "compact":
+                seconds = args.replay_seconds
+                m = int(seconds * 50)
+                replay = synthetic_recording(m, seed=11, noise=0.002)
+                sensor.reset()
+                t = _timed(lambda s=sensor, r=replay: s.run(r.inputs, r.time))
+                results["replay"][backend] = {
+                    "seconds_of_data": seconds,
+                    "wall_s": t,
+                    "x_real_time": seconds / t,
+                    "one_hour_wall_s_extrapolated": 3600 * t / seconds,
+                }
+    no_ml = VirtualSensor(base)
+    no_ml.backend = _NoModel(base.window.forecast_length)
+    lat_rows.append(
+        (
+            "no ML model: input checks + VMMs + fusion",
+            percentiles(tick_latencies(no_ml, rec, args.ticks, warm + 100)),
+        )
+    )
+    results["latency"]["no_ml"] = lat_rows[-1][1]
+    parts = vmm_fusion_cost(base, rec, args.ticks)
+    results["parts"] = parts
+    for name, p in parts.items():
+        lat_rows.append((name + " alone", p))
+    machine["load_after"] = os.getloadavg()
+    print(f"\nCPU: {machine['cpu']} ({machine['cores']} cores), torch {machine['torch']}, "
+          f"one thread; load average before {machine['load_before'][0]:.2f}, after "
+          f"{machine['load_after'][0]:.2f}; measured fp32 sgemm peak "
+          f"{machine['sgemm_gflops_1thread']:.1f} GFLOP/s")  # fmt: skip
+    print_table("Per-tick latency (one thread)", lat_rows)
+    print("\nReplay throughput (compact preset, extrapolated to one hour)\n")
+    print(
+        "| backend | data s | wall s | × real time | one hour takes (s) |\n|---|---:|---:|---:|---:|"
+    )
+    for backend, r in results["replay"].items():
+        print(f"| {backend} | {r['seconds_of_data']:.0f} | {r['wall_s']:.2f} | "
+              f"{r['x_real_time']:.1f} | {r['one_hour_wall_s_extrapolated']:.0f} |")  # fmt: skip
+    print(f"\nTargets: {TARGETS_MS} (ms)")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
