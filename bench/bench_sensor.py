@@ -213,9 +213,8 @@ def main() -> None:
           f"{machine['sgemm_gflops_1thread']:.1f} GFLOP/s")  # fmt: skip
     print_table("Per-tick latency (one thread)", lat_rows)
     print("\nReplay throughput (compact preset, extrapolated to one hour)\n")
-    print(
-        "| backend | data s | wall s | × real time | one hour takes (s) |\n|---|---:|---:|---:|---:|"
-    )
+    print("| backend | data s | wall s | × real time | one hour takes (s) |")
+    print("|---|---:|---:|---:|---:|")
     for backend, r in results["replay"].items():
         print(f"| {backend} | {r['seconds_of_data']:.0f} | {r['wall_s']:.2f} | "
               f"{r['x_real_time']:.1f} | {r['one_hour_wall_s_extrapolated']:.0f} |")  # fmt: skip
