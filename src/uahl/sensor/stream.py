@@ -52,6 +52,7 @@ EF_COLUMNS = (*H_COLUMNS, "speed")
 Z90 = 1.6448536269514722  # standard normal 95 % quantile: a central 90 % interval
 COMPONENT_KEYS = (
     "beta_ml", "delta_ml", "variance_ml", "beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2",
+    "delta_vm2_paper", "delta_vm2_adaptive",
 )  # fmt: skip
 
 
@@ -359,7 +360,12 @@ class VirtualSensor:
     def reset(self) -> None:
         """Forget everything: empty window, fresh filters (a cold start)."""
         self._vmm2 = self.bundle.vmm2.stream()
-        self._adaptive = _adaptive_tracker(self.bundle, self.uncertainty_key)
+        self._adaptive = hasattr(self._vmm2, "delta_adaptive")
+        if self.uncertainty_key != "delta_vm2" and not self._adaptive:
+            raise ConfigError(
+                f"the bundle's fusions use {self.uncertainty_key!r}, which this version of "
+                f"uahl.physics does not compute one sample at a time"
+            )
         self._guard = InputGuard(self.bundle.params, self.faults)
         self._ring = np.zeros((2 * self.L, N_INPUTS), dtype=np.float32)
         self._bad = np.zeros(self.L, dtype=bool)
@@ -471,8 +477,11 @@ class VirtualSensor:
         b1, _, d1 = self._vmm1.update(row)
         b2, _, p = self._vmm2.update(row)
         comps = {"beta_vm1": b1, "delta_vm1": d1, "beta_vm2": b2, "delta_vm2": p}
-        if self._adaptive is not None:
-            comps["delta_vm2_adaptive"] = self._adaptive(row, self._vmm2)
+        comps["delta_vm2_paper"] = p
+        if self._adaptive:  # VMM-2's onboard-only δ, updated by the same step
+            comps["delta_vm2_adaptive"] = self._vmm2.delta_adaptive
+        # H's delta_vm2 column is the δ the fusions were fitted on (as batch_estimate)
+        comps["delta_vm2"] = comps[self.uncertainty_key]
         self._last_row = row
         return comps
 
@@ -556,10 +565,7 @@ class VirtualSensor:
 
     # ------------------------------------------------------------------ fusion, fallback
     def _fuse(self, comps: dict[str, float]) -> tuple[float, float]:
-        key = self.uncertainty_key
-        values = [comps[key] if c == "delta_vm2" and key in comps else comps[c]
-                  for c in self.columns]  # fmt: skip
-        X = np.array([values], dtype=np.float64)
+        X = np.array([[comps[c] for c in self.columns]], dtype=np.float64)
         if not np.all(np.isfinite(X)):
             return math.nan, math.nan
         with np.errstate(all="ignore"):
@@ -573,7 +579,7 @@ class VirtualSensor:
 
     def _fallback(self, comps: dict[str, float]) -> tuple[float, float]:
         cfg = self.faults
-        p = comps.get(self.uncertainty_key, comps["delta_vm2"])
+        p = comps["delta_vm2"]
         var = max(cfg.fallback_inflation * p, math.radians(cfg.fallback_floor_deg) ** 2)
         if self._clean_var is not None:
             var = max(var, cfg.fallback_inflation * self._clean_var)
@@ -659,20 +665,3 @@ def estimates_to_arrays(estimates: Sequence[Estimate]) -> dict[str, np.ndarray]:
     for key in COMPONENT_KEYS:
         out[key] = np.array([e.components.get(key, math.nan) for e in estimates])
     return out
-
-
-def _adaptive_tracker(bundle, key: str):
-    """Streaming form of VMM-2's onboard-only δ (``delta_vm2_adaptive``) when the bundle
-    was fitted on it; None for the plain P_ββ."""
-    if key == "delta_vm2":
-        return None
-    from uahl.physics import vmm2 as vmm2_module
-
-    factory = getattr(vmm2_module, "AdaptiveDeltaStream", None)
-    if factory is None:
-        raise ConfigError(
-            f"the bundle's fusions use {key!r}, which this version of uahl.physics cannot "
-            f"compute one sample at a time"
-        )
-    tracker = factory(bundle.vmm2)
-    return lambda row, stream: tracker.update(row, stream)
