@@ -81,8 +81,14 @@ def _df_module(est):
             self.var_net = est.var_net_
             self.register_buffer("x_mean", torch.from_numpy(np.asarray(est.x_mean_, np.float64)))
             self.register_buffer("x_scale", torch.from_numpy(np.asarray(est.x_scale_, np.float64)))
+            self.clip = bool(getattr(est, "clip_inputs", False))
+            if self.clip:  # DeepFusion clips X to its fit data's range first
+                self.register_buffer("x_min", torch.from_numpy(np.asarray(est.x_min_, np.float64)))
+                self.register_buffer("x_max", torch.from_numpy(np.asarray(est.x_max_, np.float64)))
 
         def forward(self, x):
+            if self.clip:
+                x = torch.minimum(torch.maximum(x, self.x_min), self.x_max)
             xs = (x - self.x_mean) / self.x_scale
             raw = self.net(xs)
             if loss == "l2":

@@ -229,6 +229,9 @@ class NumpyDeepFusion:
 
         self._eps, self._nu_min, self.loss = deep._EPS, deep._NU_MIN, est.loss
         self._mean, self._scale = np.asarray(est.x_mean_), np.asarray(est.x_scale_)
+        clip = getattr(est, "clip_inputs", False)  # clipped to the fit data's range
+        self._low = np.asarray(est.x_min_) if clip else None
+        self._high = np.asarray(est.x_max_) if clip else None
         self._y = (float(est.y_mean_), float(est.y_scale_))
         self._net = self._layers(est.net_)
         self._var_net = None if est.var_net_ is None else self._layers(est.var_net_)
@@ -254,7 +257,10 @@ class NumpyDeepFusion:
         return x
 
     def predict(self, X, return_var: bool = False):
-        xs = (np.asarray(X, dtype=np.float64) - self._mean) / self._scale
+        X = np.asarray(X, dtype=np.float64)
+        if self._low is not None:
+            X = np.clip(X, self._low, self._high)
+        xs = (X - self._mean) / self._scale
         raw = self._forward(self._net, xs)
         softplus = lambda v: np.logaddexp(0.0, v)  # noqa: E731
         if self.loss == "l2":
@@ -273,10 +279,23 @@ class NumpyDeepFusion:
 
 
 def fast_fusion(est):
-    """The cheapest exact per-row form of a fitted fusion (DF: :class:`NumpyDeepFusion`)."""
-    if type(est).__name__ == "DeepFusion" and hasattr(est, "net_"):
-        return NumpyDeepFusion(est)
-    return est
+    """The cheapest exact per-row form of a fitted fusion (DF: :class:`NumpyDeepFusion`).
+
+    The fast form is used only when it reproduces the estimator's own ``predict`` on
+    probe rows around its fit data (to 1e-9 relative); otherwise the estimator itself.
+    """
+    if type(est).__name__ != "DeepFusion" or not hasattr(est, "net_"):
+        return est
+    try:
+        fast = NumpyDeepFusion(est)
+    except (AttributeError, ConfigError):
+        return est
+    rng = np.random.default_rng(0)
+    mean, scale = np.asarray(est.x_mean_), np.asarray(est.x_scale_)
+    probe = mean + scale * rng.normal(0.0, 2.0, size=(64, mean.size))
+    want, got = est.predict(probe, return_var=True), fast.predict(probe, return_var=True)
+    same = all(np.allclose(g, w, rtol=1e-9, atol=1e-15) for g, w in zip(got, want, strict=True))
+    return fast if same else est
 
 
 def _delta_ml(variance: float) -> float:
