@@ -46,14 +46,15 @@ def _require_onnx():
     return onnxruntime
 
 
-def _export(module, example: tuple, names_in, names_out) -> bytes:
+def _export(module, example: tuple, names_in, names_out, dynamic=None) -> bytes:
     import torch
 
     buf = io.BytesIO()
     with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")  # tracer notes on Python scalars in shapes
         torch.onnx.export(module, example, buf, dynamo=False, opset_version=OPSET,
-                          input_names=list(names_in), output_names=list(names_out))  # fmt: skip
+                          input_names=list(names_in), output_names=list(names_out),
+                          dynamic_axes=dynamic)  # fmt: skip
     return buf.getvalue()
 
 
@@ -139,7 +140,9 @@ def export_onnx(bundle, out_dir: str | os.PathLike) -> Path:
         columns = _columns(bundle, name)
         x = torch.zeros(1, len(columns), dtype=torch.float64)
         file = f"fusion_{name}.onnx"
-        data = _export(_df_module(est), (x,), ("h",), ("beta", "variance_raw"))
+        rows = {0: "n"}  # any number of rows (the sensor feeds one)
+        data = _export(_df_module(est), (x,), ("h",), ("beta", "variance_raw"),
+                       {"h": rows, "beta": rows, "variance_raw": rows})  # fmt: skip
         with atomic_path(out_dir / file) as tmp:
             tmp.write_bytes(data)
         manifest["fusions"][name] = {"file": file, "columns": list(columns), "dtype": "float64"}

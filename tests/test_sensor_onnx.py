@@ -1,0 +1,78 @@
+"""ONNX export of the ML model and the DF net; the onnxruntime backend equals torch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from sensor_helpers import batch_reference, clean_recording, make_bundle
+from uahl.errors import ConfigError, DataError
+from uahl.sensor.stream import H_COLUMNS, VirtualSensor, estimates_to_arrays
+from uahl.signals import DEG
+
+pytest.importorskip("onnxruntime")
+pytest.importorskip("onnx")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def bundle():
+    from uahl.fusion import DeepFusion
+
+    b = make_bundle()
+    rec = clean_recording(1200, seed=4)
+    ref = batch_reference(b, rec)
+    rows = np.isfinite(ref["beta_ml"])
+    X = np.column_stack([ref[c] for c in H_COLUMNS])[rows]
+    df = DeepFusion(epochs=3, batch_size=256).fit(X, rec.target[rows])
+    b.fusions["DF"] = df
+    return b
+
+
+@pytest.fixture(scope="module")
+def onnx_dir(bundle, tmp_path_factory):
+    from uahl.sensor.onnx_backend import export_onnx
+
+    return export_onnx(bundle, tmp_path_factory.mktemp("onnx"))
+
+
+def test_exported_df_equals_deep_fusion_inside_and_outside_its_fit_range(bundle, onnx_dir):
+    from uahl.sensor.onnx_backend import OnnxBackend
+
+    df = bundle.fusions["DF"]
+    onnx_df = OnnxBackend(onnx_dir, bundle.window).fusion("DF", df)
+    rng = np.random.default_rng(0)
+    X = df.x_mean_ + df.x_scale_ * rng.normal(0, 3.0, size=(200, len(H_COLUMNS)))  # some clip
+    want, got = df.predict(X, return_var=True), onnx_df.predict(X, return_var=True)
+    np.testing.assert_allclose(got[0], want[0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(got[1], want[1], rtol=1e-7)
+
+
+def test_onnx_backend_equals_torch_within_1e4(bundle, onnx_dir):
+    rec = clean_recording(300, seed=6)
+    a = estimates_to_arrays(VirtualSensor(bundle).run(rec.inputs, rec.time))
+    b = estimates_to_arrays(
+        VirtualSensor(bundle, backend="onnx", onnx_dir=onnx_dir).run(rec.inputs, rec.time)
+    )
+    for key in ("beta", "variance", "beta_ml", "variance_ml", "beta_vm2"):
+        has = np.isfinite(a[key])
+        np.testing.assert_allclose(b[key][has], a[key][has], rtol=1e-4, atol=1e-4 * DEG)
+    np.testing.assert_array_equal(a["flags"], b["flags"])
+
+
+def test_onnx_backend_errors(bundle, onnx_dir, tmp_path):
+    with pytest.raises(ConfigError, match="onnx_dir"):
+        VirtualSensor(bundle, backend="onnx")
+    with pytest.raises(DataError, match="no ONNX export"):
+        VirtualSensor(bundle, backend="onnx", onnx_dir=tmp_path)
+    other = make_bundle(encoder_length=30)
+    with pytest.raises(DataError, match="window"):
+        VirtualSensor(other, backend="onnx", onnx_dir=onnx_dir)
