@@ -194,3 +194,18 @@ def test_push_flags_late_duplicate_and_out_of_order_updates(bundle):
     assert math.isfinite(est.beta)
     with pytest.raises(DataError, match="unknown channel"):
         s.push("speed", 1.0, 0.0)
+
+
+def test_a_long_gap_in_push_mode_keeps_the_pushed_updates(bundle):
+    rec = clean_recording(300)
+    s = VirtualSensor(bundle)
+    gap = range(100, 160)  # 60 ticks without any update: longer than max_gap_ticks
+    for i in range(len(rec)):
+        if i not in gap:
+            for j, key in enumerate(INPUT_KEYS):
+                s.push(key, rec.inputs[i, j], rec.time[i])
+            est = s.tick(rec.time[i])
+            if i == 160:
+                assert est.flags & Flag.RESTART and est.flags & Flag.COLD_START
+                assert not est.flags & Flag.STALE_CHANNEL  # the updates after the gap are used
+    assert est.ok and math.isfinite(est.beta)

@@ -377,7 +377,14 @@ class VirtualSensor:
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
-        """Forget everything: empty window, fresh filters (a cold start)."""
+        """Forget everything: empty window, fresh filters, no pushed updates (a cold start)."""
+        self._restart()
+        self._channels: dict[str, _Channel] = {}
+        self._push_flags = Flag.OK
+        self._last_tick_time = -math.inf
+
+    def _restart(self) -> None:
+        """Empty window and fresh filters; pushed bus updates are kept (a long gap)."""
         self._vmm2 = self.bundle.vmm2.stream()
         self._adaptive = hasattr(self._vmm2, "delta_adaptive")
         if self.uncertainty_key != "delta_vm2" and not self._adaptive:
@@ -399,9 +406,6 @@ class VirtualSensor:
         self._last_run = -(10**9)
         self._clean_var: float | None = None
         self._last: Estimate | None = None
-        self._channels: dict[str, _Channel] = {}
-        self._push_flags = Flag.OK
-        self._last_tick_time = -math.inf
 
     @property
     def window_full(self) -> bool:
@@ -438,14 +442,14 @@ class VirtualSensor:
         ticks = 1
         if self._t_last is not None:
             if not math.isfinite(t) or t < self._t_last:
-                return self._repeat(Flag.OUT_OF_ORDER)
+                return self._repeat(Flag.OUT_OF_ORDER, t)
             # Ticks on the nominal 50 Hz grid, so that timestamp jitter below half a tick
             # neither looks like a gap nor like a duplicate.
             ticks = round((t - self._t_grid) / self.dt)
             if ticks < 1:
-                return self._repeat(Flag.DUPLICATE)
+                return self._repeat(Flag.DUPLICATE, t)
             if ticks - 1 > self.faults.max_gap_ticks:
-                self.reset()
+                self._restart()
                 flags |= Flag.RESTART
                 ticks = 1
         elif not math.isfinite(t):
@@ -476,11 +480,11 @@ class VirtualSensor:
             self._push_window(xi, True)
             self._tick += 1
 
-    def _repeat(self, flag: Flag) -> Estimate:
+    def _repeat(self, flag: Flag, t: float) -> Estimate:
         if self._last is None:  # nothing to repeat yet: an honest "know nothing" answer
             var = math.radians(self.faults.fallback_floor_deg) ** 2 * 100
             return Estimate(
-                math.nan,
+                t,
                 0.0,
                 var,
                 math.nan,
