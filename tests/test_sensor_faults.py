@@ -99,7 +99,7 @@ def _run(bundle, inputs, time, **kw):
     return estimates_to_arrays(VirtualSensor(bundle, **kw).run(inputs, time))
 
 
-@pytest.mark.parametrize("n", [1, 10, 50])
+@pytest.mark.parametrize("n", [1, pytest.param(10, marks=pytest.mark.slow), 50])
 def test_missing_ticks_hold_the_inputs(bundle, clean, n):
     rec, ref = clean
     s = VirtualSensor(bundle)
@@ -111,7 +111,7 @@ def test_missing_ticks_hold_the_inputs(bundle, clean, n):
            fallback=n > FaultConfig().max_bad_rows)  # fmt: skip
 
 
-@pytest.mark.parametrize("n", [1, 10, 50])
+@pytest.mark.parametrize("n", [1, pytest.param(10, marks=pytest.mark.slow), 50])
 def test_skipped_ticks_are_bridged(bundle, clean, n):
     rec, ref = clean
     keep = np.r_[0:A, A + n : N]
@@ -129,11 +129,15 @@ def test_a_gap_longer_than_the_limit_restarts(bundle, clean):
     assert np.all(np.isfinite(got["beta"]))
 
 
+_SWEEP = (I_YAW_RATE, I_STEERING, I_LAT_ACC)  # NaN in the other channels: slow
+
+
 @pytest.mark.parametrize(
     ("channel", "value"),
-    [(j, np.nan) for j in range(N_INPUTS)]
+    [(j, np.nan) if j in _SWEEP else pytest.param(j, np.nan, marks=pytest.mark.slow)
+     for j in range(N_INPUTS)]
     + [(I_YAW_RATE, np.inf), (I_WHEEL_FL, -np.inf), (I_STEERING, 1e6)],
-)
+)  # fmt: skip
 def test_non_finite_values_in_any_channel(bundle, clean, channel, value):
     rec, ref = clean
     x = rec.inputs.copy()
