@@ -1,0 +1,690 @@
+"""The virtual sensor on the car: one 50 Hz CAN row in, β and its uncertainty out.
+
+:class:`VirtualSensor` runs a sensor bundle (:mod:`uahl.sensor.bundle`) one tick at a
+time with the same arithmetic as the batch evaluation
+(:func:`uahl.sensor.bundle.batch_estimate`), so that on clean data both agree to 1e-5:
+
+* VMM-1 and VMM-2 (:class:`uahl.physics.vmm1.Vmm1`, :class:`uahl.physics.vmm2.Vmm2Stream`)
+  carry their state from tick to tick;
+* the ML model sees the last L normalised rows (a ring buffer written twice, so that the
+  window is always one contiguous slice without copying), the decoder its last B+1 rows
+  followed by F zero rows (SPEC windows);
+* the fusion gets the row h = [β_ml, δ_ml, β_vm1, δ_vm1, β_vm2, δ_vm2 (, v_s)] of the tick.
+
+Latency compensation (the paper's rolling forecast): the model predicts t = L … L+F.
+With ``ml_every=k`` the model runs only every k-th tick, and with ``ml_delay=d`` its
+result becomes usable d ticks after its window closed; in between, the tick uses the
+forecast step (age of the window) of the latest usable result, so every tick still gets
+a fused estimate. A result older than F ticks is stale: the sensor falls back to VMM-2.
+
+Faults (:mod:`uahl.sensor.faults`): every row is checked and repaired before any model
+sees it; rows that were repaired count as bad in the ML window; with more than
+``max_bad_rows`` bad rows in the window, while standing still, reversing, or before the
+window is full, β comes from VMM-2 with a raised variance. β and its variance are
+never NaN. Component values that do not exist at a tick (β_ml before the first window)
+are NaN.
+
+Asynchronous buses: :meth:`VirtualSensor.push` takes per-channel updates with their own
+timestamps; :meth:`VirtualSensor.tick` samples them on the 50 Hz tick with the
+closest-preceding rule of :mod:`uahl.data.sync` (the last update with ``t <= t_tick``).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import os
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from uahl import signals
+from uahl.errors import ConfigError, DataError
+from uahl.physics.vmm1 import Vmm1
+from uahl.sensor.faults import FAULT_FLAGS, FaultConfig, Flag, InputGuard, motion_state
+from uahl.signals import DEG, INPUT_KEYS, N_INPUTS, SAMPLE_RATE_HZ
+
+H_COLUMNS = ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2")
+EF_COLUMNS = (*H_COLUMNS, "speed")
+Z90 = 1.6448536269514722  # standard normal 95 % quantile: a central 90 % interval
+COMPONENT_KEYS = (
+    "beta_ml", "delta_ml", "variance_ml", "beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2",
+    "delta_vm2_paper", "delta_vm2_adaptive",
+)  # fmt: skip
+
+
+@dataclass
+class Estimate:
+    """The sensor's output for one tick, SI (rad, rad²).
+
+    ``beta`` and ``variance`` are the sensor's answer (never NaN); ``beta_fused`` and
+    ``variance_fused`` the fusion's own output (NaN when it did not run); ``components``
+    the fusion inputs of this tick; ``ml_age`` the forecast step used (ticks since the ML
+    window closed, −1 without an ML value); ``flags`` the status bits.
+    """
+
+    time: float
+    beta: float
+    variance: float
+    beta_fused: float
+    variance_fused: float
+    components: dict[str, float]
+    flags: Flag
+    ml_age: int = -1
+    fusion: str = ""
+
+    @property
+    def std(self) -> float:
+        return math.sqrt(self.variance)
+
+    @property
+    def beta_low90(self) -> float:
+        """Lower end of the central 90 % interval (Gaussian), rad."""
+        return self.beta - Z90 * self.std
+
+    @property
+    def beta_high90(self) -> float:
+        return self.beta + Z90 * self.std
+
+    @property
+    def ok(self) -> bool:
+        """No fault flag (a forecast from an earlier window is not a fault)."""
+        return not (self.flags & FAULT_FLAGS)
+
+    def row(self) -> dict[str, Any]:
+        """File units for CSV output: degrees, deg², the flags as int and as names."""
+        out: dict[str, Any] = {
+            "time": self.time,
+            "beta_deg": self.beta / DEG,
+            "beta_low90_deg": self.beta_low90 / DEG,
+            "beta_high90_deg": self.beta_high90 / DEG,
+            "variance_deg2": self.variance / DEG**2,
+            "beta_fused_deg": self.beta_fused / DEG,
+            "variance_fused_deg2": self.variance_fused / DEG**2,
+        }
+        for key in COMPONENT_KEYS:
+            value = self.components.get(key, math.nan)
+            if key.startswith("beta"):
+                out[f"{key}_deg"] = value / DEG
+            elif key == "delta_vm1":
+                out["delta_vm1_deg_s"] = value / DEG
+            else:
+                out[f"{key}_deg2"] = value / DEG**2
+        out["ml_age"] = self.ml_age
+        out["status"] = int(self.flags)
+        out["flags"] = self.flags.names()
+        return out
+
+
+ROW_COLUMNS = tuple(
+    Estimate(0.0, 0.0, 1.0, 0.0, 1.0, {}, Flag.OK).row().keys()
+)  # column order of :meth:`Estimate.row`
+
+
+# ----------------------------------------------------------------------------- backends
+class SiModel:
+    """The model with its SI conversion as one function of (x_enc, x_dec) tensors."""
+
+    def __init__(self, model) -> None:
+        self.model = model
+
+    def __call__(self, x_enc, x_dec):
+        pred = self.model.to_si(self.model({"x_enc": x_enc, "x_dec": x_dec}))
+        return (pred.beta,) if pred.variance is None else (pred.beta, pred.variance)
+
+
+def si_module(model):
+    """:class:`SiModel` as a ``torch.nn.Module`` (for tracing and ONNX export)."""
+    import torch
+
+    class _Si(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.model = model
+
+        def forward(self, x_enc, x_dec):
+            return SiModel(self.model)(x_enc, x_dec)
+
+    return _Si().eval()
+
+
+class TorchBackend:
+    """The ML model in PyTorch, batch 1: window arrays in, SI β and variance for t = L…L+F.
+
+    ``trace=True`` (default) runs a TorchScript trace of the eval graph for the static
+    window shape (one graph, no Python per layer: several times faster at batch 1, same
+    arithmetic); ``trace=False`` the module itself.
+    """
+
+    name = "torch"
+
+    def __init__(self, model, *, trace: bool = True) -> None:
+        import warnings
+
+        import torch
+
+        self._torch = torch
+        model = model.eval()
+        w = model.window
+        self.fn = si_module(model)
+        if trace:
+            example = (
+                torch.zeros(1, w.encoder_length, N_INPUTS),
+                torch.zeros(1, w.decoder_length, N_INPUTS),
+            )
+            with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
+                warnings.simplefilter("ignore")  # the tracer's notes on Python scalars
+                self.fn = torch.jit.freeze(torch.jit.trace(self.fn, example))
+
+    def __call__(self, x_enc: np.ndarray, x_dec: np.ndarray):
+        torch = self._torch
+        with torch.inference_mode():
+            out = self.fn(torch.from_numpy(x_enc)[None], torch.from_numpy(x_dec)[None])
+        beta = out[0][0].double().numpy()
+        var = out[1][0].double().numpy() if len(out) > 1 else None
+        return beta, var
+
+
+def make_backend(bundle, backend: str, onnx_dir: str | os.PathLike | None = None):
+    if backend == "torch":
+        return TorchBackend(bundle.ml_model)
+    if backend == "torch-eager":
+        return TorchBackend(bundle.ml_model, trace=False)
+    if backend == "onnx":
+        from uahl.sensor.onnx_backend import OnnxBackend
+
+        return OnnxBackend.for_bundle(bundle, onnx_dir)
+    raise ConfigError(f"unknown backend {backend!r}; known: torch, torch-eager, onnx")
+
+
+# ----------------------------------------------------------------------------- fusion
+def fusion_columns(bundle, name: str) -> tuple[str, ...]:
+    """The H columns the bundle's fusion ``name`` reads, in order.
+
+    The bundle's record (:meth:`SensorBundle.columns_of`) first, then the estimator's own
+    ``columns``; otherwise the CONTRACTS default (EF: EF_COLUMNS, others: H_COLUMNS).
+    """
+    columns_of = getattr(bundle, "columns_of", None)
+    if columns_of is not None:
+        return tuple(columns_of(name))
+    listed = getattr(bundle.fusions[name], "columns", None)
+    if listed is not None:
+        return tuple(listed)
+    return EF_COLUMNS if name.upper().startswith("EF") else H_COLUMNS
+
+
+class NumpyDeepFusion:
+    """:class:`uahl.fusion.DeepFusion`'s prediction for one row in numpy (float64).
+
+    The same layers, scaling and variance map as ``DeepFusion.predict``, without its
+    per-call input validation and torch dispatch, which cost ~10× the arithmetic of a
+    20-10 MLP on one row. Equal to it to rounding (tested through the batch reference).
+    """
+
+    def __init__(self, est) -> None:
+        from uahl.fusion import deep
+
+        self._eps, self._nu_min, self.loss = deep._EPS, deep._NU_MIN, est.loss
+        self._mean, self._scale = np.asarray(est.x_mean_), np.asarray(est.x_scale_)
+        clip = getattr(est, "clip_inputs", False)  # clipped to the fit data's range
+        self._low = np.asarray(est.x_min_) if clip else None
+        self._high = np.asarray(est.x_max_) if clip else None
+        self._y = (float(est.y_mean_), float(est.y_scale_))
+        self._net = self._layers(est.net_)
+        self._var_net = None if est.var_net_ is None else self._layers(est.var_net_)
+        self.variance_map_ = getattr(est, "variance_map_", None)
+
+    @staticmethod
+    def _layers(net) -> list[tuple[np.ndarray, np.ndarray]]:
+        import torch
+
+        layers = [m for m in net if isinstance(m, torch.nn.Linear)]
+        others = [m for m in net if not isinstance(m, torch.nn.Linear | torch.nn.ReLU)]
+        if others or len(layers) * 2 - 1 != len(net):
+            raise ConfigError("DeepFusion net is not Linear/ReLU layers; use the estimator")
+        return [(m.weight.detach().double().numpy().T.copy(),
+                 m.bias.detach().double().numpy().copy()) for m in layers]  # fmt: skip
+
+    @staticmethod
+    def _forward(layers, x: np.ndarray) -> np.ndarray:
+        for i, (w, b) in enumerate(layers):
+            x = x @ w + b
+            if i < len(layers) - 1:
+                x = np.maximum(x, 0.0)
+        return x
+
+    def predict(self, X, return_var: bool = False):
+        X = np.asarray(X, dtype=np.float64)
+        if self._low is not None:
+            X = np.clip(X, self._low, self._high)
+        xs = (X - self._mean) / self._scale
+        raw = self._forward(self._net, xs)
+        softplus = lambda v: np.logaddexp(0.0, v)  # noqa: E731
+        if self.loss == "l2":
+            var = softplus(self._forward(self._var_net, xs)[:, 0]) + self._eps
+        elif self.loss == "gaussian_nll":
+            var = softplus(raw[:, 1]) + self._eps
+        else:
+            sigma = softplus(raw[:, 1]) + self._eps
+            nu = self._nu_min + softplus(raw[:, 2])
+            var = nu / (nu - 2) * sigma**2
+        beta = self._y[0] + self._y[1] * raw[:, 0]
+        if not return_var:
+            return beta
+        var = self._y[1] ** 2 * var
+        return beta, (self.variance_map_(var) if self.variance_map_ is not None else var)
+
+
+def fast_fusion(est):
+    """The cheapest exact per-row form of a fitted fusion (DF: :class:`NumpyDeepFusion`).
+
+    The fast form is used only when it reproduces the estimator's own ``predict`` on
+    probe rows around its fit data (to 1e-9 relative); otherwise the estimator itself.
+    """
+    if type(est).__name__ != "DeepFusion" or not hasattr(est, "net_"):
+        return est
+    try:
+        fast = NumpyDeepFusion(est)
+    except (AttributeError, ConfigError):
+        return est
+    rng = np.random.default_rng(0)
+    mean, scale = np.asarray(est.x_mean_), np.asarray(est.x_scale_)
+    probe = mean + scale * rng.normal(0.0, 2.0, size=(64, mean.size))
+    want, got = est.predict(probe, return_var=True), fast.predict(probe, return_var=True)
+    same = all(np.allclose(g, w, rtol=1e-9, atol=1e-15) for g, w in zip(got, want, strict=True))
+    return fast if same else est
+
+
+def _delta_ml(variance: float) -> float:
+    """δ_ml = min(variance, 1 deg²) (SPEC), as :func:`uahl.ml.student_t.delta_ml`."""
+    return min(variance, DEG**2)
+
+
+# ----------------------------------------------------------------------------- the sensor
+@dataclass
+class _MlResult:
+    window_tick: int
+    available_tick: int
+    beta: np.ndarray
+    variance: np.ndarray | None
+    bad_rows: int
+
+
+@dataclass
+class _Channel:
+    """Pushed updates of one channel: pending (time-sorted) and the current one."""
+
+    pending: list[tuple[float, float]] = field(default_factory=list)
+    current: tuple[float, float] | None = None
+
+
+class VirtualSensor:
+    """Streaming β estimator over a sensor bundle; see the module docstring."""
+
+    def __init__(
+        self,
+        bundle,
+        *,
+        backend: str = "torch",
+        fusion: str | None = None,
+        ml_every: int = 1,
+        ml_delay: int = 0,
+        faults: FaultConfig | None = None,
+        onnx_dir: str | os.PathLike | None = None,
+        dt: float = 1.0 / SAMPLE_RATE_HZ,
+    ) -> None:
+        self.bundle = bundle
+        w = bundle.window
+        self.L, self.B, self.F = w.encoder_length, w.context_length, w.forecast_length
+        if ml_every < 1 or ml_delay < 0:
+            raise ConfigError(f"need ml_every >= 1 and ml_delay >= 0, got {ml_every}, {ml_delay}")
+        self.ml_every, self.ml_delay, self.dt = int(ml_every), int(ml_delay), float(dt)
+        self.faults = faults or FaultConfig()
+        self.fusion_name = fusion or bundle.default_fusion
+        if self.fusion_name not in bundle.fusions:
+            raise ConfigError(
+                f"unknown fusion {self.fusion_name!r}; the bundle has {sorted(bundle.fusions)}"
+            )
+        self.fusion = fast_fusion(bundle.fusions[self.fusion_name])
+        self.columns = fusion_columns(bundle, self.fusion_name)
+        self.uncertainty_key = getattr(bundle, "uncertainty_key", "delta_vm2") or "delta_vm2"
+        self.backend = make_backend(bundle, backend, onnx_dir)
+        exported = getattr(self.backend, "fusion", None)
+        if exported is not None:  # the onnx backend runs an exported DF net itself
+            self.fusion = exported(self.fusion_name, self.fusion) or self.fusion
+        self._mean = np.asarray(bundle.normalizer.input_mean, dtype=np.float64)
+        self._std = np.asarray(bundle.normalizer.input_std, dtype=np.float64)
+        self._vmm1 = Vmm1(bundle.params)
+        self.reset()
+
+    @classmethod
+    def load(
+        cls,
+        sensor_dir: str | os.PathLike,
+        backend: str = "torch",
+        fusion: str | None = None,
+        **kwargs,
+    ) -> VirtualSensor:
+        """Load a sensor bundle folder (``uahl fit`` output) and build the sensor on it."""
+        onnx_dir = kwargs.pop("onnx_dir", None)
+        if backend == "onnx" and onnx_dir is None:
+            onnx_dir = os.path.join(os.fspath(sensor_dir), "onnx")
+        return cls(load_bundle(sensor_dir), backend=backend, fusion=fusion,
+                   onnx_dir=onnx_dir, **kwargs)  # fmt: skip
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget everything: empty window, fresh filters, no pushed updates (a cold start)."""
+        self._restart()
+        self._channels: dict[str, _Channel] = {}
+        self._push_flags = Flag.OK
+        self._last_tick_time = -math.inf
+
+    def _restart(self) -> None:
+        """Empty window and fresh filters; pushed bus updates are kept (a long gap)."""
+        self._vmm2 = self.bundle.vmm2.stream()
+        self._adaptive = hasattr(self._vmm2, "delta_adaptive")
+        if self.uncertainty_key != "delta_vm2" and not self._adaptive:
+            raise ConfigError(
+                f"the bundle's fusions use {self.uncertainty_key!r}, which this version of "
+                f"uahl.physics does not compute one sample at a time"
+            )
+        self._guard = InputGuard(self.bundle.params, self.faults)
+        self._ring = np.zeros((2 * self.L, N_INPUTS), dtype=np.float32)
+        self._bad = np.zeros(self.L, dtype=bool)
+        self._pos = 0
+        self._filled = 0
+        self._tick = -1
+        self._t_last: float | None = None
+        self._t_grid = 0.0
+        self._x_dec = np.zeros((self.B + self.F + 1, N_INPUTS), dtype=np.float32)
+        self._ml: _MlResult | None = None
+        self._ml_pending: deque[_MlResult] = deque()
+        self._last_run = -(10**9)
+        self._clean_var: float | None = None
+        self._last: Estimate | None = None
+
+    @property
+    def window_full(self) -> bool:
+        return self._filled >= self.L
+
+    @property
+    def bad_rows(self) -> int:
+        """Bad rows in the current ML window."""
+        return int(self._bad.sum())
+
+    # ------------------------------------------------------------------ input parsing
+    def _row_of(self, sample) -> tuple[np.ndarray, float | None]:
+        if isinstance(sample, Mapping):
+            t = sample.get("time")
+            x = [float(sample.get(k, math.nan)) for k in INPUT_KEYS]
+            return x, (None if t is None else float(t))
+        if len(sample) != N_INPUTS:
+            raise DataError(
+                f"a sample needs {N_INPUTS} input values (SPEC order), got {len(sample)}"
+            )
+        return sample, None
+
+    # ------------------------------------------------------------------ one tick
+    def step(self, sample, t: float | None = None) -> Estimate:
+        """One 50 Hz row: a mapping (canonical keys, optional ``time``), 9 SI values in
+        SPEC order, or ``None`` for a tick without a sample (the last inputs are held)."""
+        flags = Flag.OK
+        if sample is not None:
+            x, t_sample = self._row_of(sample)
+            t = t_sample if t_sample is not None else t
+        if t is None:
+            t = 0.0 if self._t_last is None else self._t_last + self.dt
+        t = float(t)
+        ticks = 1
+        if self._t_last is not None:
+            if not math.isfinite(t) or t < self._t_last:
+                return self._repeat(Flag.OUT_OF_ORDER, t)
+            # Ticks on the nominal 50 Hz grid, so that timestamp jitter below half a tick
+            # neither looks like a gap nor like a duplicate.
+            ticks = round((t - self._t_grid) / self.dt)
+            if ticks < 1:
+                return self._repeat(Flag.DUPLICATE, t)
+            if ticks - 1 > self.faults.max_gap_ticks:
+                self._restart()
+                flags |= Flag.RESTART
+                ticks = 1
+        elif not math.isfinite(t):
+            t = 0.0
+        if self._t_last is None:
+            self._t_grid = t
+        else:  # follow a slowly drifting clock, not the jitter
+            nominal = self._t_grid + ticks * self.dt
+            self._t_grid = nominal + 0.05 * (t - nominal)
+        if sample is None:
+            row, bad = self._guard.hold(), True
+            flags |= Flag.MISSING_TICK
+        else:
+            row, guard_flags, bad = self._guard.check(x, ticks)
+            flags |= guard_flags
+        if ticks > 1:
+            self._fill_gap(row, ticks - 1)
+            flags |= Flag.GAP_FILLED
+        self._t_last = t
+        return self._advance(t, row, bad, flags)
+
+    def _fill_gap(self, row: np.ndarray, n: int) -> None:
+        """Bridge ``n`` missing ticks by linear interpolation (marked bad in the window)."""
+        prev, new = np.asarray(self._last_row), np.asarray(row)
+        for k in range(1, n + 1):
+            xi = prev + (new - prev) * (k / (n + 1))
+            self._models(xi)
+            self._push_window(xi, True)
+            self._tick += 1
+
+    def _repeat(self, flag: Flag, t: float) -> Estimate:
+        if self._last is None:  # nothing to repeat yet: an honest "know nothing" answer
+            var = math.radians(self.faults.fallback_floor_deg) ** 2 * 100
+            return Estimate(
+                t,
+                0.0,
+                var,
+                math.nan,
+                math.nan,
+                {},
+                flag | Flag.COLD_START | Flag.ML_FALLBACK | Flag.RAISED_UNCERTAINTY,
+                -1,
+                self.fusion_name,
+            )
+        return replace(self._last, flags=self._last.flags | flag)
+
+    def _models(self, row) -> dict[str, float]:
+        b1, _, d1 = self._vmm1.update(row)
+        b2, _, p = self._vmm2.update(row)
+        comps = {"beta_vm1": b1, "delta_vm1": d1, "beta_vm2": b2, "delta_vm2": p}
+        comps["delta_vm2_paper"] = p
+        if self._adaptive:  # VMM-2's onboard-only δ, updated by the same step
+            comps["delta_vm2_adaptive"] = self._vmm2.delta_adaptive
+        # H's delta_vm2 column is the δ the fusions were fitted on (as batch_estimate)
+        comps["delta_vm2"] = comps[self.uncertainty_key]
+        self._last_row = row
+        return comps
+
+    def _push_window(self, row, bad: bool) -> None:
+        # (x − mean)/std in float64, then float32: the batch windows' arithmetic exactly
+        z = ((np.asarray(row, dtype=np.float64) - self._mean) / self._std).astype(np.float32)
+        i = self._pos
+        self._ring[i] = z
+        self._ring[i + self.L] = z
+        self._bad[i] = bad
+        self._pos = (i + 1) % self.L
+        self._filled += 1
+
+    def _advance(self, t: float, row, bad: bool, flags: Flag) -> Estimate:
+        self._tick += 1
+        comps = self._models(row)
+        self._push_window(row, bad)
+        flags |= self._push_flags
+        self._push_flags = Flag.OK
+        motion = motion_state(row, self.faults)
+        flags |= motion
+        if motion & Flag.REVERSING:
+            self._bad[(self._pos - 1) % self.L] = True
+        self._run_ml()
+        ml = self._current_ml()
+        age = -1 if ml is None else self._tick - ml.window_tick
+        comps["beta_ml"] = comps["delta_ml"] = comps["variance_ml"] = math.nan
+        if ml is not None:
+            comps["beta_ml"] = float(ml.beta[age])
+            if ml.variance is not None:
+                comps["variance_ml"] = float(ml.variance[age])
+                comps["delta_ml"] = _delta_ml(comps["variance_ml"])
+            if age > 0:
+                flags |= Flag.ML_FORECAST
+        if not self.window_full:
+            flags |= Flag.COLD_START
+        comps["speed"] = float(row[signals.I_SPEEDOMETER])
+        ml_ok = (
+            ml is not None
+            and ml.bad_rows <= self.faults.max_bad_rows
+            and math.isfinite(comps["beta_ml"])
+            and not (motion & (Flag.STANDSTILL | Flag.REVERSING))
+        )
+        beta_f = var_f = math.nan
+        if ml is not None and math.isfinite(comps["beta_ml"]):
+            beta_f, var_f = self._fuse(comps)
+        if ml_ok and math.isfinite(beta_f) and math.isfinite(var_f) and var_f >= 0:
+            beta, var = beta_f, var_f
+            if flags & FAULT_FLAGS or ml.bad_rows or self.bad_rows:
+                var *= self.faults.fault_inflation
+                flags |= Flag.RAISED_UNCERTAINTY
+            else:
+                self._track_clean(var)
+        else:
+            if ml_ok:
+                flags |= Flag.FUSION_FALLBACK
+            beta, var = self._fallback(comps)
+            flags |= Flag.ML_FALLBACK | Flag.RAISED_UNCERTAINTY
+        del comps["speed"]
+        est = Estimate(t, beta, var, beta_f, var_f, comps, flags, age, self.fusion_name)
+        self._last = est
+        return est
+
+    # ------------------------------------------------------------------ ML scheduling
+    def _run_ml(self) -> None:
+        if not self.window_full or self._tick - self._last_run < self.ml_every:
+            return
+        self._last_run = self._tick
+        window = self._ring[self._pos : self._pos + self.L]
+        self._x_dec[: self.B + 1] = window[self.L - 1 - self.B :]
+        beta, var = self.backend(window, self._x_dec)
+        result = _MlResult(self._tick, self._tick + self.ml_delay, beta, var, self.bad_rows)
+        self._ml_pending.append(result)
+
+    def _current_ml(self) -> _MlResult | None:
+        while self._ml_pending and self._ml_pending[0].available_tick <= self._tick:
+            self._ml = self._ml_pending.popleft()
+        if self._ml is not None and self._tick - self._ml.window_tick > self.F:
+            return None  # stale: older than the forecast horizon
+        return self._ml
+
+    # ------------------------------------------------------------------ fusion, fallback
+    def _fuse(self, comps: dict[str, float]) -> tuple[float, float]:
+        X = np.array([[comps[c] for c in self.columns]], dtype=np.float64)
+        if not np.all(np.isfinite(X)):
+            return math.nan, math.nan
+        with np.errstate(all="ignore"):
+            beta, var = self.fusion.predict(X, return_var=True)
+        return float(np.asarray(beta).reshape(-1)[0]), float(np.asarray(var).reshape(-1)[0])
+
+    def _track_clean(self, var: float) -> None:
+        """Slow average (1 s) of the clean variance: the fallback never claims less."""
+        a = self.dt / 1.0
+        self._clean_var = var if self._clean_var is None else (1 - a) * self._clean_var + a * var
+
+    def _fallback(self, comps: dict[str, float]) -> tuple[float, float]:
+        cfg = self.faults
+        p = comps["delta_vm2"]
+        var = max(cfg.fallback_inflation * p, math.radians(cfg.fallback_floor_deg) ** 2)
+        if self._clean_var is not None:
+            var = max(var, cfg.fallback_inflation * self._clean_var)
+        beta = comps["beta_vm2"]
+        if not math.isfinite(beta):
+            beta = comps["beta_vm1"] if math.isfinite(comps["beta_vm1"]) else 0.0
+        if not math.isfinite(var):
+            var = math.radians(cfg.fallback_floor_deg) ** 2 * 100
+        return beta, var
+
+    # ------------------------------------------------------------------ asynchronous bus
+    def push(self, channel: str | int, value: float, t: float) -> None:
+        """One channel's update with its own timestamp (any order, any rate)."""
+        key = INPUT_KEYS[channel] if isinstance(channel, int) else channel
+        if key not in INPUT_KEYS:
+            raise DataError(f"unknown channel {channel!r}; known: {', '.join(INPUT_KEYS)}")
+        ch = self._channels.setdefault(key, _Channel())
+        t = float(t)
+        stamps = [p[0] for p in ch.pending]
+        if (ch.current is not None and t <= ch.current[0]) or not math.isfinite(t):
+            dup = ch.current is not None and t == ch.current[0]
+            self._push_flags |= Flag.DUPLICATE if dup else Flag.OUT_OF_ORDER
+            return
+        i = bisect.bisect_left(stamps, t)
+        if i < len(stamps) and stamps[i] == t:
+            self._push_flags |= Flag.DUPLICATE
+            return
+        if i < len(stamps):
+            self._push_flags |= Flag.OUT_OF_ORDER  # reordered, still in time: kept
+        if t <= self._last_tick_time:
+            self._push_flags |= Flag.LATE
+        ch.pending.insert(i, (t, float(value)))
+
+    def tick(self, t: float) -> Estimate:
+        """Sample the pushed channels at ``t`` (closest preceding update) and step."""
+        t = float(t)
+        x = [math.nan] * N_INPUTS
+        stale = False
+        for j, key in enumerate(INPUT_KEYS):
+            ch = self._channels.get(key)
+            if ch is None:
+                continue
+            while ch.pending and ch.pending[0][0] <= t:
+                ch.current = ch.pending.pop(0)
+            if ch.current is None:
+                continue
+            if t - ch.current[0] > self.faults.max_age_s:
+                stale = True  # NaN: the guard substitutes it
+            else:
+                x[j] = ch.current[1]
+        if stale:
+            self._push_flags |= Flag.STALE_CHANNEL
+        self._last_tick_time = max(self._last_tick_time, t)
+        return self.step(x, t)
+
+    # ------------------------------------------------------------------ whole recordings
+    def run(self, inputs: np.ndarray, time: np.ndarray) -> list[Estimate]:
+        """Every row of a recording, in order (a fresh sensor state is not implied)."""
+        x = np.asarray(inputs, dtype=np.float64)
+        return [
+            self.step(row, t) for row, t in zip(x.tolist(), np.asarray(time).tolist(), strict=True)
+        ]
+
+
+def load_bundle(sensor_dir: str | os.PathLike):
+    """The sensor bundle of a folder (:func:`uahl.sensor.load`, without the baselines)."""
+    from uahl.sensor import load
+
+    return load(sensor_dir, baselines=False)
+
+
+def estimates_to_arrays(estimates: Sequence[Estimate]) -> dict[str, np.ndarray]:
+    """Per-tick arrays (SI) of a list of estimates: beta, variance, components, flags."""
+    out: dict[str, np.ndarray] = {
+        "time": np.array([e.time for e in estimates]),
+        "beta": np.array([e.beta for e in estimates]),
+        "variance": np.array([e.variance for e in estimates]),
+        "beta_fused": np.array([e.beta_fused for e in estimates]),
+        "variance_fused": np.array([e.variance_fused for e in estimates]),
+        "flags": np.array([int(e.flags) for e in estimates], dtype=np.int64),
+        "ml_age": np.array([e.ml_age for e in estimates], dtype=np.int64),
+    }
+    for key in COMPONENT_KEYS:
+        out[key] = np.array([e.components.get(key, math.nan) for e in estimates])
+    return out
