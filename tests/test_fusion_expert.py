@@ -13,10 +13,10 @@ I = {c: i for i, c in enumerate(EF_COLUMNS)}
 
 
 def eq11_reference(row, delta_th, v_th):
-    """Eq. 11 for one row, written out as the paper prints it (δ_ml in deg² as weight)."""
+    """Eq. 11 for one row, written out (δ_ml in deg² as weight; a tie counts as uncertain)."""
     b_ml, d_ml, b_vm1, _, b_vm2, _, v = row
     d = min(d_ml / DEG**2, 1.0)
-    if d_ml <= delta_th:
+    if d_ml < delta_th:
         return b_ml
     if v <= v_th:
         return b_vm1 * d + b_ml * (1 - d)
@@ -45,6 +45,23 @@ def test_threshold_is_the_90th_percentile_of_fit_delta_ml(data):
     assert np.mean(ef.cases(X) != 3) == pytest.approx(0.10, abs=1e-3)
     assert ExpertFusion(delta_th=1e-6).fit(X, y).delta_th_ == 1e-6
     assert ExpertFusion().v_th == pytest.approx(20 / 3.6)
+
+
+def test_rows_at_the_clip_go_to_the_vmms_when_the_threshold_is_the_clip(data):
+    """δ_ml clipped at 1 deg² on over 10 % of the fit rows puts δ_th at the clip; those
+    rows must still reach the VMM lines of Eq. 11 (with weight 1: pure VMM)."""
+    (X, y, _), _ = data
+    Xc = X.copy()
+    clipped = np.arange(len(Xc)) % 5 == 0  # 20 % of the rows at the clip
+    Xc[clipped, I["delta_ml"]] = DEG**2
+    Xc[~clipped, I["delta_ml"]] = np.minimum(Xc[~clipped, I["delta_ml"]], 0.5 * DEG**2)
+    ef = ExpertFusion().fit(Xc, y)
+    assert ef.delta_th_ == DEG**2
+    assert np.all(ef.cases(Xc)[clipped] != 3) and np.all(ef.cases(Xc)[~clipped] == 3)
+    beta = ef.predict(Xc)
+    slow = Xc[:, I["speed"]] <= ef.v_th
+    np.testing.assert_array_equal(beta[clipped & slow], Xc[clipped & slow, I["beta_vm1"]])
+    np.testing.assert_array_equal(beta[clipped & ~slow], Xc[clipped & ~slow, I["beta_vm2"]])
 
 
 def test_speed_threshold_switches_vmm(data):

@@ -10,6 +10,8 @@ from pathlib import Path
 import click
 
 from uahl import signals
+from uahl.cli._options import OutPath
+from uahl.cli.vehicle_log_cmds import read_input, vehicle_log_options
 from uahl.errors import DataError
 
 _BACKEND = click.option(
@@ -66,24 +68,27 @@ def _line(row: dict, time_digits: int = 4) -> list[str]:
     "--out",
     "out_file",
     required=True,
-    type=click.Path(dir_okay=False),
+    type=OutPath("file"),
     help="CSV with one row per tick.",
 )
 @_BACKEND
 @_FUSION
 @_ONNX_DIR
 @_EVERY
-def run_cmd(sensor_dir, file, out_file, backend, fusion, onnx_dir, ml_every):
+@vehicle_log_options
+def run_cmd(
+    sensor_dir, file, out_file, backend, fusion, onnx_dir, ml_every, channel_map, dbc, gaps
+):
     """Run one recording FILE (CSV or Parquet, ReV-StED or canonical) through the sensor.
 
+    FILE may also be an MDF4/BLF/ASC vehicle log read through --map (and --dbc).
     Writes time, beta_deg, its 90 % interval, the fused and component estimates and the
     status flags for every tick; with a reference β in FILE also beta_true_deg.
     """
     from uahl.atomic import atomic_path
-    from uahl.data.io import read_recording
     from uahl.signals import DEG
 
-    rec = read_recording(file, allow_target_nan=True)
+    rec = read_input(Path(file), channel_map, dbc, gaps, allow_target_nan=True)
     sensor = _sensor(sensor_dir, backend, fusion, onnx_dir, ml_every)
     estimates = sensor.run(rec.inputs, rec.time)
     rows = [e.row() for e in estimates]
@@ -155,7 +160,7 @@ def stream_cmd(sensor_dir, backend, fusion, onnx_dir, ml_every):
     "--onnx",
     "onnx_dir",
     required=True,
-    type=click.Path(file_okay=False),
+    type=OutPath("dir"),
     help="Output folder for ml.onnx, fusion_DF.onnx and onnx.json.",
 )
 def export_cmd(sensor_dir, onnx_dir):

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from uahl.cli._options import OutPath
+
 COMMANDS: list[click.Command] = []
 MODEL_CHOICES = ("informer_star", "informer", "dnn", "ann_sse", "rann")
 BASELINES = ("dnn", "ann_sse", "rann", "informer")
@@ -17,7 +19,7 @@ BASELINES = ("dnn", "ann_sse", "rann", "informer")
 @click.option(
     "--out",
     "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
+    type=OutPath("dir"),
     required=True,
     help="Sensor folder (JSON + safetensors).",
 )
@@ -120,7 +122,7 @@ def fit(
 @click.option(
     "--report",
     "report_dir",
-    type=click.Path(file_okay=False, path_type=Path),
+    type=OutPath("dir"),
     default=Path("uahl-report"),
     show_default=True,
 )
@@ -150,7 +152,7 @@ def evaluate(sensor_dir: Path, data: Path, scenarios: str, report_dir: Path, str
 @click.option(
     "--out",
     "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
+    type=OutPath("dir"),
     default=Path("uahl-reproduce"),
     show_default=True,
 )

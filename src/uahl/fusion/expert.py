@@ -1,8 +1,10 @@
 """Expert fusion (EF), paper Eq. 11, with a variance from its components.
 
-    β_EF = β_vm1·w + β_ml·(1 − w)   if δ_ml > δ_th and v_s ≤ v_th,
-           β_vm2·w + β_ml·(1 − w)   if δ_ml > δ_th and v_s > v_th,
-           β_ml                     if δ_ml ≤ δ_th.                         (Eq. 11)
+    β_EF = β_vm1·w + β_ml·(1 − w)   if δ_ml ≥ δ_th and v_s ≤ v_th,
+           β_vm2·w + β_ml·(1 − w)   if δ_ml ≥ δ_th and v_s > v_th,
+           β_ml                     if δ_ml < δ_th.                         (Eq. 11)
+
+(The paper writes > and ≤; the tie matters only at δ_ml's clip, see ``cases``.)
 
 The paper blends with δ_ml itself, which works as a weight only in the paper's unit:
 δ_ml ≤ 1 deg² by its clip (SPEC). So w = min(δ_ml / 1 deg², 1), with δ_ml in rad².
@@ -70,7 +72,10 @@ class ExpertFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         """Which line of Eq. 11 applies per row: 1 (VMM-1 blend), 2 (VMM-2 blend), 3 (β_ml)."""
         check_is_fitted(self)
         X = validate_data(self, X, reset=False, dtype=np.float64)
-        uncertain = X[:, _I["delta_ml"]] > self.delta_th_
+        # ≥, not >: δ_ml is clipped at 1 deg² (SPEC), so when over 10 % of the fit rows sit
+        # at the clip the 90th percentile is the clip itself and a strict > never fires;
+        # at the tie the clipped (most uncertain) rows belong to the VMM lines.
+        uncertain = X[:, _I["delta_ml"]] >= self.delta_th_
         slow = X[:, _I["speed"]] <= self.v_th
         return np.where(uncertain, np.where(slow, 1, 2), 3)
 
