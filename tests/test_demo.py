@@ -64,3 +64,16 @@ def test_demo_config_rejects_bad_values(tmp_path):
         DemoConfig(out_dir=tmp_path, hours=-1.0)
     with pytest.raises(ConfigError, match="eval_stride"):
         DemoConfig(out_dir=tmp_path, eval_stride=0)
+
+
+def test_cli_defaults_are_the_demo_configs():
+    """`uahl demo`'s option defaults are DemoConfig's (the CLI keeps literals so that
+    `uahl --help` does not import torch)."""
+    from uahl.cli.demo import COMMANDS
+    from uahl.demo import DemoConfig
+
+    demo_cmd = next(c for c in COMMANDS if c.name == "demo")
+    defaults = {p.name: p.default for p in demo_cmd.params}
+    config = DemoConfig()
+    for name in ("epochs", "train_stride", "eval_stride", "seed", "workers"):
+        assert defaults[name] == getattr(config, name), name

@@ -1,14 +1,18 @@
 """The README's command walk-through runs exactly as written, line by line."""
 
+import json
 import os
 import re
 import shlex
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pandas as pd
 import pytest
+
+from uahl.data.io import read_recording
 
 README = Path(__file__).parents[1] / "README.md"
 
@@ -42,3 +46,18 @@ def test_readme_walkthrough_runs_as_written(tmp_path):
     assert {"beta_ml_deg", "delta_ml_deg2"} <= set(pred.columns)
     assert (pred["delta_ml_deg2"] <= 1.0 + 1e-9).all()
     assert (tmp_path / "h1.png").stat().st_size > 1000
+    # The sensor: a bundle of JSON + safetensors, its report, and the streaming outputs.
+    assert {p.suffix for p in (tmp_path / "sensor").rglob("*") if p.is_file()} <= {
+        ".json", ".safetensors", ".onnx"}
+    tables = json.loads((tmp_path / "report" / "tables.json").read_text())
+    assert {"UAHL-EF", "UAHL-DF", "UAHL-GF", "VMM-1", "VMM-2"} <= set(tables["table1"])
+    run = pd.read_csv(tmp_path / "run.csv")
+    assert len(run) == len(original) and run["beta_deg"].notna().all()
+    assert (run["beta_low90_deg"] <= run["beta_deg"]).all()
+    assert (run["beta_deg"] <= run["beta_high90_deg"]).all()
+    onnx = pd.read_csv(tmp_path / "run_onnx.csv")
+    assert onnx["beta_deg"].notna().all() and len(onnx) == len(back)
+    # Vehicle logs: the guessed map finds the yaw rate's clockwise sign, the log converts.
+    assert tomllib.loads((tmp_path / "car.toml").read_text())["signals"]["yaw_rate"]["sign"] == -1
+    assert len(read_recording(tmp_path / "drive.parquet")) == 1499
+    assert pd.read_csv(tmp_path / "drive_beta.csv")["beta_deg"].notna().all()

@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-import torch
 
 from sensor_helpers import clean_recording, make_bundle
 from uahl.physics.params import VehicleParams
@@ -35,12 +34,7 @@ N = 360
 A = 120  # first faulty row
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")

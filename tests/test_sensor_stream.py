@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-import torch
 
 from sensor_helpers import batch_reference, clean_recording, make_bundle, sample_dir
 from uahl.data.io import read_recording
@@ -20,12 +19,7 @@ KEYS = ("beta", "variance", "beta_ml", "delta_ml", "variance_ml", "beta_vm1", "d
         "beta_vm2", "delta_vm2")  # fmt: skip
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")

@@ -38,13 +38,13 @@ class DemoConfig(Config):
     workers: int = 2
     model: str = "informer_star"
     ml_preset: str = "compact"
-    epochs: int | None = 1
+    epochs: int | None = 3
     """Epochs of every ML model (None: the preset's)."""
-    train_stride: int | None = 100
+    train_stride: int | None = 25
     """Every how many training windows (None: the preset's)."""
     baselines: tuple[str, ...] = ("dnn", "ann_sse", "rann", "informer")
     fusion_stride: int = 4
-    eval_stride: int = 10
+    eval_stride: int = 5
     resume: bool = False
     progress: bool = True
 

@@ -33,21 +33,21 @@ COMMANDS: list[click.Command] = []
 @click.option(
     "--epochs",
     type=click.IntRange(1),
-    default=1,
+    default=3,  # = uahl.demo.DemoConfig.epochs (imported lazily: it pulls in torch)
     show_default=True,
     help="Epochs of every ML model (one budget for Table 1).",
 )
 @click.option(
     "--train-stride",
     type=click.IntRange(1),
-    default=100,
+    default=25,  # = DemoConfig.train_stride
     show_default=True,
     help="Every N-th training window, for every ML model.",
 )
 @click.option(
     "--eval-stride",
     type=click.IntRange(1),
-    default=10,
+    default=5,  # = DemoConfig.eval_stride
     show_default=True,
     help="Score every N-th test window.",
 )

@@ -71,6 +71,10 @@ class BatchSource(Protocol):
     def get_batch(self, indices: Any) -> dict[str, Tensor]: ...
 
 
+COMPACT_MIN_LR = 1e-3
+"""The compact preset's smallest learning rate (see TrainConfig.preset)."""
+
+
 @dataclass(frozen=True)
 class TrainConfig(Config):
     """Optimisation settings; defaults are the paper's ("Implementation details")."""
@@ -105,8 +109,10 @@ class TrainConfig(Config):
     @classmethod
     def preset(cls, name: str, model_config: WindowSpec, **overrides: Any) -> TrainConfig:
         """``paper``: the model config's lr/batch/epochs on every window. ``compact``:
-        every 50th training window (20th validation window), at most 5 epochs, patience 2
-        — a few minutes per model on one CPU core for the 5 h default benchmark."""
+        every 50th training window (20th validation window), at most 5 epochs, patience 2,
+        lr at least 1e-3 — a few minutes per model on one CPU core for the 5 h default
+        benchmark. The paper's lr 1e-4 is for its 20 epochs on every window; within a CPU
+        budget it barely moves Informer* (docs/ml.md, "Training budget and loss")."""
         base = {
             "learning_rate": getattr(model_config, "learning_rate", 1e-4),
             "batch_size": getattr(model_config, "batch_size", 128),
@@ -117,6 +123,7 @@ class TrainConfig(Config):
         elif name == "compact":
             extra = {
                 "epochs": min(base["epochs"], 5),
+                "learning_rate": max(base["learning_rate"], COMPACT_MIN_LR),
                 "patience": 2,
                 "train_stride": 50,
                 "val_stride": 20,
