@@ -39,7 +39,7 @@ def normalizer(recordings):
 
 
 def _reference_window(rec: Recording, row_t: int, norm: Normalizer):
-    """Independent implementation of the SPEC convention with plain slicing."""
+    """Independent implementation of docs/conventions.md's windows with plain slicing."""
     enc = norm.transform_inputs(rec.inputs[row_t - L + 1 : row_t + 1])
     dec = norm.transform_inputs(rec.inputs[row_t - B : row_t + F + 1]).copy()
     dec[B + 1 :] = 0.0

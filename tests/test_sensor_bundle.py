@@ -56,7 +56,7 @@ def test_batch_estimate_covers_every_sample_from_L_minus_1(tiny):
     assert np.all(est["variance"][L - 1 :] > 0)
     np.testing.assert_array_equal(est["beta"], est["beta_DF"])
     np.testing.assert_array_equal(batch_estimate(bundle, rec, fusion="GF")["beta"], est["beta_GF"])
-    # δ_ml is the clipped variance (SPEC: min(ν/(ν−2)σ², 1 deg²)).
+    # δ_ml is the clipped variance (docs/conventions.md: min(ν/(ν−2)σ², 1 deg²)).
     ok = np.isfinite(est["delta_ml"])
     np.testing.assert_allclose(est["delta_ml"][ok],
                                np.minimum(est["variance_ml"][ok], np.radians(1.0) ** 2),

@@ -17,7 +17,8 @@ from scipy import stats
 
 RAD2DEG = 180.0 / math.pi
 
-#: Table 2 thresholds: speedometer 20 km/h and |a_y| 3 m/s^2 (paper, SPEC "Evaluation").
+#: Table 2 thresholds: speedometer 20 km/h and |a_y| 3 m/s^2
+#: (paper; docs/conventions.md, "Evaluation").
 SPEED_THRESHOLD = 20.0 / 3.6
 LAT_ACC_THRESHOLD = 3.0
 

@@ -3,8 +3,8 @@
 Every other module refers to channels through this one. Inside the package all values are
 SI in ISO 8855 axes (x forward, y left, angles and yaw rate positive to the left). The
 ReV-StED files use deg, deg/s, km/h and a lateral acceleration of the opposite sign
-(``LatAcc_obd`` is negative in a left turn, SPEC "Signals and conventions"); conversion
-happens here and only here.
+(``LatAcc_obd`` is negative in a left turn, docs/conventions.md, "Signals and
+conventions"); conversion happens here and only here.
 """
 
 from __future__ import annotations
@@ -110,7 +110,7 @@ BRAKE_PRESSURE = Channel(
     file_unit="as recorded (documented kPa)",
     revsted_names=("brake_pressure_obd",),
     to_si=1.0,
-    description="brake pressure, passed through unscaled (SPEC)",
+    description="brake pressure, passed through unscaled (docs/conventions.md)",
     plausible_si=(-5.0, 25000.0),
 )
 
@@ -147,7 +147,7 @@ SIDESLIP = Channel(
     plausible_si=(-60 * DEG, 60 * DEG),
 )
 
-#: The input vector x_t in SPEC order (paper Eq. 15). Column j of every input array.
+#: The input vector x_t in Eq. 15 order (paper Eq. 15). Column j of every input array.
 INPUT_CHANNELS: tuple[Channel, ...] = (
     SPEEDOMETER,
     STEERING_WHEEL_ANGLE,

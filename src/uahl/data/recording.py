@@ -47,7 +47,7 @@ class Scenario:
 
 @dataclass
 class Recording:
-    """One recording: time, the 9 onboard inputs (SPEC order), the target when present.
+    """One recording: time, the 9 onboard inputs (Eq. 15 order), the target when present.
 
     ``inputs[:, j]`` is channel ``signals.INPUT_CHANNELS[j]``; ``target`` is β at the CoG in
     rad or ``None`` for a vehicle without a reference sensor. ``scenarios`` cover the rows

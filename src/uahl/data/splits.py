@@ -1,4 +1,4 @@
-"""Scenario-level train / validation / test split (paper "Dataset"; SPEC "Splits").
+"""Scenario-level train / validation / test split (paper "Dataset"; docs/conventions.md, "Splits").
 
 Whole scenarios go to train / validation / test in 70 : 10 : 20 **by duration**,
 stratified by maneuver and seeded. The validation scenarios are split again by scenario
@@ -189,7 +189,9 @@ def split_scenarios(
     seed: int = 0,
     fusion_fit_fraction: float = 0.5,
 ) -> SplitManifest:
-    """Scenario-level split by duration, stratified by maneuver, seeded (SPEC "Splits")."""
+    """Scenario-level split by duration, stratified by maneuver, seeded.
+
+    See docs/conventions.md, "Splits"."""
     if len(fractions) != 3 or any(f < 0 for f in fractions) or abs(sum(fractions) - 1) > 1e-9:
         raise ConfigError(f"fractions must be three non-negative numbers summing to 1: {fractions}")
     if not 0 < fusion_fit_fraction < 1:

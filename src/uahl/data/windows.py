@@ -1,4 +1,6 @@
-"""Training windows for the sequence models (SPEC "Signals and conventions", "Splits").
+"""Training windows for the sequence models.
+
+See docs/conventions.md, "Signals and conventions" and "Splits".
 
 Convention, with encoder length L, decoder context B (< L) and forecast F, for a window
 starting at row ``s`` of a scenario (t = 1 ... L are rows s ... s+L-1, so t = L is row

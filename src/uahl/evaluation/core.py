@@ -1,4 +1,6 @@
-"""One evaluator: every estimator scored on the same windows at t = L (SPEC "Evaluation").
+"""One evaluator: every estimator scored on the same windows at t = L.
+
+See docs/conventions.md, "Evaluation".
 
 :func:`window_set` lists the windows of a set of recordings exactly as
 :class:`uahl.data.windows.WindowDataset` does (one per start, every ``stride``-th, none

@@ -1,8 +1,9 @@
 """Deep fusion (DF), paper Eq. 12: β_DF = f_DF(h), an MLP 6 → 20 → 10 → 1 with ReLU.
 
-Training as SPEC: L2 loss (Eq. 12a), Adam lr 1e-3, batch 1000, 100 epochs, inputs
-standardised on the fit data. The target is standardised too (an affine change of unit
-that leaves the L2 minimiser unchanged and keeps Adam's steps well scaled for β in rad).
+Training as docs/conventions.md, "Fusion": L2 loss (Eq. 12a), Adam lr 1e-3, batch 1000,
+100 epochs, inputs standardised on the fit data. The target is standardised too (an affine
+change of unit that leaves the L2 minimiser unchanged and keeps Adam's steps well scaled
+for β in rad).
 
 torch rather than scikit-learn's MLPRegressor: one training loop serves the paper's L2
 net and the NLL variants (``loss="gaussian_nll"`` / ``"student_t_nll"``, whose last layer

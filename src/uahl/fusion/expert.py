@@ -7,7 +7,7 @@
 (The paper writes > and ≤; the tie matters only at δ_ml's clip, see ``cases``.)
 
 The paper blends with δ_ml itself, which works as a weight only in the paper's unit:
-δ_ml ≤ 1 deg² by its clip (SPEC). So w = min(δ_ml / 1 deg², 1), with δ_ml in rad².
+δ_ml ≤ 1 deg² by its clip (docs/conventions.md). So w = min(δ_ml / 1 deg², 1), with δ_ml in rad².
 δ_th is the 90th percentile of δ_ml on the fit data (the validation scenarios' fusion_fit
 part) unless given; v_th = 20 km/h on the speedometer.
 
@@ -29,7 +29,7 @@ from uahl.fusion.calibration import VarianceMap, VarianceMixin
 from uahl.fusion.columns import EF_COLUMNS
 from uahl.signals import DEG
 
-V_TH = 20.0 / 3.6  # 20 km/h in m/s (paper, SPEC)
+V_TH = 20.0 / 3.6  # 20 km/h in m/s (paper; docs/conventions.md)
 _I = {c: i for i, c in enumerate(EF_COLUMNS)}
 _COMPONENTS = ("ml", "vm1", "vm2")
 
@@ -72,9 +72,9 @@ class ExpertFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         """Which line of Eq. 11 applies per row: 1 (VMM-1 blend), 2 (VMM-2 blend), 3 (β_ml)."""
         check_is_fitted(self)
         X = validate_data(self, X, reset=False, dtype=np.float64)
-        # ≥, not >: δ_ml is clipped at 1 deg² (SPEC), so when over 10 % of the fit rows sit
-        # at the clip the 90th percentile is the clip itself and a strict > never fires;
-        # at the tie the clipped (most uncertain) rows belong to the VMM lines.
+        # ≥, not >: δ_ml is clipped at 1 deg² (docs/conventions.md), so when over 10 % of
+        # the fit rows sit at the clip, the 90th percentile is the clip itself and a strict
+        # > never fires; at the tie the clipped (most uncertain) rows go to the VMM lines.
         uncertain = X[:, _I["delta_ml"]] >= self.delta_th_
         slow = X[:, _I["speed"]] <= self.v_th
         return np.where(uncertain, np.where(slow, 1, 2), 3)

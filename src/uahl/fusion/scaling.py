@@ -1,4 +1,6 @@
-"""Standardisation of the fusion inputs and target on the fit data (SPEC: DF, and GF).
+"""Standardisation of the fusion inputs and target on the fit data.
+
+DF and GF standardise on fusion_fit (docs/conventions.md, "Fusion").
 
 Each column of X is centred and scaled by its fit-data mean and standard deviation
 (a constant column keeps scale 1), and so is y. With ``clip_inputs`` (the default of DF

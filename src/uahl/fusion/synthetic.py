@@ -3,7 +3,7 @@
 Truth β ~ N(0, (2°)²). Each component is the truth plus Gaussian noise whose standard
 deviation its δ states (heteroscedastic, known):
 
-* ML: σ_ml = 0.15°·e^{0.8 g}; δ_ml = min(σ_ml², 1 deg²) (the clip of SPEC);
+* ML: σ_ml = 0.15°·e^{0.8 g}; δ_ml = min(σ_ml², 1 deg²) (the clip of docs/conventions.md);
 * VMM-1: δ_vm1 = 0.002·e^{g} rad/s, σ_vm1 = 0.05° + 0.25°·δ_vm1/0.002 (Hypothesis 1:
   the β error grows with the yaw-rate residual), doubled above 20 km/h where the
   kinematic model fails;

@@ -1,6 +1,6 @@
 """``uahl fit``: data → split → vehicle → VMM-2 → ML → D_f → EF, DF, GF → a sensor folder.
 
-Steps (SPEC "Splits", "Fusion"):
+Steps (docs/conventions.md, "Splits", "Fusion"):
 
 1. Scenario split 70:10:20 (seeded), the validation scenarios split again into
    fusion-fit / fusion-check (:func:`uahl.data.splits.split_fusion`).
@@ -82,7 +82,8 @@ class FitConfig(Config):
     baselines: tuple[str, ...] = ()
     """Registry names of baselines to train with the same budget (Table 1)."""
     split_fractions: tuple[float, float, float] = (0.7, 0.1, 0.2)
-    """Train / validation / test shares by duration when no split is given (SPEC: 70:10:20)."""
+    """Train / validation / test shares by duration when no split is given (70:10:20,
+    docs/conventions.md)."""
     fusion_stride: int = 1
     """Every how many windows of fusion-fit / fusion-check enter D_f."""
     uncertainty_key: str = "delta_vm2"

@@ -8,7 +8,7 @@ time with the same arithmetic as the batch evaluation
   carry their state from tick to tick;
 * the ML model sees the last L normalised rows (a ring buffer written twice, so that the
   window is always one contiguous slice without copying), the decoder its last B+1 rows
-  followed by F zero rows (SPEC windows);
+  followed by F zero rows (docs/conventions.md, windows);
 * the fusion gets the row h = [β_ml, δ_ml, β_vm1, δ_vm1, β_vm2, δ_vm2 (, v_s)] of the tick.
 
 Latency compensation (the paper's rolling forecast): the model predicts t = L … L+F.
@@ -299,7 +299,7 @@ def fast_fusion(est):
 
 
 def _delta_ml(variance: float) -> float:
-    """δ_ml = min(variance, 1 deg²) (SPEC), as :func:`uahl.ml.student_t.delta_ml`."""
+    """δ_ml = min(variance, 1 deg²) (docs/conventions.md), as :func:`uahl.ml.student_t.delta_ml`."""
     return min(variance, DEG**2)
 
 
@@ -424,14 +424,14 @@ class VirtualSensor:
             return x, (None if t is None else float(t))
         if len(sample) != N_INPUTS:
             raise DataError(
-                f"a sample needs {N_INPUTS} input values (SPEC order), got {len(sample)}"
+                f"a sample needs {N_INPUTS} input values (Eq. 15 order), got {len(sample)}"
             )
         return sample, None
 
     # ------------------------------------------------------------------ one tick
     def step(self, sample, t: float | None = None) -> Estimate:
         """One 50 Hz row: a mapping (canonical keys, optional ``time``), 9 SI values in
-        SPEC order, or ``None`` for a tick without a sample (the last inputs are held)."""
+        Eq. 15 order, or ``None`` for a tick without a sample (the last inputs are held)."""
         flags = Flag.OK
         if sample is not None:
             x, t_sample = self._row_of(sample)

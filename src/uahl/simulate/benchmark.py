@@ -46,7 +46,7 @@ TRUTH_PREFIX = "sim_"
 
 @dataclass
 class SimulatedScenario:
-    """One scenario after the sensors: inputs (SI, SPEC order), reference β, truth."""
+    """One scenario after the sensors: inputs (SI, Eq. 15 order), reference β, truth."""
 
     spec: ScenarioSpec
     inputs: np.ndarray

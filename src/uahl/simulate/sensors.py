@@ -148,7 +148,7 @@ def apply_can_sensors(
     rng: np.random.Generator,
     row_dt: float,
 ) -> np.ndarray:
-    """The 9 onboard inputs (SPEC order, SI) from the clean per-row message values."""
+    """The 9 onboard inputs (Eq. 15 order, SI) from the clean per-row message values."""
     n = len(true_speed)
     g = {name: i for i, name in enumerate(CAN_GROUPS)}
     idx = timing.message_index
