@@ -307,6 +307,128 @@ def fit_fusions(
 # ------------------------------------------------------------------ the whole fit
 
 
+class _Stopwatch:
+    """Wall time of each named stage, into ``FitReport.timings_s``."""
+
+    def __init__(self, report: FitReport) -> None:
+        self.report, self.clock = report, time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.report.timings_s[name] = round(now - self.clock, 2)
+        self.clock = now
+
+
+def _checked_split(recordings, split, config: FitConfig, echo) -> SplitManifest:
+    """The given split, or a seeded one; it must have fusion-fit and fusion-check parts."""
+    split = split or split_scenarios(
+        recordings, fractions=tuple(config.split_fractions), seed=config.seed
+    )
+    if not split.fusion_fit or not split.fusion_check:
+        raise DataError(
+            "the split has no fusion-fit or no fusion-check scenarios (more validation "
+            "scenarios are needed to fit the fusions)"
+        )
+    echo(f"  split: {len(split.train)} train / {len(split.validation)} validation "
+         f"({len(split.fusion_fit)} fusion-fit, {len(split.fusion_check)} fusion-check) / "
+         f"{len(split.test)} test scenarios")  # fmt: skip
+    return split
+
+
+def _identify_and_fit_vmm2(recordings, split, report: FitReport, echo):
+    """Vehicle parameters from the train scenarios, VMM-2's noise from train/validation."""
+    from uahl.physics.identification import identify
+    from uahl.physics.noise import fit_vmm2
+    from uahl.physics.params import VehicleParams
+
+    train_recs = scenarios_of(recordings, split.train)
+    ident = identify(train_recs, VehicleParams())
+    vfit = fit_vmm2(ident.params, train_recs, scenarios_of(recordings, split.validation))
+    report.choices["vmm2_measurement"] = vfit.model.noise.procedure.get("measurement_choice")
+    report.choices["identified"] = {
+        e.name: [e.value, e.low, e.high] for e in ident.estimates.values()
+    }
+    echo("  identified " + ", ".join(f"{e.name} {e.value:.4g}" for e in ident.estimates.values()))
+    return ident.params, vfit.model
+
+
+def _train_ml_component(recordings, split, work_dir, config: FitConfig, report, resume, echo):
+    """The sensor's ML model, with a Student-t head (the fusion needs δ_ml)."""
+    echo(f"  training {config.ml_model} ({config.preset} preset) ...")
+    model, normalizer, info = train_model(
+        config.ml_model, recordings, split, work_dir, config, output="student_t"
+        if config.ml_model != "informer_star" else None, resume=resume,
+    )  # fmt: skip
+    if model.output != "student_t":
+        raise ConfigError(f"the sensor's ML model needs a Student-t head; {config.ml_model} has "
+                          f"output={model.output!r}")  # fmt: skip
+    report.training[ml_display_name(config.ml_model)] = info
+    return model, normalizer, info
+
+
+def _train_baselines(recordings, split, work_dir, config: FitConfig, report, resume, echo,
+                     stopwatch: _Stopwatch) -> dict:  # fmt: skip
+    """Table 1's baselines, each on the ML component's budget."""
+    baselines = {}
+    for name in config.baselines:
+        echo(f"  training baseline {name} (same budget) ...")
+        b_model, b_norm, b_info = train_model(name, recordings, split, work_dir, config,
+                                              resume=resume)  # fmt: skip
+        display = DISPLAY_NAMES[name]
+        baselines[display] = Baseline(name, b_model, b_norm)
+        report.training[display] = b_info
+        stopwatch.lap(f"train_{name}")
+    return baselines
+
+
+def _uncertainty_key(bundle: SensorBundle, probe_recs, requested: str) -> tuple[str, bool]:
+    """Which VMM-2 δ the fusions see ("auto": the adaptive one where VMM-2 gives it)."""
+    has_adaptive = "delta_vm2_adaptive" in vmm_estimates(bundle, probe_recs[:1])[0]
+    if requested == "auto":
+        return ("delta_vm2_adaptive" if has_adaptive else "delta_vm2"), has_adaptive
+    if requested == "delta_vm2_adaptive" and not has_adaptive:
+        raise ConfigError("uncertainty_key 'delta_vm2_adaptive': VMM-2 gives no adaptive δ")
+    return requested, has_adaptive
+
+
+def _fit_bundle_fusions(bundle, recordings, split, config: FitConfig, report, echo,
+                        stopwatch: _Stopwatch) -> None:  # fmt: skip
+    """D_f on fusion-fit / fusion-check, then EF, DF, GF and their variants."""
+    echo("  building the fusion dataset D_f (fusion-fit / fusion-check) ...")
+    fit_recs = scenarios_of(recordings, split.fusion_fit)
+    check_recs = scenarios_of(recordings, split.fusion_check)
+    key, has_adaptive = _uncertainty_key(bundle, fit_recs, config.uncertainty_key)
+    bundle.uncertainty_key = key
+    d_fit = fusion_data(bundle, fit_recs, stride=config.fusion_stride)
+    d_check = fusion_data(bundle, check_recs, stride=config.fusion_stride)
+    report.fusion_data = {"fusion_fit_windows": len(d_fit), "fusion_check_windows": len(d_check)}
+    stopwatch.lap("fusion_data")
+
+    echo(f"  fitting EF, DF, GF on {len(d_fit)} windows, checking on {len(d_check)} ...")
+    other = None
+    if has_adaptive:
+        other = "delta_vm2_paper" if key == "delta_vm2_adaptive" else "delta_vm2_adaptive"
+    fusions, columns, choices = fit_fusions(d_fit, d_check, config, other_delta=other)
+    bundle.fusions, bundle.fusion_columns = fusions, columns
+    report.choices.update(choices)
+    stopwatch.lap("fit_fusions")
+
+
+def _manifest(bundle: SensorBundle, recordings, config: FitConfig, report: FitReport) -> dict:
+    return {
+        "config": config.to_dict(),
+        "seed": config.seed,
+        "data_fingerprint": fingerprint(recordings),
+        "n_recordings": len(recordings),
+        "uncertainty_key": bundle.uncertainty_key,
+        "training": report.training,
+        "training_budget": report.budget,
+        "fusion_data": report.fusion_data,
+        "choices": _jsonable(report.choices),
+        "timings_s": report.timings_s,
+    }
+
+
 def fit_sensor(
     recordings: Sequence[Recording],
     out_dir: str | Path,
@@ -322,123 +444,45 @@ def fit_sensor(
     ``work_dir`` (default: ``OUT_DIR-training`` beside it) keeps the training folders,
     so that a rerun with ``resume=True`` continues an interrupted training.
     """
-    from uahl.physics.identification import identify
-    from uahl.physics.noise import fit_vmm2
-    from uahl.physics.params import VehicleParams
-
     config = config or FitConfig()
     out_dir = Path(out_dir)
     work_dir = Path(work_dir) if work_dir is not None else out_dir.with_name(
         out_dir.name + "-training")  # fmt: skip
     report = FitReport()
-    clock = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        report.timings_s[name] = round(now - clock, 2)
-        clock = now
-
+    stopwatch = _Stopwatch(report)
     recordings = list(recordings)
-    split = split or split_scenarios(
-        recordings, fractions=tuple(config.split_fractions), seed=config.seed
+    split = _checked_split(recordings, split, config, echo)
+
+    params, vmm2 = _identify_and_fit_vmm2(recordings, split, report, echo)
+    stopwatch.lap("identify+fit_vmm2")
+    model, normalizer, info = _train_ml_component(
+        recordings, split, work_dir, config, report, resume, echo
     )
-    if not split.fusion_fit or not split.fusion_check:
-        raise DataError(
-            "the split has no fusion-fit or no fusion-check scenarios (more validation "
-            "scenarios are needed to fit the fusions)"
-        )
-    train_recs = scenarios_of(recordings, split.train)
-    val_recs = scenarios_of(recordings, split.validation)
-    echo(f"  split: {len(split.train)} train / {len(split.validation)} validation "
-         f"({len(split.fusion_fit)} fusion-fit, {len(split.fusion_check)} fusion-check) / "
-         f"{len(split.test)} test scenarios")  # fmt: skip
-
-    ident = identify(train_recs, VehicleParams())
-    vfit = fit_vmm2(ident.params, train_recs, val_recs)
-    report.choices["vmm2_measurement"] = vfit.model.noise.procedure.get("measurement_choice")
-    report.choices["identified"] = {
-        e.name: [e.value, e.low, e.high] for e in ident.estimates.values()
-    }
-    echo("  identified " + ", ".join(f"{e.name} {e.value:.4g}" for e in ident.estimates.values()))
-    lap("identify+fit_vmm2")
-
-    echo(f"  training {config.ml_model} ({config.preset} preset) ...")
-    model, normalizer, info = train_model(
-        config.ml_model, recordings, split, work_dir, config, output="student_t"
-        if config.ml_model != "informer_star" else None, resume=resume,
-    )  # fmt: skip
-    if model.output != "student_t":
-        raise ConfigError(f"the sensor's ML model needs a Student-t head; {config.ml_model} has "
-                          f"output={model.output!r}")  # fmt: skip
-    report.training[ml_display_name(config.ml_model)] = info
-    lap("train_ml")
-
-    baselines = {}
-    for name in config.baselines:
-        echo(f"  training baseline {name} (same budget) ...")
-        b_model, b_norm, b_info = train_model(name, recordings, split, work_dir, config,
-                                              resume=resume)  # fmt: skip
-        display = DISPLAY_NAMES[name]
-        baselines[display] = Baseline(name, b_model, b_norm)
-        report.training[display] = b_info
-        lap(f"train_{name}")
-
+    stopwatch.lap("train_ml")
+    baselines = _train_baselines(
+        recordings, split, work_dir, config, report, resume, echo, stopwatch
+    )
     bundle = SensorBundle(
         ml_name=config.ml_model,
         ml_model=model,
         ml_config=model.config,
         normalizer=normalizer,
         window=model.window,
-        params=ident.params,
-        vmm2=vfit.model,
+        params=params,
+        vmm2=vmm2,
         fusions={},
         default_fusion=config.default_fusion,
         baselines=baselines,
     )
-    echo("  building the fusion dataset D_f (fusion-fit / fusion-check) ...")
-    fit_recs = scenarios_of(recordings, split.fusion_fit)
-    check_recs = scenarios_of(recordings, split.fusion_check)
-    probe = vmm_estimates(bundle, fit_recs[:1])[0]
-    has_adaptive = "delta_vm2_adaptive" in probe
-    key = config.uncertainty_key
-    if key == "auto":
-        key = "delta_vm2_adaptive" if has_adaptive else "delta_vm2"
-    elif key == "delta_vm2_adaptive" and not has_adaptive:
-        raise ConfigError("uncertainty_key 'delta_vm2_adaptive': VMM-2 gives no adaptive δ")
-    bundle.uncertainty_key = key
-    d_fit = fusion_data(bundle, fit_recs, stride=config.fusion_stride)
-    d_check = fusion_data(bundle, check_recs, stride=config.fusion_stride)
-    report.fusion_data = {"fusion_fit_windows": len(d_fit), "fusion_check_windows": len(d_check)}
-    lap("fusion_data")
-
-    echo(f"  fitting EF, DF, GF on {len(d_fit)} windows, checking on {len(d_check)} ...")
-    other = None
-    if has_adaptive:
-        other = "delta_vm2_paper" if key == "delta_vm2_adaptive" else "delta_vm2_adaptive"
-    fusions, columns, choices = fit_fusions(d_fit, d_check, config, other_delta=other)
-    bundle.fusions, bundle.fusion_columns = fusions, columns
-    report.choices.update(choices)
-    lap("fit_fusions")
+    _fit_bundle_fusions(bundle, recordings, split, config, report, echo, stopwatch)
 
     report.budget = {k: v for k, v in info.items() if k in (
         "train_windows", "validation_windows", "train_stride", "epochs_max", "patience",
         "batch_size")}  # fmt: skip
-    bundle.manifest = {
-        "config": config.to_dict(),
-        "seed": config.seed,
-        "data_fingerprint": fingerprint(recordings),
-        "n_recordings": len(recordings),
-        "uncertainty_key": key,
-        "training": report.training,
-        "training_budget": report.budget,
-        "fusion_data": report.fusion_data,
-        "choices": _jsonable(report.choices),
-        "timings_s": report.timings_s,
-    }
+    bundle.manifest = _manifest(bundle, recordings, config, report)
     save(bundle, out_dir)
     write_split(out_dir / "split.json", split)
-    lap("save")
+    stopwatch.lap("save")
     bundle.manifest["timings_s"] = report.timings_s
     return bundle, report
 
