@@ -13,6 +13,7 @@ import torch.multiprocessing as mp
 
 from uahl.data.synthetic import synthetic_recording
 from uahl.data.windows import Normalizer, WindowDataset
+from uahl.errors import DataError
 from uahl.ml import checkpoint as ckpt
 from uahl.ml.registry import make_config
 from uahl.ml.trainer import LOG_COLUMNS, TrainConfig, train
@@ -142,11 +143,11 @@ def test_checkpoint_files_load_without_pickle(tmp_path, monkeypatch):
     assert float(model.target_scale) == pytest.approx(norm.target_std)
     # A file that is not safetensors is refused instead of being unpickled.
     (out / "model.safetensors").write_bytes(b"\x80\x04not a safetensors file")
-    with pytest.raises(Exception):  # noqa: B017 (safetensors raises its own error type)
+    with pytest.raises(DataError, match="not a readable safetensors file"):
         ckpt.load_model(out)
     marker = tmp_path / "unpickled"
     (out / "model.safetensors").write_bytes(pickle.dumps(_Payload(marker)))
-    with pytest.raises(Exception):  # noqa: B017
+    with pytest.raises(DataError, match="not a readable safetensors file"):
         ckpt.load_model(out)
     assert not marker.exists()
 

@@ -13,6 +13,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+from safetensors import SafetensorError
 from safetensors.numpy import load_file, save_file
 
 import uahl
@@ -73,7 +74,7 @@ def load_fusion(path_stem: str | os.PathLike):
         raise DataError(f"unknown fusion class {doc.get('class')!r}", file=str(json_path))
     try:
         arrays = load_file(str(st_path))
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, SafetensorError) as exc:
         raise DataError(f"cannot read fusion arrays: {exc}", file=str(st_path)) from exc
     arrays.pop(_PLACEHOLDER, None)
     return cls.from_state(doc["meta"], arrays)
