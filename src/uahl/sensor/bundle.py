@@ -44,7 +44,7 @@ from uahl.signals import IDX
 BUNDLE_FORMAT = "uahl-sensor/1"
 MANIFEST_FILE = "manifest.json"
 
-#: Columns of the fusion input matrix H (CONTRACTS; uahl.fusion.H_COLUMNS).
+#: Columns of the fusion input matrix H (uahl.fusion.H_COLUMNS).
 H_COLUMNS = ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2")
 EF_COLUMNS = (*H_COLUMNS, "speed")
 

@@ -205,7 +205,7 @@ def fusion_columns(bundle, name: str) -> tuple[str, ...]:
     """The H columns the bundle's fusion ``name`` reads, in order.
 
     The bundle's record (:meth:`SensorBundle.columns_of`) first, then the estimator's own
-    ``columns``; otherwise the CONTRACTS default (EF: EF_COLUMNS, others: H_COLUMNS).
+    ``columns``; otherwise the default (EF: EF_COLUMNS, others: H_COLUMNS).
     """
     columns_of = getattr(bundle, "columns_of", None)
     if columns_of is not None:
