@@ -13,16 +13,18 @@ vehicle) and brake pressure.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
+from uahl.config import Config, Constraints, Interval, positive
 from uahl.signals import DEG, G
 from uahl.simulate.config import SimVehicle
 
 
 @dataclass(frozen=True)
-class DriverProfile:
+class DriverProfile(Config):
     """One test driver. ``aggressiveness`` is the share of μ g the driver aims for."""
 
     name: str
@@ -42,16 +44,13 @@ class DriverProfile:
     steering_noise: float
     """σ of the driver's slow steering wander, rad at the steering wheel."""
 
-    def __post_init__(self) -> None:
-        for name in ("aggressiveness", "preview_time", "min_preview", "steer_rate_limit",
-                     "speed_gain", "max_decel"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"DriverProfile.{name} must be positive")
-        if not 0 <= self.reaction_delay <= 0.5:
-            raise ValueError("DriverProfile.reaction_delay must lie in [0, 0.5] s")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+    _constraints: ClassVar[Constraints] = {
+        "name": [str],
+        **{name: [positive()] for name in ("aggressiveness", "preview_time", "min_preview",
+                                            "steer_rate_limit", "speed_gain", "max_decel")},
+        "reaction_delay": [Interval(float, 0.0, 0.5)],
+        "steering_noise": [Interval(float, 0.0, None)],
+    }  # fmt: skip
 
 
 #: Five test drivers from calm to racer (facts file: rate limit 500–800 °/s, reaction
