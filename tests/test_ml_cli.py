@@ -89,3 +89,11 @@ def test_bad_checkpoint_is_a_clear_error(dataset, tmp_path):
         main, ["predict", str(tmp_path / "bad"), str(dataset), "--out", str(tmp_path / "p.csv")]
     )
     assert result.exit_code == 2 and "not a uahl ML checkpoint" in result.output
+
+
+def test_cli_model_choices_are_the_registered_models():
+    """The CLI lists the models without importing torch; the list must not drift."""
+    from uahl.cli._options import MODEL_CHOICES
+    from uahl.ml.registry import DEFAULT_OUTPUT
+
+    assert set(MODEL_CHOICES) == set(DEFAULT_OUTPUT)

@@ -100,3 +100,16 @@ def output_file(target: Path, name: str, *, many: bool) -> Path:
     if many:
         raise UahlError(f"{target} is a file but there are several outputs; give a folder")
     return target
+
+
+#: The registered ML models (uahl.ml.registry), listed here so that `--help` needs no torch.
+MODEL_CHOICES = ("informer_star", "informer", "dnn", "ann_sse", "rann")
+
+#: ``--split FILE`` of every command that trains: a split.json instead of a new split.
+SPLIT_OPTION = click.option(
+    "--split",
+    "split_file",
+    type=click.Path(exists=True, dir_okay=False),
+    default=None,
+    help="Use this split.json instead of splitting (seeded) anew.",
+)

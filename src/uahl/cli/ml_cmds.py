@@ -7,9 +7,7 @@ from pathlib import Path
 
 import click
 
-from uahl.cli._options import OutPath
-
-MODEL_CHOICES = ("informer_star", "informer", "dnn", "ann_sse", "rann")
+from uahl.cli._options import MODEL_CHOICES, SPLIT_OPTION, OutPath
 
 
 @click.command("train")
@@ -51,13 +49,7 @@ MODEL_CHOICES = ("informer_star", "informer", "dnn", "ann_sse", "rann")
     default=None,
     help="Also save the resume state every N steps.",
 )
-@click.option(
-    "--split",
-    "split_file",
-    type=click.Path(exists=True, dir_okay=False),
-    default=None,
-    help="Use this split.json instead of splitting (seeded) anew.",
-)
+@SPLIT_OPTION
 @click.option(
     "--attention",
     type=click.Choice(["prob", "full"]),

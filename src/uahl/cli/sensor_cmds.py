@@ -7,10 +7,9 @@ from pathlib import Path
 
 import click
 
-from uahl.cli._options import OutPath
+from uahl.cli._options import MODEL_CHOICES, SPLIT_OPTION, OutPath
 
 COMMANDS: list[click.Command] = []
-MODEL_CHOICES = ("informer_star", "informer", "dnn", "ann_sse", "rann")
 BASELINES = ("dnn", "ann_sse", "rann", "informer")
 
 
@@ -30,13 +29,7 @@ BASELINES = ("dnn", "ann_sse", "rann", "informer")
     show_default=True,
     help="ML sizes and training budget.",
 )
-@click.option(
-    "--split",
-    "split_file",
-    type=click.Path(exists=True, dir_okay=False),
-    default=None,
-    help="Use this split.json instead of splitting (seeded) anew.",
-)
+@SPLIT_OPTION
 @click.option(
     "--ml-model",
     type=click.Choice(MODEL_CHOICES),
