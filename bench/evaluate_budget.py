@@ -19,12 +19,12 @@ from pathlib import Path
 
 import torch
 
-from uahl.data.splits import split_scenarios
+from uahl.data.splits import scenarios_of, split_scenarios
 from uahl.data.windows import WindowDataset
 from uahl.evaluation import Prediction, evaluate, window_set
 from uahl.evaluation.run import load_data
 from uahl.ml.pipeline import predict_windows
-from uahl.sensor.fit import FitConfig, scenarios_of, train_model
+from uahl.sensor.fit import FitConfig, train_model
 
 
 def main() -> None:

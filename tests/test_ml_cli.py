@@ -91,9 +91,18 @@ def test_bad_checkpoint_is_a_clear_error(dataset, tmp_path):
     assert result.exit_code == 2 and "not a uahl ML checkpoint" in result.output
 
 
-def test_cli_model_choices_are_the_registered_models():
-    """The CLI lists the models without importing torch; the list must not drift."""
-    from uahl.cli._options import MODEL_CHOICES
-    from uahl.ml.registry import DEFAULT_OUTPUT
+def test_cli_model_choices_are_the_registry_without_torch():
+    """`uahl train --model` offers the registered models, and loading the CLI (the
+    registry with it) imports no torch."""
+    import subprocess
+    import sys
 
-    assert set(MODEL_CHOICES) == set(DEFAULT_OUTPUT)
+    from uahl.cli import main
+    from uahl.ml.registry import MODEL_NAMES
+
+    train = main.commands["train"]
+    choices = next(p for p in train.params if p.name == "model").type.choices
+    assert tuple(choices) == MODEL_NAMES
+    code = "import sys, uahl.cli, uahl.ml.registry; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

@@ -13,7 +13,7 @@ from physics_linear_sim import random_drive
 from uahl.data.io import read_recording, write_canonical
 from uahl.data.recording import Recording
 from uahl.errors import DataError
-from uahl.physics.api import sample_period, vmm_frame, vmm_outputs
+from uahl.physics.api import vmm_frame, vmm_outputs
 from uahl.physics.identification import IdentificationConfig, identify
 from uahl.physics.noise import fit_vmm2
 from uahl.physics.params import VehicleParams
@@ -143,7 +143,7 @@ def test_other_sample_rates_use_the_measured_period(drives, measurement):
     assert base < 0.005
     for dt, limit in ((0.01, 0.005), (0.1, 0.03)):  # 100 Hz (interpolated), 10 Hz
         other = _resampled(test, dt)
-        assert sample_period(other) == pytest.approx(dt, rel=1e-9)
+        assert other.stored_period == pytest.approx(dt, rel=1e-9)
         mae = _mae_deg(vmm_outputs([other], TRUE, model)[0]["beta_vm2"], other.target)
         as_if_50 = _mae_deg(model.run(other.inputs).beta, other.target)  # the old behaviour
         assert mae < limit and mae < 0.2 * as_if_50, (dt, mae, as_if_50)

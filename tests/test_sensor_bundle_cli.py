@@ -10,10 +10,9 @@ import pytest
 from click.testing import CliRunner
 
 from uahl.cli import main
-from uahl.data.splits import read_split, split_scenarios, write_split
+from uahl.data.splits import read_split, scenarios_of, split_scenarios, write_split
 from uahl.data.windows import WindowDataset
 from uahl.sensor import batch_estimate, load
-from uahl.sensor.fit import scenarios_of
 from uahl.sensor.testing import tiny_data
 from uahl.signals import DEG
 

@@ -24,6 +24,7 @@ from typing import Any, ClassVar
 
 from uahl.atomic import write_text_atomic
 from uahl.config import Config, Constraints, Interval, Options
+from uahl.ml.registry import BASELINES
 
 
 @dataclass(frozen=True)
@@ -42,7 +43,7 @@ class DemoConfig(Config):
     """Epochs of every ML model (None: the preset's)."""
     train_stride: int | None = 25
     """Every how many training windows (None: the preset's)."""
-    baselines: tuple[str, ...] = ("dnn", "ann_sse", "rann", "informer")
+    baselines: tuple[str, ...] = BASELINES
     fusion_stride: int = 4
     eval_stride: int = 5
     resume: bool = False

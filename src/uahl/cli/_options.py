@@ -102,9 +102,6 @@ def output_file(target: Path, name: str, *, many: bool) -> Path:
     return target
 
 
-#: The registered ML models (uahl.ml.registry), listed here so that `--help` needs no torch.
-MODEL_CHOICES = ("informer_star", "informer", "dnn", "ann_sse", "rann")
-
 #: ``--split FILE`` of every command that trains: a split.json instead of a new split.
 SPLIT_OPTION = click.option(
     "--split",

@@ -7,13 +7,14 @@ from pathlib import Path
 
 import click
 
-from uahl.cli._options import MODEL_CHOICES, SPLIT_OPTION, OutPath
+from uahl.cli._options import SPLIT_OPTION, OutPath
+from uahl.ml.registry import MODEL_NAMES
 
 
 @click.command("train")
 @click.argument("data", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option(
-    "--model", type=click.Choice(MODEL_CHOICES), default="informer_star", show_default=True
+    "--model", type=click.Choice(MODEL_NAMES), default="informer_star", show_default=True
 )
 @click.option(
     "--preset",

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import click
 
-from uahl.cli._options import MODEL_CHOICES, SPLIT_OPTION, OutPath
+from uahl.cli._options import SPLIT_OPTION, OutPath
+from uahl.ml.registry import BASELINES, MODEL_NAMES
 
 COMMANDS: list[click.Command] = []
-BASELINES = ("dnn", "ann_sse", "rann", "informer")
 
 
 @click.command("fit")
@@ -32,7 +32,7 @@ BASELINES = ("dnn", "ann_sse", "rann", "informer")
 @SPLIT_OPTION
 @click.option(
     "--ml-model",
-    type=click.Choice(MODEL_CHOICES),
+    type=click.Choice(MODEL_NAMES),
     default="informer_star",
     show_default=True,
     help="The sensor's ML component (given a Student-t head).",

@@ -16,6 +16,7 @@ import pandas as pd
 
 from uahl import signals
 from uahl.data import io, timebase, validate
+from uahl.data.recording import same_rate
 from uahl.errors import DataError
 
 
@@ -127,7 +128,7 @@ def inspect_file(path: str | os.PathLike) -> FileInspection:
         return report
     report.consistency = validate.physics_ratios(rec.inputs)
     report.notes.extend(rec.notes)
-    if len(rec) > 1 and abs(rec.sample_rate / signals.SAMPLE_RATE_HZ - 1) > 0.01:
+    if len(rec) > 1 and not same_rate(rec.sample_rate, signals.SAMPLE_RATE_HZ):
         report.notes.append(
             f"sampled at {rec.sample_rate:.4g} Hz, the models assume "
             f"{signals.SAMPLE_RATE_HZ:g} Hz: resample with "

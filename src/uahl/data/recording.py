@@ -11,13 +11,25 @@ All values are SI, ISO 8855 (see :mod:`uahl.signals`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
 
 from uahl import signals
+from uahl.data.validate import median_period
 from uahl.errors import DataError
+
+RATE_TOLERANCE = 0.01
+"""Two sample rates (or periods) within this relative distance are one rate: CAN jitter
+moves the median period by far less. The windows, resampling, the ML models' rate check,
+VMM-2's fit and ``uahl data inspect`` all decide "same rate" by it."""
+
+
+def same_rate(rate: float, reference: float) -> bool:
+    """Whether ``rate`` is ``reference`` within :data:`RATE_TOLERANCE` (rates or periods)."""
+    return abs(rate / reference - 1.0) <= RATE_TOLERANCE
 
 
 @dataclass(frozen=True)
@@ -114,12 +126,29 @@ class Recording:
         a few gaps). Physics and ML compare it with the rate they assume."""
         if len(self) < 2:
             raise DataError(f"{self.source or self.name}: fewer than 2 samples, no rate")
-        return float(np.median(np.diff(self.time)))
+        return median_period(self.time)
 
     @property
     def sample_rate(self) -> float:
         """Measured sample rate in Hz, ``1 / sample_period``."""
         return 1.0 / self.sample_period
+
+    @property
+    def measured_rate(self) -> float | None:
+        """:attr:`sample_rate`, or None below 2 samples (no rate to check)."""
+        return self.sample_rate if len(self) > 1 else None
+
+    @property
+    def stored_period(self) -> float | None:
+        """:attr:`sample_period` to 1 ns (0.02 for 50 Hz time stamps): the period a model
+        fitted on this recording keeps in its JSON; None below 2 samples."""
+        if len(self) < 2:
+            return None
+        dt = round(self.sample_period, 9)
+        if not dt > 0:
+            raise DataError("time does not increase: no sample period", file=self.source,
+                            column="time")  # fmt: skip
+        return dt
 
     def channel(self, key: str) -> np.ndarray:
         """One input channel (a view) or the target, by canonical key."""
@@ -197,3 +226,11 @@ class Recording:
             source=source,
             extra={c: frame[c].to_numpy() for c in frame.columns if c not in known},
         )
+
+
+def common_rate(recordings: Sequence[Recording]) -> float:
+    """The one sample rate (Hz) of a set of recordings: the median of their measured rates
+    (the windows refuse mixed rates); :data:`uahl.signals.SAMPLE_RATE_HZ` when none has
+    two samples."""
+    rates = [r for r in (rec.measured_rate for rec in recordings) if r is not None]
+    return float(np.median(rates)) if rates else signals.SAMPLE_RATE_HZ

@@ -15,13 +15,9 @@ from dataclasses import replace
 import numpy as np
 
 from uahl import signals
-from uahl.data.recording import Recording, Scenario
+from uahl.data.recording import Recording, Scenario, same_rate
 from uahl.data.sync import preceding_indices
 from uahl.errors import DataError
-
-RATE_TOLERANCE = 0.01
-"""A recording whose measured rate is within this relative distance of the wanted rate
-is left as it is (CAN jitter moves the median period by far less)."""
 
 
 def _grid(time: np.ndarray, rate_hz: float) -> np.ndarray:
@@ -49,8 +45,8 @@ def resample(
 ) -> tuple[Recording, str]:
     """``rec`` on the regular ``rate_hz`` grid, and a one-line note of what was done.
 
-    Within :data:`RATE_TOLERANCE` of ``rate_hz`` the recording is returned unchanged
-    (the note says so). Inputs, target and every extra channel take the closest
+    At ``rate_hz`` already (:func:`uahl.data.recording.same_rate`) the recording is
+    returned unchanged (the note says so). Inputs, target and every extra channel take the closest
     preceding sample; scenario boundaries move to the grid times of their samples.
     The note is also appended to ``Recording.notes``.
     """
@@ -58,7 +54,7 @@ def resample(
         raise DataError(f"resample: the rate must be a positive number of Hz, got {rate_hz!r}")
     measured = rec.sample_rate
     where = rec.source or rec.name
-    if abs(measured / rate_hz - 1.0) <= RATE_TOLERANCE:
+    if same_rate(measured, rate_hz):
         return rec, f"{where}: at {measured:.4g} Hz, already the wanted {rate_hz:g} Hz: unchanged"
     grid = _grid(rec.time, rate_hz)
     idx = preceding_indices(grid, rec.time)  # grid[0] == time[0]: never -1

@@ -132,6 +132,16 @@ def read_split(path: str | os.PathLike) -> SplitManifest:
     return SplitManifest.from_dict(data, source=str(path))
 
 
+def scenarios_of(recordings: Sequence[Recording], ids: Sequence[str]) -> list[Recording]:
+    """The scenarios ``ids`` (e.g. one part of a split) as recordings of their own, in the
+    order given."""
+    where = {sc.scenario_id: rec for rec in recordings for sc in rec.scenarios}
+    missing = [s for s in ids if s not in where]
+    if missing:
+        raise DataError(f"scenario id(s) not in the data: {missing[:5]}")
+    return [where[s].scenario(s) for s in ids]
+
+
 def scenario_table(recordings: Sequence[Recording]) -> list[tuple[str, str, float]]:
     """``(scenario id, maneuver, duration s)`` of every scenario; ids must be unique."""
     rows: list[tuple[str, str, float]] = []

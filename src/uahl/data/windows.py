@@ -35,42 +35,14 @@ from torch.utils.data import Dataset
 
 from uahl import signals
 from uahl.atomic import read_json, write_text_atomic
-from uahl.data.recording import Recording
+from uahl.data.recording import Recording, same_rate
+from uahl.data.window_rows import Segment, scenario_segments, window_rows
 from uahl.errors import ConfigError, DataError
 
 NORMALIZER_FORMAT = "uahl-normalizer/1"
 MIN_STD = 1e-6
 """A channel with a smaller standard deviation (e.g. a brake never pressed in the training
 data) is scaled by 1 instead, so that it stays finite."""
-
-
-def _selected_segments(
-    recordings: Sequence[Recording], scenario_ids: Collection[str] | None
-) -> list[tuple[int, int, int, str]]:
-    """``(recording index, start, stop, scenario id)`` of the chosen scenarios, in order."""
-    wanted = None if scenario_ids is None else set(scenario_ids)
-    seen: set[str] = set()
-    segments = []
-    for i, rec in enumerate(recordings):
-        for sc in rec.scenarios:
-            if sc.scenario_id in seen:
-                raise DataError(
-                    f"scenario id {sc.scenario_id!r} occurs twice; scenario ids must be unique "
-                    f"across the dataset",
-                    file=rec.source or rec.name,
-                )
-            seen.add(sc.scenario_id)
-            if wanted is None or sc.scenario_id in wanted:
-                segments.append((i, sc.start, sc.stop, sc.scenario_id))
-    if wanted is not None:
-        unknown = sorted(wanted - seen)
-        if unknown:
-            raise DataError(f"unknown scenario id(s) {unknown[:5]} ({len(unknown)} in total)")
-    return segments
-
-
-RATE_TOLERANCE = 0.01
-"""Relative spread of sample rates allowed among the recordings of one dataset."""
 
 
 def _check_common_rate(
@@ -83,7 +55,7 @@ def _check_common_rate(
         return
     reference = rates[0][0] if expected_rate_hz is None else expected_rate_hz
     for rate, rec in rates:
-        if abs(rate / reference - 1) > RATE_TOLERANCE:
+        if not same_rate(rate, reference):
             whose = (
                 f"the {reference:.4g} Hz of {rates[0][1].name!r}"
                 if expected_rate_hz is None
@@ -122,7 +94,7 @@ class Normalizer:
         cls, recordings: Sequence[Recording], scenario_ids: Collection[str] | None = None
     ) -> Normalizer:
         """Statistics over all rows of the given (training) scenarios; None = all."""
-        segments = _selected_segments(recordings, scenario_ids)
+        segments = scenario_segments(recordings, scenario_ids)
         if not segments:
             raise DataError("no scenarios to fit the normalisation statistics on")
         count = 0
@@ -253,60 +225,44 @@ class WindowDataset(Dataset):
         self.stride = stride
         self.normalizer = normalizer
         self.recordings = list(recordings)
-        segments = _selected_segments(self.recordings, scenario_ids)
-        self.scenario_ids: list[str] = [seg[3] for seg in segments]
+        segments = scenario_segments(self.recordings, scenario_ids)
+        self.scenario_ids: list[str] = [seg.scenario_id for seg in segments]
         _check_common_rate(
-            [self.recordings[i] for i in sorted({seg[0] for seg in segments})], expected_rate_hz
+            [self.recordings[i] for i in sorted({seg.recording for seg in segments})],
+            expected_rate_hz,
         )
-
-        total = sum(b - a for _, a, b, _ in segments)
-        inputs = np.empty((total, signals.N_INPUTS), dtype=np.float32)
-        target = np.empty(total, dtype=np.float32)
-        has_target = np.zeros(total, dtype=bool)
-        mean = normalizer.input_mean
-        std = normalizer.input_std
-        starts, rec_idx, scen_idx, row_t = [], [], [], []
-        offset = 0
-        for k, (i, a, b, _) in enumerate(segments):
-            rec = self.recordings[i]
-            n = b - a
-            inputs[offset : offset + n] = (rec.inputs[a:b] - mean) / std
-            target[offset : offset + n] = rec.target[a:b] if rec.target is not None else np.nan
-            has_target[offset : offset + n] = rec.target is not None
-            n_windows = n - (L + F) + 1
-            if n_windows > 0:
-                local = np.arange(0, n_windows, stride, dtype=np.int64)
-                starts.append(offset + local)
-                rec_idx.append(np.full(local.size, i, dtype=np.int32))
-                scen_idx.append(np.full(local.size, k, dtype=np.int32))
-                row_t.append(a + local + (L - 1))
-            offset += n
-        self.inputs = inputs
-        """Concatenated normalised inputs ``(N, 9)`` float32 (the only input storage)."""
-        self.target = target
-        """Concatenated β in rad ``(N,)`` float32, kept apart from the inputs."""
-
-        def cat(parts: list[np.ndarray], dtype) -> np.ndarray:
-            return np.concatenate(parts) if parts else np.empty(0, dtype=dtype)
-
-        self.starts = cat(starts, np.int64)
+        self.inputs, self.target = self._concatenate(segments)
+        rows = window_rows(
+            self.recordings, segments, L, F, stride=stride, skip_nan_target=skip_nan_target
+        )
+        # A window's start s, as an index into the concatenated rows: t = L is row s+L-1.
+        offset = np.cumsum([0, *(seg.stop - seg.start for seg in segments)])[:-1]
+        first = np.array([seg.start for seg in segments], dtype=np.int64)
+        self.starts = offset[rows.segment] + rows.row - first[rows.segment] - (L - 1)
         """Window start ``s`` as an index into :attr:`inputs`."""
-        self.recording_index = cat(rec_idx, np.int32)
-        self.scenario_index = cat(scen_idx, np.int32)
-        self.row_t = cat(row_t, np.int64)
-        missing = np.isnan(target) & has_target
-        if skip_nan_target and missing.any():
-            # Prefix sums of NaN targets: a window is kept when its y rows hold none.
-            nan_rows = np.concatenate(([0], np.cumsum(missing)))
-            keep = nan_rows[self.starts + L + F] == nan_rows[self.starts + L - 1]
-            if not keep.all():
-                self.starts, self.recording_index = self.starts[keep], self.recording_index[keep]
-                self.scenario_index, self.row_t = self.scenario_index[keep], self.row_t[keep]
+        self.recording_index = rows.recording.astype(np.int32)
+        self.scenario_index = rows.segment.astype(np.int32)
+        self.row_t = rows.row
         self._x = torch.from_numpy(self.inputs)
         self._y = torch.from_numpy(self.target)
         self._enc_offsets = torch.arange(L)
         self._dec_offsets = torch.arange(L - 1 - B, L + F)
         self._y_offsets = torch.arange(L - 1, L + F)
+
+    def _concatenate(self, segments: Sequence[Segment]) -> tuple[np.ndarray, np.ndarray]:
+        """The normalised inputs ``(N, 9)`` float32 of all segments in one array (the only
+        input storage), and β in rad ``(N,)`` float32 beside it (NaN without a target)."""
+        total = sum(seg.stop - seg.start for seg in segments)
+        inputs = np.empty((total, signals.N_INPUTS), dtype=np.float32)
+        target = np.empty(total, dtype=np.float32)
+        mean, std = self.normalizer.input_mean, self.normalizer.input_std
+        offset = 0
+        for i, a, b, _ in segments:
+            rec = self.recordings[i]
+            inputs[offset : offset + b - a] = (rec.inputs[a:b] - mean) / std
+            target[offset : offset + b - a] = rec.target[a:b] if rec.target is not None else np.nan
+            offset += b - a
+        return inputs, target
 
     # ---------------------------------------------------------------- sizes
 

@@ -2,10 +2,10 @@
 
 See docs/conventions.md, "Evaluation".
 
-:func:`window_set` lists the windows of a set of recordings exactly as
-:class:`uahl.data.windows.WindowDataset` does (one per start, every ``stride``-th, none
-across a scenario boundary, none whose F+1 targets hold a NaN) and keeps what the tables
-need at t = L: truth, speedometer, lateral acceleration, recording, row, maneuver.
+The windows are :func:`uahl.data.window_rows.window_set`'s: those of
+:class:`uahl.data.windows.WindowDataset` (one per start, every ``stride``-th, none across
+a scenario boundary, none whose F+1 targets hold a NaN) with what the tables need at
+t = L: truth, speedometer, lateral acceleration, recording, row, maneuver.
 :func:`evaluate` scores a mapping name → :class:`Prediction` (or a callable producing one
 from the window set) with the point metrics of Table 1, Table 2 by condition and, for every
 estimator with a predictive distribution, NLL, 90 % coverage and width, CRPS, Spearman(δ,
@@ -15,95 +15,19 @@ estimator with a predictive distribution, NLL, 90 % coverage and width, CRPS, Sp
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from uahl import metrics
-from uahl.data.recording import Recording
-from uahl.errors import DataError
+from uahl.data.window_rows import WindowSet
 from uahl.evaluation import scores
 from uahl.evaluation.scores import Prediction
-from uahl.signals import DEG, IDX
+from uahl.signals import DEG
 
 #: Table 1's point-metric keys in ``tables.json``.
 POINT_KEYS = ("mae_deg", "mse_deg2", "maxe_deg")
-
-
-@dataclass
-class WindowSet:
-    """The evaluated windows, one entry per window at t = L."""
-
-    recordings: list[Recording]
-    recording_index: np.ndarray
-    row: np.ndarray
-    """Row of t = L in its recording."""
-    truth: np.ndarray
-    speed: np.ndarray
-    """Speedometer v_s, m/s (Table 2)."""
-    lat_acc: np.ndarray
-    scenario: np.ndarray
-    window: tuple[int, int, int]
-    """(L, B, F)."""
-    stride: int = 1
-
-    def __len__(self) -> int:
-        return int(self.row.size)
-
-    def at(self, per_recording: Sequence[np.ndarray]) -> np.ndarray:
-        """Per-sample arrays (one per recording) sampled at the windows' rows."""
-        out = np.empty(len(self))
-        for i in np.unique(self.recording_index):
-            sel = self.recording_index == i
-            out[sel] = np.asarray(per_recording[int(i)])[self.row[sel]]
-        return out
-
-    def maneuvers(self, names: Mapping[str, str]) -> np.ndarray:
-        return np.array([names.get(s, "") for s in self.scenario], dtype=object)
-
-
-def window_set(
-    recordings: Sequence[Recording],
-    window: tuple[int, int, int],
-    *,
-    scenario_ids: Sequence[str] | None = None,
-    stride: int = 1,
-) -> WindowSet:
-    """The windows (encoder L, context B, forecast F) of the given scenarios (None: all)."""
-    L, _B, F = window
-    wanted = None if scenario_ids is None else set(scenario_ids)
-    rec_idx, rows, scen = [], [], []
-    for i, rec in enumerate(recordings):
-        if not rec.has_target:
-            raise DataError("evaluation needs ground-truth β", file=rec.source or rec.name)
-        nan_rows = np.concatenate(([0], np.cumsum(np.isnan(rec.target))))
-        for sc in rec.scenarios:
-            if wanted is not None and sc.scenario_id not in wanted:
-                continue
-            t = sc.start + np.arange(0, max(sc.n_samples - (L + F) + 1, 0), stride) + (L - 1)
-            t = t[nan_rows[t + F + 1] == nan_rows[t]]  # no NaN target in rows t … t+F
-            rec_idx.append(np.full(t.size, i))
-            rows.append(t)
-            scen += [sc.scenario_id] * t.size
-    if not rows or not sum(r.size for r in rows):
-        raise DataError(f"no window of {L + F} rows with a complete target in the chosen data")
-    rec_idx, row = np.concatenate(rec_idx), np.concatenate(rows)
-    ws = WindowSet(
-        recordings=list(recordings),
-        recording_index=rec_idx,
-        row=row,
-        truth=np.empty(0),
-        speed=np.empty(0),
-        lat_acc=np.empty(0),
-        scenario=np.array(scen, dtype=object),
-        window=(int(L), int(_B), int(F)),
-        stride=stride,
-    )
-    ws.truth = ws.at([r.target for r in recordings])
-    ws.speed = ws.at([r.inputs[:, IDX["speedometer"]] for r in recordings])
-    ws.lat_acc = ws.at([r.inputs[:, IDX["lateral_acceleration"]] for r in recordings])
-    return ws
 
 
 Estimator = Callable[[WindowSet], Prediction]

@@ -10,6 +10,7 @@ from typing import Any
 from uahl.atomic import write_text_atomic
 from uahl.evaluation.core import POINT_KEYS
 from uahl.evaluation.sensor_eval import FUSION_NAMES, SensorEvaluation
+from uahl.ml.registry import BASELINE_DISPLAY_NAMES
 
 METHODS = (
     "All estimators are scored on the same windows at t = L (encoder L = {L}, context B = "
@@ -50,7 +51,7 @@ def quality_targets(ev: SensorEvaluation) -> dict[str, Any]:
         return out
     df = t1["UAHL-DF"]["mae_deg"]
     out["df_mae_vs_ml"] = {"value": df / t1[ml]["mae_deg"] - 1, "target": -0.35}
-    baselines = [n for n in ("DNN", "ANN-SSE", "RANN", "Informer") if n in t1]
+    baselines = [n for n in BASELINE_DISPLAY_NAMES if n in t1]
     if baselines:
         best = min(baselines, key=lambda n: t1[n]["mae_deg"])
         out["df_mae_vs_best_baseline"] = {

@@ -18,17 +18,19 @@ import numpy as np
 import torch
 
 from uahl.data.recording import Recording
+from uahl.data.splits import scenarios_of
+from uahl.data.window_rows import WindowSet, window_set
 from uahl.data.windows import WindowDataset
 from uahl.errors import DataError
 from uahl.evaluation import figures
-from uahl.evaluation.core import Evaluation, WindowSet, evaluate, window_set
+from uahl.evaluation.core import Evaluation, evaluate
 from uahl.evaluation.scores import Prediction, uncertainty_scores
+from uahl.ml.registry import BASELINE_DISPLAY_NAMES, ml_display_name
 from uahl.sensor.bundle import SensorBundle, batch_estimates
-from uahl.sensor.fit import ml_display_name, scenarios_of
 
 #: Table 1 order; the ML row's name depends on the sensor's model.
 FUSION_NAMES = {"EF": "UAHL-EF", "DF": "UAHL-DF", "GF": "UAHL-GF"}
-BASELINE_ORDER = ("DNN", "ANN-SSE", "RANN", "Informer")
+BASELINE_ORDER = BASELINE_DISPLAY_NAMES
 VARIANT_NAMES = {
     "DF-nll": "UAHL-DF (Gaussian NLL)",
     "DF-pbb": "UAHL-DF (paper P_ββ)",

@@ -16,7 +16,7 @@ import torch
 
 from uahl.atomic import atomic_path
 from uahl.data.io import load_dataset
-from uahl.data.recording import Recording
+from uahl.data.recording import Recording, same_rate
 from uahl.data.splits import SplitManifest, read_split, split_scenarios, write_split
 from uahl.data.windows import Normalizer, WindowDataset
 from uahl.errors import ConfigError, DataError
@@ -27,23 +27,6 @@ from uahl.ml.trainer import TrainConfig, TrainResult, train
 from uahl.signals import DEG, SAMPLE_RATE_HZ, TARGET
 
 SPLIT_FILE = "split.json"
-
-
-RATE_TOLERANCE = 0.01
-"""Relative difference allowed between a recording's rate and the model's training rate."""
-
-
-def recording_rate(rec: Recording) -> float | None:
-    """Measured sample rate in Hz: 1 / median of the time steps (None below 2 rows)."""
-    if len(rec) < 2:
-        return None
-    return float(1.0 / np.median(np.diff(rec.time)))
-
-
-def training_rate(recordings: list[Recording]) -> float:
-    """The one sample rate of training recordings (the windows refuse mixed rates)."""
-    rates = [r for r in (recording_rate(rec) for rec in recordings) if r is not None]
-    return float(np.median(rates)) if rates else SAMPLE_RATE_HZ
 
 
 def checkpoint_rate(config_json: dict[str, Any]) -> float:
@@ -59,8 +42,8 @@ def check_sample_rate(recordings: list[Recording], rate_hz: float) -> None:
     resample with ``uahl.data`` first.
     """
     for rec in recordings:
-        rate = recording_rate(rec)
-        if rate is not None and abs(rate / rate_hz - 1) > RATE_TOLERANCE:
+        rate = rec.measured_rate
+        if rate is not None and not same_rate(rate, rate_hz):
             raise DataError(
                 f"measured sample rate {rate:.4g} Hz (median time step {1e3 / rate:.4g} ms) "
                 f"differs from the {rate_hz:.4g} Hz the ML model was trained at; its windows "
@@ -310,8 +293,6 @@ __all__ = [
     "check_sample_rate",
     "check_targets",
     "checkpoint_rate",
-    "recording_rate",
-    "training_rate",
     "PREDICTION_KEYS",
     "PreparedData",
     "predict_folder",

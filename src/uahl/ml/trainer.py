@@ -37,6 +37,7 @@ from tqdm.auto import tqdm
 
 from uahl.atomic import write_text_atomic
 from uahl.config import Config, Constraints, Interval, positive
+from uahl.data.recording import common_rate
 from uahl.data.windows import Normalizer
 from uahl.errors import ConfigError, DataError, UahlError
 from uahl.ml import checkpoint as ckpt
@@ -317,9 +318,7 @@ def _data_rate(data: BatchSource) -> float | None:
     recordings = getattr(data, "recordings", None)
     if not recordings:
         return None
-    from uahl.ml.pipeline import training_rate
-
-    return training_rate(list(recordings))
+    return common_rate(recordings)
 
 
 def _build(

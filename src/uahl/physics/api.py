@@ -24,17 +24,6 @@ from uahl.signals import DEG, IDX
 OUTPUT_KEYS = ("beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2", "delta_vm2_adaptive")
 
 
-def sample_period(rec: Recording) -> float | None:
-    """Median time step of a recording (s, to 1 ns: 0.02 for 50 Hz time stamps; robust to
-    CAN jitter); None below 2 samples."""
-    if len(rec) < 2:
-        return None
-    dt = round(float(np.median(np.diff(rec.time))), 9)
-    if not dt > 0:
-        raise DataError("time does not increase: no sample period", file=rec.source, column="time")
-    return dt
-
-
 def vmm_outputs(
     recordings: Sequence[Recording], params: VehicleParams, model: Vmm2
 ) -> list[dict[str, np.ndarray]]:
@@ -44,11 +33,11 @@ def vmm_outputs(
     VMM-2 runs batched over all recordings at once, each at its measured sample period
     (:meth:`Vmm2.for_period`).
     """
-    out2 = model.run_batch([r.inputs for r in recordings], [sample_period(r) for r in recordings])
+    out2 = model.run_batch([r.inputs for r in recordings], [r.stored_period for r in recordings])
     result = []
     for rec, o2 in zip(recordings, out2, strict=True):
         o1 = vmm1(rec.inputs, params)
-        at_rate = model.for_period(p) if (p := sample_period(rec)) is not None else model
+        at_rate = model.for_period(p) if (p := rec.stored_period) is not None else model
         result.append(
             {
                 "beta_vm1": o1.beta,

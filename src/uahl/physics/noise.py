@@ -34,7 +34,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.optimize import minimize
 
-from uahl.data.recording import Recording
+from uahl.data.recording import Recording, same_rate
 from uahl.errors import ConfigError, DataError
 from uahl.physics.params import VehicleParams
 from uahl.physics.vmm1 import vehicle_speed, wheel_speeds_consistent
@@ -164,13 +164,11 @@ def fitting_period(recordings: Sequence[Recording]) -> float:
 
     Recordings at different rates are refused: Q fitted on a mix would be right for none.
     """
-    from uahl.physics.api import sample_period
-
-    periods = {r.name: p for r in recordings if (p := sample_period(r)) is not None}
+    periods = {r.name: p for r in recordings if (p := r.stored_period) is not None}
     if not periods:
         return Vmm2Config().dt
     lo, hi = min(periods.values()), max(periods.values())
-    if hi > lo * (1.0 + 0.01):
+    if not same_rate(hi, lo):
         slow, fast = max(periods, key=periods.get), min(periods, key=periods.get)
         raise DataError(
             f"fitting VMM-2 on recordings at different sample rates ({fast}: {1 / lo:.4g} Hz, "

@@ -28,9 +28,10 @@ import numpy as np
 
 from uahl.config import Config, Constraints, Interval, Options
 from uahl.data.recording import Recording
-from uahl.data.splits import SplitManifest, split_scenarios, write_split
+from uahl.data.splits import SplitManifest, scenarios_of, split_scenarios, write_split
+from uahl.data.window_rows import window_set
 from uahl.errors import ConfigError, DataError
-from uahl.evaluation.core import window_set
+from uahl.ml.registry import MODEL_NAMES, MODELS, ml_display_name
 from uahl.sensor.bundle import (
     EF_COLUMNS,
     H_COLUMNS,
@@ -43,28 +44,12 @@ from uahl.sensor.bundle import (
     vmm_estimates,
 )
 
-#: Table 1 display names of the registered ML models.
-DISPLAY_NAMES = {
-    "dnn": "DNN",
-    "ann_sse": "ANN-SSE",
-    "rann": "RANN",
-    "informer": "Informer",
-    "informer_star": "Informer*",
-}
-BASELINES = ("dnn", "ann_sse", "rann", "informer")
-
 #: Table 3: DF on two of the three components (fusion key → H columns).
 ABLATIONS = {
     "DF-ml-vm1": ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1"),
     "DF-ml-vm2": ("beta_ml", "delta_ml", "beta_vm2", "delta_vm2"),
     "DF-vm1-vm2": ("beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2"),
 }
-
-
-def ml_display_name(model: str) -> str:
-    """``ML (Informer*)`` for the paper's model; ``ML (ANN-SSE*)`` etc. otherwise."""
-    base = DISPLAY_NAMES.get(model, model)
-    return f"ML ({base if base.endswith('*') else base + '*'})"
 
 
 @dataclass(frozen=True)
@@ -112,8 +97,6 @@ class FitConfig(Config):
     }
 
     def _check(self) -> None:
-        from uahl.ml.registry import MODEL_NAMES
-
         unknown = [m for m in (self.ml_model, *self.baselines) if m not in MODEL_NAMES]
         if unknown:
             raise ConfigError(f"FitConfig: unknown model(s) {unknown}; known: {MODEL_NAMES}")
@@ -147,15 +130,6 @@ def fingerprint(recordings: Sequence[Recording]) -> str:
         for sc in rec.scenarios:
             h.update(f"{sc.scenario_id}:{sc.start}:{sc.stop}:{sc.maneuver}".encode())
     return h.hexdigest()
-
-
-def scenarios_of(recordings: Sequence[Recording], ids: Sequence[str]) -> list[Recording]:
-    """The scenarios ``ids`` as recordings of their own, in the order given."""
-    where = {sc.scenario_id: rec for rec in recordings for sc in rec.scenarios}
-    missing = [s for s in ids if s not in where]
-    if missing:
-        raise DataError(f"scenario id(s) not in the data: {missing[:5]}")
-    return [where[s].scenario(s) for s in ids]
 
 
 # ------------------------------------------------------------------ ML training
@@ -356,8 +330,8 @@ def _train_ml_component(recordings, split, work_dir, config: FitConfig, report, 
     """The sensor's ML model, with a Student-t head (the fusion needs δ_ml)."""
     echo(f"  training {config.ml_model} ({config.preset} preset) ...")
     model, normalizer, info = train_model(
-        config.ml_model, recordings, split, work_dir, config, output="student_t"
-        if config.ml_model != "informer_star" else None, resume=resume,
+        config.ml_model, recordings, split, work_dir, config, output=None
+        if MODELS[config.ml_model].student_t else "student_t", resume=resume,
     )  # fmt: skip
     if model.output != "student_t":
         raise ConfigError(f"the sensor's ML model needs a Student-t head; {config.ml_model} has "
@@ -374,7 +348,7 @@ def _train_baselines(recordings, split, work_dir, config: FitConfig, report, res
         echo(f"  training baseline {name} (same budget) ...")
         b_model, b_norm, b_info = train_model(name, recordings, split, work_dir, config,
                                               resume=resume)  # fmt: skip
-        display = DISPLAY_NAMES[name]
+        display = MODELS[name].display_name
         baselines[display] = Baseline(name, b_model, b_norm)
         report.training[display] = b_info
         stopwatch.lap(f"train_{name}")

@@ -31,6 +31,7 @@ from uahl.physics.vmm2.config import Vmm2Config, Vmm2Noise
 from uahl.physics.vmm2.discretisation import zoh
 from uahl.physics.vmm2.kernel import phi_p_phi_coefficients, run_loop
 from uahl.physics.vmm2.measurement import rough_beta
+from uahl.physics.vmm2.stream import Vmm2Stream
 from uahl.signals import I_STEERING, I_YAW_RATE, N_INPUTS
 
 FORMAT = "uahl-vmm2/1"
@@ -339,11 +340,9 @@ class Vmm2:
         mean = lfilter([a], [1.0, -(1.0 - a)], nis, zi=[(1.0 - a) * 2.0])[0]
         return out.var_beta * np.maximum(1.0, 0.5 * mean)
 
-    def stream(self):
+    def stream(self) -> Vmm2Stream:
         """A fresh one-sample-at-a-time filter with this model's numbers."""
-        from uahl.physics.vmm2.stream import Vmm2Stream
-
-        return Vmm2Stream(self)
+        return Vmm2Stream(self.params, self.config, self.noise)
 
     # ---- persistence
     def to_dict(self) -> dict:

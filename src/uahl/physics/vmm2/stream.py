@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import math
 
+from uahl.physics.params import VehicleParams
 from uahl.physics.vmm2 import filter as kf
+from uahl.physics.vmm2.config import Vmm2Config, Vmm2Noise
 from uahl.physics.vmm2.discretisation import model_constants, zoh_scalar
 from uahl.physics.vmm2.measurement import VX_MIN_PAPER
-from uahl.physics.vmm2.model import Vmm2
 from uahl.signals import (
     I_LAT_ACC,
     I_STEERING,
@@ -35,8 +36,9 @@ class Vmm2Stream:
         "delta_adaptive",
     )  # fmt: skip
 
-    def __init__(self, model: Vmm2) -> None:
-        p, cfg = model.params, model.config
+    def __init__(self, params: VehicleParams, config: Vmm2Config, noise: Vmm2Noise) -> None:
+        """The numbers of a :class:`~uahl.physics.vmm2.model.Vmm2` (its ``stream()``)."""
+        p, cfg = params, config
         self._k = model_constants(p)
         self._dt, self._vmin = cfg.dt, cfg.v_min
         self._lr_l, self._inv_l, self._inv_rs = (
@@ -51,7 +53,7 @@ class Vmm2Stream:
         fitted = cfg.measurement == "paper_fitted"
         self._gain = cfg.measurement_gain if fitted else 1.0
         self._bias = cfg.measurement_offset if fitted else 0.0
-        self._q, self._r, self._p0 = model.noise.q, model.noise.r, model.noise.p0
+        self._q, self._r, self._p0 = noise.q, noise.r, noise.p0
         self._a_nis = cfg.dt / (cfg.adaptive_tau + cfg.dt)
         self.reset()
 
