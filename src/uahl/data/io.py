@@ -28,6 +28,7 @@ import io as _io
 import os
 import warnings
 from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -311,6 +312,120 @@ def _read_time(
     return seconds
 
 
+@dataclass(frozen=True)
+class _Table:
+    """A file's table, its schema and which column holds each canonical key."""
+
+    frame: pd.DataFrame
+    schema: str
+    mapping: dict[str, str | None]
+    file: str
+    line_offset: int | None
+
+    def si(self, key: str) -> np.ndarray:
+        """Channel ``key`` in SI (a ReV-StED column is in file units)."""
+        column = self.mapping[key]
+        raw = _numeric(self.frame[column], column, self.file, self.line_offset)
+        return raw if self.schema == "canonical" else signals.BY_KEY[key].file_to_si(raw)
+
+    def raise_first(self, problems: Sequence[validate.Problem]) -> None:
+        validate.raise_first(problems, self.file, line_offset=self.line_offset)
+
+
+@dataclass
+class _Values:
+    """A file's checked SI values on their way to a :class:`Recording`."""
+
+    time: np.ndarray
+    columns: list[np.ndarray]
+    """The inputs, in :data:`uahl.signals.INPUT_KEYS` order."""
+    target: np.ndarray | None
+    extra: dict[str, np.ndarray]
+    scenarios: tuple[Scenario, ...]
+    notes: list[str]
+
+
+def _open_table(path: Path, *, require_target: bool) -> _Table:
+    """The file's table and column map (a missing required target is an error)."""
+    file = str(path)
+    frame, line_offset = read_table(path)
+    schema, mapping = resolve_columns(frame.columns, file)
+    if require_target and mapping[signals.TARGET.key] is None:
+        names = signals.TARGET.revsted_names if schema == "revsted" else (signals.TARGET.key,)
+        raise DataError("the target column is required but missing", file=file, column=names[0])
+    return _Table(frame, schema, mapping, file, line_offset)
+
+
+def _checked_time(table: _Table, *, allow_gaps: bool, notes: list[str]) -> np.ndarray:
+    """Time in s, finite, increasing and (unless ``allow_gaps``) without missing frames."""
+    column = table.mapping[signals.TIME.key]
+    time = _read_time(table.frame[column], table.file, table.line_offset, notes)
+    table.raise_first(validate.check_time(time, column=column, allow_gaps=allow_gaps))
+    return time
+
+
+def _checked_channels(
+    table: _Table, *, allow_target_nan: bool
+) -> tuple[list[np.ndarray], np.ndarray | None]:
+    """The inputs and the target (if any) in SI, each within its plausible range; NaN β
+    passes with ``allow_target_nan``."""
+    columns = [table.si(k) for k in signals.INPUT_KEYS]
+    target_col = table.mapping[signals.TARGET.key]
+    target = table.si(signals.TARGET.key) if target_col is not None else None
+    for key, values in zip(signals.INPUT_KEYS, columns, strict=True):
+        table.raise_first(
+            validate.check_values(values, signals.BY_KEY[key], column=table.mapping[key])
+        )
+    if target is not None:
+        checked = np.where(np.isnan(target), 0.0, target) if allow_target_nan else target
+        table.raise_first(validate.check_values(checked, signals.TARGET, column=target_col))
+    return columns, target
+
+
+def _extra_columns(table: _Table) -> dict[str, np.ndarray]:
+    """A canonical file's further numeric or boolean columns (e.g. simulator truth)."""
+    if table.schema != "canonical":
+        return {}
+    used = {c for c in table.mapping.values() if c is not None}
+    frame = table.frame
+    return {
+        str(c): frame[c].to_numpy()
+        for c in frame.columns
+        if c not in used
+        and (pd.api.types.is_numeric_dtype(frame[c]) or pd.api.types.is_bool_dtype(frame[c]))
+    }
+
+
+def _fill_gaps(values: _Values, table: _Table, max_gap_s: float) -> None:
+    """Interpolate the gaps of every channel (:func:`uahl.data.validate.fill_gaps`); mark
+    the new rows in ``extra["gap_filled"]`` and move the scenarios to the new row indices."""
+    series = values.columns + ([values.target] if values.target is not None else [])
+    series += [np.asarray(v, dtype=np.float64) for v in values.extra.values()]
+    time, filled_series, filled, new_index = validate.fill_gaps(
+        values.time, series, max_gap_s=max_gap_s, file=table.file,
+        time_column=table.mapping["time"],
+    )  # fmt: skip
+    values.time = time
+    if not filled.any():
+        return
+    n_inputs = len(values.columns)
+    values.columns, rest = filled_series[:n_inputs], filled_series[n_inputs:]
+    if values.target is not None:
+        values.target, rest = rest[0], rest[1:]
+    values.extra = {**dict(zip(values.extra, rest, strict=True)), "gap_filled": filled}
+    values.scenarios = _move_scenarios(values.scenarios, new_index, table.file)
+
+
+def _check_physics(inputs: np.ndarray, table: _Table) -> None:
+    """Refuse a unit or sign that contradicts the other channels; warn about the rest."""
+    names = {k: v for k, v in table.mapping.items() if v is not None}
+    problems = validate.check_physics(inputs, names=names)
+    validate.raise_first(problems, table.file)
+    for p in problems:  # only non-fatal ones are left
+        # stacklevel 3: the warning names the caller of read_recording.
+        warnings.warn(f"{table.file}: column {p.column!r}: {p.message}", DataWarning, stacklevel=3)
+
+
 def read_recording(
     path: str | os.PathLike,
     *,
@@ -335,91 +450,37 @@ def read_recording(
     :class:`uahl.data.windows.WindowDataset` skips windows whose targets contain NaN.
     """
     path = Path(path)
-    file = str(path)
-    frame, line_offset = read_table(path)
-    schema, mapping = resolve_columns(frame.columns, file)
-    if require_target and mapping[signals.TARGET.key] is None:
-        names = signals.TARGET.revsted_names if schema == "revsted" else (signals.TARGET.key,)
-        raise DataError("the target column is required but missing", file=file, column=names[0])
-
-    def si(key: str) -> np.ndarray:
-        ch = signals.BY_KEY[key]
-        raw = _numeric(frame[mapping[key]], mapping[key], file, line_offset)
-        return raw if schema == "canonical" else ch.file_to_si(raw)
-
+    table = _open_table(path, require_target=require_target)
     notes: list[str] = []
-    time = _read_time(frame[mapping[signals.TIME.key]], file, line_offset, notes)
-    problems = validate.check_time(time, column=mapping[signals.TIME.key], allow_gaps=fill_gaps)
-    validate.raise_first(problems, file, line_offset=line_offset)
-    columns = [si(k) for k in signals.INPUT_KEYS]
-    target_col = mapping[signals.TARGET.key]
-    target = si(signals.TARGET.key) if target_col is not None else None
-    for key, values in zip(signals.INPUT_KEYS, columns, strict=True):
-        validate.raise_first(
-            validate.check_values(values, signals.BY_KEY[key], column=mapping[key]),
-            file,
-            line_offset=line_offset,
-        )
-    if target is not None:
-        checked = np.where(np.isnan(target), 0.0, target) if allow_target_nan else target
-        validate.raise_first(
-            validate.check_values(checked, signals.TARGET, column=target_col),
-            file,
-            line_offset=line_offset,
-        )
-    extra: dict[str, np.ndarray] = {}
-    if schema == "canonical":
-        used = {c for c in mapping.values() if c is not None}
-        for c in frame.columns:
-            if c not in used and (
-                pd.api.types.is_numeric_dtype(frame[c]) or pd.api.types.is_bool_dtype(frame[c])
-            ):
-                extra[str(c)] = frame[c].to_numpy()
-    scenarios = tuple(scenarios)
+    time = _checked_time(table, allow_gaps=fill_gaps, notes=notes)
+    columns, target = _checked_channels(table, allow_target_nan=allow_target_nan)
+    values = _Values(time, columns, target, _extra_columns(table), tuple(scenarios), notes)
     if fill_gaps:
-        series = columns + ([target] if target is not None else [])
-        series += [np.asarray(v, dtype=np.float64) for v in extra.values()]
-        time, filled_series, filled, new_index = validate.fill_gaps(
-            time, series, max_gap_s=max_gap_s, file=file, time_column=mapping["time"]
-        )
-        if filled.any():
-            columns = filled_series[: len(columns)]
-            rest = filled_series[len(columns) :]
-            if target is not None:
-                target, rest = rest[0], rest[1:]
-            extra = dict(zip(extra, rest, strict=True))
-            extra["gap_filled"] = filled
-            scenarios = _move_scenarios(scenarios, new_index, file)
-    inputs = np.column_stack(columns)
-    reversing = validate.reversing_note(inputs, time)
+        _fill_gaps(values, table, max_gap_s)
+    inputs = np.column_stack(values.columns)
+    reversing = validate.reversing_note(inputs, values.time)
     if reversing:
-        notes.append(reversing)
+        values.notes.append(reversing)
     if physics_checks:
-        names = {k: v for k, v in mapping.items() if v is not None}
-        problems = validate.check_physics(inputs, names=names)
-        validate.raise_first(problems, file)
-        for p in problems:  # only non-fatal ones are left
-            warnings.warn(f"{file}: column {p.column!r}: {p.message}", DataWarning, stacklevel=2)
+        _check_physics(inputs, table)
     try:
         return Recording(
             name=name or path.stem,
-            time=time,
+            time=values.time,
             inputs=inputs,
-            target=target,
-            scenarios=scenarios,
-            source=file,
-            extra=extra,
-            notes=tuple(notes),
+            target=values.target,
+            scenarios=values.scenarios,
+            source=table.file,
+            extra=values.extra,
+            notes=tuple(values.notes),
         )
     except DataError as exc:  # scenario boundaries outside the file
-        raise DataError(str(exc), file=file) from exc
+        raise DataError(str(exc), file=table.file) from exc
 
 
 def _move_scenarios(
     scenarios: tuple[Scenario, ...], new_index: np.ndarray, file: str
 ) -> tuple[Scenario, ...]:
-    from dataclasses import replace
-
     n = new_index.size
     moved = []
     for sc in scenarios:
