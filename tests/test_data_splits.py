@@ -144,3 +144,16 @@ def test_windows_of_a_split_stay_in_their_scenarios(recordings):
         s.n_samples for r in recordings for s in r.scenarios if s.scenario_id in split.train
     )
     assert norm.n_samples == n_train
+
+
+def test_scenarios_of_gives_each_scenario_as_its_own_recording_in_the_order_asked():
+    from uahl.data.splits import scenarios_of
+
+    rec = synthetic_recording(900, name="r", seed=3, scenario_length=300)
+    ids = [sc.scenario_id for sc in rec.scenarios]
+    got = scenarios_of([rec], [ids[2], ids[0]])
+    assert [r.name for r in got] == [ids[2], ids[0]]
+    np.testing.assert_array_equal(got[0].inputs, rec.inputs[600:900])
+    assert got[0].scenarios[0].start == 0 and len(got[0]) == 300
+    with pytest.raises(DataError, match="not in the data"):
+        scenarios_of([rec], [ids[0], "nope"])

@@ -285,3 +285,68 @@ def test_windows_refuse_a_rate_other_than_the_models():
     same = WindowDataset([at_50], normalizer=norm, expected_rate_hz=50.0)
     free = WindowDataset([at_50], normalizer=norm)
     assert len(at_50) == 200 and len(same) == len(free) == 200 - 100 - 5 + 1
+
+
+def _two_scenarios(nan_rows=()):
+    """30 rows at 50 Hz: scenarios s0 = rows 0-17, s1 = rows 18-29; β NaN at ``nan_rows``."""
+    target = np.zeros(30)
+    target[list(nan_rows)] = np.nan
+    return Recording(
+        name="r",
+        time=np.arange(30) / 50.0,
+        inputs=np.zeros((30, signals.N_INPUTS)),
+        target=target,
+        scenarios=(Scenario("s0", 0, 18), Scenario("s1", 18, 30)),
+    )
+
+
+def test_window_rows_are_every_strideth_start_inside_a_scenario_without_nan_targets():
+    from uahl.data.window_rows import scenario_segments, window_rows
+
+    rec = _two_scenarios(nan_rows=(12,))
+    segments = scenario_segments([rec])
+    # L = 5, F = 2: s0 has 18 - 7 + 1 = 12 starts (t = L at rows 4 … 15), s1 has 6 (22 … 27).
+    rows = window_rows([rec], segments, 5, 2, stride=2)
+    # β NaN at row 12 removes the windows whose targets t … t+2 include it: t = 10, 12.
+    assert rows.row.tolist() == [4, 6, 8, 14, 22, 24, 26]
+    assert rows.segment.tolist() == [0, 0, 0, 0, 1, 1, 1]
+    assert rows.recording.tolist() == [0] * 7
+    kept = window_rows([rec], segments, 5, 2, stride=2, skip_nan_target=False)
+    assert kept.row.tolist() == [4, 6, 8, 10, 12, 14, 22, 24, 26]
+    ds = WindowDataset([rec], encoder_length=5, context_length=1, forecast_length=2,
+                       normalizer=Normalizer.fit([rec]), stride=2)  # fmt: skip
+    assert ds.row_t.tolist() == rows.row.tolist()
+    # The start index into the concatenated rows: t = L - 1 rows after it.
+    assert ds.starts.tolist() == [0, 2, 4, 10, 18, 20, 22]
+
+
+def test_window_set_refuses_unknown_and_repeated_scenarios():
+    from uahl.data.window_rows import window_set
+
+    rec = _two_scenarios()
+    assert window_set([rec], (5, 1, 2), scenario_ids=["s1"]).row.tolist() == list(range(22, 28))
+    with pytest.raises(DataError, match="unknown scenario id"):
+        window_set([rec], (5, 1, 2), scenario_ids=["s1", "s9"])
+    with pytest.raises(DataError, match="occurs twice"):
+        window_set([rec, rec], (5, 1, 2))
+    with pytest.raises(DataError, match="ground-truth"):
+        window_set([Recording("n", rec.time, rec.inputs)], (5, 1, 2))
+
+
+def test_one_rate_tolerance_and_the_measured_periods():
+    from uahl.data.recording import RATE_TOLERANCE, common_rate, same_rate
+
+    assert RATE_TOLERANCE == 0.01
+    assert same_rate(50.49, 50.0) and same_rate(49.51, 50.0)
+    assert not same_rate(50.51, 50.0) and not same_rate(49.49, 50.0)
+    # Time stamps written in float32 steps: the period to 1 ns is what a model stores.
+    rec = Recording("f", np.arange(100) * 0.019999980926513672, np.zeros((100, 9)))
+    assert rec.sample_period == 0.019999980926513672 and rec.stored_period == 0.019999981
+    assert rec.measured_rate == 1.0 / 0.019999980926513672
+    one = Recording("one", [0.0], np.zeros((1, 9)))
+    assert one.measured_rate is None and one.stored_period is None
+    with pytest.raises(DataError, match="time does not increase"):
+        _ = Recording("flat", np.zeros(5), np.zeros((5, 9))).stored_period
+    fast = Recording("fast", np.arange(10) / 100.0, np.zeros((10, 9)))
+    assert common_rate([rec, fast, fast]) == pytest.approx(100.0)
+    assert common_rate([one]) == signals.SAMPLE_RATE_HZ

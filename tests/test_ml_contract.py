@@ -14,9 +14,10 @@ import torch
 
 from uahl.data.synthetic import synthetic_recording
 from uahl.data.windows import Normalizer, WindowDataset
+from uahl.errors import ConfigError
 from uahl.ml.checkpoint import load_model, save_model
 from uahl.ml.pipeline import predict_windows
-from uahl.ml.registry import DEFAULT_OUTPUT, MODEL_NAMES, build_model, make_config
+from uahl.ml.registry import DEFAULT_OUTPUT, MODEL_NAMES, MODELS, build_model, make_config
 from uahl.ml.student_t import DELTA_CLIP_RAD2, student_t_nll
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -61,6 +62,30 @@ def test_every_model_has_its_paper_head_by_default():
     assert {n: make_config(n, "compact").output for n in MODEL_NAMES} == DEFAULT_OUTPUT
     assert DEFAULT_OUTPUT["informer_star"] == "student_t"
     assert all(DEFAULT_OUTPUT[n] == "point" for n in ("informer", "dnn", "ann_sse", "rann"))
+    assert [n for n in MODEL_NAMES if MODELS[n].student_t] == ["informer_star"]
+
+
+def test_the_registry_names_table_1_and_its_classes():
+    """Table 1's baselines in its order with its names; every entry's classes exist in
+    uahl.ml and fit together; the sensor's ML row is starred."""
+    from uahl.ml.interface import SideslipModel, WindowSpec
+    from uahl.ml.registry import BASELINE_DISPLAY_NAMES, BASELINES, entry, ml_display_name
+
+    assert BASELINES == ("dnn", "ann_sse", "rann", "informer")
+    assert BASELINE_DISPLAY_NAMES == ("DNN", "ANN-SSE", "RANN", "Informer")
+    assert MODEL_NAMES == (*BASELINES, "informer_star")
+    assert MODELS["informer_star"].display_name == "Informer*"
+    assert ml_display_name("informer_star") == "ML (Informer*)"
+    assert ml_display_name("ann_sse") == "ML (ANN-SSE*)"
+    for name, e in MODELS.items():
+        assert e.name == name and e.module.startswith("uahl.ml.")
+        assert issubclass(e.config_class, WindowSpec) and issubclass(e.model_class, SideslipModel)
+        assert isinstance(build_model(name, make_config(name, "compact", **SMALL[name])),
+                          e.model_class)  # fmt: skip
+    with pytest.raises(ConfigError, match="unknown model 'lstm'; known: dnn, ann_sse"):
+        entry("lstm")
+    with pytest.raises(ConfigError, match="needs a DNNConfig"):
+        build_model("dnn", make_config("rann", "compact"))
 
 
 @pytest.mark.parametrize(("name", "output"), CASES)
