@@ -189,7 +189,7 @@ def _yaw_accel(recordings: Sequence[Recording]) -> np.ndarray:
     parts = []
     for rec in recordings:
         yaw = rec.inputs[:, I_YAW_RATE]
-        dt = 1.0 / rec.sample_rate if len(rec) > 1 else 1.0 / SAMPLE_RATE_HZ
+        dt = 1.0 / (rec.measured_rate or SAMPLE_RATE_HZ)
         if len(rec) >= 11:
             parts.append(savgol_filter(yaw, 11, 2, deriv=1, delta=dt))
         else:
