@@ -34,9 +34,10 @@ import numpy as np
 import torch
 
 from uahl.data.synthetic import synthetic_recording
+from uahl.fusion import row_predictor
 from uahl.ml.registry import build_model, make_config
-from uahl.sensor.onnx_backend import export_onnx
-from uahl.sensor.stream import VirtualSensor, fast_fusion
+from uahl.sensor import VirtualSensor
+from uahl.sensor.onnx_export import export_onnx
 
 TARGETS_MS = {"compact p99": 1.0, "paper p50": 12.0, "VMMs + fusion": 0.2}
 
@@ -118,9 +119,10 @@ def vmm_fusion_cost(bundle, rec, ticks: int) -> dict[str, float]:
     from uahl.physics.vmm1 import Vmm1
 
     vmm1, vmm2 = Vmm1(bundle.params), bundle.vmm2.stream()
-    fusion = fast_fusion(bundle.fusions[bundle.default_fusion])
+    record = bundle.fusions[bundle.default_fusion]
+    fusion = row_predictor(record.estimator)
     rows = rec.inputs.tolist()
-    k = len(bundle.columns_of(bundle.default_fusion))
+    k = len(record.columns)
     h = np.full((1, k), 1e-4)
     vm, fu = [], []
     for i in range(ticks):

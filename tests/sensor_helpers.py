@@ -17,6 +17,7 @@ import torch
 
 from uahl.data.synthetic import synthetic_recording
 from uahl.data.windows import Normalizer, WindowDataset
+from uahl.fusion import fitted
 from uahl.ml.pipeline import predict_windows
 from uahl.ml.registry import build_model, make_config
 from uahl.physics.api import vmm_outputs
@@ -64,9 +65,10 @@ def make_bundle(seed: int = 0, **config) -> SimpleNamespace:
     model.eval()
     params = VehicleParams()
     fusion = InverseVarianceFusion()
+    fusions = {name: fitted(name, fusion, fusion.columns) for name in ("IV", "DF")}
     return SimpleNamespace(
         ml_name="informer_star", ml_model=model, ml_config=cfg, normalizer=normalizer,
-        window=cfg, params=params, vmm2=Vmm2(params), fusions={"IV": fusion, "DF": fusion},
+        window=cfg, params=params, vmm2=Vmm2(params), fusions=fusions,
         default_fusion="DF", uncertainty_key="delta_vm2", manifest={},
     )  # fmt: skip
 
@@ -88,7 +90,7 @@ def batch_reference(bundle, rec, fusion_name: str | None = None) -> dict[str, np
     fusion = bundle.fusions[fusion_name or bundle.default_fusion]
     X = np.column_stack([out[c] for c in fusion.columns])
     rows = ds.row_t
-    beta, var = fusion.predict(X[rows], return_var=True)
+    beta, var = fusion.estimator.predict(X[rows], return_var=True)
     out["beta"], out["variance"] = np.full(n, np.nan), np.full(n, np.nan)
     out["beta"][rows], out["variance"][rows] = beta, var
     return out

@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from uahl.errors import ConfigError
-from uahl.fusion import DeepFusion, VarianceMap
+from uahl.fusion import DeepFusion, VarianceMap, row_predictor
+from uahl.fusion.deep import EPS, RowDeepFusion, head_outputs, numpy_softplus
 from uahl.fusion.synthetic import synthetic_fusion_data
 from uahl.metrics import gaussian_interval, gaussian_nll, interval_coverage, point_metrics
 
@@ -84,3 +85,59 @@ def test_bad_loss_is_a_config_error(data):
         DeepFusion(loss="l1").fit(H, y)
     with pytest.raises(ConfigError, match="epochs"):
         DeepFusion(epochs=0).fit(H, y)
+
+
+@pytest.mark.parametrize("loss", ["l2", "gaussian_nll", "student_t_nll"])
+@pytest.mark.parametrize("clip", [True, False])
+def test_per_row_numpy_form_and_torch_module_equal_predict(data, loss, clip):
+    """The streaming sensor's per-row DF (numpy) and the module the ONNX graph is traced
+    from run the same heads as ``predict``: equal inside and outside the fit range."""
+    H, y, Hc, yc, *_ = data
+    est = DeepFusion(loss=loss, epochs=2, clip_inputs=clip).fit(H[:3000], y[:3000])
+    est.recalibrate(Hc[:1000], yc[:1000])
+    rng = np.random.default_rng(0)
+    X = est.x_mean_ + est.x_scale_ * rng.normal(0.0, 3.0, size=(300, H.shape[1]))
+    want_beta, want_var = est.predict(X, return_var=True)
+    row = row_predictor(est)
+    assert isinstance(row, RowDeepFusion)
+    got = [row.predict(X[i : i + 1], return_var=True) for i in range(len(X))]
+    np.testing.assert_allclose(np.concatenate([b for b, _ in got]), want_beta,
+                               rtol=1e-9, atol=1e-15)  # fmt: skip
+    np.testing.assert_allclose(np.concatenate([v for _, v in got]), want_var, rtol=1e-9)
+    with torch.no_grad():
+        beta, var = est.torch_module()(torch.from_numpy(X))
+    raw_beta, raw_var = est._predict_mean_var(X)
+    np.testing.assert_array_equal(beta.numpy(), raw_beta)
+    np.testing.assert_array_equal(var.numpy(), raw_var)
+
+
+def test_other_fusions_are_their_own_per_row_form(data):
+    from uahl.fusion import GaussianMixtureFusion
+
+    H, y, *_ = data
+    gf = GaussianMixtureFusion(n_components=1).fit(H[:500], y[:500])
+    assert row_predictor(gf) is gf
+
+
+def test_student_t_head_is_the_ml_heads_formula(data):
+    """DF's Student-t head: σ = softplus + ε, ν = 3 + softplus, variance ν/(ν−2)·σ²."""
+    raw = torch.tensor([[0.1, -2.0, 0.5], [3.0, 25.0, -30.0]], dtype=torch.float64)
+    out = head_outputs(raw, "student_t_nll")
+    sigma = torch.log1p(torch.exp(raw[:, 1])) + EPS
+    nu = 3.0 + torch.log1p(torch.exp(raw[:, 2]))
+    torch.testing.assert_close(out["sigma"], sigma, rtol=1e-12, atol=0)
+    torch.testing.assert_close(out["var"], nu / (nu - 2) * sigma**2, rtol=1e-10, atol=0)
+    same = head_outputs(raw.numpy(), "student_t_nll", numpy_softplus)
+    np.testing.assert_allclose(same["var"], out["var"].numpy(), rtol=1e-10)
+
+
+@pytest.mark.parametrize(
+    "params, field",
+    [({"hidden": ()}, "hidden"), ({"hidden": (20, 0)}, "hidden"), ({"lr": 0.0}, "lr"),
+     ({"batch_size": True}, "batch_size"), ({"weight_decay": -1.0}, "weight_decay"),
+     ({"variance_epochs": 0}, "variance_epochs"), ({"random_state": -1}, "random_state")],
+)  # fmt: skip
+def test_declared_constraints_name_the_parameter(data, params, field):
+    H, y, *_ = data
+    with pytest.raises(ConfigError, match=rf"DeepFusion\.{field} must be"):
+        DeepFusion(**params).fit(H[:50], y[:50])

@@ -150,3 +150,17 @@ def test_auto_without_check_data_uses_bic(data):
     H, y, *_ = data
     est = GaussianMixtureFusion(candidates=(1, 2)).fit(H[:2000], y[:2000])
     assert est.n_components_ == max(est.selection_scores_, key=est.selection_scores_.get)
+
+
+@pytest.mark.parametrize(
+    "params, field",
+    [({"n_components": 0}, "n_components"), ({"n_components": "two"}, "n_components"),
+     ({"candidates": ()}, "candidates"), ({"reg_covar": -1.0}, "reg_covar"),
+     ({"max_iter": 0}, "max_iter"), ({"clip_inputs": 1}, "clip_inputs")],
+)  # fmt: skip
+def test_declared_constraints_name_the_parameter(data, params, field):
+    from uahl.errors import ConfigError
+
+    H, y, *_ = data
+    with pytest.raises(ConfigError, match=rf"GaussianMixtureFusion\.{field} must be"):
+        GaussianMixtureFusion(**params).fit(H[:50], y[:50])

@@ -7,7 +7,10 @@ import pytest
 
 from uahl.errors import DataError
 from uahl.fusion import (
+    EF_COLUMNS,
+    FUSION_CLASSES,
     FUSIONS,
+    MAIN_FUSIONS,
     DeepFusion,
     ExpertFusion,
     GaussianMixtureFusion,
@@ -57,7 +60,18 @@ def test_round_trip(tmp_path, data, name, recalibrated):
 
 
 def test_registry():
-    assert FUSIONS == {"EF": ExpertFusion, "DF": DeepFusion, "GF": GaussianMixtureFusion}
+    assert MAIN_FUSIONS == ("EF", "DF", "GF")
+    assert {n: FUSIONS[n].estimator for n in MAIN_FUSIONS} == {
+        "EF": ExpertFusion, "DF": DeepFusion, "GF": GaussianMixtureFusion}  # fmt: skip
+    assert FUSION_CLASSES == {c.__name__: c for c in (ExpertFusion, DeepFusion,
+                                                      GaussianMixtureFusion)}  # fmt: skip
+    displays = [spec.display for spec in FUSIONS.values()]
+    assert len(set(displays)) == len(displays)
+    for name, spec in FUSIONS.items():
+        assert spec.name == name and set(spec.columns) <= {*EF_COLUMNS, "delta_vm2_paper",
+                                                           "delta_vm2_adaptive"}  # fmt: skip
+        spec.estimator(**spec.params).get_params()  # the declared parameters exist
+    assert FUSIONS["EF"].columns == EF_COLUMNS  # Eq. 11 reads v_s
 
 
 def test_bad_files_are_data_errors(tmp_path, data):

@@ -8,8 +8,8 @@ import pytest
 
 from uahl.data.io import load_dataset
 from uahl.errors import DataError
+from uahl.fusion import EF_COLUMNS, H_COLUMNS
 from uahl.sensor import batch_estimate, batch_estimates, load, save
-from uahl.sensor.bundle import H_COLUMNS
 from uahl.sensor.testing import tiny_bundle
 
 
@@ -31,7 +31,9 @@ def test_folder_holds_only_json_and_safetensors_and_a_complete_manifest(tiny):
     assert manifest["default_fusion"] == "DF" and bundle.default_fusion == "DF"
     assert {"EF", "DF", "GF"} <= set(bundle.fusions)
     assert len(manifest["data_fingerprint"]) == 64
-    assert bundle.columns_of("DF") == H_COLUMNS and bundle.columns_of("EF")[-1] == "speed"
+    assert bundle.fusions["DF"].columns == H_COLUMNS and bundle.fusions["EF"].columns == EF_COLUMNS
+    assert manifest["fusions"]["EF"] == {"file": "fusions/EF", "columns": list(EF_COLUMNS)}
+    assert bundle.fusions["GF"].display == "UAHL-GF" and bundle.fusions["DF-nll"].kind == "variant"
 
 
 def test_save_load_round_trip_gives_identical_estimates(tiny, tmp_path):

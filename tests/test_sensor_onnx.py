@@ -7,7 +7,8 @@ import pytest
 
 from sensor_helpers import batch_reference, clean_recording, make_bundle
 from uahl.errors import ConfigError, DataError
-from uahl.sensor.stream import H_COLUMNS, VirtualSensor, estimates_to_arrays
+from uahl.fusion import H_COLUMNS, fitted
+from uahl.sensor.stream import VirtualSensor, estimates_to_arrays
 from uahl.signals import DEG
 
 pytest.importorskip("onnxruntime")
@@ -27,22 +28,22 @@ def bundle():
     rows = np.isfinite(ref["beta_ml"])
     X = np.column_stack([ref[c] for c in H_COLUMNS])[rows]
     df = DeepFusion(epochs=3, batch_size=256).fit(X, rec.target[rows])
-    b.fusions["DF"] = df
+    b.fusions["DF"] = fitted("DF", df)
     return b
 
 
 @pytest.fixture(scope="module")
 def onnx_dir(bundle, tmp_path_factory):
-    from uahl.sensor.onnx_backend import export_onnx
+    from uahl.sensor.onnx_export import export_onnx
 
     return export_onnx(bundle, tmp_path_factory.mktemp("onnx"))
 
 
 def test_exported_df_equals_deep_fusion_inside_and_outside_its_fit_range(bundle, onnx_dir):
-    from uahl.sensor.onnx_backend import OnnxBackend
+    from uahl.sensor.backends import OnnxBackend
 
-    df = bundle.fusions["DF"]
-    onnx_df = OnnxBackend(onnx_dir, bundle.window).fusion("DF", df)
+    df = bundle.fusions["DF"].estimator
+    onnx_df = OnnxBackend(onnx_dir, bundle.window).exported_fusion("DF", bundle.fusions["DF"])
     rng = np.random.default_rng(0)
     X = df.x_mean_ + df.x_scale_ * rng.normal(0, 3.0, size=(200, len(H_COLUMNS)))  # some clip
     want, got = df.predict(X, return_var=True), onnx_df.predict(X, return_var=True)

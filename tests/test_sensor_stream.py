@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -58,6 +59,34 @@ def test_stream_equals_batch_on_the_real_sample(bundle):
         pytest.skip("ReV-StED sample not found beside the repository (shared/data)")
     rec = read_recording(folder / "OBD_Sample.csv")
     _assert_equals_batch(bundle, rec)
+
+
+def test_deep_fusion_runs_per_tick_in_numpy_and_equals_the_batch_reference(bundle, monkeypatch):
+    """The sensor's DF path per tick is DF's numpy form, never ``DeepFusion.predict`` (the
+    slow path), and it gives the batch reference's estimates."""
+    from uahl.fusion import H_COLUMNS, DeepFusion, fitted
+
+    rec = clean_recording(1200, seed=4)
+    ref = batch_reference(bundle, rec)
+    rows = np.isfinite(ref["beta_ml"])
+    X = np.column_stack([ref[c] for c in H_COLUMNS])[rows]
+    df = DeepFusion(epochs=3, batch_size=256).fit(X, rec.target[rows]).recalibrate(
+        X, rec.target[rows])  # fmt: skip
+    df_bundle = SimpleNamespace(**{**vars(bundle), "fusions": {"DF": fitted("DF", df)}})
+    sensor = VirtualSensor(df_bundle)
+
+    def slow_path(*_args, **_kwargs):
+        raise AssertionError("the sensor called DeepFusion's batch prediction per tick")
+
+    with monkeypatch.context() as m:
+        m.setattr(DeepFusion, "predict", slow_path)
+        m.setattr(DeepFusion, "_predict_mean_var", slow_path)
+        got = estimates_to_arrays(sensor.run(rec.inputs, rec.time))
+    want = batch_reference(df_bundle, rec)
+    has = np.isfinite(want["beta"])
+    assert np.all(np.isfinite(got["beta_fused"][has]))
+    np.testing.assert_allclose(got["beta"][has], want["beta"][has], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(got["variance"][has], want["variance"][has], rtol=1e-5)
 
 
 def test_a_named_fusion_and_errors(bundle):

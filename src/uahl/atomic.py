@@ -1,12 +1,15 @@
-"""Atomic file output: write to a temporary file beside the target, then rename.
+"""Atomic file output (write to a temporary file beside the target, then rename) and JSON.
 
 A crash or a full disk never leaves a half-written result under the final name.
+:func:`jsonable` is the one conversion of results (numpy scalars and arrays, paths,
+non-finite floats) into what strict JSON can hold.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
@@ -52,3 +55,19 @@ def read_json(path: str | os.PathLike, *, what: str) -> Any:
         return json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise DataError(f"cannot read {what}: {exc}", file=str(path)) from exc
+
+
+def jsonable(obj: Any) -> Any:
+    """``obj`` with numpy scalars and arrays as Python numbers and lists, paths as strings,
+    tuples as lists, keys as strings, and NaN/±inf as None (strict JSON has no NaN)."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [jsonable(v) for v in obj]
+    if hasattr(obj, "tolist"):  # numpy scalars and arrays (and 0-d tensors)
+        return jsonable(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    return obj

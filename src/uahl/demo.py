@@ -16,14 +16,14 @@ once and each model's training continues from its last saved epoch.
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
-from uahl.atomic import write_text_atomic
+from uahl.atomic import jsonable, write_text_atomic
 from uahl.config import Config, Constraints, Interval, Options
+from uahl.timing import Stopwatch
 
 
 @dataclass(frozen=True)
@@ -96,19 +96,12 @@ def run_demo(config: DemoConfig, echo: Callable[[str], None] = print) -> DemoRes
 
     out = Path(config.out_dir)
     result = DemoResult()
-    start = clock = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        result.timings_s[name] = round(now - clock, 1)
-        clock = now
-
+    clock = Stopwatch(result.timings_s, digits=1)
     echo(f"[1/3] simulating the {config.benchmark!r} benchmark into {out / 'data'} ...")
     recordings = _simulate(config, out / "data", echo)
     n = sum(len(r) for r in recordings)
     echo(f"      {len(recordings)} recordings, {n} samples ({n / 50 / 3600:.2f} h)")
-    lap("simulate")
+    clock.lap("simulate")
 
     fit_config = FitConfig(
         preset=config.ml_preset,
@@ -128,16 +121,16 @@ def run_demo(config: DemoConfig, echo: Callable[[str], None] = print) -> DemoRes
                                resume=config.resume, echo=echo)  # fmt: skip
     for stage, seconds in fit_report.timings_s.items():
         result.timings_s[f"fit/{stage}"] = seconds
-    lap("fit")
+    clock.lap("fit")
 
     echo(f"[3/3] evaluating every estimator on the test scenarios into {out / 'report'} ...")
     ev = run_evaluation(out / "sensor", out / "data", out / "report", scenarios="test",
                         stride=config.eval_stride, echo=echo,
-                        extra_context={"demo": _jsonable_config(config)})  # fmt: skip
+                        extra_context={"demo": jsonable(asdict(config))})  # fmt: skip
     for stage, seconds in ev.timings_s.items():
         result.timings_s[f"evaluate/{stage}"] = seconds
-    lap("evaluate")
-    result.timings_s["total"] = round(time.perf_counter() - start, 1)
+    clock.lap("evaluate")
+    result.timings_s["total"] = clock.total()
     result.tables = json.loads((out / "report" / "tables.json").read_text())
     result.report, result.sensor = out / "report" / "report.md", out / "sensor"
     # The stage timings of the whole run go beside the report.
@@ -147,9 +140,3 @@ def run_demo(config: DemoConfig, echo: Callable[[str], None] = print) -> DemoRes
                                             if "/" not in k))  # fmt: skip
     echo(f"wrote {result.report} and tables.json; the sensor: {out / 'sensor'}")
     return result
-
-
-def _jsonable_config(config: DemoConfig) -> dict[str, Any]:
-    data = asdict(config)
-    data["out_dir"] = str(config.out_dir)
-    return data

@@ -40,7 +40,7 @@ _EVERY = click.option(
 def _sensor(sensor_dir, backend, fusion, onnx_dir, ml_every=1):
     import torch
 
-    from uahl.sensor.stream import VirtualSensor
+    from uahl.sensor import VirtualSensor
 
     torch.set_num_threads(1)  # a sensor's latency: one thread (see docs/sensor.md)
     kwargs = {"ml_every": ml_every}
@@ -165,10 +165,10 @@ def stream_cmd(sensor_dir, backend, fusion, onnx_dir, ml_every):
 )
 def export_cmd(sensor_dir, onnx_dir):
     """Export the sensor's ML model (static window) and DF net as ONNX."""
-    from uahl.sensor.onnx_backend import export_onnx
-    from uahl.sensor.stream import load_bundle
+    from uahl.sensor import load
+    from uahl.sensor.onnx_export import export_onnx
 
-    out = export_onnx(load_bundle(sensor_dir), onnx_dir)
+    out = export_onnx(load(sensor_dir, baselines=False), onnx_dir)
     click.echo(f"ONNX export → {Path(out)}: " + ", ".join(sorted(p.name for p in out.iterdir())))
 
 

@@ -7,9 +7,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-from uahl.atomic import write_text_atomic
+from uahl.atomic import jsonable, write_text_atomic
 from uahl.evaluation.core import POINT_KEYS
-from uahl.evaluation.sensor_eval import FUSION_NAMES, SensorEvaluation
+from uahl.evaluation.sensor_eval import SensorEvaluation
 
 METHODS = (
     "All estimators are scored on the same windows at t = L (encoder L = {L}, context B = "
@@ -46,9 +46,10 @@ def quality_targets(ev: SensorEvaluation) -> dict[str, Any]:
     t1, unc = ev.evaluation.table1, ev.evaluation.uncertainty
     ml = next((n for n in t1 if n.startswith("ML (")), None)
     out: dict[str, Any] = {}
-    if ml is None or "UAHL-DF" not in t1:
+    df_name = ev.fusions.get("DF")
+    if ml is None or df_name not in t1:
         return out
-    df = t1["UAHL-DF"]["mae_deg"]
+    df = t1[df_name]["mae_deg"]
     out["df_mae_vs_ml"] = {"value": df / t1[ml]["mae_deg"] - 1, "target": -0.35}
     baselines = [n for n in ("DNN", "ANN-SSE", "RANN", "Informer") if n in t1]
     if baselines:
@@ -58,7 +59,7 @@ def quality_targets(ev: SensorEvaluation) -> dict[str, Any]:
             "value": df / t1[best]["mae_deg"] - 1,
             "target": -0.45,
         }
-    for name in FUSION_NAMES.values():
+    for name in ev.fusions.values():
         if name not in t1:
             continue
         worst_ref = min(t1[r]["maxe_deg"] for r in (ml, "VMM-1", "VMM-2") if r in t1)
@@ -106,130 +107,96 @@ def tables(ev: SensorEvaluation, context: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if hasattr(obj, "item"):
-        return _jsonable(obj.item())
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
-
-
-def markdown(ev: SensorEvaluation, data: dict[str, Any]) -> str:
+def _intro(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:
     e = ev.evaluation
     L, B, F = ev.windows.window
     budget = data.get("training_budget") or {}
     budget_text = ", ".join(f"{k} {v}" for k, v in budget.items()) or "see the manifest"
-    out = [f"# UAHL evaluation: {data.get('data', '')}", ""]
-    out.append(
+    shares = ", ".join(f"{c} {100 * s:.1f} %" for c, s in e.condition_shares.items())
+    return [
+        f"# UAHL evaluation: {data.get('data', '')}", "",
         f"{e.n_windows} windows at t = L of the **{ev.scenarios}** scenarios; "
-        "condition shares (Table 2's conditions): "
-        + ", ".join(f"{c} {100 * s:.1f} %" for c, s in e.condition_shares.items())
-        + "."
-    )
-    out += ["", "## Methods", "", METHODS.format(L=L, B=B, F=F, scenarios=ev.scenarios,
-                                                 budget=budget_text)]  # fmt: skip
-    out += ["", "## Table 1: point errors (deg)", ""]
-    out.append(
-        _table(
-            ["model", "MAE", "MSE (deg²)", "MaxE"],
-            [[n, *(_num(e.table1[n][k]) for k in POINT_KEYS)] for n in ev.table1_names],
-        )
-    )
-    conds = list(e.condition_shares)
-    out += ["", "## Table 2: MAE (deg) by condition", ""]
-    out.append(
-        _table(
-            ["model", *conds],
-            [[n, *(_num(e.table2[n][c]) for c in conds)] for n in ev.table1_names],
-        )
-    )
+        f"condition shares (Table 2's conditions): {shares}.",
+        "", "## Methods", "",
+        METHODS.format(L=L, B=B, F=F, scenarios=ev.scenarios, budget=budget_text),
+    ]  # fmt: skip
+
+
+def _point_tables(ev: SensorEvaluation) -> list[str]:
+    """Table 1 (point errors), Table 2 (MAE by condition), Table 3 (when fitted)."""
+    e = ev.evaluation
+    names, conds = ev.table1_names, list(e.condition_shares)
+    out = ["", "## Table 1: point errors (deg)", "", _table(
+        ["model", "MAE", "MSE (deg²)", "MaxE"],
+        [[n, *(_num(e.table1[n][k]) for k in POINT_KEYS)] for n in names])]  # fmt: skip
+    out += ["", "## Table 2: MAE (deg) by condition", "", _table(
+        ["model", *conds],
+        [[n, *(_num(e.table2[n][c]) for c in conds)] for n in names])]  # fmt: skip
     if ev.table3:
-        out += ["", "## Table 3: DF with two components", ""]
-        out.append(
-            _table(
-                ["inputs", "MAE", "MaxE"],
-                [[n, _num(v["mae_deg"]), _num(v["maxe_deg"])] for n, v in ev.table3.items()],
-            )
-        )
-    out += ["", "## Uncertainty (β in deg)", ""]
-    rows = []
-    for n, u in e.uncertainty.items():
-        rows.append(
-            [
-                n,
-                _num(u["nll"]),
-                _num(u["coverage90"]),
-                _num(u["width90_deg"]),
-                _num(u["crps_deg"]),
-                _num(e.spearman.get(n)),
-            ]
-        )
-    out.append(
-        _table(
-            [
-                "estimator",
-                "NLL",
-                "coverage 90 %",
-                "width 90 % (deg)",
-                "CRPS (deg)",
-                "Spearman(δ, |e|)",
-            ],
-            rows,
-        )
-    )
+        out += ["", "## Table 3: DF with two components", "", _table(
+            ["inputs", "MAE", "MaxE"],
+            [[n, _num(v["mae_deg"]), _num(v["maxe_deg"])]
+             for n, v in ev.table3.items()])]  # fmt: skip
+    return out
+
+
+def _uncertainty_table(ev: SensorEvaluation) -> list[str]:
+    e = ev.evaluation
+    header = ["estimator", "NLL", "coverage 90 %", "width 90 % (deg)", "CRPS (deg)",
+              "Spearman(δ, |e|)"]  # fmt: skip
+    rows = [[n, _num(u["nll"]), _num(u["coverage90"]), _num(u["width90_deg"]),
+             _num(u["crps_deg"]), _num(e.spearman.get(n))]
+            for n, u in e.uncertainty.items()]  # fmt: skip
+    out = ["", "## Uncertainty (β in deg)", "", _table(header, rows)]
     others = {n: r for n, r in e.spearman.items() if n not in e.uncertainty}
     if others:
-        out += [
-            "",
-            "Spearman(δ, |e|) of signals without a predictive distribution: "
-            + ", ".join(f"{n} {_num(r)}" for n, r in others.items())
-            + ".",
-        ]
-    if ev.variants:
-        out += ["", "## Fusion variants", ""]
-        out.append(
-            _table(
-                ["variant", "MAE", "MaxE", "NLL", "coverage 90 %"],
-                [
-                    [
-                        n,
-                        _num(e.table1[n]["mae_deg"]),
-                        _num(e.table1[n]["maxe_deg"]),
-                        _num(e.uncertainty.get(n, {}).get("nll")),
-                        _num(e.uncertainty.get(n, {}).get("coverage90")),
-                    ]
-                    for n in ev.variants
-                ],
-            )
-        )
+        out += ["", "Spearman(δ, |e|) of signals without a predictive distribution: "
+                + ", ".join(f"{n} {_num(r)}" for n, r in others.items()) + "."]  # fmt: skip
+    return out
+
+
+def _variants_table(ev: SensorEvaluation) -> list[str]:
+    if not ev.variants:
+        return []
+    e = ev.evaluation
+    rows = [[n, _num(e.table1[n]["mae_deg"]), _num(e.table1[n]["maxe_deg"]),
+             _num(e.uncertainty.get(n, {}).get("nll")),
+             _num(e.uncertainty.get(n, {}).get("coverage90"))] for n in ev.variants]  # fmt: skip
+    return ["", "## Fusion variants", "",
+            _table(["variant", "MAE", "MaxE", "NLL", "coverage 90 %"], rows)]  # fmt: skip
+
+
+def _targets(ev: SensorEvaluation) -> list[str]:
     targets = quality_targets(ev)
-    if targets:
-        out += ["", "## Quality targets (issue 11 §5) as measured", ""]
-        for k, v in targets.items():
-            val = v["value"]
-            shown = f"{100 * val:+.1f} %" if "vs" in k else _num(val)
-            out.append(f"- {k}: {shown} — {'holds' if v['holds'] else 'missed'}")
-    out += ["", "## Figures", ""]
-    for key, path in ev.figures.items():
-        out.append(f"![{key}]({path.name})")
-    out += ["", "## Run", "", "```json", json.dumps(_jsonable({
-        k: data[k] for k in ("seed", "config", "training", "fusion_data", "choices",
-                              "timings_s") if k in data}), indent=1), "```",
+    if not targets:
+        return []
+    out = ["", "## Quality targets (issue 11 §5) as measured", ""]
+    for k, v in targets.items():
+        shown = f"{100 * v['value']:+.1f} %" if "vs" in k else _num(v["value"])
+        out.append(f"- {k}: {shown} — {'holds' if v['holds'] else 'missed'}")
+    return out
+
+
+def _figures_and_run(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:
+    run = {k: data[k] for k in ("seed", "config", "training", "fusion_data", "choices",
+                                "timings_s") if k in data}  # fmt: skip
+    return ["", "## Figures", "", *(f"![{key}]({path.name})" for key, path in ev.figures.items()),
+            "", "## Run", "", "```json", json.dumps(jsonable(run), indent=1), "```",
             "", f"Evaluation timings (s): {ev.timings_s}"]  # fmt: skip
-    return "\n".join(out) + "\n"
+
+
+def markdown(ev: SensorEvaluation, data: dict[str, Any]) -> str:
+    """``report.md``: methods, Tables 1-3, uncertainty, variants, targets, figures, run."""
+    parts = (_intro(ev, data), _point_tables(ev), _uncertainty_table(ev), _variants_table(ev),
+             _targets(ev), _figures_and_run(ev, data))  # fmt: skip
+    return "\n".join(line for part in parts for line in part) + "\n"
 
 
 def write_report(ev: SensorEvaluation, report_dir: str | Path, context: dict[str, Any]) -> Path:
     """Write ``report.md`` and ``tables.json`` into ``report_dir``; the report path."""
     report_dir = Path(report_dir)
     write_text_atomic(report_dir / "tables.json",
-                      json.dumps(_jsonable(tables(ev, context)), indent=2) + "\n")  # fmt: skip
+                      json.dumps(jsonable(tables(ev, context)), indent=2) + "\n")  # fmt: skip
     path = report_dir / "report.md"
     write_text_atomic(path, markdown(ev, context))
     return path

@@ -9,7 +9,6 @@ predicted on the same windows with its own normaliser.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,22 +22,14 @@ from uahl.errors import DataError
 from uahl.evaluation import figures
 from uahl.evaluation.core import Evaluation, WindowSet, evaluate, window_set
 from uahl.evaluation.scores import Prediction, uncertainty_scores
+from uahl.fusion.registry import KINDS, by_kind
 from uahl.sensor.bundle import SensorBundle, batch_estimates
 from uahl.sensor.fit import ml_display_name, scenarios_of
+from uahl.timing import Stopwatch
 
-#: Table 1 order; the ML row's name depends on the sensor's model.
-FUSION_NAMES = {"EF": "UAHL-EF", "DF": "UAHL-DF", "GF": "UAHL-GF"}
+#: Table 1 order; the ML row's name depends on the sensor's model, the fusions' rows on
+#: the sensor's fitted fusions (their display names, :mod:`uahl.fusion.registry`).
 BASELINE_ORDER = ("DNN", "ANN-SSE", "RANN", "Informer")
-VARIANT_NAMES = {
-    "DF-nll": "UAHL-DF (Gaussian NLL)",
-    "DF-pbb": "UAHL-DF (paper P_ββ)",
-    "DF-adaptive": "UAHL-DF (adaptive δ_vm2)",
-}
-TABLE3_NAMES = {
-    "DF-ml-vm1": "DF (ML, VMM-1)",
-    "DF-ml-vm2": "DF (ML, VMM-2)",
-    "DF-vm1-vm2": "DF (VMM-1, VMM-2)",
-}
 
 
 @dataclass
@@ -48,6 +39,8 @@ class SensorEvaluation:
     table1_names: list[str]
     table3: dict[str, dict[str, float]]
     variants: list[str]
+    fusions: dict[str, str] = field(default_factory=dict)
+    """The Table 1 fusions evaluated: fusion key (``DF``) → display name (``UAHL-DF``)."""
     figures: dict[str, Path] = field(default_factory=dict)
     timings_s: dict[str, float] = field(default_factory=dict)
     hypothesis1: dict | None = None
@@ -109,12 +102,9 @@ def sensor_predictions(bundle: SensorBundle, per_rec: list[dict], ws: WindowSet)
         "VMM-1": Prediction(at("beta_vm1"), delta=at("delta_vm1")),
         "VMM-2": Prediction(at("beta_vm2"), at("delta_vm2_paper")),
     }
-    for key, name in {**FUSION_NAMES, **VARIANT_NAMES}.items():
-        if key in bundle.fusions:
-            preds[name] = Prediction(at(f"beta_{key}"), at(f"variance_{key}"))
-    for key, name in TABLE3_NAMES.items():
-        if key in bundle.fusions:
-            preds[name] = Prediction(at(f"beta_{key}"), at(f"variance_{key}"))
+    for kind in KINDS:  # Table 1's fusions, the variants, Table 3's
+        for key, fusion in by_kind(bundle.fusions, kind).items():
+            preds[fusion.display] = Prediction(at(f"beta_{key}"), at(f"variance_{key}"))
     extra = {}
     if "delta_vm2_adaptive" in per_rec[0]:
         extra["VMM-2 (adaptive δ)"] = at("delta_vm2_adaptive")
@@ -149,26 +139,18 @@ def evaluate_sensor(
 
     report_dir = Path(report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
-    timings: dict[str, float] = {}
-    clock = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        timings[name] = round(now - clock, 2)
-        clock = now
-
+    clock = Stopwatch()
     recs = select_scenarios(recordings, scenarios, split_ids)
     w = bundle.window
     ws = window_set(recs, (w.encoder_length, w.context_length, w.forecast_length), stride=stride)
     echo(f"  {len(recs)} scenario(s), {len(ws)} windows at t = L (stride {stride})")
     per_rec = batch_estimates(bundle, recs, stride=stride)
     preds, extra = sensor_predictions(bundle, per_rec, ws)
-    lap("sensor_estimates")
+    clock.lap("sensor_estimates")
     for display in BASELINE_ORDER:
         if display in bundle.baselines:
             preds[display] = baseline_prediction(bundle.baselines[display], recs, ws)
-    lap("baseline_estimates")
+    clock.lap("baseline_estimates")
     order = [n for n in BASELINE_ORDER if n in preds] + [
         n for n in preds if n not in BASELINE_ORDER]  # fmt: skip
     result = evaluate({n: preds[n] for n in order}, ws, spearman_only=extra)
@@ -177,13 +159,15 @@ def evaluate_sensor(
         adaptive = Prediction(vmm2.beta, extra["VMM-2 (adaptive δ)"])
         result.uncertainty["VMM-2 (adaptive δ)"] = uncertainty_scores(adaptive, ws.truth)
     ml_name = ml_display_name(bundle.ml_name)
-    table1_names = [n for n in (*BASELINE_ORDER, ml_name, "VMM-1", "VMM-2",
-                                *FUSION_NAMES.values()) if n in preds]  # fmt: skip
-    table3 = {n: {"mae_deg": result.table1[n]["mae_deg"], "maxe_deg": result.table1[n]["maxe_deg"]}
-              for n in TABLE3_NAMES.values() if n in preds}  # fmt: skip
-    variants = [n for n in VARIANT_NAMES.values() if n in preds]
-    out = SensorEvaluation(result, ws, table1_names, table3, variants, scenarios=scenarios)
-    lap("scores")
+    main = {key: f.display for key, f in by_kind(bundle.fusions, "main").items()}
+    table1_names = [n for n in (*BASELINE_ORDER, ml_name, "VMM-1", "VMM-2", *main.values())
+                    if n in preds]  # fmt: skip
+    table3 = {f.display: {k: result.table1[f.display][k] for k in ("mae_deg", "maxe_deg")}
+              for f in by_kind(bundle.fusions, "ablation").values()}  # fmt: skip
+    variants = [f.display for f in by_kind(bundle.fusions, "variant").values()]
+    out = SensorEvaluation(result, ws, table1_names, table3, variants, fusions=main,
+                           scenarios=scenarios)  # fmt: skip
+    clock.lap("scores")
 
     # Figures.
     yaw_res = ws.at([e["delta_vm1"] for e in per_rec])
@@ -194,9 +178,9 @@ def evaluate_sensor(
         out.figures["hypothesis1"] = hypothesis1_figure(
             yaw_res, beta_res, h1, report_dir / "hypothesis1_residuals.png"
         )
-    main = [ml_name, "VMM-1", "VMM-2", *[n for n in FUSION_NAMES.values() if n in preds]]
+    shown = [ml_name, "VMM-1", "VMM-2", *main.values()]
     out.figures["beta_bins"] = figures.beta_bin_figure(
-        {n: preds[n].beta for n in main}, ws.truth, report_dir / "mae_per_beta_bin.png"
+        {n: preds[n].beta for n in shown}, ws.truth, report_dir / "mae_per_beta_bin.png"
     )
     k = _figure_eight(recs, ws)
     one = batch_estimates(bundle, [recs[k]])[0]
@@ -204,17 +188,16 @@ def evaluate_sensor(
     series = {ml_name: (one["beta_ml"][ok], one["variance_ml"][ok]),
               "VMM-1": (one["beta_vm1"][ok], None),
               "VMM-2": (one["beta_vm2"][ok], one["delta_vm2_paper"][ok])}  # fmt: skip
-    for key, name in FUSION_NAMES.items():
-        if key in bundle.fusions:
-            series[name] = (one[f"beta_{key}"][ok], one[f"variance_{key}"][ok])
+    for key, name in main.items():
+        series[name] = (one[f"beta_{key}"][ok], one[f"variance_{key}"][ok])
     maneuver = recs[k].scenarios[0].maneuver or "scenario"
     out.figures["time_series"] = figures.time_series_figure(
         recs[k].time[ok], recs[k].target[ok], series, report_dir / "figure_eight.png",
         title=f"{maneuver} {recs[k].name} ({scenarios} split)",
     )  # fmt: skip
-    rel = {n: result.reliability[n] for n in [ml_name, *FUSION_NAMES.values()]
+    rel = {n: result.reliability[n] for n in [ml_name, *main.values()]
            if n in result.reliability}  # fmt: skip
     out.figures["reliability"] = figures.reliability_figure(rel, report_dir / "reliability.png")
-    lap("figures")
-    out.timings_s = timings
+    clock.lap("figures")
+    out.timings_s = clock.timings
     return out

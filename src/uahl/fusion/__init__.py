@@ -7,35 +7,48 @@
 All are scikit-learn regressors: ``predict(X)`` is the paper's β (rad),
 ``predict(X, return_var=True)`` adds a variance (rad²), ``recalibrate(X_check, y_check)``
 fits its documented variance map on fusion_check. ``save_fusion`` / ``load_fusion``
-store them as JSON + safetensors. See docs/fusion.md.
+store them as JSON + safetensors. :data:`FUSIONS` declares the fusions a sensor fits
+(:mod:`uahl.fusion.registry`). See docs/fusion.md.
 """
 
 from uahl.fusion.ablation import TABLE3_SUBSETS, table3_ablation
 from uahl.fusion.calibration import Recalibration, VarianceMap
 from uahl.fusion.columns import EF_COLUMNS, H_COLUMNS, column_indices, fusion_matrix
-from uahl.fusion.deep import DeepFusion
+from uahl.fusion.deep import DeepFusion, row_predictor
 from uahl.fusion.expert import ExpertFusion
 from uahl.fusion.mixture import GaussianMixtureFusion, mixture_mode, select_components
 from uahl.fusion.persistence import load_fusion, save_fusion
-
-FUSIONS = {"EF": ExpertFusion, "DF": DeepFusion, "GF": GaussianMixtureFusion}
-FUSION_CLASSES = {cls.__name__: cls for cls in FUSIONS.values()}
+from uahl.fusion.registry import (
+    FUSION_CLASSES,
+    FUSION_SPECS,
+    FUSIONS,
+    MAIN_FUSIONS,
+    FittedFusion,
+    FusionSpec,
+    fitted,
+)
 
 __all__ = [
     "EF_COLUMNS",
     "FUSIONS",
     "FUSION_CLASSES",
+    "FUSION_SPECS",
     "H_COLUMNS",
+    "MAIN_FUSIONS",
     "TABLE3_SUBSETS",
     "DeepFusion",
     "ExpertFusion",
+    "FittedFusion",
+    "FusionSpec",
     "GaussianMixtureFusion",
     "Recalibration",
     "VarianceMap",
     "column_indices",
+    "fitted",
     "fusion_matrix",
     "load_fusion",
     "mixture_mode",
+    "row_predictor",
     "save_fusion",
     "select_components",
     "table3_ablation",

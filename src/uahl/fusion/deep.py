@@ -21,13 +21,20 @@ Variance (beyond the paper):
   (as the ML head), variance ν/(ν−2)·σ².
 
 The point estimate is μ in every case.
+
+The heads (:func:`head_outputs`, :func:`mean_variance`) and the output scaling
+(:func:`to_si`) are written once for torch tensors and numpy arrays: training and
+``predict`` run them on torch, :class:`RowDeepFusion` (the streaming sensor's per-row
+form, :func:`row_predictor`) on numpy, and :meth:`DeepFusion.torch_module` (the ONNX
+graph) on torch with a softplus that onnxruntime can run in float64. Only softplus
+differs between them.
 """
 
 from __future__ import annotations
 
 import contextlib
-import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -36,13 +43,50 @@ from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 from torch import nn
 
+from uahl.config import Constraints, Interval, Options, Predicate, positive, validate_fields
 from uahl.errors import ConfigError
 from uahl.fusion.calibration import VarianceMixin
 from uahl.fusion.scaling import ScalingMixin
+from uahl.ml.student_t import predictive_variance, student_t_nll, student_t_params
 
 LOSSES = {"l2": 1, "gaussian_nll": 2, "student_t_nll": 3}  # loss → outputs of the net
-_EPS = 1e-6  # variance / scale floor in standardised units
-_NU_MIN = 3.0
+EPS = 1e-6  # variance / scale floor in standardised units
+Softplus = Callable  # an array library's softplus: torch's F.softplus or numpy_softplus
+
+
+def numpy_softplus(x: np.ndarray) -> np.ndarray:
+    """log(1 + eˣ) in numpy without overflow (torch's F.softplus to rounding)."""
+    return np.logaddexp(0.0, x)
+
+
+# ----------------------------------------------------------------------------- the heads
+def head_outputs(raw, loss: str, softplus: Softplus = F.softplus) -> dict:
+    """Net outputs (N, LOSSES[loss]) → μ and, for the NLL losses, the variance (and σ, ν
+    of the Student-t head), standardised units; torch tensors or numpy arrays."""
+    mu = raw[:, 0]
+    if loss == "l2":
+        return {"mu": mu}
+    if loss == "gaussian_nll":
+        return {"mu": mu, "var": softplus(raw[:, 1]) + EPS}
+    out = student_t_params(raw, sigma_eps=EPS, softplus=softplus)  # σ, ν as the ML head
+    return {**out, "var": predictive_variance(out["sigma"], out["nu"])}
+
+
+def variance_head(raw, softplus: Softplus = F.softplus):
+    """The L2 net's variance head: v = softplus(·) + ε from its one output (N, 1)."""
+    return softplus(raw[:, 0]) + EPS
+
+
+def mean_variance(raw, var_raw, loss: str, softplus: Softplus = F.softplus) -> tuple:
+    """(μ, variance) in standardised units from the point net's and (L2 only) the variance
+    head's outputs."""
+    out = head_outputs(raw, loss, softplus)
+    return out["mu"], (out["var"] if var_raw is None else variance_head(var_raw, softplus))
+
+
+def to_si(mu, var, y_mean: float, y_scale: float) -> tuple:
+    """Standardised μ and variance → β (rad) and variance (rad²) of the fit data's unit."""
+    return y_mean + y_scale * mu, y_scale**2 * var
 
 
 def _mlp(n_in: int, hidden: tuple[int, ...], n_out: int) -> nn.Sequential:
@@ -73,35 +117,12 @@ def _build(n_in: int, hidden: tuple[int, ...], n_out: int, seed: int) -> nn.Sequ
         return _mlp(n_in, hidden, n_out)
 
 
-def _student_t_nll(y, mu, sigma, nu):
-    z2 = ((y - mu) / sigma) ** 2
-    return (
-        torch.lgamma(nu / 2)
-        - torch.lgamma((nu + 1) / 2)
-        + torch.log(sigma)
-        + 0.5 * torch.log(nu * math.pi)
-        + (nu + 1) / 2 * torch.log1p(z2 / nu)
-    )
-
-
-def _heads(raw: torch.Tensor, loss: str) -> dict[str, torch.Tensor]:
-    """Net outputs → mean and variance (standardised units)."""
-    mu = raw[:, 0]
-    if loss == "l2":
-        return {"mu": mu}
-    if loss == "gaussian_nll":
-        return {"mu": mu, "var": F.softplus(raw[:, 1]) + _EPS}
-    sigma = F.softplus(raw[:, 1]) + _EPS
-    nu = _NU_MIN + F.softplus(raw[:, 2])
-    return {"mu": mu, "sigma": sigma, "nu": nu, "var": nu / (nu - 2) * sigma**2}
-
-
 def _loss(out: dict[str, torch.Tensor], y: torch.Tensor, loss: str) -> torch.Tensor:
     if loss == "l2":
         return torch.mean((out["mu"] - y) ** 2)  # Eq. 12a
     if loss == "gaussian_nll":
         return torch.mean(0.5 * (torch.log(out["var"]) + (y - out["mu"]) ** 2 / out["var"]))
-    return torch.mean(_student_t_nll(y, out["mu"], out["sigma"], out["nu"]))
+    return torch.mean(student_t_nll(y, out["mu"], out["sigma"], out["nu"]))
 
 
 def _train(net, X, y, loss_fn, *, lr, batch_size, epochs, weight_decay, seed) -> list[float]:
@@ -146,6 +167,20 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
         Seed of the initial weights and of the batch order.
     """
 
+    _constraints: ClassVar[Constraints] = {
+        "hidden": [Predicate(lambda h: len(h) > 0 and all(
+            isinstance(w, int | np.integer) and not isinstance(w, bool) and w >= 1 for w in h),
+            "a non-empty sequence of positive integers")],  # fmt: skip
+        "loss": [Options(LOSSES)],
+        "lr": [positive(float)],
+        "batch_size": [Interval(int, 1, None)],
+        "epochs": [Interval(int, 1, None)],
+        "weight_decay": [Interval(float, 0, None)],
+        "variance_epochs": [None, Interval(int, 1, None)],
+        "clip_inputs": [bool],
+        "random_state": [Interval(int, 0, None)],
+    }
+
     def __init__(
         self,
         hidden: tuple[int, ...] = (20, 10),
@@ -168,19 +203,11 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
         self.clip_inputs = clip_inputs
         self.random_state = random_state
 
-    def _check_params(self) -> None:
-        if self.loss not in LOSSES:
-            raise ConfigError(f"DeepFusion.loss must be one of {sorted(LOSSES)}, got {self.loss!r}")
-        for name in ("batch_size", "epochs"):
-            value = getattr(self, name)
-            if not isinstance(value, int | np.integer) or value < 1:
-                raise ConfigError(f"DeepFusion.{name} must be a positive integer, got {value!r}")
-
     def _scaled(self, X: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(self._standardise(X))
 
     def fit(self, X, y):
-        self._check_params()
+        validate_fields(self)
         with _one_thread():
             return self._fit(X, y)
 
@@ -201,7 +228,7 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
             self.net_,
             Xt,
             yt,
-            lambda raw, t: _loss(_heads(raw, self.loss), t, self.loss),
+            lambda raw, t: _loss(head_outputs(raw, self.loss), t, self.loss),
             epochs=int(self.epochs),
             seed=seed,
             **common,
@@ -229,10 +256,15 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
         X = validate_data(self, X, reset=False, dtype=np.float64)
         Xt = self._scaled(X)
         with torch.no_grad(), _one_thread():
-            out = _heads(self.net_(Xt), self.loss)
-            var = out["var"] if self.var_net_ is None else _softplus_var(self.var_net_(Xt))
-        beta = self.y_mean_ + self.y_scale_ * out["mu"].numpy()
-        return beta, self.y_scale_**2 * var.numpy()
+            var_raw = None if self.var_net_ is None else self.var_net_(Xt)
+            mu, var = mean_variance(self.net_(Xt), var_raw, self.loss)
+        return to_si(mu.numpy(), var.numpy(), self.y_mean_, self.y_scale_)
+
+    def torch_module(self, softplus: Softplus = F.softplus) -> nn.Module:
+        """The prediction before the variance map as one float64 torch module,
+        X (N, k) → (β, raw variance): for tracing into ONNX with an exportable softplus."""
+        check_is_fitted(self)
+        return _DeepFusionModule(self, softplus).eval()
 
     # persistence -----------------------------------------------------------------------
     def get_state(self) -> tuple[dict, dict[str, np.ndarray]]:
@@ -273,13 +305,9 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
         return est
 
 
-def _softplus_var(raw: torch.Tensor) -> torch.Tensor:
-    return F.softplus(raw[:, 0]) + _EPS
-
-
 def _residual_nll(raw: torch.Tensor, resid: torch.Tensor) -> torch.Tensor:
     """Gaussian NLL of the L2 net's residuals with the mean held at 0 (the variance head)."""
-    var = _softplus_var(raw)
+    var = variance_head(raw)
     return torch.mean(0.5 * (torch.log(var) + resid**2 / var))
 
 
@@ -293,3 +321,83 @@ def _load_net(arrays, prefix, n_in, hidden, n_out) -> nn.Sequential:
     net.load_state_dict(state)
     net.eval()
     return net
+
+
+# ----------------------------------------------------------------------------- other forms
+def _buffer(values) -> torch.Tensor:
+    return torch.from_numpy(np.asarray(values, dtype=np.float64))
+
+
+class _DeepFusionModule(nn.Module):
+    """:meth:`DeepFusion._predict_mean_var` as a torch module (clip, scaling, nets, heads)."""
+
+    def __init__(self, est: DeepFusion, softplus: Softplus) -> None:
+        super().__init__()
+        self.net, self.var_net = est.net_, est.var_net_
+        self.loss, self.softplus = est.loss, softplus
+        self.y = (float(est.y_mean_), float(est.y_scale_))
+        self.clip = bool(est.clip_inputs)
+        self.register_buffer("x_mean", _buffer(est.x_mean_))
+        self.register_buffer("x_scale", _buffer(est.x_scale_))
+        if self.clip:  # as ScalingMixin._standardise: X clipped to the fit data's range first
+            self.register_buffer("x_min", _buffer(est.x_min_))
+            self.register_buffer("x_max", _buffer(est.x_max_))
+
+    def forward(self, x):
+        if self.clip:
+            x = torch.minimum(torch.maximum(x, self.x_min), self.x_max)
+        xs = (x - self.x_mean) / self.x_scale
+        var_raw = None if self.var_net is None else self.var_net(xs)
+        mu, var = mean_variance(self.net(xs), var_raw, self.loss, self.softplus)
+        return to_si(mu, var, *self.y)
+
+
+class RowDeepFusion(VarianceMixin):
+    """:class:`DeepFusion`'s prediction in numpy (float64), for one row at a time.
+
+    The same scaling, heads and variance map as ``DeepFusion.predict`` (the functions
+    above, on numpy), with the nets as numpy weights and without ``predict``'s per-call
+    input validation and torch dispatch, which cost ~10× the arithmetic of a 20-10 MLP
+    on one row. Equal to ``predict`` to rounding (tests/test_fusion_deep.py).
+    """
+
+    def __init__(self, est: DeepFusion) -> None:
+        check_is_fitted(est)
+        self.estimator, self.loss = est, est.loss
+        self._y = (float(est.y_mean_), float(est.y_scale_))
+        self._net = _numpy_layers(est.net_)
+        self._var_net = None if est.var_net_ is None else _numpy_layers(est.var_net_)
+
+    @property
+    def variance_map_(self):
+        return self.estimator.variance_map_
+
+    def _predict_mean_var(self, X):
+        xs = self.estimator._standardise(np.asarray(X, dtype=np.float64))
+        var_raw = None if self._var_net is None else _numpy_forward(self._var_net, xs)
+        mu, var = mean_variance(_numpy_forward(self._net, xs), var_raw, self.loss, numpy_softplus)
+        return to_si(mu, var, *self._y)
+
+
+def row_predictor(est):
+    """The per-row form of a fitted fusion: :class:`RowDeepFusion` for DF, else itself."""
+    return RowDeepFusion(est) if isinstance(est, DeepFusion) else est
+
+
+def _numpy_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(Wᵀ, b) of each Linear of a Linear/ReLU stack (what :func:`_mlp` builds)."""
+    layers = [m for m in net if isinstance(m, nn.Linear)]
+    if len(layers) * 2 - 1 != len(net) or not all(
+        isinstance(m, nn.ReLU) for m in net if not isinstance(m, nn.Linear)
+    ):
+        raise ConfigError("DeepFusion net is not the Linear/ReLU stack of _mlp")
+    return [(m.weight.detach().double().numpy().T.copy(),
+             m.bias.detach().double().numpy().copy()) for m in layers]  # fmt: skip
+
+
+def _numpy_forward(layers, x: np.ndarray) -> np.ndarray:
+    for i, (w, b) in enumerate(layers):
+        x = x @ w + b
+        if i < len(layers) - 1:
+            x = np.maximum(x, 0.0)  # ReLU
+    return x

@@ -20,10 +20,13 @@ where EF returns β_ml.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
+from uahl.config import Constraints, Interval, positive, validate_fields
 from uahl.errors import DataError
 from uahl.fusion.calibration import VarianceMap, VarianceMixin
 from uahl.fusion.columns import EF_COLUMNS
@@ -47,12 +50,19 @@ class ExpertFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         Percentile (0–100) of δ_ml that sets δ_th when ``delta_th`` is None (paper: 90).
     """
 
+    _constraints: ClassVar[Constraints] = {
+        "delta_th": [None, Interval(float, 0, None)],
+        "v_th": [positive(float)],
+        "quantile": [Interval(float, 0, 100)],
+    }
+
     def __init__(self, delta_th: float | None = None, v_th: float = V_TH, quantile: float = 90.0):
         self.delta_th = delta_th
         self.v_th = v_th
         self.quantile = quantile
 
     def fit(self, X, y):
+        validate_fields(self)
         X, y = validate_data(self, X, y, y_numeric=True, dtype=np.float64)
         if X.shape[1] != len(EF_COLUMNS):
             raise DataError(f"ExpertFusion needs {len(EF_COLUMNS)} columns {EF_COLUMNS}")

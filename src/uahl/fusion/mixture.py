@@ -28,6 +28,7 @@ of the joint on the fit data.
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 import numpy as np
 from scipy.special import logsumexp
@@ -35,7 +36,8 @@ from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.mixture import GaussianMixture
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from uahl.errors import ConfigError, DataError
+from uahl.config import Constraints, Interval, Options, Predicate, validate_fields
+from uahl.errors import DataError
 from uahl.fusion.calibration import VarianceMixin
 from uahl.fusion.scaling import ScalingMixin
 
@@ -164,9 +166,22 @@ class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEst
     max_iter, n_init, tol : EM settings of ``GaussianMixture``.
     clip_inputs : bool
         Clip X to the fit data's per-column range first (see :mod:`uahl.fusion.scaling`).
-    random_state : int
+    random_state : int or None
         Seed of EM's initialisation.
     """
+
+    _constraints: ClassVar[Constraints] = {
+        "n_components": [Options(("auto",)), Interval(int, 1, None)],
+        "candidates": [Predicate(lambda c: len(c) > 0 and all(
+            isinstance(k, int | np.integer) and not isinstance(k, bool) and k >= 1 for k in c),
+            "a non-empty sequence of positive integers")],  # fmt: skip
+        "reg_covar": [Interval(float, 0, None)],
+        "max_iter": [Interval(int, 1, None)],
+        "n_init": [Interval(int, 1, None)],
+        "tol": [Interval(float, 0, None)],
+        "clip_inputs": [bool],
+        "random_state": [None, Interval(int, 0, None)],
+    }
 
     def __init__(
         self,
@@ -211,15 +226,11 @@ class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEst
         self._cond = ConditionalParams(self.weights_, self.means_, self.covariances_)
 
     def fit(self, X, y, X_check=None, y_check=None):
+        validate_fields(self)
         X, y = validate_data(self, X, y, y_numeric=True, dtype=np.float64)
         self._fit_scaling(X, y)
         Z = self._joint(X, y)
         if self.n_components != "auto":
-            if not isinstance(self.n_components, int | np.integer) or self.n_components < 1:
-                raise ConfigError(
-                    f"GaussianMixtureFusion.n_components must be a positive int or 'auto', "
-                    f"got {self.n_components!r}"
-                )
             self._fit_k(Z, int(self.n_components))
             self.selection_scores_ = {}
         else:

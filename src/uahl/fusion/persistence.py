@@ -25,7 +25,7 @@ _PLACEHOLDER = "__empty__"  # safetensors files need not be empty; keeps every f
 
 
 def _classes() -> dict:
-    from uahl.fusion import FUSION_CLASSES
+    from uahl.fusion.registry import FUSION_CLASSES  # the registry imports the estimators
 
     return FUSION_CLASSES
 

@@ -6,6 +6,11 @@ The final fully connected layer predicts μ_t, σ_t, ν_t per output step with
 over the batch. δ_ml = min(ν/(ν−2)·σ², 1 deg²) replaces the paper's max(…, 1), which
 would make δ_ml ≥ 1 and the expert-fusion blend meaningless (docs/ml.md, "Decisions");
 the unclipped predictive variance is returned as well.
+
+These are the package's only definitions of the Student-t pieces: DF's Student-t head
+(:mod:`uahl.fusion.deep`) and the streaming sensor use them too. ``student_t_params``,
+``predictive_variance`` and ``delta_ml`` take torch tensors or numpy arrays (and floats),
+so that training, batch prediction and the per-tick numpy path share one formula.
 """
 
 from __future__ import annotations
@@ -37,13 +42,16 @@ class StudentTHead(nn.Module):
         return student_t_params(self.projection(h), sigma_eps=self.sigma_eps)  # (N, T, 3)
 
 
-def student_t_params(raw: Tensor, *, sigma_eps: float) -> dict[str, Tensor]:
-    """Raw outputs (..., 3) → μ, σ = softplus(·) + ε, ν = 3 + softplus(·), each (...)."""
-    mu, sigma_raw, nu_raw = raw.unbind(-1)
+def student_t_params(raw, *, sigma_eps: float, softplus=F.softplus) -> dict:
+    """Raw outputs (..., 3) → μ, σ = softplus(·) + ε, ν = 3 + softplus(·), each (...).
+
+    ``softplus`` is the array library's (torch's by default; numpy's for a numpy ``raw``).
+    """
+    mu, sigma_raw, nu_raw = raw.unbind(-1) if isinstance(raw, Tensor) else np.moveaxis(raw, -1, 0)
     return {
         "mu": mu,
-        "sigma": F.softplus(sigma_raw) + sigma_eps,
-        "nu": NU_MIN + F.softplus(nu_raw),
+        "sigma": softplus(sigma_raw) + sigma_eps,
+        "nu": NU_MIN + softplus(nu_raw),
     }
 
 
@@ -68,14 +76,18 @@ def student_t_loss(y: Tensor, mu: Tensor, sigma: Tensor, nu: Tensor) -> Tensor:
     return student_t_nll(y, mu, sigma, nu).sum(dim=-1).mean()
 
 
-def predictive_variance(sigma: Tensor, nu: Tensor) -> Tensor:
+def predictive_variance(sigma, nu):
     """Var[y] = ν/(ν−2)·σ² (finite for ν > 2; the head guarantees ν ≥ 3)."""
     return nu / (nu - 2) * sigma**2
 
 
-def delta_ml(variance_rad2: Tensor) -> Tensor:
-    """δ_ml = min(variance, 1 deg²) from a variance in rad², in rad²."""
-    return variance_rad2.clamp(max=DELTA_CLIP_RAD2)
+def delta_ml(variance_rad2):
+    """δ_ml = min(variance, 1 deg²) from a variance in rad², in rad² (tensor, array or float)."""
+    if isinstance(variance_rad2, Tensor):
+        return variance_rad2.clamp(max=DELTA_CLIP_RAD2)
+    if isinstance(variance_rad2, float):
+        return min(variance_rad2, DELTA_CLIP_RAD2)
+    return np.minimum(variance_rad2, DELTA_CLIP_RAD2)
 
 
 def central_interval(

@@ -2,9 +2,9 @@
 
 A :class:`SensorBundle` holds everything the UAHL sensor needs at run time: the ML model
 with its normaliser and window, the vehicle parameters, VMM-2 (noise included), the fitted
-fusions (EF, DF, GF and variants) with the H columns each one reads, and a manifest saying
-how it was made. :func:`save` / :func:`load` write and read a folder holding only JSON
-and safetensors::
+fusions (EF, DF, GF and variants, each a :class:`uahl.fusion.FittedFusion`: estimator, the
+H columns it reads, display name) and a manifest saying how it was made. :func:`save` /
+:func:`load` write and read a folder holding only JSON and safetensors::
 
     manifest.json            format, versions, config, seed, data fingerprint, fusions
     ml/                      the ML checkpoint (model.safetensors, config.json, normalizer.json)
@@ -27,7 +27,6 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -36,6 +35,7 @@ from uahl.atomic import read_json, write_text_atomic
 from uahl.data.recording import Recording
 from uahl.data.windows import Normalizer, WindowDataset
 from uahl.errors import DataError
+from uahl.fusion import FittedFusion, fitted, fusion_matrix, load_fusion, save_fusion
 from uahl.ml.interface import SideslipModel, WindowSpec
 from uahl.physics.params import VehicleParams
 from uahl.physics.vmm2 import Vmm2
@@ -43,10 +43,6 @@ from uahl.signals import IDX
 
 BUNDLE_FORMAT = "uahl-sensor/1"
 MANIFEST_FILE = "manifest.json"
-
-#: Columns of the fusion input matrix H (uahl.fusion.H_COLUMNS).
-H_COLUMNS = ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2")
-EF_COLUMNS = (*H_COLUMNS, "speed")
 
 
 @dataclass
@@ -68,19 +64,14 @@ class SensorBundle:
     window: WindowSpec
     params: VehicleParams
     vmm2: Vmm2
-    fusions: dict[str, Any]
+    fusions: dict[str, FittedFusion]
+    """Fusion key (``DF``) → the fitted fusion (:func:`uahl.fusion.fitted`)."""
     default_fusion: str = "DF"
     uncertainty_key: str = "delta_vm2"
     """Which VMM-2 δ fills H's ``delta_vm2`` column: ``delta_vm2`` or ``delta_vm2_adaptive``."""
     manifest: dict = field(default_factory=dict)
-    fusion_columns: dict[str, tuple[str, ...]] = field(default_factory=dict)
-    """H columns each fusion reads, in order (EF: EF_COLUMNS; default H_COLUMNS)."""
     baselines: dict[str, Baseline] = field(default_factory=dict)
     """Display name (``DNN``, ``ANN-SSE``, …) → baseline."""
-
-    def columns_of(self, name: str) -> tuple[str, ...]:
-        default = EF_COLUMNS if name == "EF" else H_COLUMNS
-        return tuple(self.fusion_columns.get(name, default))
 
 
 # ------------------------------------------------------------------ estimates
@@ -145,11 +136,6 @@ def vmm_estimates(bundle: SensorBundle, recordings: Sequence[Recording]) -> list
     return [dict(o) for o in vmm_outputs(list(recordings), bundle.params, bundle.vmm2)]
 
 
-def fusion_input(components: dict[str, np.ndarray], columns: Sequence[str]) -> np.ndarray:
-    """(N, k) matrix of the named component arrays (uahl.fusion.fusion_matrix's layout)."""
-    return np.column_stack([np.asarray(components[c], dtype=np.float64) for c in columns])
-
-
 def component_arrays(
     ml: dict[str, np.ndarray], vmm: dict[str, np.ndarray], rec: Recording, uncertainty_key: str
 ) -> dict[str, np.ndarray]:
@@ -178,11 +164,11 @@ def _apply_fusions(bundle: SensorBundle, comp: dict[str, np.ndarray], names) -> 
     n = comp["beta_ml"].size
     ok = np.isfinite(comp["beta_ml"])
     for name in names:
-        est = bundle.fusions[name]
+        fusion = bundle.fusions[name]
         beta, var = np.full(n, np.nan), np.full(n, np.nan)
         if ok.any():
-            X = fusion_input(comp, bundle.columns_of(name))[ok]
-            b, v = est.predict(X, return_var=True)
+            X = fusion_matrix(comp, fusion.columns)[ok]
+            b, v = fusion.estimator.predict(X, return_var=True)
             beta[ok], var[ok] = b, v
         comp[f"beta_{name}"], comp[f"variance_{name}"] = beta, var
 
@@ -246,18 +232,6 @@ def _versions() -> dict[str, str]:
     }
 
 
-def _save_estimator(est: Any, stem: Path) -> None:
-    from uahl.fusion import save_fusion
-
-    save_fusion(est, stem)
-
-
-def _load_estimator(stem: Path) -> Any:
-    from uahl.fusion import load_fusion
-
-    return load_fusion(stem)
-
-
 def save(bundle: SensorBundle, directory: str | os.PathLike) -> Path:
     """Write the bundle to ``directory`` (JSON and safetensors only; the manifest last)."""
     from uahl.ml.checkpoint import save_model
@@ -269,9 +243,9 @@ def save(bundle: SensorBundle, directory: str | os.PathLike) -> Path:
     bundle.vmm2.save(directory / "vmm2.json")
     (directory / "fusions").mkdir(exist_ok=True)
     fusions = {}
-    for name, est in bundle.fusions.items():
-        _save_estimator(est, directory / "fusions" / name)
-        fusions[name] = {"file": f"fusions/{name}", "columns": list(bundle.columns_of(name))}
+    for name, fusion in bundle.fusions.items():
+        save_fusion(fusion.estimator, directory / "fusions" / name)
+        fusions[name] = {"file": f"fusions/{name}", "columns": list(fusion.columns)}
     baselines = {}
     for display, base in bundle.baselines.items():
         folder = f"baselines/{base.name}"
@@ -312,10 +286,10 @@ def load(directory: str | os.PathLike, *, baselines: bool = True) -> SensorBundl
             file=str(path),
         )
     model, normalizer, _ = load_model(directory / manifest["ml"]["dir"])
-    fusions, columns = {}, {}
-    for name, entry in manifest["fusions"].items():
-        fusions[name] = _load_estimator(directory / entry["file"])
-        columns[name] = tuple(entry["columns"])
+    fusions = {
+        name: fitted(name, load_fusion(directory / entry["file"]), entry["columns"])
+        for name, entry in manifest["fusions"].items()
+    }
     base = {}
     if baselines:
         for display, entry in manifest.get("baselines", {}).items():
@@ -333,6 +307,5 @@ def load(directory: str | os.PathLike, *, baselines: bool = True) -> SensorBundl
         default_fusion=manifest["default_fusion"],
         uncertainty_key=manifest["uncertainty_key"],
         manifest=manifest,
-        fusion_columns=columns,
         baselines=base,
     )

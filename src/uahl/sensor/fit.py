@@ -11,14 +11,14 @@ Steps (docs/conventions.md, "Splits", "Fusion"):
 4. The fusion dataset D_f: h = [β_ml, δ_ml, β_vm1, δ_vm1, β_vm2, δ_vm2] (plus v_s for EF)
    and y at t = L for every window of the fusion-fit and fusion-check scenarios, which
    the ML model never trained on.
-5. EF, DF, GF and variants fitted on fusion-fit; GF's component count chosen by the
-   conditional log-likelihood on fusion-check; each fusion's variance recalibrated on fusion-check.
+5. Every fusion of :data:`uahl.fusion.FUSIONS` (EF, DF, GF and variants) fitted on
+   fusion-fit; GF's component count chosen by the conditional log-likelihood on
+   fusion-check; each fusion's variance recalibrated on fusion-check.
 """
 
 from __future__ import annotations
 
 import hashlib
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -26,22 +26,22 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from uahl.atomic import jsonable
 from uahl.config import Config, Constraints, Interval, Options
 from uahl.data.recording import Recording
 from uahl.data.splits import SplitManifest, split_scenarios, write_split
 from uahl.errors import ConfigError, DataError
 from uahl.evaluation.core import window_set
+from uahl.fusion import FUSION_SPECS, MAIN_FUSIONS, FittedFusion, FusionSpec, fitted, fusion_matrix
 from uahl.sensor.bundle import (
-    EF_COLUMNS,
-    H_COLUMNS,
     Baseline,
     SensorBundle,
     component_arrays,
-    fusion_input,
     ml_estimates,
     save,
     vmm_estimates,
 )
+from uahl.timing import Stopwatch
 
 #: Table 1 display names of the registered ML models.
 DISPLAY_NAMES = {
@@ -52,13 +52,6 @@ DISPLAY_NAMES = {
     "informer_star": "Informer*",
 }
 BASELINES = ("dnn", "ann_sse", "rann", "informer")
-
-#: Table 3: DF on two of the three components (fusion key → H columns).
-ABLATIONS = {
-    "DF-ml-vm1": ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1"),
-    "DF-ml-vm2": ("beta_ml", "delta_ml", "beta_vm2", "delta_vm2"),
-    "DF-vm1-vm2": ("beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2"),
-}
 
 
 def ml_display_name(model: str) -> str:
@@ -108,7 +101,7 @@ class FitConfig(Config):
         "patience": [None, Interval(int, 1, None)],
         "fusion_stride": [Interval(int, 1, None)],
         "uncertainty_key": [Options(("auto", "delta_vm2", "delta_vm2_adaptive"))],
-        "default_fusion": [Options(("EF", "DF", "GF"))],
+        "default_fusion": [Options(MAIN_FUSIONS)],
     }
 
     def _check(self) -> None:
@@ -243,7 +236,7 @@ class FusionData:
     y: np.ndarray
 
     def X(self, names: Sequence[str]) -> np.ndarray:
-        return fusion_input(self.columns, names)
+        return fusion_matrix(self.columns, names)
 
     def __len__(self) -> int:
         return int(self.y.size)
@@ -266,57 +259,56 @@ def fusion_data(
 # ------------------------------------------------------------------ fusions
 
 
+def _fitted_here(spec: FusionSpec, config: FitConfig, other_delta: str | None) -> bool:
+    """Whether this fit fits ``spec``: a Table 3 ablation only with ``config.ablations``, a
+    DF on the other VMM-2 δ only when that δ is the other one."""
+    if spec.kind == "ablation" and not config.ablations:
+        return False
+    return spec.only_with_delta is None or spec.only_with_delta == other_delta
+
+
+def _estimator(spec: FusionSpec, config: FitConfig):
+    params = dict(spec.params)
+    for param, option in spec.fit_params.items():
+        value = getattr(config, option)
+        params[param] = tuple(value) if isinstance(value, list) else value
+    if "random_state" in spec.estimator().get_params():
+        params["random_state"] = config.seed
+    return spec.estimator(**params)
+
+
+def _choices(name: str, est) -> dict[str, Any]:
+    """What a fusion chose on fusion-check (GF: its component count and the scores)."""
+    if not getattr(est, "selection_scores_", None):
+        return {}
+    return {f"{name.lower()}_components": {
+        "chosen": int(est.n_components_),
+        "check_mean_log_likelihood": {str(k): float(v) for k, v in est.selection_scores_.items()},
+    }}  # fmt: skip
+
+
 def fit_fusions(
     fit: FusionData, check: FusionData, config: FitConfig, *, other_delta: str | None
-) -> tuple[dict[str, Any], dict[str, tuple[str, ...]], dict[str, Any]]:
-    """EF, DF, GF (GF's components chosen on fusion-check), variants and Table 3's
-    ablations; every one recalibrated on fusion-check. (fusions, columns, choices)."""
-    from uahl.fusion import DeepFusion, ExpertFusion, GaussianMixtureFusion
-
-    seed = config.seed
-    specs: dict[str, tuple[Callable[[], Any], tuple[str, ...]]] = {
-        "EF": (ExpertFusion, EF_COLUMNS),
-        "DF": (lambda: DeepFusion(random_state=seed), H_COLUMNS),
-        "DF-nll": (lambda: DeepFusion(loss="gaussian_nll", random_state=seed), H_COLUMNS),
-    }
-    if other_delta is not None:
-        # The same DF fed the other VMM-2 δ (the remedy's effect on the fusion).
-        name = "DF-pbb" if other_delta == "delta_vm2_paper" else "DF-adaptive"
-        specs[name] = (lambda: DeepFusion(random_state=seed), (*H_COLUMNS[:5], other_delta))
-    if config.ablations:
-        for name, cols in ABLATIONS.items():
-            specs[name] = (lambda: DeepFusion(random_state=seed), cols)
-    fusions, columns, choices = {}, {}, {}
-    for name, (make, cols) in specs.items():
-        est = make().fit(fit.X(cols), fit.y)
-        fusions[name], columns[name] = est.recalibrate(check.X(cols), check.y), cols
-    # GF: the number of mixture components by the mean ln p(y | h) on fusion-check.
-    gf = GaussianMixtureFusion(
-        n_components="auto", candidates=tuple(config.gf_components), random_state=seed
-    )
-    gf.fit(fit.X(H_COLUMNS), fit.y, X_check=check.X(H_COLUMNS), y_check=check.y)
-    fusions["GF"] = gf.recalibrate(check.X(H_COLUMNS), check.y)
-    columns["GF"] = H_COLUMNS
-    choices["gf_components"] = {
-        "chosen": int(gf.n_components_),
-        "check_mean_log_likelihood": {str(k): float(v) for k, v in gf.selection_scores_.items()},
-    }
-    return fusions, columns, choices
+) -> tuple[dict[str, FittedFusion], dict[str, Any]]:
+    """Every fusion of :data:`uahl.fusion.FUSIONS` that this fit fits (EF, DF, GF, the
+    variants, Table 3's ablations), each recalibrated on fusion-check; GF's component
+    count chosen on fusion-check. (name → fitted fusion, choices)."""
+    fusions, choices = {}, {}
+    for spec in FUSION_SPECS:
+        if not _fitted_here(spec, config, other_delta):
+            continue
+        cols = spec.columns
+        est = _estimator(spec, config)
+        if spec.selects_on_check:
+            est.fit(fit.X(cols), fit.y, X_check=check.X(cols), y_check=check.y)
+        else:
+            est.fit(fit.X(cols), fit.y)
+        fusions[spec.name] = fitted(spec.name, est.recalibrate(check.X(cols), check.y))
+        choices.update(_choices(spec.name, est))
+    return fusions, choices
 
 
 # ------------------------------------------------------------------ the whole fit
-
-
-class _Stopwatch:
-    """Wall time of each named stage, into ``FitReport.timings_s``."""
-
-    def __init__(self, report: FitReport) -> None:
-        self.report, self.clock = report, time.perf_counter()
-
-    def lap(self, name: str) -> None:
-        now = time.perf_counter()
-        self.report.timings_s[name] = round(now - self.clock, 2)
-        self.clock = now
 
 
 def _checked_split(recordings, split, config: FitConfig, echo) -> SplitManifest:
@@ -367,7 +359,7 @@ def _train_ml_component(recordings, split, work_dir, config: FitConfig, report, 
 
 
 def _train_baselines(recordings, split, work_dir, config: FitConfig, report, resume, echo,
-                     stopwatch: _Stopwatch) -> dict:  # fmt: skip
+                     stopwatch: Stopwatch) -> dict:  # fmt: skip
     """Table 1's baselines, each on the ML component's budget."""
     baselines = {}
     for name in config.baselines:
@@ -392,7 +384,7 @@ def _uncertainty_key(bundle: SensorBundle, probe_recs, requested: str) -> tuple[
 
 
 def _fit_bundle_fusions(bundle, recordings, split, config: FitConfig, report, echo,
-                        stopwatch: _Stopwatch) -> None:  # fmt: skip
+                        stopwatch: Stopwatch) -> None:  # fmt: skip
     """D_f on fusion-fit / fusion-check, then EF, DF, GF and their variants."""
     echo("  building the fusion dataset D_f (fusion-fit / fusion-check) ...")
     fit_recs = scenarios_of(recordings, split.fusion_fit)
@@ -408,8 +400,7 @@ def _fit_bundle_fusions(bundle, recordings, split, config: FitConfig, report, ec
     other = None
     if has_adaptive:
         other = "delta_vm2_paper" if key == "delta_vm2_adaptive" else "delta_vm2_adaptive"
-    fusions, columns, choices = fit_fusions(d_fit, d_check, config, other_delta=other)
-    bundle.fusions, bundle.fusion_columns = fusions, columns
+    bundle.fusions, choices = fit_fusions(d_fit, d_check, config, other_delta=other)
     report.choices.update(choices)
     stopwatch.lap("fit_fusions")
 
@@ -424,7 +415,7 @@ def _manifest(bundle: SensorBundle, recordings, config: FitConfig, report: FitRe
         "training": report.training,
         "training_budget": report.budget,
         "fusion_data": report.fusion_data,
-        "choices": _jsonable(report.choices),
+        "choices": jsonable(report.choices),
         "timings_s": report.timings_s,
     }
 
@@ -449,7 +440,7 @@ def fit_sensor(
     work_dir = Path(work_dir) if work_dir is not None else out_dir.with_name(
         out_dir.name + "-training")  # fmt: skip
     report = FitReport()
-    stopwatch = _Stopwatch(report)
+    stopwatch = Stopwatch(report.timings_s)
     recordings = list(recordings)
     split = _checked_split(recordings, split, config, echo)
 
@@ -485,16 +476,6 @@ def fit_sensor(
     stopwatch.lap("save")
     bundle.manifest["timings_s"] = report.timings_s
     return bundle, report
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
 
 
 def with_budget(config: FitConfig, **changes: Any) -> FitConfig:

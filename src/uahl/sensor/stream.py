@@ -43,12 +43,14 @@ import numpy as np
 
 from uahl import signals
 from uahl.errors import ConfigError, DataError
+from uahl.fusion import row_predictor
+from uahl.ml.student_t import delta_ml
 from uahl.physics.vmm1 import Vmm1
+from uahl.sensor.backends import make_backend
+from uahl.sensor.bundle import load
 from uahl.sensor.faults import FAULT_FLAGS, FaultConfig, Flag, InputGuard, motion_state
 from uahl.signals import DEG, INPUT_KEYS, N_INPUTS, SAMPLE_RATE_HZ
 
-H_COLUMNS = ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2")
-EF_COLUMNS = (*H_COLUMNS, "speed")
 Z90 = 1.6448536269514722  # standard normal 95 % quantile: a central 90 % interval
 COMPONENT_KEYS = (
     "beta_ml", "delta_ml", "variance_ml", "beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2",
@@ -124,185 +126,6 @@ ROW_COLUMNS = tuple(
 )  # column order of :meth:`Estimate.row`
 
 
-# ----------------------------------------------------------------------------- backends
-class SiModel:
-    """The model with its SI conversion as one function of (x_enc, x_dec) tensors."""
-
-    def __init__(self, model) -> None:
-        self.model = model
-
-    def __call__(self, x_enc, x_dec):
-        pred = self.model.to_si(self.model({"x_enc": x_enc, "x_dec": x_dec}))
-        return (pred.beta,) if pred.variance is None else (pred.beta, pred.variance)
-
-
-def si_module(model):
-    """:class:`SiModel` as a ``torch.nn.Module`` (for tracing and ONNX export)."""
-    import torch
-
-    class _Si(torch.nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.model = model
-
-        def forward(self, x_enc, x_dec):
-            return SiModel(self.model)(x_enc, x_dec)
-
-    return _Si().eval()
-
-
-class TorchBackend:
-    """The ML model in PyTorch, batch 1: window arrays in, SI β and variance for t = L…L+F.
-
-    ``trace=True`` (default) runs a TorchScript trace of the eval graph for the static
-    window shape (one graph, no Python per layer: several times faster at batch 1, same
-    arithmetic); ``trace=False`` the module itself.
-    """
-
-    name = "torch"
-
-    def __init__(self, model, *, trace: bool = True) -> None:
-        import warnings
-
-        import torch
-
-        self._torch = torch
-        model = model.eval()
-        w = model.window
-        self.fn = si_module(model)
-        if trace:
-            example = (
-                torch.zeros(1, w.encoder_length, N_INPUTS),
-                torch.zeros(1, w.decoder_length, N_INPUTS),
-            )
-            with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
-                warnings.simplefilter("ignore")  # the tracer's notes on Python scalars
-                self.fn = torch.jit.freeze(torch.jit.trace(self.fn, example))
-
-    def __call__(self, x_enc: np.ndarray, x_dec: np.ndarray):
-        torch = self._torch
-        with torch.inference_mode():
-            out = self.fn(torch.from_numpy(x_enc)[None], torch.from_numpy(x_dec)[None])
-        beta = out[0][0].double().numpy()
-        var = out[1][0].double().numpy() if len(out) > 1 else None
-        return beta, var
-
-
-def make_backend(bundle, backend: str, onnx_dir: str | os.PathLike | None = None):
-    if backend == "torch":
-        return TorchBackend(bundle.ml_model)
-    if backend == "torch-eager":
-        return TorchBackend(bundle.ml_model, trace=False)
-    if backend == "onnx":
-        from uahl.sensor.onnx_backend import OnnxBackend
-
-        return OnnxBackend.for_bundle(bundle, onnx_dir)
-    raise ConfigError(f"unknown backend {backend!r}; known: torch, torch-eager, onnx")
-
-
-# ----------------------------------------------------------------------------- fusion
-def fusion_columns(bundle, name: str) -> tuple[str, ...]:
-    """The H columns the bundle's fusion ``name`` reads, in order.
-
-    The bundle's record (:meth:`SensorBundle.columns_of`) first, then the estimator's own
-    ``columns``; otherwise the default (EF: EF_COLUMNS, others: H_COLUMNS).
-    """
-    columns_of = getattr(bundle, "columns_of", None)
-    if columns_of is not None:
-        return tuple(columns_of(name))
-    listed = getattr(bundle.fusions[name], "columns", None)
-    if listed is not None:
-        return tuple(listed)
-    return EF_COLUMNS if name.upper().startswith("EF") else H_COLUMNS
-
-
-class NumpyDeepFusion:
-    """:class:`uahl.fusion.DeepFusion`'s prediction for one row in numpy (float64).
-
-    The same layers, scaling and variance map as ``DeepFusion.predict``, without its
-    per-call input validation and torch dispatch, which cost ~10× the arithmetic of a
-    20-10 MLP on one row. Equal to it to rounding (tested through the batch reference).
-    """
-
-    def __init__(self, est) -> None:
-        from uahl.fusion import deep
-
-        self._eps, self._nu_min, self.loss = deep._EPS, deep._NU_MIN, est.loss
-        self._mean, self._scale = np.asarray(est.x_mean_), np.asarray(est.x_scale_)
-        clip = getattr(est, "clip_inputs", False)  # clipped to the fit data's range
-        self._low = np.asarray(est.x_min_) if clip else None
-        self._high = np.asarray(est.x_max_) if clip else None
-        self._y = (float(est.y_mean_), float(est.y_scale_))
-        self._net = self._layers(est.net_)
-        self._var_net = None if est.var_net_ is None else self._layers(est.var_net_)
-        self.variance_map_ = getattr(est, "variance_map_", None)
-
-    @staticmethod
-    def _layers(net) -> list[tuple[np.ndarray, np.ndarray]]:
-        import torch
-
-        layers = [m for m in net if isinstance(m, torch.nn.Linear)]
-        others = [m for m in net if not isinstance(m, torch.nn.Linear | torch.nn.ReLU)]
-        if others or len(layers) * 2 - 1 != len(net):
-            raise ConfigError("DeepFusion net is not Linear/ReLU layers; use the estimator")
-        return [(m.weight.detach().double().numpy().T.copy(),
-                 m.bias.detach().double().numpy().copy()) for m in layers]  # fmt: skip
-
-    @staticmethod
-    def _forward(layers, x: np.ndarray) -> np.ndarray:
-        for i, (w, b) in enumerate(layers):
-            x = x @ w + b
-            if i < len(layers) - 1:
-                x = np.maximum(x, 0.0)
-        return x
-
-    def predict(self, X, return_var: bool = False):
-        X = np.asarray(X, dtype=np.float64)
-        if self._low is not None:
-            X = np.clip(X, self._low, self._high)
-        xs = (X - self._mean) / self._scale
-        raw = self._forward(self._net, xs)
-        softplus = lambda v: np.logaddexp(0.0, v)  # noqa: E731
-        if self.loss == "l2":
-            var = softplus(self._forward(self._var_net, xs)[:, 0]) + self._eps
-        elif self.loss == "gaussian_nll":
-            var = softplus(raw[:, 1]) + self._eps
-        else:
-            sigma = softplus(raw[:, 1]) + self._eps
-            nu = self._nu_min + softplus(raw[:, 2])
-            var = nu / (nu - 2) * sigma**2
-        beta = self._y[0] + self._y[1] * raw[:, 0]
-        if not return_var:
-            return beta
-        var = self._y[1] ** 2 * var
-        return beta, (self.variance_map_(var) if self.variance_map_ is not None else var)
-
-
-def fast_fusion(est):
-    """The cheapest exact per-row form of a fitted fusion (DF: :class:`NumpyDeepFusion`).
-
-    The fast form is used only when it reproduces the estimator's own ``predict`` on
-    probe rows around its fit data (to 1e-9 relative); otherwise the estimator itself.
-    """
-    if type(est).__name__ != "DeepFusion" or not hasattr(est, "net_"):
-        return est
-    try:
-        fast = NumpyDeepFusion(est)
-    except (AttributeError, ConfigError):
-        return est
-    rng = np.random.default_rng(0)
-    mean, scale = np.asarray(est.x_mean_), np.asarray(est.x_scale_)
-    probe = mean + scale * rng.normal(0.0, 2.0, size=(64, mean.size))
-    want, got = est.predict(probe, return_var=True), fast.predict(probe, return_var=True)
-    same = all(np.allclose(g, w, rtol=1e-9, atol=1e-15) for g, w in zip(got, want, strict=True))
-    return fast if same else est
-
-
-def _delta_ml(variance: float) -> float:
-    """δ_ml = min(variance, 1 deg²) (docs/conventions.md), as :func:`uahl.ml.student_t.delta_ml`."""
-    return min(variance, DEG**2)
-
-
 # ----------------------------------------------------------------------------- the sensor
 @dataclass
 class _MlResult:
@@ -348,13 +171,15 @@ class VirtualSensor:
             raise ConfigError(
                 f"unknown fusion {self.fusion_name!r}; the bundle has {sorted(bundle.fusions)}"
             )
-        self.fusion = fast_fusion(bundle.fusions[self.fusion_name])
-        self.columns = fusion_columns(bundle, self.fusion_name)
-        self.uncertainty_key = getattr(bundle, "uncertainty_key", "delta_vm2") or "delta_vm2"
+        record = bundle.fusions[self.fusion_name]
+        self.columns = record.columns
+        self.uncertainty_key = bundle.uncertainty_key
         self.backend = make_backend(bundle, backend, onnx_dir)
-        exported = getattr(self.backend, "fusion", None)
-        if exported is not None:  # the onnx backend runs an exported DF net itself
-            self.fusion = exported(self.fusion_name, self.fusion) or self.fusion
+        # The fusion of one row: an exported DF net on the onnx backend, otherwise the
+        # estimator's per-row form (DF in numpy, :func:`uahl.fusion.row_predictor`).
+        self.fusion = self.backend.exported_fusion(self.fusion_name, record)
+        if self.fusion is None:
+            self.fusion = row_predictor(record.estimator)
         self._mean = np.asarray(bundle.normalizer.input_mean, dtype=np.float64)
         self._std = np.asarray(bundle.normalizer.input_std, dtype=np.float64)
         self._vmm1 = Vmm1(bundle.params)
@@ -372,7 +197,7 @@ class VirtualSensor:
         onnx_dir = kwargs.pop("onnx_dir", None)
         if backend == "onnx" and onnx_dir is None:
             onnx_dir = os.path.join(os.fspath(sensor_dir), "onnx")
-        return cls(load_bundle(sensor_dir), backend=backend, fusion=fusion,
+        return cls(load(sensor_dir, baselines=False), backend=backend, fusion=fusion,
                    onnx_dir=onnx_dir, **kwargs)  # fmt: skip
 
     # ------------------------------------------------------------------ state
@@ -536,7 +361,7 @@ class VirtualSensor:
             comps["beta_ml"] = float(ml.beta[age])
             if ml.variance is not None:
                 comps["variance_ml"] = float(ml.variance[age])
-                comps["delta_ml"] = _delta_ml(comps["variance_ml"])
+                comps["delta_ml"] = delta_ml(comps["variance_ml"])
             if age > 0:
                 flags |= Flag.ML_FORECAST
         if not self.window_full:
@@ -665,13 +490,6 @@ class VirtualSensor:
         return [
             self.step(row, t) for row, t in zip(x.tolist(), np.asarray(time).tolist(), strict=True)
         ]
-
-
-def load_bundle(sensor_dir: str | os.PathLike):
-    """The sensor bundle of a folder (:func:`uahl.sensor.load`, without the baselines)."""
-    from uahl.sensor import load
-
-    return load(sensor_dir, baselines=False)
 
 
 def estimates_to_arrays(estimates: Sequence[Estimate]) -> dict[str, np.ndarray]:

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uahl.atomic import jsonable
 from uahl.data.recording import Recording, Scenario
 from uahl.simulate.config import DURATION_RANGE, MANEUVER_NAMES, BenchmarkConfig
 from uahl.simulate.drivers import DRIVERS
@@ -418,7 +419,7 @@ def write_benchmark(bench: Benchmark, out_dir: str | os.PathLike, *, file_format
         entries.append(RecordingEntry(file=file, scenarios=list(rec.scenarios)))
         if bench.config.raw_streams:
             _write_raw(raw_streams_of(rec, bench.simulated), out / "raw" / rec.name)
-    info = {s.spec.scenario_id: _jsonable({**s.info,
+    info = {s.spec.scenario_id: jsonable({**s.info,
                                            "vehicle_variation": s.spec.variation.to_dict()})
             for s in bench.simulated}
     manifest = DatasetManifest(
@@ -427,7 +428,7 @@ def write_benchmark(bench: Benchmark, out_dir: str | os.PathLike, *, file_format
         vehicle={"name": bench.config.vehicle_name, **bench.config.vehicle.to_dict()},
         simulator={
             "generator": "uahl.simulate",
-            "config": _jsonable(bench.config.to_dict()),
+            "config": jsonable(bench.config.to_dict()),
             "drivers": {k: d.to_dict() for k, d in DRIVERS.items()},
             "scenario_info": info,
         },
@@ -444,15 +445,3 @@ def _write_raw(streams: dict[str, dict[str, np.ndarray]], folder: Path) -> None:
     for name, stream in streams.items():
         with atomic_path(folder / f"{name}.parquet") as tmp:
             pd.DataFrame(stream).to_parquet(tmp, index=False)
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    return obj
