@@ -6,10 +6,13 @@ time with the same arithmetic as the batch evaluation
 
 * VMM-1 and VMM-2 (:class:`uahl.physics.vmm1.Vmm1`, :class:`uahl.physics.vmm2.Vmm2Stream`)
   carry their state from tick to tick;
-* the ML model sees the last L normalised rows (a ring buffer written twice, so that the
-  window is always one contiguous slice without copying), the decoder its last B+1 rows
-  followed by F zero rows (docs/conventions.md, windows);
-* the fusion gets the row h = [β_ml, δ_ml, β_vm1, δ_vm1, β_vm2, δ_vm2 (, v_s)] of the tick.
+* the ML model (a backend of :mod:`uahl.sensor.backends`: torch or onnxruntime) sees the
+  last L normalised rows (a ring buffer written twice, so that the window is always one
+  contiguous slice without copying), the decoder its last B+1 rows followed by F zero
+  rows (docs/conventions.md, windows);
+* the fusion gets the row of the tick in the columns its bundle record names
+  (:class:`uahl.fusion.FittedFusion`), and runs in its per-row form
+  (:func:`uahl.fusion.row_predictor`; DF in numpy) or as an exported ONNX graph.
 
 Latency compensation (the paper's rolling forecast): the model predicts t = L … L+F.
 With ``ml_every=k`` the model runs only every k-th tick, and with ``ml_delay=d`` its
