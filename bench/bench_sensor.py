@@ -159,7 +159,10 @@ def main() -> None:
 
     tmp = tempfile.TemporaryDirectory()
     if args.sensor is None:
-        from uahl.sensor.testing import tiny_bundle
+        import sys
+
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+        from helpers.sensor import tiny_bundle
 
         print("fitting a tiny sensor bundle for the VMM-2, normaliser and fusions ...")
         base = tiny_bundle(tmp.name)

@@ -1,4 +1,6 @@
-"""Fixtures shared by the test files; ``tests.helpers`` holds code shared with bench/."""
+"""Fixtures shared by the test files; ``tests/helpers`` holds every helper module of the
+tests (reference implementations, simulators, stand-in and tiny sensors), shared with
+bench/, imported as ``helpers.NAME``."""
 
 from __future__ import annotations
 
@@ -7,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:  # ``import tests.helpers…`` also under a bare ``pytest``
-    sys.path.insert(0, str(ROOT))
+TESTS = Path(__file__).resolve().parent
+if str(TESTS) not in sys.path:  # ``import helpers.…`` under any pytest import mode
+    sys.path.insert(0, str(TESTS))
 
 
 @pytest.fixture

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from tests.helpers.attention_reference import reference_prob_sparse, unfused_layer_forward
 
+from helpers.attention_reference import reference_prob_sparse, unfused_layer_forward
 from uahl.ml.attention import (
     AttentionLayer,
     FullAttention,

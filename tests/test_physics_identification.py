@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from physics_linear_sim import load_real_sample, random_drive
+from helpers.linear_sim import load_real_sample, random_drive
 from uahl.cli import main
 from uahl.data.recording import Recording
 from uahl.errors import DataError

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
+from helpers.linear_sim import random_drive
 from helpers.reference_kf import reference_run
-from physics_linear_sim import random_drive
 from uahl.data.io import read_recording, write_canonical
 from uahl.data.recording import Recording
 from uahl.errors import DataError

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
+from helpers.linear_sim import load_real_sample, random_drive, simulate
 from helpers.reference_kf import filterpy_run, reference_run
-from physics_linear_sim import load_real_sample, random_drive, simulate
 from uahl.errors import ConfigError, DataError
 from uahl.physics import vmm1 as vmm1_mod
 from uahl.physics import vmm2 as vmm2_mod

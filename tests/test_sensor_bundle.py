@@ -6,11 +6,11 @@ import json
 import numpy as np
 import pytest
 
+from helpers.sensor import tiny_bundle
 from uahl.data.io import load_dataset
 from uahl.errors import DataError
 from uahl.sensor import batch_estimate, batch_estimates, load, save
 from uahl.sensor.bundle import H_COLUMNS
-from uahl.sensor.testing import tiny_bundle
 
 
 @pytest.fixture(scope="module")

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from helpers.sensor import tiny_data
 from uahl.cli import main
 from uahl.data.splits import read_split, split_scenarios, write_split
 from uahl.data.windows import WindowDataset
 from uahl.sensor import batch_estimate, load
 from uahl.sensor.fit import scenarios_of
-from uahl.sensor.testing import tiny_data
 from uahl.signals import DEG
 
 SAMPLE_DIR = Path(__file__).parents[2] / "shared" / "data" / "revsted-sample"

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from sensor_helpers import clean_recording, make_bundle
+from helpers.sensor import clean_recording, make_bundle
 from uahl.physics.params import VehicleParams
 from uahl.sensor.faults import FAULT_FLAGS, FaultConfig, Flag, InputGuard
 from uahl.sensor.stream import VirtualSensor, estimates_to_arrays

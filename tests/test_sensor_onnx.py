@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sensor_helpers import batch_reference, clean_recording, make_bundle
+from helpers.sensor import batch_reference, clean_recording, make_bundle
 from uahl.errors import ConfigError, DataError
 from uahl.sensor.stream import H_COLUMNS, VirtualSensor, estimates_to_arrays
 from uahl.signals import DEG

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sensor_helpers import batch_reference, clean_recording, make_bundle, sample_dir
+from helpers.sensor import batch_reference, clean_recording, make_bundle, sample_dir
 from uahl.data.io import read_recording
 from uahl.data.sync import sync_to_reference
 from uahl.errors import ConfigError, DataError

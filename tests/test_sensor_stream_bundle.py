@@ -13,7 +13,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from sensor_helpers import sample_dir
+from helpers.sensor import sample_dir
 from uahl.cli import main
 from uahl.data.io import read_recording, write_canonical
 from uahl.data.synthetic import synthetic_recording
@@ -31,7 +31,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 @pytest.fixture(scope="module")
 def sensor_dir(tmp_path_factory):
-    from uahl.sensor.testing import tiny_bundle
+    from helpers.sensor import tiny_bundle
 
     torch.set_num_threads(1)
     tmp = tmp_path_factory.mktemp("stream")

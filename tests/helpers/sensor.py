@@ -1,10 +1,15 @@
-"""Shared pieces of the streaming-sensor tests: a small bundle and the batch reference.
+"""Sensors for the tests and bench/: a stand-in bundle with its batch reference, and a
+tiny fitted sensor.
 
-The bundle is built from components (a tiny untrained Informer*, the default VMM-2 and a
-stand-in fusion) with the attributes of :class:`uahl.sensor.bundle.SensorBundle`; the
-batch reference is computed independently of the streaming code: windows by
+The stand-in bundle (:func:`make_bundle`) is built from components (a tiny untrained
+Informer*, the default VMM-2 and two stand-in fusions) with the attributes of
+:class:`uahl.sensor.bundle.SensorBundle`; the batch reference (:func:`batch_reference`)
+is computed independently of the streaming code: windows by
 :class:`uahl.data.windows.WindowDataset`, ML by ``predict_windows``, VMMs by
 ``vmm_outputs`` over the whole recording, the fusion on the stacked matrix.
+
+:func:`tiny_bundle` runs the real fit (``uahl.sensor.fit``) on a small simulated set with
+a 1-epoch tiny Informer* and every fusion: a real sensor folder, not a useful model.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from uahl.ml.registry import build_model, make_config
 from uahl.physics.api import vmm_outputs
 from uahl.physics.params import VehicleParams
 from uahl.physics.vmm2 import Vmm2
+from uahl.sensor.bundle import SensorBundle
 
 TINY = {
     "d_model": 16, "n_heads": 2, "d_ff": 32, "dropout": 0.0,
@@ -92,3 +98,44 @@ def batch_reference(bundle, rec, fusion_name: str | None = None) -> dict[str, np
     out["beta"], out["variance"] = np.full(n, np.nan), np.full(n, np.nan)
     out["beta"][rows], out["variance"][rows] = beta, var
     return out
+
+
+# ----------------------------------------------------------------------------- tiny fit
+#: A deliberately small Informer* (fast on one CPU core; not a useful model).
+TINY_INFORMER = {"d_model": 16, "n_heads": 2, "d_ff": 32}
+
+
+def tiny_data(directory: str | Path, seed: int = 0, hours: float = 0.05):
+    """Simulate (or reuse) a small benchmark in ``directory``; its recordings."""
+    from uahl.data.io import load_dataset
+    from uahl.simulate import BenchmarkConfig, generate_benchmark
+
+    directory = Path(directory)
+    if (directory / "manifest.json").is_file():
+        return load_dataset(directory)
+    config = BenchmarkConfig.preset("small", hours=hours)
+    return generate_benchmark(config, out_dir=directory, seed=seed, workers=1)
+
+
+def tiny_bundle(tmp_path: str | Path, seed: int = 0) -> SensorBundle:
+    """Fit and save a tiny sensor under ``tmp_path/sensor``; return it loaded back."""
+    from uahl.data.splits import split_scenarios
+    from uahl.sensor import load
+    from uahl.sensor.fit import FitConfig, fit_sensor
+
+    tmp_path = Path(tmp_path)
+    recordings = tiny_data(tmp_path / "data", seed=seed)
+    config = FitConfig(
+        preset="compact",
+        seed=seed,
+        epochs=1,
+        train_stride=10,
+        model_overrides=dict(TINY_INFORMER),
+        gf_components=(1, 2),
+        ablations=False,
+        progress=False,
+    )
+    # A larger validation share: the few short scenarios must feed fusion-fit and -check.
+    split = split_scenarios(recordings, fractions=(0.5, 0.3, 0.2), seed=seed)
+    fit_sensor(recordings, tmp_path / "sensor", config, split=split, echo=lambda _m: None)
+    return load(tmp_path / "sensor")
