@@ -298,9 +298,15 @@ def fast_fusion(est):
     return fast if same else est
 
 
+#: 1 deg² as the model's float32 clamp gives it (:func:`uahl.ml.student_t.delta_ml` clips
+#: the float32 variance): at the clip, δ_ml must equal the batch's to the bit, because EF's
+#: δ_th (a percentile of the batch δ_ml) is often the clip itself and Eq. 11 compares ≥.
+_DELTA_ML_CLIP = float(np.float32(DEG**2))
+
+
 def _delta_ml(variance: float) -> float:
     """δ_ml = min(variance, 1 deg²) (docs/conventions.md), as :func:`uahl.ml.student_t.delta_ml`."""
-    return min(variance, DEG**2)
+    return min(variance, _DELTA_ML_CLIP)
 
 
 # ----------------------------------------------------------------------------- the sensor
