@@ -277,9 +277,10 @@ class InputGuard:
                 self._spike_count[i] += 1
             else:
                 self._spike_count[i], self._spike_level[i] = 1, x[i]
-            if self._spike_count[i] >= confirm:
-                self._spike_count[i] = 0  # a real step: accepted
-            else:
+            # A real step: accepted, and stays accepted while the level holds. (The count
+            # is not reset here: a level that another check rejects, such as a dead wheel
+            # at 0, keeps jumping from its substitute, and must not turn into a spike again.)
+            if self._spike_count[i] < confirm:
                 out[i] = True
         return out
 
