@@ -5,14 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from helpers.sensor import batch_reference, clean_recording, make_bundle
+from helpers.sensor import assert_estimates_match, batch_reference, clean_recording, make_bundle
 from uahl.errors import ConfigError, DataError
 from uahl.sensor.stream import H_COLUMNS, VirtualSensor, estimates_to_arrays
 from uahl.signals import DEG
-
-pytest.importorskip("onnxruntime")
-pytest.importorskip("onnx")
-
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
@@ -56,9 +52,8 @@ def test_onnx_backend_equals_torch_within_1e4(bundle, onnx_dir):
     b = estimates_to_arrays(
         VirtualSensor(bundle, backend="onnx", onnx_dir=onnx_dir).run(rec.inputs, rec.time)
     )
-    for key in ("beta", "variance", "beta_ml", "variance_ml", "beta_vm2"):
-        has = np.isfinite(a[key])
-        np.testing.assert_allclose(b[key][has], a[key][has], rtol=1e-4, atol=1e-4 * DEG)
+    keys = ("beta", "variance", "beta_ml", "delta_ml", "variance_ml", "beta_vm2", "delta_vm2")
+    assert_estimates_match(b, a, keys, beta_atol=1e-4 * DEG, rtol=1e-4)
     np.testing.assert_array_equal(a["flags"], b["flags"])
 
 

@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from helpers.sensor import batch_reference, clean_recording, make_bundle, sample_dir
+from helpers.sensor import (
+    assert_estimates_match,
+    batch_reference,
+    clean_recording,
+    make_bundle,
+    sample_dir,
+)
 from uahl.data.io import read_recording
 from uahl.data.sync import sync_to_reference
 from uahl.errors import ConfigError, DataError
@@ -32,11 +38,7 @@ def _assert_equals_batch(bundle, rec, backend="torch"):
     got = estimates_to_arrays(VirtualSensor(bundle, backend=backend).run(rec.inputs, rec.time))
     rows = np.isfinite(ref["beta"])
     assert rows.sum() > 0.8 * (len(rec) - bundle.window.encoder_length)
-    for key in KEYS:
-        has = np.isfinite(ref[key])
-        np.testing.assert_allclose(got[key][has], ref[key][has], rtol=0, atol=1e-5, err_msg=key)
-    # Relative to its size, too: a variance of 1e-6 rad² must not pass by atol alone.
-    np.testing.assert_allclose(got["variance"][rows], ref["variance"][rows], rtol=1e-5)
+    assert_estimates_match(got, ref, KEYS, beta_atol=1e-5, rtol=1e-5)
     assert not np.any(got["flags"][rows] & int(FAULT_FLAGS)), "a clean tick was flagged"
     cold = ~rows[: bundle.window.encoder_length - 1]
     assert np.all(got["flags"][: bundle.window.encoder_length - 1][cold] & Flag.COLD_START)
@@ -60,10 +62,22 @@ def test_stream_equals_batch_on_the_real_sample(bundle):
     _assert_equals_batch(bundle, rec)
 
 
-def test_a_named_fusion_and_errors(bundle):
+def test_the_named_fusion_is_the_one_that_runs(bundle):
+    """The stand-in bundle's two fusions differ: the chosen one must be what runs."""
     rec = clean_recording(300)
-    est = VirtualSensor(bundle, fusion="IV").run(rec.inputs, rec.time)
-    assert est[-1].fusion == "IV"
+    beta = {}
+    for name in ("DF", "LIN"):
+        est = VirtualSensor(bundle, fusion=name).run(rec.inputs, rec.time)
+        assert {e.fusion for e in est} == {name}
+        got, ref = estimates_to_arrays(est), batch_reference(bundle, rec, name)
+        rows = np.isfinite(ref["beta"])
+        assert_estimates_match(got, ref, ("beta", "variance"), rows=rows, beta_atol=1e-5,
+                               rtol=1e-5)  # fmt: skip
+        beta[name] = got["beta"][rows]
+    assert np.max(np.abs(beta["DF"] - beta["LIN"])) > 0.1 * DEG
+
+
+def test_unknown_fusion_backend_and_short_samples_are_refused(bundle):
     with pytest.raises(ConfigError, match="unknown fusion"):
         VirtualSensor(bundle, fusion="nope")
     with pytest.raises(ConfigError, match="backend"):
@@ -129,20 +143,34 @@ def test_a_result_older_than_the_horizon_is_not_used(bundle):
 
 
 def test_error_cost_of_running_the_model_every_kth_tick(bundle):
-    """k = 1 is the batch; k = 2, 5 use forecasts: report their MAE against the truth."""
+    """k = 1 is the batch; k = 2, 5 fuse the forecasts of the last window: every fused β is
+    the fusion of the batch forecast at its age, so the reported cost is the forecasts'."""
     rec = clean_recording(800, seed=3)
+    rows, beta_all, var_all = _forecast_reference(bundle, rec)
+    by_row = {int(r): i for i, r in enumerate(rows)}
+    fusion = bundle.fusions[bundle.default_fusion]
     mae = {}
     for k in (1, 2, 5):
         got = estimates_to_arrays(VirtualSensor(bundle, ml_every=k).run(rec.inputs, rec.time))
-        ok = got["ml_age"] >= 0
-        mae[k] = float(np.mean(np.abs(got["beta"][ok] - rec.target[ok]))) / DEG
-        assert np.all(got["ml_age"][ok] < k)
+        ticks = np.flatnonzero(got["ml_age"] >= 0)
+        assert np.all(got["ml_age"][ticks] < k)
+        mae[k] = float(np.mean(np.abs(got["beta"][ticks] - rec.target[ticks]))) / DEG
+        age = got["ml_age"][ticks]
+        known = np.array([t - a in by_row for t, a in zip(ticks, age, strict=True)])
+        assert known.mean() > 0.95
+        ticks, age = ticks[known], age[known]
+        window = np.array([by_row[t - a] for t, a in zip(ticks, age, strict=True)])
+        comps = {key: got[key][ticks] for key in KEYS}
+        comps["beta_ml"] = beta_all[window, age]
+        comps["delta_ml"] = np.minimum(var_all[window, age], DEG**2)
+        h = np.column_stack([comps[c] for c in fusion.columns])
+        np.testing.assert_allclose(got["beta"][ticks], fusion.predict(h), rtol=0, atol=1e-6)
     print(f"MAE (deg) by model period k: {mae}")
     ref = batch_reference(bundle, rec)
     rows = np.isfinite(ref["beta"])
     assert mae[1] == pytest.approx(float(np.mean(np.abs(ref["beta"][rows] - rec.target[rows])))
                                    / DEG, rel=0.02)  # fmt: skip
-    assert all(math.isfinite(v) for v in mae.values())
+    assert mae[2] <= 1.05 * mae[1] and mae[5] <= 1.05 * mae[1]  # 1.001, 0.998 measured
 
 
 def test_push_samples_on_the_tick_by_the_closest_preceding_rule(bundle):
@@ -190,16 +218,27 @@ def test_push_flags_late_duplicate_and_out_of_order_updates(bundle):
         s.push("speed", 1.0, 0.0)
 
 
+def _push_run(sensor, rec, rows):
+    out = []
+    for i in rows:
+        for j, key in enumerate(INPUT_KEYS):
+            sensor.push(key, rec.inputs[i, j], rec.time[i])
+        out.append(sensor.tick(rec.time[i]))
+    return estimates_to_arrays(out)
+
+
 def test_a_long_gap_in_push_mode_keeps_the_pushed_updates(bundle):
+    """60 ticks without any update (longer than max_gap_ticks): from the restart on, the
+    sensor equals a fresh one fed from the restart row, and uses the pushed updates."""
     rec = clean_recording(300)
-    s = VirtualSensor(bundle)
-    gap = range(100, 160)  # 60 ticks without any update: longer than max_gap_ticks
-    for i in range(len(rec)):
-        if i not in gap:
-            for j, key in enumerate(INPUT_KEYS):
-                s.push(key, rec.inputs[i, j], rec.time[i])
-            est = s.tick(rec.time[i])
-            if i == 160:
-                assert est.flags & Flag.RESTART and est.flags & Flag.COLD_START
-                assert not est.flags & Flag.STALE_CHANNEL  # the updates after the gap are used
-    assert est.ok and math.isfinite(est.beta)
+    rows = [i for i in range(len(rec)) if not 100 <= i < 160]
+    got = _push_run(VirtualSensor(bundle), rec, rows)
+    k = rows.index(160)
+    assert got["flags"][k] & Flag.RESTART and got["flags"][k] & Flag.COLD_START
+    assert not got["flags"][k] & Flag.STALE_CHANNEL  # the updates after the gap are used
+    fresh = _push_run(VirtualSensor(bundle), rec, range(160, len(rec)))
+    for key in fresh:
+        if key != "flags":
+            np.testing.assert_array_equal(got[key][k:], fresh[key], err_msg=key)
+    np.testing.assert_array_equal(got["flags"][k:] & ~int(Flag.RESTART), fresh["flags"])
+    assert fresh["flags"][-1] == 0 and math.isfinite(got["beta"][-1])

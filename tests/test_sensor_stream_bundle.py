@@ -6,21 +6,20 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 
 import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
 
-from helpers.sensor import sample_dir
+from helpers.sensor import assert_estimates_match, sample_dir
 from uahl.cli import main
 from uahl.data.io import read_recording, write_canonical
 from uahl.data.synthetic import synthetic_recording
 from uahl.sensor import batch_estimate
 from uahl.sensor.faults import FAULT_FLAGS
 from uahl.sensor.stream import ROW_COLUMNS, VirtualSensor, estimates_to_arrays
-from uahl.signals import DEG
+from uahl.signals import DEG, IDX
 
 KEYS = ("beta", "variance", "beta_ml", "delta_ml", "variance_ml", "beta_vm1", "delta_vm1",
         "beta_vm2", "delta_vm2")  # fmt: skip
@@ -41,7 +40,6 @@ def sensor_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def onnx_dir(sensor_dir):
-    pytest.importorskip("onnxruntime")
     out = sensor_dir.parent / "onnx"
     result = CliRunner().invoke(main, ["export", str(sensor_dir), "--onnx", str(out)])
     assert result.exit_code == 0, result.output
@@ -57,29 +55,56 @@ def _recordings():
     return recs
 
 
-def _compare(got, ref, atol=1e-5):
+def _through_v_th(rec):
+    """The recording slowed smoothly to 0.4× over its second half (ψ̇ ∝ v, a_y ∝ v²):
+    the speedometer crosses EF's v_th = 20 km/h, so both VMM lines of Eq. 11 occur."""
+    n = len(rec)
+    s = np.ones(n)
+    s[n // 2 :] = 1.0 - 0.6 * (0.5 - 0.5 * np.cos(np.linspace(0, np.pi, n - n // 2)))
+    x = rec.inputs.copy()
+    for key in ("speedometer", "wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl",
+                "wheel_speed_rr", "yaw_rate"):  # fmt: skip
+        x[:, IDX[key]] *= s
+    x[:, IDX["lateral_acceleration"]] *= s**2
+    out = rec.slice(0, n)
+    out.inputs = x
+    return out
+
+
+def _compare(got, ref, *, beta_atol=1e-5, rtol=1e-5):
     rows = np.isfinite(ref["beta"])
     assert rows.sum() > 200
-    for key in KEYS:
-        has = np.isfinite(ref[key])
-        np.testing.assert_allclose(got[key][has], ref[key][has], rtol=0, atol=atol, err_msg=key)
-    np.testing.assert_allclose(got["variance"][rows], ref["variance"][rows], rtol=10 * atol)
+    assert_estimates_match(got, ref, KEYS, beta_atol=beta_atol, rtol=rtol)
     assert not np.any(got["flags"][rows] & int(FAULT_FLAGS))
 
 
+def _stream(sensor, rec):
+    sensor.reset()
+    return estimates_to_arrays(sensor.run(rec.inputs, rec.time))
+
+
 @pytest.mark.parametrize(
-    "fusion",
-    ["DF", pytest.param("EF", marks=pytest.mark.slow), pytest.param("GF", marks=pytest.mark.slow),
-     pytest.param("DF-nll", marks=pytest.mark.slow)],
+    "fusion", ["DF", "EF", "GF", pytest.param("DF-nll", marks=pytest.mark.slow)]
 )  # fmt: skip
 def test_stream_equals_batch_estimate_for_every_fusion(sensor_dir, fusion):
-    if fusion not in VirtualSensor.load(sensor_dir).bundle.fusions:
-        pytest.skip(f"no {fusion} in the tiny bundle")
+    """DF on a simulated recording and the real sample; the others on a short one."""
     sensor = VirtualSensor.load(sensor_dir, fusion=fusion)
-    for rec in _recordings():
-        sensor.reset()
-        got = estimates_to_arrays(sensor.run(rec.inputs, rec.time))
-        _compare(got, batch_estimate(sensor.bundle, rec, fusion=fusion))
+    assert sensor.fusion_name == fusion
+    recs = _recordings() if fusion in ("DF", "DF-nll") else [_recordings()[0]]
+    for rec in recs:
+        _compare(_stream(sensor, rec), batch_estimate(sensor.bundle, rec, fusion=fusion))
+
+
+def test_stream_ef_follows_the_speedometer_through_v_th(sensor_dir):
+    """EF's line of Eq. 11 depends on v_s: both the VMM-1 and the VMM-2 blend are taken."""
+    sensor = VirtualSensor.load(sensor_dir, fusion="EF")
+    rec = _through_v_th(synthetic_recording(400, seed=5, noise=0.002))
+    ref = batch_estimate(sensor.bundle, rec, fusion="EF")
+    rows = np.isfinite(ref["beta"])
+    ef = sensor.bundle.fusions["EF"]
+    cases = ef.cases(np.column_stack([ref[c] for c in sensor.columns])[rows])
+    assert {1, 2} <= set(cases.tolist()), "the recording must cross v_th on the VMM lines"
+    _compare(_stream(sensor, rec), ref)
 
 
 def test_onnx_backend_equals_torch(sensor_dir, onnx_dir):
@@ -90,10 +115,7 @@ def test_onnx_backend_equals_torch(sensor_dir, onnx_dir):
                 rec.inputs, rec.time
             )
         )
-        for key in KEYS:
-            has = np.isfinite(a[key])
-            np.testing.assert_allclose(b[key][has], a[key][has], rtol=1e-4, atol=1e-4 * DEG,
-                                       err_msg=key)  # fmt: skip
+        assert_estimates_match(b, a, KEYS, beta_atol=1e-4 * DEG, rtol=1e-4)
         np.testing.assert_array_equal(a["flags"], b["flags"])
 
 
@@ -122,28 +144,51 @@ def test_uahl_run_on_a_real_file_and_a_canonical_parquet(sensor_dir, tmp_path):
             "beta_true_deg",
         ):
             assert col in rows[0]  # fmt: skip
-        beta = np.array([float(r["beta_deg"]) for r in rows])
-        low = np.array([float(r["beta_low90_deg"]) for r in rows])
-        assert np.all(np.isfinite(beta)) and np.all(low < beta)
+        col = {k: np.array([float(r[k]) for r in rows]) for k in
+               ("beta_deg", "beta_low90_deg", "beta_high90_deg", "variance_deg2")}  # fmt: skip
+        beta = col["beta_deg"]
+        assert np.all(np.isfinite(beta))
+        # The central 90 % interval is β ± z_0.95 σ (values printed to 7 digits).
+        half = 1.6448536269514722 * np.sqrt(col["variance_deg2"])
+        digits = 1e-6 * (1 + np.abs(beta).max())
+        for end, sign in (("beta_low90_deg", -1), ("beta_high90_deg", 1)):
+            np.testing.assert_allclose(col[end], beta + sign * half, rtol=0, atol=digits,
+                                       err_msg=end)  # fmt: skip
         ref = batch_estimate(VirtualSensor.load(sensor_dir).bundle, source)
         has = np.isfinite(ref["beta"])
         np.testing.assert_allclose(beta[has], ref["beta"][has] / DEG, rtol=1e-6, atol=1e-5 / DEG)
+        np.testing.assert_allclose(col["variance_deg2"][has], ref["variance"][has] / DEG**2,
+                                   rtol=1e-5)  # fmt: skip
 
 
 def test_uahl_stream_answers_every_stdin_row(sensor_dir):
+    """Every output row is the sensor's on the same rows (a damaged cell read as NaN)."""
     folder = sample_dir()
     if folder is None:
         pytest.skip("ReV-StED sample not found beside the repository (shared/data)")
     text = (folder / "OBD_Sample.csv").read_text().splitlines()
     lines = [text[0], *text[1:151]]
-    lines[120] = lines[120].replace(lines[120].split(",")[9], "garbage", 1)  # a damaged cell
+    header = text[0].split(",")
+    cells = lines[120].split(",")
+    cells[header.index("yaw_rate")] = "garbage"  # a damaged cell in data row 119
+    lines[120] = ",".join(cells)
     result = CliRunner().invoke(main, ["stream", str(sensor_dir)], input="\n".join(lines) + "\n")
     assert result.exit_code == 0, result.output
     out = list(csv.reader(io.StringIO(result.output)))
     assert tuple(out[0]) == ROW_COLUMNS and len(out) == 151
-    beta = [float(r[ROW_COLUMNS.index("beta_deg")]) for r in out[1:]]
-    assert all(math.isfinite(b) for b in beta)
     assert "INVALID_VALUE" in out[120][ROW_COLUMNS.index("flags")]
     rec = read_recording(folder / "OBD_Sample.csv")
-    want = VirtualSensor.load(sensor_dir).run(rec.inputs[:150], rec.time[:150])
-    assert beta[100] == pytest.approx(want[100].beta / DEG, rel=1e-6)
+    inputs = rec.inputs[:150].copy()
+    inputs[119, IDX["yaw_rate"]] = np.nan
+    want = [e.row() for e in VirtualSensor.load(sensor_dir).run(inputs, rec.time[:150])]
+    for name in ROW_COLUMNS:
+        i = ROW_COLUMNS.index(name)
+        got = [r[i] for r in out[1:]]
+        if name == "flags":
+            assert got == [w["flags"] for w in want]
+        elif name == "time":
+            np.testing.assert_allclose(np.array(got, float), [w["time"] for w in want],
+                                       rtol=0, atol=1e-4)  # fmt: skip
+        else:  # printed to 7 significant digits
+            np.testing.assert_allclose(np.array(got, float), [float(w[name]) for w in want],
+                                       rtol=1e-6, atol=1e-12, err_msg=name)  # fmt: skip

@@ -56,6 +56,41 @@ class InverseVarianceFusion:
         return (beta, 1.0 / (w1 + w2)) if return_var else beta
 
 
+class LinearFusion:
+    """A second stand-in, unlike the first: fixed weights of all three β, on all six H
+    columns (δ_vm1, a yaw-rate mismatch in rad/s, enters its variance as (δ_vm1·1 s)²)."""
+
+    columns = ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2")
+    weights = (0.5, 0.2, 0.3)  # β_ml, β_vm1, β_vm2
+
+    def predict(self, X, return_var=False):
+        X = np.asarray(X, dtype=np.float64)
+        a, b, c = self.weights
+        beta = a * X[:, 0] + b * X[:, 2] + c * X[:, 4]
+        var = a**2 * X[:, 1] + b**2 * X[:, 3] ** 2 + c**2 * X[:, 5]
+        return (beta, var) if return_var else beta
+
+
+def is_uncertainty_key(key: str) -> bool:
+    """δ and variance keys (rad², δ_vm1 rad/s): compared relative to their size."""
+    return key.startswith(("delta", "variance"))
+
+
+def assert_estimates_match(got, ref, keys, *, beta_atol: float, rtol: float, rows=None):
+    """``got[key] == ref[key]`` wherever ``ref`` has a value (and ``rows``): β keys within
+    ``beta_atol`` rad, δ / variance keys within ``rtol`` of their size (an absolute
+    tolerance would pass a variance of 1e-5 rad² that is 50 % off)."""
+    for key in keys:
+        has = np.isfinite(ref[key]) if rows is None else rows & np.isfinite(ref[key])
+        assert has.any(), f"no value of {key} to compare"
+        if is_uncertainty_key(key):
+            np.testing.assert_allclose(got[key][has], ref[key][has], rtol=rtol, atol=0,
+                                       err_msg=key)  # fmt: skip
+        else:
+            np.testing.assert_allclose(got[key][has], ref[key][has], rtol=0, atol=beta_atol,
+                                       err_msg=key)  # fmt: skip
+
+
 def clean_recording(n: int = 1500, seed: int = 0):
     return synthetic_recording(n, seed=seed, noise=0.002)
 
@@ -69,10 +104,10 @@ def make_bundle(seed: int = 0, **config) -> SimpleNamespace:
     model.set_target_scaling(normalizer.target_mean, normalizer.target_std)
     model.eval()
     params = VehicleParams()
-    fusion = InverseVarianceFusion()
     return SimpleNamespace(
         ml_name="informer_star", ml_model=model, ml_config=cfg, normalizer=normalizer,
-        window=cfg, params=params, vmm2=Vmm2(params), fusions={"IV": fusion, "DF": fusion},
+        window=cfg, params=params, vmm2=Vmm2(params),
+        fusions={"DF": InverseVarianceFusion(), "LIN": LinearFusion()},
         default_fusion="DF", uncertainty_key="delta_vm2", manifest={},
     )  # fmt: skip
 
