@@ -52,22 +52,28 @@ def clean(bundle):
 class Outcome:
     during_mae_deg: float
     clean_mae_deg: float
+    vmm2_mae_deg: float
     max_var_ratio: float
 
 
-def _check(bundle, rec, clean, got, start, stop, flag, *, fallback=True, row_of=None):
-    """The shared assertions; ``row_of[i]``: row of the clean run for the faulty tick i."""
+def _check(bundle, rec, clean, got, start, stop, flag, *, fallback=True, row_of=None,
+           fault=None):  # fmt: skip
+    """The shared assertions; ``row_of[i]``: row of the clean run for the faulty tick i;
+    ``fault``: the ticks on which the fault is present and detectable (default: the rows
+    ``start`` … ``stop − 1``): each carries ``flag`` and a raised variance."""
     L = bundle.window.encoder_length
     row_of = np.arange(len(got["beta"])) if row_of is None else np.asarray(row_of)
     assert np.all(np.isfinite(got["beta"])) and np.all(np.isfinite(got["variance"]))
     assert np.all(got["variance"] > 0)
     rows = row_of
     during = (rows >= start) & (rows < stop)
-    assert np.any(got["flags"][during] & flag), f"{flag!r} never raised"
+    fault = during if fault is None else np.asarray(fault)
+    assert np.any(fault)
+    flags = got["flags"][fault]
+    assert np.all(flags & flag), f"{flag!r} missing on fault ticks {np.flatnonzero(fault)}"
+    assert np.all(flags & Flag.RAISED_UNCERTAINTY)
     c_var, c_beta = clean["variance"][rows], clean["beta"][rows]
-    raised = during & (got["flags"] & int(Flag.RAISED_UNCERTAINTY) > 0)
-    assert np.any(raised)
-    assert np.all(got["variance"][raised] >= c_var[raised] * (1 - 1e-12))
+    assert np.all(got["variance"][fault] >= c_var[fault] * (1 - 1e-12))
     if fallback:
         fb = got["flags"] & int(Flag.ML_FALLBACK) > 0
         assert np.any(fb & (rows >= start))
@@ -78,14 +84,17 @@ def _check(bundle, rec, clean, got, start, stop, flag, *, fallback=True, row_of=
     np.testing.assert_allclose(got["beta"][after], c_beta[after], atol=0.01 * DEG)
     np.testing.assert_allclose(got["variance"][after], c_var[after], rtol=0.02)
     truth = rec.target[rows]
-    window = during | ((rows >= stop) & (rows < stop + L))
-    out = Outcome(
-        float(np.mean(np.abs(got["beta"][window] - truth[window]))) / DEG,
-        float(np.mean(np.abs(c_beta[window] - truth[window]))) / DEG,
-        float(np.max(got["variance"][window] / c_var[window])),
-    )
+    window = (during | ((rows >= stop) & (rows < stop + L))) & (rows >= L)
+
+    def mae(beta):
+        return float(np.mean(np.abs(beta[window] - truth[window]))) / DEG
+
+    out = Outcome(mae(got["beta"]), mae(c_beta), mae(got["beta_vm2"]),
+                  float(np.max(got["variance"][window] / c_var[window])))  # fmt: skip
     print(f"{flag.names()}: {out}")
-    assert out.during_mae_deg < out.clean_mae_deg + 3.0
+    # During a fault the sensor answers with VMM-2 or with the fusion of repaired inputs:
+    # no worse than the worse of VMM-2 and the clean run on the same ticks (+ 0.01°).
+    assert out.during_mae_deg <= max(out.clean_mae_deg, out.vmm2_mae_deg) + 0.01
     return out
 
 
@@ -116,11 +125,17 @@ def test_skipped_ticks_are_bridged(bundle, clean, n):
 
 
 def test_a_gap_longer_than_the_limit_restarts(bundle, clean):
+    """After the gap the sensor is a fresh one started at the restart row."""
     rec, ref = clean
     keep = np.r_[0:A, A + 60 : N]
     got = _run(bundle, rec.inputs[keep], rec.time[keep])
     assert got["flags"][A] & Flag.RESTART and got["flags"][A] & Flag.COLD_START
-    assert np.all(np.isfinite(got["beta"]))
+    fresh = _run(bundle, rec.inputs[A + 60 :], rec.time[A + 60 :])
+    for key in fresh:
+        if key != "flags":
+            np.testing.assert_array_equal(got[key][A:], fresh[key], err_msg=key)
+    np.testing.assert_array_equal(got["flags"][A:] & ~int(Flag.RESTART), fresh["flags"])
+    assert not np.any(got["flags"][A + 1 :] & Flag.RESTART)
 
 
 _SWEEP = (I_YAW_RATE, I_STEERING, I_LAT_ACC)  # NaN in the other channels: slow
@@ -147,7 +162,11 @@ def test_a_stuck_channel(bundle, clean, channel):
     x = rec.inputs.copy()
     x[A : A + 100, channel] = x[A, channel]
     got = _run(bundle, x, rec.time)
-    _check(bundle, rec, ref, got, A, A + 100, Flag.STUCK)
+    # Row A + k repeats row A for the k-th time: stuck once k reaches stuck_ticks − 1.
+    ticks = np.arange(N)
+    detected = (ticks >= A + FaultConfig().stuck_ticks - 1) & (ticks < A + 100)
+    assert not np.any(got["flags"][: A + FaultConfig().stuck_ticks - 1] & Flag.STUCK)
+    _check(bundle, rec, ref, got, A, A + 100, Flag.STUCK, fault=detected)
 
 
 @pytest.mark.parametrize(
@@ -161,6 +180,45 @@ def test_a_spike(bundle, clean, channel, size):
     got = _run(bundle, x, rec.time)
     assert got["flags"][A] & Flag.SPIKE
     _check(bundle, rec, ref, got, A, A + 1, Flag.SPIKE, fallback=False)
+
+
+def _fallback_variance(got, config: FaultConfig, dt: float = 0.02):
+    """The fallback rule, replayed from a run's outputs: max(inflation · δ_vm2, floor²,
+    inflation · v̄), v̄ the 1 s running mean of the variance of the clean ticks before;
+    also which of the three terms is the largest at each tick (0, 1, 2; −1: no fallback)."""
+    floor = np.radians(config.fallback_floor_deg) ** 2
+    n = len(got["beta"])
+    want, binding = np.full(n, np.nan), np.full(n, -1)
+    clean_mean = None
+    for i, flags in enumerate(got["flags"]):
+        if flags & Flag.ML_FALLBACK:
+            recent = 0.0 if clean_mean is None else config.fallback_inflation * clean_mean
+            terms = (config.fallback_inflation * got["delta_vm2"][i], floor, recent)
+            want[i], binding[i] = max(terms), int(np.argmax(terms))
+        elif not flags & FAULT_FLAGS:
+            v = got["variance"][i]
+            clean_mean = v if clean_mean is None else (1 - dt) * clean_mean + dt * v
+    return want, binding
+
+
+@pytest.mark.parametrize(
+    ("inflation", "floor_deg", "fusion", "term"),
+    [(4.0, 1.0, "DF", "floor"), (9.0, 0.02, "DF", "delta_vm2"),
+     (1.0, 0.02, "LIN", "recent clean")],  # LIN: a clean variance above δ_vm2
+)  # fmt: skip
+def test_the_fallback_variance_rule(bundle, clean, inflation, floor_deg, fusion, term):
+    """A cold start, then 10 NaN yaw rates: every fallback tick's variance is the rule's,
+    and each of its three terms decides it somewhere."""
+    rec, _ = clean
+    config = FaultConfig(fallback_inflation=inflation, fallback_floor_deg=floor_deg)
+    x = rec.inputs.copy()
+    x[A : A + 10, I_YAW_RATE] = np.nan
+    got = _run(bundle, x, rec.time, faults=config, fusion=fusion)
+    fb = got["flags"] & int(Flag.ML_FALLBACK) > 0
+    assert fb[0] and np.any(fb[A:])
+    want, binding = _fallback_variance(got, config)
+    np.testing.assert_allclose(got["variance"][fb], want[fb], rtol=1e-12)
+    assert np.any(binding[A:] == ("delta_vm2", "floor", "recent clean").index(term))
 
 
 def test_a_real_step_is_accepted_after_the_confirmation_ticks():
@@ -202,8 +260,14 @@ def test_a_wheel_speed_sensor_drops_out(bundle, clean, reading):
     x = rec.inputs.copy()
     x[A : A + 100, I_WHEEL_FL] = reading
     got = _run(bundle, x, rec.time)
-    _check(bundle, rec, ref, got, A, A + 100, Flag.WHEEL_FAULT if reading == 0 else
-           Flag.INVALID_VALUE)  # fmt: skip
+    if reading == 0:  # a jump first: a spike until it persists, then a dead wheel
+        confirm = FaultConfig().spike_confirm_ticks
+        assert np.all(got["flags"][A : A + confirm - 1] & Flag.SPIKE)
+        ticks = np.arange(N)
+        detected = (ticks >= A + confirm - 1) & (ticks < A + 100)
+        _check(bundle, rec, ref, got, A, A + 100, Flag.WHEEL_FAULT, fault=detected)
+    else:
+        _check(bundle, rec, ref, got, A, A + 100, Flag.INVALID_VALUE)
     # The VMMs keep working on the axle partner: VMM-1 barely moves.
     seg = slice(A, A + 100)
     assert np.max(np.abs(got["beta_vm1"][seg] - ref["beta_vm1"][seg])) < 0.05 * DEG
@@ -229,7 +293,7 @@ def test_standstill(bundle, clean):
     got = _run(bundle, _speed_profile(rec, 0.0), rec.time)
     still = got["flags"] & int(Flag.STANDSTILL) > 0
     assert np.all(still[A + 40 : A + 110])
-    _check(bundle, rec, ref, got, A, A + 150, Flag.STANDSTILL)
+    _check(bundle, rec, ref, got, A, A + 150, Flag.STANDSTILL, fault=still)
 
 
 def test_reversing(bundle, clean):
