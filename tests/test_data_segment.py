@@ -106,18 +106,34 @@ def test_long_straight_is_its_own_scenario_and_a_short_one_is_not():
 
 @pytest.mark.parametrize(("seconds", "parts"), [(100.0, 1), (130.0, 2), (400.0, 4)])
 def test_long_pieces_are_split_evenly(seconds, parts):
+    """Rule 5: ceil(length / max_length) parts; each cut within a tenth of a part of its
+    equal-split position, at a calm sample (a zero crossing of the slalom's a_y)."""
     sw, v = _piece("slalom_lane_change", seconds)
-    cut = cut_scenarios(_drive(sw, v))
-    assert len(cut) == parts
-    lengths = np.array([s.n_samples for s in cut]) / RATE
-    assert lengths.max() <= CutConfig().max_length_s * 1.1
-    assert lengths.min() >= CutConfig().min_length_s
+    rec = _drive(sw, v)
+    cut = cut_scenarios(rec)
+    n = int(seconds * RATE)
+    assert len(cut) == parts == int(np.ceil(seconds / CutConfig().max_length_s))
+    assert cut[0].start == 0 and cut[-1].stop == n
+    assert all(a.stop == b.start for a, b in zip(cut[:-1], cut[1:], strict=True))
+    size = n / parts
+    for k, sc in enumerate(cut[1:], start=1):
+        assert abs(sc.start - k * size) <= size / 10, (k, sc.start)
+    lengths = np.array([s.n_samples for s in cut])
+    assert np.all(np.abs(lengths - size) <= size / 5)
+    ay = np.abs(uniform_filter1d(rec.inputs[:, signals.I_LAT_ACC], int(RATE), mode="nearest"))
+    for sc in cut[1:]:
+        assert ay[sc.start] < 0.05 * ay.max()
 
 
-def test_cutting_is_deterministic():
+def test_cuts_of_a_long_slalom_are_pinned():
+    """The cuts are a fixed function of the signals: these rows, on every machine."""
     sw, v = _piece("slalom_lane_change", 300.0)
     rec = _drive(sw + 0.01 * np.sin(np.arange(sw.size)), v)
-    assert cut_scenarios(rec) == cut_scenarios(rec)
+    assert [(s.start, s.stop, s.maneuver) for s in cut_scenarios(rec)] == [
+        (0, 5151, "slalom_lane_change"),
+        (5151, 9851, "slalom_lane_change"),
+        (9851, 15000, "slalom_lane_change"),
+    ]
 
 
 def test_cut_config_is_checked():
@@ -182,12 +198,13 @@ EXPECTED_CLASS = {
     "double_lane_change": {"slalom_lane_change"},
     "sine_with_dwell": {"slalom_lane_change"},
     "figure_eight": {"mixed", "constant_radius"},
-    "track": {"mixed", "constant_radius", "straight"},
+    "track": {"mixed"},
     # The low-speed half: at walking pace |a_y| mostly stays below the labeller's 1 m/s²
     # turning threshold, so slow circles and lane changes read as straight.
     "slow_circle": {"straight", "constant_radius"},
     "slow_figure_eight": {"mixed", "constant_radius"},
-    "turnaround": {"mixed", "slalom_lane_change", "constant_radius", "straight"},
+    # U-turns of random side between straight lanes: the sides alternate or they do not.
+    "turnaround": {"mixed", "slalom_lane_change"},
     "site_roads": {"straight", "mixed"},
     "stop_and_go": {"straight"},
     "slow_slalom": {"slalom_lane_change", "straight"},

@@ -148,10 +148,8 @@ def test_missing_frames_are_counted_exactly_under_jitter(jitter):
         drop = np.unique(np.concatenate([drop, drop[:2] + 1, drop[:1] + 2]))  # runs of 2-3
         keep = np.setdiff1d(np.arange(3000), drop)
         missing, _ = missing_frames(t[keep])
-        assert missing.sum() == drop.size
-        # Each gap sits at the step into the first kept row after it.
-        gap_rows = np.flatnonzero(missing) + 1
-        assert set(keep[gap_rows] - 1) <= set(drop)
+        # Per step keep[j] -> keep[j + 1]: exactly the frames dropped between the two.
+        np.testing.assert_array_equal(missing, np.diff(keep) - 1)
 
 
 def test_fill_gaps_on_a_jittered_file_inserts_only_the_missing_frames(tmp_path, frame):
