@@ -38,13 +38,20 @@ def test_beats_every_source(data, df):
         assert mae < 0.8 * point_metrics(Ht[:, j], yt).mae_deg
 
 
-def test_repeatable_for_a_seed(data, df):
+def test_repeatable_for_a_seed(data):
+    """Same random_state: the same nets bit for bit, whatever the global torch RNG; another
+    random_state, all else equal: other nets (point and variance head)."""
     H, y, *_, Ht, _ = data
-    torch.manual_seed(123)  # the global torch RNG must not matter
-    again = DeepFusion().fit(H, y)
-    np.testing.assert_array_equal(again.predict(Ht), df.predict(Ht))
-    other = DeepFusion(random_state=1, epochs=5).fit(H, y)
-    assert not np.array_equal(other.predict(Ht), df.predict(Ht))
+    fits = []
+    for random_state, global_seed in ((0, 1), (0, 123), (1, 1)):
+        torch.manual_seed(global_seed)
+        est = DeepFusion(epochs=3, random_state=random_state).fit(H, y)
+        fits.append(est.predict(Ht, return_var=True))
+    (beta0, var0), (beta0_again, var0_again), (beta1, var1) = fits
+    np.testing.assert_array_equal(beta0_again, beta0)
+    np.testing.assert_array_equal(var0_again, var0)
+    assert np.max(np.abs(beta1 - beta0)) > 1e-3 * np.std(beta0)
+    assert np.max(np.abs(var1 / var0 - 1)) > 1e-3
 
 
 def test_inputs_standardised_on_fit_data(data, df):

@@ -4,12 +4,11 @@ import numpy as np
 import pytest
 from scipy.special import logsumexp
 from scipy.stats import norm
+from sklearn.mixture import GaussianMixture
 
 from uahl.fusion import GaussianMixtureFusion, mixture_mode, select_components
 from uahl.fusion.synthetic import synthetic_fusion_data
 from uahl.metrics import gaussian_interval, gaussian_nll, interval_coverage, point_metrics
-
-gmr = pytest.importorskip("gmr")
 
 
 @pytest.fixture(scope="module")
@@ -28,6 +27,7 @@ def gf(data):
 
 def _gmm(gf, standardised: bool):
     """gmr's GMM of GF's joint mixture, in GF's standardised units or in raw units."""
+    import gmr  # the test extra installs it; only the two tests against gmr need it
     s = np.append(gf.x_scale_, gf.y_scale_) if not standardised else np.ones(gf.means_.shape[1])
     m = np.append(gf.x_mean_, gf.y_mean_) if not standardised else np.zeros(gf.means_.shape[1])
     return gmr.GMM(
@@ -147,6 +147,26 @@ def test_recalibrated_coverage(data, gf):
 
 
 def test_auto_without_check_data_uses_bic(data):
+    """Without check data each size scores −BIC of the joint (scikit-learn's BIC of the
+    same EM fit on the standardised [h, y]), and the lowest BIC wins."""
     H, y, *_ = data
-    est = GaussianMixtureFusion(candidates=(1, 2)).fit(H[:2000], y[:2000])
-    assert est.n_components_ == max(est.selection_scores_, key=est.selection_scores_.get)
+    H, y = H[:2000], y[:2000]
+    est = GaussianMixtureFusion(candidates=(1, 2, 3)).fit(H, y)
+    Z = np.column_stack([(H - est.x_mean_) / est.x_scale_, (y - est.y_mean_) / est.y_scale_])
+    bic = {
+        k: GaussianMixture(k, covariance_type="full", reg_covar=1e-6, max_iter=200, tol=1e-4,
+                           random_state=0).fit(Z).bic(Z)
+        for k in (1, 2, 3)
+    }  # fmt: skip
+    assert est.selection_scores_ == pytest.approx({k: -b for k, b in bic.items()}, rel=1e-9)
+    assert est.n_components_ == min(bic, key=bic.get)
+
+
+def test_bic_picks_the_size_of_a_known_mixture():
+    """Three well separated linear regimes, no check data: BIC finds three components."""
+    rng = np.random.default_rng(4)
+    c = rng.integers(0, 3, 3000)
+    h = rng.normal(np.array([-6.0, 0.0, 6.0])[c], 1.0)
+    y = np.array([1.0, -2.0, 0.5])[c] * h + rng.normal(0, 0.1, c.size)
+    est = GaussianMixtureFusion(candidates=(1, 2, 3, 4, 6)).fit(h[:, None], y)
+    assert est.n_components_ == 3
