@@ -5,8 +5,14 @@ import json
 import numpy as np
 import pytest
 
+from uahl.data.io import load_dataset
+from uahl.data.splits import read_split
+from uahl.data.windows import WindowDataset
 from uahl.demo import DemoConfig, run_demo
 from uahl.errors import ConfigError
+from uahl.sensor import batch_estimates, load
+from uahl.sensor.fit import scenarios_of
+from uahl.signals import DEG
 
 
 def test_demo_runs_every_stage_and_reports_consistent_tables(tmp_path):
@@ -42,10 +48,8 @@ def test_demo_runs_every_stage_and_reports_consistent_tables(tmp_path):
     t2 = result.tables["table2"]["VMM-1"]
     assert t2["v>20km/h, |ay|>3"] > 3 * t2["v>20km/h, |ay|<=3"]
     assert t1["VMM-2"]["mae_deg"] < t1["VMM-1"]["mae_deg"]
-    assert set(result.tables["table3"]) == {"DF (ML, VMM-1)", "DF (ML, VMM-2)",
-                                            "DF (VMM-1, VMM-2)"}  # fmt: skip
-    for stage in ("simulate", "fit", "evaluate", "total", "fit/train_ml", "fit/train_dnn"):
-        assert result.timings_s[stage] >= 0, stage
+    _check_table3(tmp_path, result.tables)
+    _check_timings(tmp_path, result.timings_s, text)
     # The printed Table 1 is the saved one.
     saved = json.loads((tmp_path / "report" / "tables.json").read_text())
     df = saved["table1"]["UAHL-DF"]
@@ -55,6 +59,44 @@ def test_demo_runs_every_stage_and_reports_consistent_tables(tmp_path):
     identified = json.loads((tmp_path / "sensor" / "manifest.json").read_text())["choices"][
         "identified"]
     assert identified["steering_ratio"][0] == pytest.approx(20.5, rel=0.1)
+
+
+TABLE3 = {"DF (ML, VMM-1)": "DF-ml-vm1", "DF (ML, VMM-2)": "DF-ml-vm2",
+          "DF (VMM-1, VMM-2)": "DF-vm1-vm2"}  # fmt: skip
+
+
+def _check_table3(root, tables):
+    """Table 3 recomputed: each two-component DF on the test windows (every 5th t = L)."""
+    bundle = load(root / "sensor")
+    split = read_split(root / "sensor" / "split.json")
+    test = scenarios_of(load_dataset(root / "data"), split.test)
+    w = bundle.window
+    assert set(tables["table3"]) == set(TABLE3)
+    errors = {name: [] for name in TABLE3}
+    for rec, est in zip(test, batch_estimates(bundle, test), strict=True):
+        rows = WindowDataset([rec], encoder_length=w.encoder_length,
+                             context_length=w.context_length, forecast_length=w.forecast_length,
+                             normalizer=bundle.normalizer, stride=DemoConfig().eval_stride).row_t
+        for name, key in TABLE3.items():  # fmt: skip
+            errors[name].append(np.abs(est[f"beta_{key}"][rows] - rec.target[rows]) / DEG)
+    for name, parts in errors.items():
+        err = np.concatenate(parts)
+        assert err.size == tables["n_windows"]
+        row = tables["table3"][name]
+        assert row["mae_deg"] == pytest.approx(err.mean(), rel=1e-6), name
+        assert row["maxe_deg"] == pytest.approx(err.max(), rel=1e-6), name
+
+
+def _check_timings(root, timings, text):
+    """The stages add up (each rounded to 0.1 s), and the saved and printed ones agree."""
+    stages = ("simulate", "fit", "evaluate")
+    assert all(timings[k] > 0 for k in (*stages, "fit/train_ml", "fit/train_dnn"))
+    assert timings["total"] == pytest.approx(sum(timings[k] for k in stages), abs=0.25)
+    fit_parts = [v for k, v in timings.items() if k.startswith("fit/")]
+    assert sum(fit_parts) <= timings["fit"] + 0.05 * len(fit_parts) + 0.1
+    assert json.loads((root / "report" / "timings.json").read_text()) == timings
+    printed = ", ".join(f"{k} {v}" for k, v in timings.items() if "/" not in k)
+    assert f"stage timings [s]: {printed}" in text
 
 
 def test_demo_config_rejects_bad_values(tmp_path):

@@ -9,8 +9,8 @@ import sys
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
-import pytest
 
 from uahl.data.io import read_recording
 
@@ -26,8 +26,8 @@ def walkthrough_commands() -> list[str]:
 
 def test_readme_walkthrough_runs_as_written(tmp_path):
     uahl = Path(sys.executable).with_name("uahl")
-    if not uahl.exists():
-        pytest.skip(f"console script not installed beside {sys.executable}")
+    # A missing console script is a broken install, not a reason to skip: fail.
+    assert uahl.exists(), f"console script not installed beside {sys.executable} (pip install -e .)"
     env = {**os.environ, "PATH": f"{uahl.parent}{os.pathsep}{os.environ.get('PATH', '')}"}
     commands = walkthrough_commands()
     assert len(commands) >= 10
@@ -56,7 +56,11 @@ def test_readme_walkthrough_runs_as_written(tmp_path):
     assert (run["beta_low90_deg"] <= run["beta_deg"]).all()
     assert (run["beta_deg"] <= run["beta_high90_deg"]).all()
     onnx = pd.read_csv(tmp_path / "run_onnx.csv")
-    assert onnx["beta_deg"].notna().all() and len(onnx) == len(back)
+    assert len(onnx) == len(back) == len(run)
+    # The same recording (CSV vs its canonical parquet) on onnxruntime: torch's β to 1e-4°.
+    np.testing.assert_allclose(onnx["time"], run["time"], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(onnx["beta_deg"], run["beta_deg"], rtol=0, atol=1e-4)
+    assert (onnx["flags"] == run["flags"]).all()
     # Vehicle logs: the guessed map finds the yaw rate's clockwise sign, the log converts.
     assert tomllib.loads((tmp_path / "car.toml").read_text())["signals"]["yaw_rate"]["sign"] == -1
     assert len(read_recording(tmp_path / "drive.parquet")) == 1499

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from scipy.stats import norm
 
 from helpers.sensor import tiny_data
 from uahl.cli import main
@@ -62,24 +63,70 @@ def test_fit_then_evaluate_writes_the_report_with_the_agreed_keys(fitted):
         assert f"({png}.png)" in report
 
 
+def _gaussian_crps(mu, sigma, y, n=2001):
+    """CRPS of N(μ, σ²) at y by quadrature of (F − 1{x ≥ y})², split at y (no closed form)."""
+    z = (y - mu) / sigma
+    lo, hi = np.minimum(z, -12.0), np.maximum(z, 12.0)
+    below = np.linspace(lo, z, n, axis=1)
+    above = np.linspace(z, hi, n, axis=1)
+    left = np.trapezoid(norm.cdf(below) ** 2, below, axis=1)
+    right = np.trapezoid(norm.sf(above) ** 2, above, axis=1)
+    return sigma * (left + right)
+
+
+def _uncertainty_row(beta, var, y):
+    """NLL, 90 % coverage and width, CRPS of a Gaussian prediction, β in degrees."""
+    mu, sigma, y = beta / DEG, np.sqrt(var) / DEG, y / DEG
+    z = (y - mu) / sigma
+    return {
+        "nll": float(np.mean(np.log(sigma) + 0.5 * np.log(2 * np.pi) + 0.5 * z**2)),
+        "coverage90": float(np.mean(np.abs(z) <= 1.6448536269514722)),
+        "width90_deg": float(np.mean(2 * 1.6448536269514722 * sigma)),
+        "crps_deg": float(np.mean(_gaussian_crps(mu, sigma, y))),
+    }
+
+
+def _printed_uncertainty(output: str) -> dict[str, list[float]]:
+    """The command's printed Uncertainty table: name → NLL, cov90, width90, CRPS."""
+    lines = output.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("Uncertainty"))
+    rows = {}
+    for line in lines[start + 1 :]:
+        if not line.startswith("  "):
+            break
+        rows[line[2:26].strip()] = [float(v) for v in line[26:].split()[:4]]
+    return rows
+
+
 def test_evaluator_equals_the_batch_reference_on_the_test_windows(fitted):
-    root, recordings, _ = fitted
+    """Table 1 and the uncertainty scores (NLL, coverage, width, CRPS) of the report and
+    of the printed table, recomputed from the batch reference on the test windows."""
+    root, recordings, output = fitted
     tables = json.loads((root / "report" / "tables.json").read_text())
     bundle = load(root / "sensor")
     test = scenarios_of(recordings, read_split(root / "sensor" / "split.json").test)
     w = bundle.window
-    errors = []
+    parts = {k: [] for k in ("beta", "variance", "beta_vm2", "delta_vm2_paper", "truth")}
     for rec in test:
         est = batch_estimate(bundle, rec)
         rows = WindowDataset([rec], encoder_length=w.encoder_length,
                              context_length=w.context_length,
                              forecast_length=w.forecast_length,
                              normalizer=bundle.normalizer).row_t  # fmt: skip
-        errors.append(est["beta"][rows] - rec.target[rows])
-    err = np.abs(np.concatenate(errors)) / DEG
+        for key in parts:
+            parts[key].append(rec.target[rows] if key == "truth" else est[key][rows])
+    got = {k: np.concatenate(v) for k, v in parts.items()}
+    err = np.abs(got["beta"] - got["truth"]) / DEG
     assert tables["n_windows"] == err.size
     assert tables["table1"]["UAHL-DF"]["mae_deg"] == pytest.approx(err.mean(), rel=1e-6)
     assert tables["table1"]["UAHL-DF"]["maxe_deg"] == pytest.approx(err.max(), rel=1e-6)
+    printed = _printed_uncertainty(output)
+    for name, beta, var in (("UAHL-DF", "beta", "variance"),
+                            ("VMM-2", "beta_vm2", "delta_vm2_paper")):  # fmt: skip
+        want = _uncertainty_row(got[beta], got[var], got["truth"])
+        assert tables["uncertainty"][name] == pytest.approx(want, rel=1e-5, abs=1e-9), name
+        np.testing.assert_allclose(printed[name], list(want.values()), rtol=0, atol=6e-4,
+                                   err_msg=name)  # fmt: skip
 
 
 @pytest.mark.skipif(not SAMPLE_DIR.is_dir(), reason=f"real sample not found at {SAMPLE_DIR}")
