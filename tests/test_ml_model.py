@@ -392,8 +392,7 @@ def test_eval_model_exports_to_onnx_and_matches_onnxruntime():
     import io
     import warnings
 
-    ort = pytest.importorskip("onnxruntime")
-    pytest.importorskip("onnx")
+    import onnxruntime as ort  # the test extra installs it (and onnx)
 
     class Wrapper(torch.nn.Module):
         def __init__(self, model):

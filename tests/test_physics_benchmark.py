@@ -8,14 +8,11 @@ import pytest
 from uahl.physics.api import split_for_fit, vmm_outputs, vmm_quality
 from uahl.physics.identification import IdentificationConfig, identify
 from uahl.physics.noise import fit_vmm2
-
-simulate = pytest.importorskip("uahl.simulate", reason="uahl.simulate not available")
+from uahl.simulate import BenchmarkConfig, generate_benchmark
 
 
 @pytest.mark.slow
 def test_identification_and_vmms_on_simulated_benchmark():
-    from uahl.simulate import BenchmarkConfig, generate_benchmark
-
     cfg = BenchmarkConfig.preset("default", hours=0.3, seed=1)
     recordings = generate_benchmark(cfg)
     truth = cfg.vehicle.params
@@ -37,8 +34,6 @@ def test_identification_and_vmms_on_simulated_benchmark():
 
 def test_identification_and_vmms_on_small_benchmark():
     """The same chain on the small preset, in the default suite."""
-    from uahl.simulate import BenchmarkConfig, generate_benchmark
-
     cfg = BenchmarkConfig.preset("small", seed=0)
     recordings = generate_benchmark(cfg)
     truth = cfg.vehicle.params

@@ -9,24 +9,21 @@ import bisect
 import math
 from datetime import UTC, datetime
 
+import cantools  # the test extra installs the vehicle-logs extra (asammdf, python-can too)
 import numpy as np
 import pytest
 
-pytest.importorskip("asammdf")
-pytest.importorskip("can")
-cantools = pytest.importorskip("cantools")
-
-from uahl import signals  # noqa: E402
-from uahl.data.vehicle_logs import (  # noqa: E402
+from uahl import signals
+from uahl.data.vehicle_logs import (
     MissingExtraError,
     channel_map_from_dict,
     load_recording,
     read_channel_map,
     read_vehicle_log,
-    units,  # noqa: E402
+    units,
 )
-from uahl.data.vehicle_logs import example as ex  # noqa: E402
-from uahl.errors import DataError  # noqa: E402
+from uahl.data.vehicle_logs import example as ex
+from uahl.errors import DataError
 
 SECONDS = 20.0
 

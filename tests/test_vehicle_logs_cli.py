@@ -5,20 +5,17 @@ from __future__ import annotations
 import tomllib
 from datetime import UTC, datetime
 
+import asammdf  # the test extra installs the vehicle-logs extra (python-can, cantools too)
 import numpy as np
 import pytest
 from click.testing import CliRunner
 
-asammdf = pytest.importorskip("asammdf")
-pytest.importorskip("can")
-pytest.importorskip("cantools")
-
-from uahl import signals  # noqa: E402
-from uahl.cli import main  # noqa: E402
-from uahl.data.io import read_recording  # noqa: E402
-from uahl.data.vehicle_logs import example as ex  # noqa: E402
-from uahl.data.vehicle_logs import read_vehicle_log  # noqa: E402
-from uahl.errors import DataError  # noqa: E402
+from uahl import signals
+from uahl.cli import main
+from uahl.data.io import read_recording
+from uahl.data.vehicle_logs import example as ex
+from uahl.data.vehicle_logs import read_vehicle_log
+from uahl.errors import DataError
 
 
 def _run(*args):
