@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from tests.helpers.attention_reference import reference_prob_sparse, unfused_layer_forward
 
+from helpers.attention_reference import reference_prob_sparse, unfused_layer_forward
 from uahl.ml.attention import (
     AttentionLayer,
     FullAttention,
@@ -392,8 +392,7 @@ def test_eval_model_exports_to_onnx_and_matches_onnxruntime():
     import io
     import warnings
 
-    ort = pytest.importorskip("onnxruntime")
-    pytest.importorskip("onnx")
+    import onnxruntime as ort  # the test extra installs it (and onnx)
 
     class Wrapper(torch.nn.Module):
         def __init__(self, model):

@@ -81,12 +81,18 @@ def predictive_variance(sigma, nu):
     return nu / (nu - 2) * sigma**2
 
 
+_DELTA_CLIP_FLOAT32 = float(np.float32(DELTA_CLIP_RAD2))
+
+
 def delta_ml(variance_rad2):
     """δ_ml = min(variance, 1 deg²) from a variance in rad², in rad² (tensor, array or float)."""
     if isinstance(variance_rad2, Tensor):
         return variance_rad2.clamp(max=DELTA_CLIP_RAD2)
     if isinstance(variance_rad2, float):
-        return min(variance_rad2, DELTA_CLIP_RAD2)
+        # The clip as the model's float32 clamp gives it: a per-tick δ_ml at the clip must
+        # equal the batch's to the bit, because EF's δ_th (a percentile of the batch δ_ml)
+        # is often the clip itself and Eq. 11 compares with ≥.
+        return min(variance_rad2, _DELTA_CLIP_FLOAT32)
     return np.minimum(variance_rad2, DELTA_CLIP_RAD2)
 
 
