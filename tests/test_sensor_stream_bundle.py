@@ -101,7 +101,7 @@ def test_stream_ef_follows_the_speedometer_through_v_th(sensor_dir):
     rec = _through_v_th(synthetic_recording(400, seed=5, noise=0.002))
     ref = batch_estimate(sensor.bundle, rec, fusion="EF")
     rows = np.isfinite(ref["beta"])
-    ef = sensor.bundle.fusions["EF"]
+    ef = sensor.bundle.fusions["EF"].estimator
     cases = ef.cases(np.column_stack([ref[c] for c in sensor.columns])[rows])
     assert {1, 2} <= set(cases.tolist()), "the recording must cross v_th on the VMM lines"
     _compare(_stream(sensor, rec), ref)
