@@ -17,7 +17,7 @@ import numpy as np
 from uahl import signals
 from uahl.data.recording import Recording
 from uahl.simulate.config import BenchmarkConfig, SimVehicle
-from uahl.simulate.maneuvers import DS, ROBOT_STEER_RATE, ScenarioPlan, ScenarioSpec
+from uahl.simulate.plans import DS, ROBOT_STEER_RATE, ScenarioPlan, ScenarioSpec
 from uahl.simulate.runner import simulate_batch
 from uahl.simulate.sensors import can_message_timing
 

@@ -20,7 +20,7 @@ from uahl.errors import ConfigError
 from uahl.signals import G
 from uahl.simulate.config import BenchmarkConfig
 from uahl.simulate.drivers import DRIVERS, pure_pursuit, speed_control
-from uahl.simulate.maneuvers import DS, ScenarioPlan, ScenarioSpec
+from uahl.simulate.plans import DS, ScenarioPlan, ScenarioSpec
 from uahl.simulate.sensors import (
     CAN_GROUPS,
     RING_CHANNELS,
