@@ -71,10 +71,17 @@ def test_small_preset_keeps_every_maneuver_in_the_planned_proportions():
     specs = plan_scenarios(cfg)
     assert {s.maneuver for s in specs} == set(MANEUVER_NAMES)
     total = sum(s.duration for s in specs)
+    assert total == pytest.approx(cfg.hours * 3600, rel=1e-3)
+    # A scenario lasts at least 10 s, so a share below 10 s of the total rounds up and
+    # the others give up what those gain.
+    short = {m for m, w in DEFAULT_MIX.items() if w * total < 10.0}
+    assert short  # the small preset has such shares (1.3 % of 432 s = 5.6 s)
+    scale = (total - 10.0 * len(short)) / sum(w * total for m, w in DEFAULT_MIX.items()
+                                              if m not in short)
     for m, w in DEFAULT_MIX.items():
         seconds = sum(s.duration for s in specs if s.maneuver == m)
-        # A scenario lasts at least 10 s, so a share below 10 s of the total rounds up.
-        assert seconds / total == pytest.approx(max(w, 10.0 / total), abs=0.01), m
+        planned = 10.0 / total if m in short else w * scale
+        assert seconds / total == pytest.approx(planned, abs=0.005), m
 
 
 @pytest.mark.parametrize("make,match", [

@@ -12,8 +12,9 @@ from uahl.simulate import VEHICLES, benchmark_config, generate_benchmark, vehicl
 from uahl.simulate.config import SimVehicle
 from uahl.simulate.vehicle import TwoTrackModel
 
-#: Published kerb-to-kerb turning circles, m (docs/simulate.md, "Vehicle presets").
-TURNING_CIRCLE = {"smart_fortwo": 6.95, "vw_golf": 10.9, "mercedes_sprinter": 13.6}
+#: Published kerb-to-kerb turning circles, m (docs/simulate.md, "Vehicle presets"); the
+#: Smart's lock is the recorded one instead (its 453 data sheet says 6.95 m).
+TURNING_CIRCLE = {"vw_golf": 10.9, "mercedes_sprinter": 13.6}
 #: The default selection (v ≥ 2 m/s). Identification takes v_x from the rear axle
 #: (uahl.physics.vmm1.rear_axle_speed): with the four-wheel mean, which over-reads v_x in
 #: tight slow circles, r_s came out 3–6 % high on 0.5 h of each car (now within 2 %).
@@ -31,22 +32,45 @@ def test_every_preset_is_a_valid_distinct_car():
         vehicle_preset("tractor")
 
 
-@pytest.mark.parametrize("name", list(VEHICLES))
-def test_full_lock_gives_the_published_turning_circle(name):
-    """Outer front wheel's path at full lock (kinematic, partial Ackermann), plus half a
-    tyre width, against the published kerb-to-kerb circle (±8 %)."""
-    car = VEHICLES[name].vehicle
+def _outer_wheel_circle(car) -> float:
+    """Outer front wheel's path at full lock around the rear axle's centre of turn (the
+    mean steer sets the rear-axle radius), plus half a tyre width, m."""
     p = car.params
-    model = TwoTrackModel(car, 1)
-    _, outer = model.wheel_steer(np.array([car.max_steer]))
-    # Rear-axle centre radius from the mean steer; the outer front wheel turns around it.
     r_rear = p.wheelbase / math.tan(car.max_steer)
-    r_outer = math.hypot(r_rear + p.track_front / 2, p.wheelbase)
+    return 2 * (math.hypot(r_rear + p.track_front / 2, p.wheelbase) + 0.1)
+
+
+@pytest.mark.parametrize("name", list(TURNING_CIRCLE))
+def test_full_lock_gives_the_published_turning_circle(name):
+    """The Golf's and the Sprinter's locks are solved from their data sheets' circles."""
+    car = VEHICLES[name].vehicle
+    _, outer = TwoTrackModel(car, 1).wheel_steer(np.array([car.max_steer]))
     assert float(np.abs(outer[0])) < car.max_steer  # the outer wheel steers less
-    assert 2 * (r_outer + 0.1) == pytest.approx(TURNING_CIRCLE[name], rel=0.08)
-    # The CoG's full-lock radius gives the kinematic β the slow circles reach.
-    beta = math.degrees(math.asin(p.lr / car.min_turning_radius))
-    assert beta > 10.0
+    assert _outer_wheel_circle(car) == pytest.approx(TURNING_CIRCLE[name], rel=1e-9)
+    assert car.turning_circle == pytest.approx(TURNING_CIRCLE[name], rel=1e-9)
+    assert math.degrees(car.max_steer) == pytest.approx(
+        {"vw_golf": 34.2, "mercedes_sprinter": 37.6}[name], abs=0.05)
+
+
+def test_the_smarts_lock_is_the_recorded_one():
+    """ReV-StED's steering wheel stops at ±620° and its |β| at 15.1°: a constant ratio of
+    20.5 to a 30.2° road-wheel lock gives both (kinematic full-lock β 14.0°, an 8.9 m
+    circle), where the 453's published 6.95 m would need ≈ 42° and β ≈ 21°."""
+    car = VEHICLES["smart_fortwo"].vehicle
+    p = car.params
+    assert math.degrees(car.max_steering_wheel_angle) == pytest.approx(620.0)
+    assert math.degrees(car.max_steer) == pytest.approx(30.24, abs=0.01)
+    beta_lock = math.degrees(math.asin(p.lr / car.min_turning_radius))
+    assert beta_lock == pytest.approx(13.98, abs=0.01) and beta_lock < 15.1
+    assert car.turning_circle == pytest.approx(_outer_wheel_circle(car), rel=1e-9)
+    assert car.turning_circle == pytest.approx(8.94, abs=0.01)
+
+
+def test_a_turning_circle_too_small_for_the_wheelbase_is_refused():
+    from uahl.simulate.config import lock_for_turning_circle
+
+    with pytest.raises(ConfigError, match="too small"):
+        lock_for_turning_circle(2.6, 1.5, 5.0)
 
 
 @pytest.mark.parametrize("name,driven", [("smart_fortwo", slice(2, 4)),

@@ -31,13 +31,17 @@ def data() -> None:
 def inspect_cmd(file: Path, channel_map: Path | None, dbc: Path | None, gaps: str) -> None:
     """Print duration, rate, channel ranges, gaps and problems of FILE.
 
-    On a dataset folder: its Table 2 condition shares next to ReV-StED's.
+    On a dataset folder: its Table 2 condition shares and its envelope (steering, β,
+    a_y, yaw rate, speed) next to ReV-StED's.
     Exits with status 2 and a one-line error when the file would not load as it is.
     """
     if file.is_dir():
         from uahl.data.conditions import condition_shares, shares_table
+        from uahl.data.inspect import envelope, envelope_table
 
-        click.echo(shares_table(condition_shares(io.load_dataset(file)), file.name))
+        recordings = io.load_dataset(file)
+        click.echo(shares_table(condition_shares(recordings), file.name))
+        click.echo(envelope_table(envelope(recordings), file.name))
         return
     if channel_map is not None or is_vehicle_log(file):  # docs/vehicle-logs.md
         return inspect_vehicle_log(file, channel_map, dbc, gaps)

@@ -36,10 +36,13 @@ from uahl.simulate.vehicles import VEHICLES
 def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_truth, vehicle,
              workers):
     """Simulate the benchmark: the paper's maneuvers and a test-track day's low-speed driving,
-    5 drivers, dry and wet; prints its Table 2 condition shares next to ReV-StED's."""
+    5 drivers, dry and wet; prints its Table 2 condition shares and its envelope
+    (steering, β, a_y, yaw rate, speed) next to ReV-StED's, and every scenario the
+    loss-of-control guard re-drew or dropped."""
     from tqdm import tqdm
 
     from uahl.data.conditions import condition_shares, shares_table
+    from uahl.data.inspect import envelope, envelope_table
     from uahl.simulate.benchmark import generate_benchmark_full, plan_scenarios, write_benchmark
     from uahl.simulate.vehicles import benchmark_config
 
@@ -70,7 +73,14 @@ def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_tru
         f"({rows / config.output_rate_hz / 3600:.2f} h) to {out_dir} "
         f"(simulated in {simulated:.1f} s, total {time.perf_counter() - start:.1f} s)"
     )
-    click.echo(shares_table(condition_shares(bench.recordings), f"{vehicle}, seed {seed}"))
+    title = f"{vehicle}, seed {seed}"
+    click.echo(shares_table(condition_shares(bench.recordings), title))
+    click.echo(envelope_table(envelope(bench.recordings), title))
+    for note in bench.guard:
+        click.echo(f"guard: {note['scenario_id']} ({note['driver']}) {note['action']}: "
+                   f"{note['reason']}")
+    click.echo(f"guard: {len(bench.guard)} scenario(s) left the stable envelope "
+               "(re-drawn or dropped, listed in manifest.json under simulator.guard)")
 
 
 COMMANDS: list[click.Command] = [simulate]

@@ -187,3 +187,52 @@ def _summarise_time(report: FileInspection, series: pd.Series, column: str) -> N
             report.gaps.append((int(p.row), float(seconds[p.row - 1] - seconds[p.row - 2])))
         else:
             report.problems.append(f"{column}, row {p.row}: {p.message}")
+
+
+
+#: ReV-StED over all nine split pieces of its seven recordings (938 324 samples), from the
+#: open benchmark's per-piece statistics (../shared/docs/revsted-facts.md; docs/simulate.md,
+#: "The real car's envelope"): (min, max) in degrees, m/s² (ISO sign), km/h.
+REVSTED_ENVELOPE: dict[str, tuple[float, float]] = {
+    "steering_wheel_angle": (-621.0, 623.0), "beta": (-14.8, 15.1),
+    "lateral_acceleration": (-7.4, 8.1), "yaw_rate": (-66.6, 64.0),
+    "mean_speed": (19.6, 19.6), "max_speed": (91.1, 91.1),
+}
+_ENVELOPE_ROWS = {  # label, unit, input column (None: the target β), factor from SI
+    "steering_wheel_angle": ("steering-wheel angle", "°", signals.I_STEERING, 1 / signals.DEG),
+    "beta": ("β (reference)", "°", None, 1 / signals.DEG),
+    "lateral_acceleration": ("lateral acceleration", "m/s²", signals.I_LAT_ACC, 1.0),
+    "yaw_rate": ("yaw rate", "°/s", signals.I_YAW_RATE, 1 / signals.DEG),
+    "mean_speed": ("speedometer, mean", "km/h", signals.I_SPEEDOMETER, 1 / signals.KMH),
+    "max_speed": ("speedometer, max", "km/h", signals.I_SPEEDOMETER, 1 / signals.KMH),
+}
+
+
+def envelope(recordings) -> dict[str, tuple[float, float]]:
+    """(min, max) of each :data:`REVSTED_ENVELOPE` row over ``recordings`` (SI
+    :class:`~uahl.data.Recording`) in its units; β only when every recording has it."""
+    recs = list(recordings)
+    x = np.concatenate([r.inputs for r in recs])
+    out = {}
+    for key, (_, _, col, factor) in _ENVELOPE_ROWS.items():
+        if col is None and not all(r.has_target for r in recs):
+            continue
+        v = factor * (np.concatenate([r.target for r in recs]) if col is None else x[:, col])
+        pair = {"mean_speed": (v.mean(),) * 2, "max_speed": (v.max(),) * 2}.get(
+            key, (v.min(), v.max()))
+        out[key] = (float(pair[0]), float(pair[1]))
+    return out
+
+
+def envelope_table(env: dict[str, tuple[float, float]], title: str = "these recordings") -> str:
+    """The envelope next to ReV-StED's (all pieces), one row per signal."""
+    def show(pair, unit):
+        return f"{pair[1]:.1f} {unit}" if pair[0] == pair[1] else \
+            f"{pair[0]:+.1f} … {pair[1]:+.1f} {unit}"
+
+    head = f"{'envelope':<22} {title:>22} {'ReV-StED':>20}"
+    lines = [head, "-" * len(head)]
+    for key, (label, unit, _, _) in _ENVELOPE_ROWS.items():
+        ours = show(env[key], unit) if key in env else "n/a (no β)"
+        lines.append(f"{label:<22} {ours:>22} {show(REVSTED_ENVELOPE[key], unit):>20}")
+    return "\n".join(lines)

@@ -19,7 +19,7 @@ import math
 import os
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +27,7 @@ import numpy as np
 from uahl.data.recording import Recording, Scenario
 from uahl.simulate.config import DURATION_RANGE, MANEUVER_NAMES, BenchmarkConfig
 from uahl.simulate.drivers import DRIVERS
+from uahl.simulate.guard import StableEnvelope, redrawn_seed
 from uahl.simulate.maneuvers import ScenarioSpec, build_plan
 from uahl.simulate.runner import ScenarioRun, simulate_batch
 from uahl.simulate.sensors import (
@@ -42,6 +43,8 @@ from uahl.simulate.sensors import (
 SESSION_GAP = 600.0
 """s between recordings (a break between test sessions)."""
 TRUTH_PREFIX = "sim_"
+MIN_SCENARIO = 10.0
+"""s, the shortest scenario: a maneuver's share of a tiny request is at least one."""
 
 
 @dataclass
@@ -62,13 +65,12 @@ def plan_scenarios(config: BenchmarkConfig) -> list[ScenarioSpec]:
     """The scenario list: durations per maneuver share, drivers, wet/dry, seeds."""
     rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(2)[0])
     total = config.hours * 3600.0
-    shares = {m: w for m, w in config.maneuver_mix.items() if w > 0}
-    norm = sum(shares.values())
+    budgets = _budgets(config.maneuver_mix, total)
     specs: list[tuple[str, float]] = []
     for maneuver in MANEUVER_NAMES:
-        if maneuver not in shares:
+        if maneuver not in budgets:
             continue
-        budget = total * shares[maneuver] / norm
+        budget = budgets[maneuver]
         lo, hi = DURATION_RANGE[maneuver]
         if config.max_scenario_duration is not None:
             hi = min(hi, config.max_scenario_duration)
@@ -83,7 +85,7 @@ def plan_scenarios(config: BenchmarkConfig) -> list[ScenarioSpec]:
                 break
             durations = np.minimum(durations, hi)
             durations += over.sum() * (durations < hi) / max(np.sum(durations < hi), 1)
-        durations = np.maximum(durations, 10.0)
+        durations = np.maximum(durations, MIN_SCENARIO)
         specs += [(maneuver, float(round(d, 2))) for d in durations]
     order = rng.permutation(len(specs))
     driver_names = list(DRIVERS)
@@ -105,6 +107,19 @@ def plan_scenarios(config: BenchmarkConfig) -> list[ScenarioSpec]:
             seed=int(rng.integers(0, 2**62)),
         ))
     return _with_variations(out, config)
+
+
+def _budgets(mix: dict[str, float], total: float) -> dict[str, float]:
+    """Seconds per maneuver: its share of ``total``, at least one MIN_SCENARIO scenario,
+    the others scaled down by what the short ones gained (the total stays)."""
+    norm = sum(w for w in mix.values() if w > 0)
+    budgets = {m: total * w / norm for m, w in mix.items() if w > 0}
+    short = {m for m, b in budgets.items() if b < MIN_SCENARIO}
+    rest = sum(b for m, b in budgets.items() if m not in short)
+    if short and rest > 0:
+        scale = max(rest - sum(MIN_SCENARIO - budgets[m] for m in short), 0.0) / rest
+        budgets = {m: MIN_SCENARIO if m in short else b * scale for m, b in budgets.items()}
+    return budgets
 
 
 def session_groups(items: list, config: BenchmarkConfig, spec_of=lambda x: x
@@ -305,6 +320,50 @@ def simulate_scenarios(
     return [results[s.scenario_id] for s in specs]
 
 
+def simulate_guarded(specs: list[ScenarioSpec], config: BenchmarkConfig, *, workers: int = 1,
+                     on_progress: Callable[[float], None] | None = None,
+                     ) -> tuple[list[SimulatedScenario], list[dict]]:
+    """:func:`simulate_scenarios` behind the loss-of-control guard (:mod:`uahl.simulate.guard`).
+
+    A scenario that leaves the car's stable envelope is simulated again with a re-drawn
+    seed, up to ``config.guard.redraws`` times, then dropped. Returns the kept scenarios
+    (in the order of ``specs``) and one note per re-draw or drop (scenario, maneuver,
+    driver, seed, reason, action, new seed).
+    """
+    envelope = StableEnvelope.of(config.vehicle, config.guard)
+    rate = config.output_rate_hz
+    results = simulate_scenarios(specs, config, workers=workers, on_progress=on_progress)
+    final = {r.spec.scenario_id: r for r in results}
+    original_seed = {s.scenario_id: s.seed for s in specs}
+
+    def outside(runs):
+        return [(r, reason) for r in runs
+                if (reason := envelope.violation(r.truth, r.spec.friction, rate)) is not None]
+
+    notes: list[dict] = []
+    failing = outside(results)
+    for attempt in range(1, config.guard.redraws + 1):
+        if not failing:
+            break
+        retry = [replace(r.spec, seed=redrawn_seed(original_seed[r.spec.scenario_id], attempt))
+                 for r, _ in failing]
+        redone = simulate_scenarios(retry, config, workers=workers)
+        for (old, reason), new in zip(failing, redone, strict=True):
+            notes.append(_guard_note(old.spec, reason, "re-drawn", new.spec.seed))
+            final[new.spec.scenario_id] = new
+        failing = outside(redone)
+    for old, reason in failing:
+        notes.append(_guard_note(old.spec, reason, "dropped", None))
+        del final[old.spec.scenario_id]
+    return [final[s.scenario_id] for s in specs if s.scenario_id in final], notes
+
+
+def _guard_note(spec: ScenarioSpec, reason: str, action: str, new_seed: int | None) -> dict:
+    return {"scenario_id": spec.scenario_id, "maneuver": spec.maneuver, "driver": spec.driver,
+            "wet": spec.wet, "seed": spec.seed, "reason": reason, "action": action,
+            "new_seed": new_seed}
+
+
 def _assemble(simulated: list[SimulatedScenario], config: BenchmarkConfig) -> list[Recording]:
     """Group scenarios into recordings: one driver and one road condition per session."""
     recordings = []
@@ -358,17 +417,21 @@ class Benchmark:
 
     config: BenchmarkConfig
     specs: list[ScenarioSpec]
+    """The scenarios kept (re-drawn ones with their new seed)."""
     recordings: list[Recording]
     simulated: list[SimulatedScenario]
+    guard: list[dict] = field(default_factory=list)
+    """One note per scenario the loss-of-control guard re-drew or dropped."""
 
 
 def generate_benchmark_full(config: BenchmarkConfig, *, workers: int = 1,
                             on_progress: Callable[[float], None] | None = None) -> Benchmark:
-    """Plan, simulate and assemble; keeps the specs and per-scenario results (raw streams)."""
-    specs = plan_scenarios(config)
-    simulated = simulate_scenarios(specs, config, workers=workers, on_progress=on_progress)
-    return Benchmark(config=config, specs=specs, recordings=_assemble(simulated, config),
-                     simulated=simulated)
+    """Plan, simulate behind the loss-of-control guard and assemble; keeps the specs and
+    per-scenario results (raw streams) and the guard's notes."""
+    simulated, notes = simulate_guarded(plan_scenarios(config), config, workers=workers,
+                                        on_progress=on_progress)
+    return Benchmark(config=config, specs=[s.spec for s in simulated],
+                     recordings=_assemble(simulated, config), simulated=simulated, guard=notes)
 
 
 def generate_benchmark(
@@ -430,6 +493,7 @@ def write_benchmark(bench: Benchmark, out_dir: str | os.PathLike, *, file_format
             "config": _jsonable(bench.config.to_dict()),
             "drivers": {k: d.to_dict() for k, d in DRIVERS.items()},
             "scenario_info": info,
+            "guard": _jsonable(bench.guard),
         },
     )
     return write_manifest(out, manifest)

@@ -23,8 +23,9 @@ from uahl.physics.params import VehicleParams
 from uahl.signals import DEG, KMH, G
 
 __all__ = [
-    "DEG", "KMH", "G", "DURATION_RANGE", "MANEUVER_NAMES", "PRESETS", "BenchmarkConfig",
-    "SensorParams", "SimVehicle", "TyreParams", "VariationParams", "VehicleVariation",
+    "DEG", "KMH", "G", "DURATION_RANGE", "LOCK_STEERING_WHEEL_ANGLE", "MANEUVER_NAMES",
+    "PRESETS", "BenchmarkConfig", "GuardParams", "SensorParams", "SimVehicle", "TyreParams",
+    "VariationParams", "VehicleVariation", "lock_for_turning_circle", "turning_circle",
 ]
 
 MANEUVER_NAMES: tuple[str, ...] = (
@@ -111,6 +112,30 @@ class TyreParams(Config):
 
 
 DRIVEN_AXLES = ("rear", "front")
+LOCK_STEERING_WHEEL_ANGLE = 620.0 * DEG
+"""rad, the Smart's steering wheel at full lock: every long piece of ReV-StED reaches
+613–623° and none goes beyond −621 … +623° (../shared/docs/revsted-facts.md)."""
+TYRE_HALF_WIDTH = 0.1
+"""m, from the wheel centre's path to the tyre's outer edge (a kerb-to-kerb circle)."""
+
+
+def turning_circle(wheelbase: float, track_front: float, lock: float) -> float:
+    """Kerb-to-kerb turning circle, m, of a car whose mean front road-wheel angle at full
+    lock is ``lock`` (rad): rear-axle radius l / tan δ, the outer front wheel on
+    hypot(R + T_f/2, l), plus :data:`TYRE_HALF_WIDTH`."""
+    r_rear = wheelbase / math.tan(lock)
+    return 2.0 * (math.hypot(r_rear + 0.5 * track_front, wheelbase) + TYRE_HALF_WIDTH)
+
+
+def lock_for_turning_circle(wheelbase: float, track_front: float, diameter: float) -> float:
+    """The mean road-wheel angle at full lock, rad, that gives the kerb-to-kerb turning
+    ``diameter`` (m) of a data sheet: the inverse of :func:`turning_circle`."""
+    r_outer = 0.5 * diameter - TYRE_HALF_WIDTH
+    if r_outer <= wheelbase:
+        raise ConfigError(f"a {diameter} m turning circle is too small for a {wheelbase} m "
+                          "wheelbase")
+    r_rear = math.sqrt(r_outer**2 - wheelbase**2) - 0.5 * track_front
+    return math.atan2(wheelbase, r_rear)
 
 
 @dataclass(frozen=True)
@@ -155,9 +180,12 @@ class SimVehicle(Config):
     driven_axle: str = "rear"
     """``"rear"`` (Smart: rear engine) or ``"front"`` (front-drive compact); an open
     differential splits the torque equally between the driven axle's wheels."""
-    max_steer: float = 40.0 * DEG
-    """Mean road-wheel angle at full lock, rad (sets the minimum turning circle; the Smart
-    453's 6.95 m kerb-to-kerb circle needs ≈ 40°)."""
+    max_steer: float = LOCK_STEERING_WHEEL_ANGLE / 20.5
+    """Mean road-wheel angle at full lock, rad: the road wheels' own stop (rack travel),
+    the steering ratio staying constant up to it. Smart: the recorded lock
+    (:data:`LOCK_STEERING_WHEEL_ANGLE`, 620°) over the ratio 20.5 = 30.2°, which gives the
+    recordings' largest β (kinematic asin(l_r/R) = 14°) and an 8.9 m kerb-to-kerb turning
+    circle (:attr:`turning_circle`; docs/simulate.md, "Steering geometry")."""
 
     _constraints: ClassVar[Constraints] = {
         "params": [VehicleParams],
@@ -188,6 +216,12 @@ class SimVehicle(Config):
         """Radius of the CoG's path at full lock (kinematic), m."""
         p = self.params
         return math.hypot(p.wheelbase / math.tan(self.max_steer), p.lr)
+
+    @property
+    def turning_circle(self) -> float:
+        """Kerb-to-kerb turning circle at full lock, m: the outer front wheel's path around
+        the rear axle's centre of turn, plus half a tyre width (:data:`TYRE_HALF_WIDTH`)."""
+        return turning_circle(self.params.wheelbase, self.params.track_front, self.max_steer)
 
     @property
     def roll_lever(self) -> float:
@@ -438,25 +472,57 @@ class VariationParams(Config):
         return asdict(self)
 
 
+@dataclass(frozen=True)
+class GuardParams(Config):
+    """The loss-of-control guard (:mod:`uahl.simulate.guard`): how far a scenario may go
+    before it counts as having left the car's stable envelope, and what happens then.
+
+    A scenario leaves the envelope when its CoG sideslip exceeds the kinematic β at full
+    lock, ``asin(l_r / R_min)``, by more than ``beta_margin`` (only a sliding rear axle gets
+    there), when its ``v_x`` falls below ``min_vx`` (spun or stopped), or when its yaw rate
+    exceeds ``yaw_rate_factor`` × min(v / R_min, μ g / v) + ``yaw_rate_margin`` (more than
+    the lock allows at walking pace and more than the tyres sustain at speed: the car
+    rotates faster than its path). It is then re-drawn with a new seed up to ``redraws``
+    times, then dropped; both are noted in the manifest (``simulator.guard``).
+    """
+
+    beta_margin: float = 2.0 * DEG
+    """rad above the full-lock kinematic β (Smart: 14.0° + 2° = 16°)."""
+    min_vx: float = 0.5
+    """m/s; the slowest maneuver crawls at 1.5 m/s."""
+    yaw_rate_factor: float = 1.3
+    yaw_rate_margin: float = 0.1
+    """rad/s."""
+    redraws: int = 2
+
+    _constraints: ClassVar[Constraints] = {
+        "beta_margin": [_unit_range(-10.0 * DEG, 30.0 * DEG)],
+        "min_vx": [Interval(float, 0.0, None)],
+        "yaw_rate_factor": [positive()],
+        "yaw_rate_margin": [Interval(float, 0.0, None)],
+        "redraws": [Interval(int, 0, 10)],
+    }
+
+
 PRESETS = ("default", "small")
 
 DEFAULT_MIX: dict[str, float] = {
     # at speed: the paper's maneuvers
-    "track": 0.16,
-    "double_lane_change": 0.05,
-    "step_steer": 0.045,
-    "sine_with_dwell": 0.04,
-    "slalom": 0.035,
-    "constant_radius": 0.025,
-    "figure_eight": 0.012,
+    "track": 0.055,
+    "double_lane_change": 0.015,
+    "step_steer": 0.017,
+    "sine_with_dwell": 0.013,
+    "slalom": 0.02,
+    "constant_radius": 0.035,
+    "figure_eight": 0.05,
     # the low-speed half of a test-track day
-    "site_roads": 0.13,
-    "slow_circle": 0.16,
-    "stop_and_go": 0.115,
-    "slow_figure_eight": 0.088,
-    "slow_slalom": 0.06,
-    "slow_lane_change": 0.06,
-    "turnaround": 0.02,
+    "site_roads": 0.32,
+    "slow_circle": 0.22,
+    "stop_and_go": 0.09,
+    "slow_figure_eight": 0.07,
+    "slow_slalom": 0.04,
+    "slow_lane_change": 0.04,
+    "turnaround": 0.015,
 }
 """Shares of the total duration, planned so that the samples fall into Table 2's four
 conditions as in ReV-StED (c1 ≈ 50 %, c2 ≈ 2 %, c3 ≈ 40 %, c4 ≈ 8 %; see
@@ -502,6 +568,9 @@ class BenchmarkConfig(Config):
     """Per-session / per-scenario tyre, payload and road variation
     (``VariationParams.nominal()``: the nominal car on a flat road)."""
     vehicle_name: str = "smart_fortwo"
+    guard: GuardParams = field(default_factory=GuardParams)
+    """Loss-of-control guard: which scenarios leave the car's stable envelope and are
+    re-drawn or dropped."""
 
     _constraints: ClassVar[Constraints] = {
         "hours": [positive()],
@@ -523,6 +592,7 @@ class BenchmarkConfig(Config):
         "sensors": [SensorParams],
         "variation": [VariationParams],
         "vehicle_name": [str],
+        "guard": [GuardParams],
     }
 
     def _check(self) -> None:
@@ -552,5 +622,6 @@ class BenchmarkConfig(Config):
         out["vehicle"] = self.vehicle.to_dict()
         out["sensors"] = self.sensors.to_dict()
         out["variation"] = self.variation.to_dict()
+        out["guard"] = asdict(self.guard)
         return out
 

@@ -45,6 +45,8 @@ SLOW_TOP_SPEED = 17.0 * KMH
 """Top of the slow maneuvers' speeds: the speedometer over-reads by up to 10 % + 4 km/h,
 so 17 km/h keeps them in Table 2's v_s ≤ 20 km/h."""
 P_TIGHT_CIRCLE = 0.15
+LOCK_CIRCLE_MIN_SPEED = 2.0
+"""m/s, the slowest a slow circle is driven at (nearly) full lock."""
 """Share of slow circles driven at (nearly) full lock: there |β| > 7.5°, ReV-StED's rare
 long tail."""
 
@@ -72,7 +74,9 @@ def slow_circle(spec, driver, vehicle, rng) -> ScenarioPlan:
     tight = rng.random() < P_TIGHT_CIRCLE
     if tight:  # the last ≈ 25–40 % of the time at full lock
         r_t = r_min * rng.uniform(1.0, 1.15)
-        v_t = turn_speed(r_t, ay_top, v_lo)
+        # Not below 2 m/s at the lock: slower, the Correvit's 0.01 m/s noise alone moves the
+        # reference β by more than 0.3° (the car's β there is its kinematic 14°).
+        v_t = turn_speed(r_t, ay_top, max(v_lo, LOCK_CIRCLE_MIN_SPEED))
         n_half = max(int(np.floor(n_half * rng.uniform(0.5, 0.7))), 1)
         levels = levels[:n_half]
     segments += [(half, sign / radius)] * n_half
@@ -121,28 +125,34 @@ def turnaround(spec, driver, vehicle, rng) -> ScenarioPlan:
         v_pace = pace(driver, 6.0 * KMH, 14.0 * KMH, rng)
         v_turn = turn_speed(radius, slow_ay(spec, driver, rng), v_pace)
         lane = rng.uniform(25.0, 60.0)
-        segments += [(np.pi * radius, sign / radius), (lane, 0.0)]
-        speeds += [v_turn, v_lane]
-        length += np.pi * radius + lane
+        # Half-curvature quarters in and out (a clothoid, as driven): the wheel winds to
+        # the lock and back over metres, not in a step the steering rate cannot follow.
+        quarter = 0.25 * np.pi * radius
+        segments += [(quarter, 0.5 * sign / radius), (np.pi * radius - quarter, sign / radius),
+                     (quarter, 0.5 * sign / radius), (lane, 0.0)]
+        speeds += [v_turn, v_turn, v_turn, v_lane]
+        length += np.pi * radius + quarter + lane
         radii.append(radius)
-    px, py, v = segments_with_speeds(segments, speeds)
+    # Gentle braking (1.2 m/s²) starts early enough that the PI driver, who looks only a
+    # few metres ahead at this pace, is at walking pace when the wheel reaches the lock.
+    px, py, v = segments_with_speeds(segments, speeds, 1.5, 1.2)
     return closed_loop(px, py, v, v[0], spec.duration, preview_scale=0.6,
                        info={"lane_speed": v_lane, "radii": radii})
 
 
 def site_roads(spec, driver, vehicle, rng) -> ScenarioPlan:
-    v_road = pace(driver, 20.0 * KMH, 32.0 * KMH, rng)
+    v_road = pace(driver, 19.5 * KMH, 25.0 * KMH, rng)
     a_lat = slow_ay(spec, driver, rng) * 0.6
     segments: list[tuple[float, float]] = [(20.0, 0.0)]
     speeds = [v_road]
     length = 20.0
     while length < v_road * spec.duration + 100.0:
         straight = rng.uniform(40.0, 200.0)
-        if rng.random() < 0.5:  # a junction: 90° turn, often from a stop
+        if rng.random() < 0.4:  # a junction: 90° turn, often from a stop
             radius = rng.uniform(6.0, 12.0)
             angle = 90.0 * DEG
             v_turn = turn_speed(radius, a_lat, pace(driver, 9.0 * KMH, 16.0 * KMH, rng))
-            if rng.random() < 0.5:
+            if rng.random() < 0.4:
                 segments.append((3.0, 0.0))
                 speeds.append(CRAWL_SPEED)
         else:

@@ -40,6 +40,7 @@ from uahl.simulate.config import DEG, DURATION_RANGE, KMH, MANEUVER_NAMES, G, Si
 from uahl.simulate.drivers import DriverProfile
 from uahl.simulate.low_speed import LOW_SPEED_MANEUVERS
 from uahl.simulate.plans import (
+    AY_AIM_MAX,
     DRIVER_RATE_HZ,
     DS,
     ROBOT_STEER_RATE,
@@ -58,7 +59,7 @@ from uahl.simulate.plans import (
 
 
 def step_steer(spec, driver, vehicle, rng) -> ScenarioPlan:
-    speed = rng.uniform(60, 100) * KMH if not spec.wet else rng.uniform(50, 80) * KMH
+    speed = rng.uniform(40, 80) * KMH if not spec.wet else rng.uniform(40, 70) * KMH
     ay_max = target_ay(spec, driver, rng)
     t = np.arange(n_driver_steps(spec.duration)) / DRIVER_RATE_HZ
     program = np.zeros_like(t)
@@ -83,8 +84,12 @@ def sine_with_dwell(spec, driver, vehicle, rng) -> ScenarioPlan:
     speed = (60.0 if spec.wet else 80.0) * KMH
     a = steer_for_lateral_acceleration(speed, 0.3 * G, vehicle)
     # FMVSS 126 S7.5.1: 1.5 A, 2 A, ... up to the greater of 6.5 A and 270°, never
-    # above 300°.
-    top = min(max(6.5 * a, 270 * DEG), 300 * DEG)
+    # above 300°; here also never beyond the steer of the drivers' a_y envelope (the
+    # recordings' a_y stays within 8.1 m/s²: their sine-with-dwell runs did not reach
+    # the standard's top amplitudes).
+    envelope = steer_for_lateral_acceleration(speed, min(AY_AIM_MAX, 0.8 * spec.friction * G),
+                                              vehicle)
+    top = min(max(6.5 * a, 270 * DEG), 300 * DEG, max(envelope, 1.5 * a))
     series = np.minimum(np.arange(1.5, top / a + 0.5, 0.5) * a, top)
     first = int(rng.integers(0, len(series)))
     t = np.arange(n_driver_steps(spec.duration)) / DRIVER_RATE_HZ
@@ -113,7 +118,7 @@ def sine_with_dwell(spec, driver, vehicle, rng) -> ScenarioPlan:
 
 def double_lane_change(spec, driver, vehicle, rng) -> ScenarioPlan:
     scale = driver.aggressiveness * (1.0 if not spec.wet else 0.8)
-    speed = float(np.clip(rng.uniform(50, 70) + 25 * (scale - 0.55), 45, 90)) * KMH
+    speed = float(np.clip(rng.uniform(35, 55) + 25 * (scale - 0.55), 30, 70)) * KMH
     xs, ys = [0.0], [0.0]
     x = rng.uniform(40, 80)
     xs.append(x)
@@ -162,9 +167,10 @@ def slalom(spec, driver, vehicle, rng) -> ScenarioPlan:
 
 
 def constant_radius(spec, driver, vehicle, rng) -> ScenarioPlan:
-    radius = float(rng.choice([20.0, 30.0, 40.0, 50.0, 60.0, 80.0]))
+    radius = float(rng.choice([15.0, 20.0, 25.0, 30.0]))
     sign = rng.choice([-1.0, 1.0])
-    ay_top = driver.aggressiveness * spec.friction * G * rng.uniform(0.95, 1.15)
+    ay_top = min(driver.aggressiveness * spec.friction * G * rng.uniform(0.95, 1.15),
+                 AY_AIM_MAX)
     start_ay = rng.uniform(0.5, 2.0)
     n = n_driver_steps(spec.duration)
     t = np.arange(n) / DRIVER_RATE_HZ
@@ -188,7 +194,7 @@ def constant_radius(spec, driver, vehicle, rng) -> ScenarioPlan:
 
 
 def figure_eight(spec, driver, vehicle, rng) -> ScenarioPlan:
-    radius = rng.uniform(15.0, 25.0)
+    radius = rng.uniform(10.0, 16.0)
     ay = target_ay(spec, driver, rng) * rng.uniform(0.75, 0.95)
     speed = math.sqrt(ay * radius)
     sign = rng.choice([-1.0, 1.0])
@@ -208,17 +214,17 @@ def track(spec, driver, vehicle, rng) -> ScenarioPlan:
     sporty = rng.random() < 0.3
     if sporty:
         a_lat = target_ay(spec, driver, rng) * rng.uniform(0.7, 1.0)
-        v_max = rng.uniform(70, 120) * KMH
+        v_max = rng.uniform(35, 85) * KMH
         a_dec = driver.max_decel * spec.friction * G * rng.uniform(0.35, 0.6)
     else:
         a_lat = rng.uniform(1.5, 3.0) * min(spec.friction, 1.0)
-        v_max = rng.uniform(40, 80) * KMH
+        v_max = rng.uniform(25, 45) * KMH
         a_dec = rng.uniform(1.5, 3.0) * min(spec.friction, 1.0)
     segments: list[tuple[float, float]] = [(30.0, 0.0)]
     length = 30.0
     need = v_max * spec.duration + 300
     while length < need:
-        straight = rng.uniform(30, 220)
+        straight = rng.uniform(20, 150)
         u = rng.random()
         if u < 0.15:  # slow tight turn (parking-lot / hairpin, as in the real sample)
             radius = rng.uniform(4.8, 9.0)

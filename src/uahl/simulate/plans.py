@@ -5,6 +5,10 @@ steering-wheel program at the driver rate (50 Hz) with a speed reference, or a p
 follow by pure pursuit with a speed reference along the path or in time. The builders
 live in :mod:`uahl.simulate.maneuvers` (the paper's maneuvers at speed) and
 :mod:`uahl.simulate.low_speed` (the low-speed half of a test-track day).
+
+The drivers' aims stay inside the real car's envelope (docs/simulate.md, "The real car's
+envelope"): no scenario aims for more steady lateral acceleration than
+:data:`AY_AIM_MAX` or, in the slow turns, more yaw rate than :data:`YAW_RATE_AIM_MAX`.
 """
 
 from __future__ import annotations
@@ -25,6 +29,14 @@ CRAWL_SPEED = 1.5
 β and the slip definitions need motion."""
 ROBOT_STEER_RATE = 1200 * DEG
 """Scripted maneuvers are steered as by a steering robot / trained test driver."""
+AY_AIM_MAX = 7.0
+"""m/s², the most steady CoG lateral acceleration any driver aims for. ReV-StED's a_y
+sensor never read more than 8.1 m/s² in 5 h (revsted-facts: −7.4 … +8.1 over all pieces);
+the sensor adds the roll term g sin φ (≈ 0.09 a_y at 5 °/g) and a road bank, so 7 m/s² at
+the CoG keeps the simulated sensor inside 8.6 m/s² with transient overshoot."""
+YAW_RATE_AIM_MAX = 55.0 * DEG
+"""rad/s, the most yaw rate a driver turns with at parking-lot pace (U-turns, junctions):
+ReV-StED's yaw rate stays within −66.6 … +64.0 °/s; the slow turns near full lock set it."""
 
 
 @dataclass(frozen=True)
@@ -185,8 +197,9 @@ def open_loop(program: np.ndarray, speed: float, duration: float, info: dict,
 
 
 def target_ay(spec: ScenarioSpec, driver: DriverProfile, rng: np.random.Generator) -> float:
-    """The driver's lateral-acceleration goal: μ as perceived (±10 %) times aggressiveness."""
-    return driver.aggressiveness * spec.friction * G * rng.uniform(0.9, 1.1)
+    """The driver's lateral-acceleration goal: μ as perceived (±10 %) times aggressiveness,
+    never above :data:`AY_AIM_MAX`."""
+    return min(driver.aggressiveness * spec.friction * G * rng.uniform(0.9, 1.1), AY_AIM_MAX)
 
 
 def pace(driver: DriverProfile, lo: float, hi: float, rng: np.random.Generator) -> float:
@@ -196,13 +209,14 @@ def pace(driver: DriverProfile, lo: float, hi: float, rng: np.random.Generator) 
 
 
 def turn_speed(radius: float, ay: float, v_max: float) -> float:
-    """Speed through a slow turn of ``radius``: the driver's a_y and ``v_max``, m/s."""
-    return min(math.sqrt(ay * radius), v_max)
+    """Speed through a slow turn of ``radius``: the driver's a_y, ``v_max``, and at most
+    :data:`YAW_RATE_AIM_MAX` of yaw rate, m/s."""
+    return min(math.sqrt(ay * radius), v_max, YAW_RATE_AIM_MAX * radius)
 
 
 __all__ = [
-    "CRAWL_SPEED", "DRIVER_RATE_HZ", "DS", "KMH", "ROBOT_STEER_RATE",
-    "ScenarioPlan", "ScenarioSpec", "closed_loop", "limit_acceleration",
+    "AY_AIM_MAX", "CRAWL_SPEED", "DRIVER_RATE_HZ", "DS", "KMH", "ROBOT_STEER_RATE",
+    "YAW_RATE_AIM_MAX", "ScenarioPlan", "ScenarioSpec", "closed_loop", "limit_acceleration",
     "n_driver_steps", "open_loop", "pace", "path_from_curvature", "path_from_offset",
     "segments_with_speeds", "speed_profile", "steer_for_lateral_acceleration", "target_ay",
     "turn_speed",

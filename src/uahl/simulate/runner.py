@@ -34,6 +34,8 @@ RING = 32
 DRIVE_TIME_CONSTANT = 0.15
 BRAKE_TIME_CONSTANT = 0.08
 STEER_NOISE_TIME_CONSTANT = 1.0
+MIN_PREVIEW_TIME = 0.8
+"""s, the shortest pure-pursuit preview time of a shortened look-ahead."""
 
 
 @dataclass
@@ -181,7 +183,12 @@ def driver_task(specs: list[ScenarioSpec], plans: list[ScenarioPlan],
                             g, row_dt)
             for (d, pl), g in zip(pairs, noise_rngs, strict=True)
         ]),
-        preview_time=np.array([d.preview_time for d in drivers]) * scale,
+        # The tight paths' shorter look-ahead shortens the distance; the time stays at
+        # least min(T_p, 0.8 s): shorter, the reaction delay and the steering-rate limit
+        # make the driver weave on the lanes between U-turns (±75 °/s at 20 km/h).
+        preview_time=np.maximum(np.array([d.preview_time for d in drivers]) * scale,
+                                np.minimum([d.preview_time for d in drivers],
+                                           MIN_PREVIEW_TIME)),
         min_preview=np.array([d.min_preview for d in drivers]) * scale,
         delay_rows=np.array([int(round(d.reaction_delay / row_dt)) if pl.closed_loop else 0
                              for d, pl in pairs]),
@@ -218,7 +225,8 @@ def driver_decision(k: int, s, task: DriverTask, st: DriverState, vehicle,
                     row_dt: float) -> None:
     """Row ``k``: pure-pursuit steering with understeer compensation (or the open-loop
     program), clipped to full lock, through the reaction delay; PI speed control on the
-    reference at the preview point."""
+    lower of the references at the preview point and at the car, with the reference's
+    braking as feed-forward."""
     p = vehicle.params
     n = len(task.mu)
     cols = np.arange(n)
@@ -237,10 +245,19 @@ def driver_decision(k: int, s, task: DriverTask, st: DriverState, vehicle,
     st.goal_next = st.delay_buf[cols, (k - task.delay_rows) % width]
     ahead = np.minimum(st.path_index + (task.preview_time * s.vx / DS).astype(np.intp),
                        task.path_x.shape[1] - 1)
-    v_ref = np.where(task.from_path, task.path_v[cols, ahead], task.speed_prog[:, k])
+    # Brake for what lies ahead, but speed up only where the car is: a driver leaving a
+    # tight turn does not accelerate before the wheel is straight (ahead of a turn's exit
+    # the preview point already reads the straight's speed).
+    v_path = np.minimum(task.path_v[cols, ahead], task.path_v[cols, st.path_index])
+    v_ref = np.where(task.from_path, v_path, task.speed_prog[:, k])
     error = v_ref - s.vx
     st.integral = np.clip(st.integral + error * row_dt, -5.0, 5.0)
-    ff = np.where(task.from_path, 0.0,
+    # Feed-forward: a time-based reference's own acceleration; along a path, the braking
+    # the profile asks for at the preview point, v dv/ds (the PI alone lags by seconds and
+    # carries the car into a tight turn too fast).
+    last = task.path_x.shape[1] - 1
+    slope = (task.path_v[cols, np.minimum(ahead + 1, last)] - task.path_v[cols, ahead]) / DS
+    ff = np.where(task.from_path, np.minimum(s.vx * slope, 0.0),
                   (task.speed_prog[:, k + 1] - task.speed_prog[:, k]) / row_dt)
     cmd = speed_control(error, st.integral, s.vx, task.gain, task.max_decel, vehicle, ff)
     st.drive_cmd, st.brake_cmd = cmd.drive_torque, cmd.brake_pressure

@@ -16,7 +16,13 @@ from typing import Any
 from uahl.errors import ConfigError
 from uahl.physics.params import VehicleParams
 from uahl.signals import DEG, G
-from uahl.simulate.config import BenchmarkConfig, SensorParams, SimVehicle, TyreParams
+from uahl.simulate.config import (
+    BenchmarkConfig,
+    SensorParams,
+    SimVehicle,
+    TyreParams,
+    lock_for_turning_circle,
+)
 
 __all__ = ["VEHICLES", "VehiclePreset", "benchmark_config", "vehicle_preset"]
 
@@ -77,7 +83,9 @@ VW_GOLF = VehiclePreset(
         brake_gain_rear=_brake_gains(1400.0, 0.305)[1],
         drag_area=0.29 * 2.19,
         driven_axle="front",
-        max_steer=34.0 * DEG,
+        # Data sheet: 10.9 m kerb to kerb (docs/simulate.md, "Vehicle presets") → 34.2°.
+        max_steer=lock_for_turning_circle(_GOLF_PARAMS.wheelbase, _GOLF_PARAMS.track_front,
+                                          10.9),
     ),
     correvit_position=(-2.25, -0.80, 0.45),
     acc_sensor_position=(0.10, 0.0, -0.20),
@@ -109,7 +117,9 @@ MERCEDES_SPRINTER = VehiclePreset(
         brake_gain_rear=_brake_gains(2400.0, 0.345)[1],
         drag_area=0.32 * 5.0,
         driven_axle="rear",
-        max_steer=37.0 * DEG,
+        # Data sheet: 13.6 m kerb to kerb (medium wheelbase) → 37.6°.
+        max_steer=lock_for_turning_circle(_SPRINTER_PARAMS.wheelbase,
+                                          _SPRINTER_PARAMS.track_front, 13.6),
     ),
     correvit_position=(-3.00, -0.90, 0.60),
     acc_sensor_position=(0.30, 0.0, -0.35),
