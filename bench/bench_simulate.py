@@ -3,10 +3,12 @@
     python bench/bench_simulate.py [--workers 2] [--repeats 1] [--out /tmp/uahl_bench]
                                    [--figure docs/figures/benchmark_distribution.png]
 
-Prints wall time (simulation, then file writing) and CPU time, peak resident memory of
-this process and its workers, the per-step cost of the integrator for several batch sizes,
-and the benchmark's statistics: Table 2's condition shares next to ReV-StED's (c1–c4,
-|a_y| > 3 m/s², |β| > 7.5°), mix by maneuver / driver / wet. ``--seeds 0 1`` generates
+Prints wall time (simulation, then file writing) and CPU time with the load average
+before and after, peak resident memory of this process and its workers, the per-step cost
+of the integrator for several batch sizes, and the benchmark's statistics: Table 2's
+condition shares next to ReV-StED's (c1–c4, |a_y| > 3 m/s², |β| > 7.5°), its envelope
+(steering, β, a_y, yaw rate, speed) next to ReV-StED's, the same per maneuver, the
+loss-of-control guard's notes, mix by maneuver / driver / wet. ``--seeds 0 1`` generates
 several seeds (timing reported for the first). The default dataset is written to ``--out``
 (not the repo).
 """
@@ -99,6 +101,38 @@ def stats(recordings) -> dict:
         "min_vx_truth": float(min(r.extra["sim_vx"].min() for r in recordings)),
         "mix": {k: {n: v / total for n, v in sorted(c.items())} for k, c in dur_by.items()},
     }
+
+
+def per_maneuver(recordings) -> str:
+    """Per maneuver: share of the samples, Table 2 shares, speedometer mean / max and the
+    largest |steering|, |β|, |a_y|, |ψ̇| and the |β| > 7.5° share."""
+    from uahl.metrics import table2_masks
+    from uahl.signals import DEG, IDX, KMH
+
+    parts: dict[str, list] = {}
+    for r in recordings:
+        for sc in r.scenarios:
+            sl = slice(sc.start, sc.stop)
+            parts.setdefault(sc.maneuver, []).append(np.column_stack([r.inputs[sl],
+                                                                      r.target[sl]]))
+    total = sum(len(r) for r in recordings)
+    cols = {k: IDX[k] for k in ("speedometer", "lateral_acceleration", "steering_wheel_angle",
+                                "yaw_rate")}
+    lines = [f"{'maneuver':<19}{'share':>6}{'c1':>6}{'c2':>6}{'c3':>6}{'c4':>6}{'v mean':>7}"
+             f"{'v max':>6}{'steer':>6}{'β':>5}{'a_y':>5}{'ψ̇':>5}{'β>7.5':>7}"]
+    for name, blocks in sorted(parts.items()):
+        x = np.concatenate(blocks)
+        v, ay = x[:, cols["speedometer"]], x[:, cols["lateral_acceleration"]]
+        beta = np.abs(x[:, -1])
+        shares = [100 * m.mean() for m in table2_masks(v, ay).values()]
+        lines.append(
+            f"{name:<19}{100 * len(x) / total:6.2f}" + "".join(f"{c:6.1f}" for c in shares)
+            + f"{v.mean() / KMH:7.1f}{v.max() / KMH:6.1f}"
+            f"{np.abs(x[:, cols['steering_wheel_angle']]).max() / DEG:6.0f}"
+            f"{beta.max() / DEG:5.1f}{np.abs(ay).max():5.1f}"
+            f"{np.abs(x[:, cols['yaw_rate']]).max() / DEG:5.0f}"
+            f"{100 * np.mean(beta > 7.5 * DEG):7.2f}")
+    return "\n".join(lines)
 
 
 def variation_summary(specs) -> dict:
@@ -228,6 +262,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from uahl.data.conditions import condition_shares, shares_table
+    from uahl.data.inspect import envelope, envelope_table
     from uahl.simulate.benchmark import generate_benchmark_full, write_benchmark
     from uahl.simulate.config import VariationParams
     from uahl.simulate.vehicles import benchmark_config
@@ -238,6 +273,7 @@ def main() -> None:
     times = []
     bench = None
     cpu = []
+    load_before = os.getloadavg()[0]
     for _ in range(args.repeats):
         c0 = _cpu_seconds()
         t0 = time.perf_counter()
@@ -250,11 +286,15 @@ def main() -> None:
     own, children = _peak_mb()
     print(f"generate default {args.hours} h, workers={args.workers}: "
           f"median {statistics.median(times):.1f} s over {args.repeats} run(s) {times}")
-    print(f"CPU time (all processes): median {statistics.median(cpu):.1f} s; "
-          f"load average now {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(f"CPU time (all processes): median {statistics.median(cpu):.1f} s; load average "
+          f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after, on {os.cpu_count()} "
+          "cores")
     print(f"write CSV + manifest to {args.out}: {t_write:.1f} s")
     print(f"peak RSS: main process {own:.0f} MB, largest worker {children:.0f} MB")
     print(shares_table(condition_shares(bench.recordings), f"seed {args.seeds[0]}"))
+    print(envelope_table(envelope(bench.recordings), f"seed {args.seeds[0]}"))
+    print(per_maneuver(bench.recordings))
+    print(f"guard: {len(bench.guard)} scenario(s) re-drawn or dropped: {bench.guard}")
     for key, value in stats(bench.recordings).items():
         print(f"{key}: {value}")
     for key, value in variation_summary(bench.specs).items():
@@ -272,6 +312,8 @@ def main() -> None:
         print(f"seed {seed}: {time.perf_counter() - t0:.1f} s wall, "
               f"{_cpu_seconds() - c0:.1f} s CPU")
         print(shares_table(condition_shares(other.recordings), f"seed {seed}"))
+        print(envelope_table(envelope(other.recordings), f"seed {seed}"))
+        print(f"guard: {len(other.guard)} scenario(s) re-drawn or dropped: {other.guard}")
     if not args.no_step_cost:
         for n, (us, us_flat) in step_cost().items():
             print(f"step cost (median of 3), batch of {n:4d} scenarios: {us:7.1f} µs/step "

@@ -57,7 +57,7 @@ def test_no_nan_no_divergence_and_plausible_ranges(small):
             lo, hi = ch.plausible_si
             assert lo <= rec.inputs[:, j].min() and rec.inputs[:, j].max() <= hi, ch.key
         beta = rec.extra["sim_beta"]
-        assert np.abs(beta).max() < 25 * DEG  # full lock: asin(l_r/R) ≈ 20°
+        assert np.abs(beta).max() < 16 * DEG  # full lock: asin(l_r/R) = 14°
         speed = rec.extra["sim_speed"]
         assert 1.0 < speed.min() and speed.max() < 45.0  # stop and go crawls at ≥ 1.5 m/s
         assert np.abs(rec.extra["sim_lat_acc_cog"]).max() < 1.05 * G
@@ -272,9 +272,12 @@ def test_raw_streams_sync_back_to_the_50hz_rows():
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_default_benchmark_meets_the_issue_targets(seed):
-    """≈ 5 h in ReV-StED's shape: Table 2's condition shares and the |β| > 7.5° tail inside
-    the issue's ranges, no divergence, the mix as configured (≈ 1 min CPU per seed)."""
+    """≈ 5 h in ReV-StED's shape and inside its car's envelope: Table 2's condition shares
+    and the |β| > 7.5° tail inside the issue's ranges; steering within ±630°, |β| ≤ 16°,
+    |a_y| ≤ 8.6 m/s², |ψ̇| ≤ 70 °/s, mean speedometer 17–23 km/h, at most 100 km/h; no
+    spin; the mix as configured (≈ 1 min CPU per seed)."""
     from uahl.data.conditions import TARGET_RANGES, condition_shares
+    from uahl.data.inspect import envelope
 
     cfg = BenchmarkConfig.preset("default", seed=seed)
     bench = generate_benchmark_full(cfg, workers=2)
@@ -285,9 +288,14 @@ def test_default_benchmark_meets_the_issue_targets(seed):
     for key, (lo, hi) in TARGET_RANGES.items():
         assert lo <= shares[key] <= hi, (key, shares[key])
     assert all(np.isfinite(r.inputs).all() for r in recs)
-    # Full-lock circles reach the kinematic asin(l_r/R) ≈ 20°; a spin would go far beyond.
-    assert max(np.abs(r.extra["sim_beta"]).max() for r in recs) < 25 * DEG
+    env = {k: max(abs(lo), abs(hi)) for k, (lo, hi) in envelope(recs).items()}
+    assert env["steering_wheel_angle"] <= 630.0 and env["beta"] <= 16.0
+    assert env["lateral_acceleration"] <= 8.6 and env["yaw_rate"] <= 70.0
+    assert 17.0 <= env["mean_speed"] <= 23.0 and env["max_speed"] <= 100.0
+    # Full-lock circles reach the kinematic asin(l_r/R) = 14°; a spin would go beyond.
+    assert max(np.abs(r.extra["sim_beta"]).max() for r in recs) < 16 * DEG
     assert min(r.extra["sim_vx"].min() for r in recs) > 0.5
+    assert len(bench.guard) <= 3  # re-drawn or dropped: rare, and each one noted
     share = {}
     for r in recs:
         for sc in r.scenarios:

@@ -45,6 +45,19 @@ def test_simulate_command_writes_revsted_files_and_manifest(tmp_path):
     assert inspect.exit_code == 0, inspect.output
     assert line in inspect.output
     assert f"{100 * shares.c4:.2f} %" in inspect.output
+    # The envelope, next to ReV-StED's, from the files as from the simulation.
+    from uahl.data.inspect import envelope
+
+    env = envelope(recs)
+    for output in (result.output, inspect.output):
+        steer = next(ln for ln in output.splitlines() if ln.startswith("steering-wheel"))
+        lo, hi = env["steering_wheel_angle"]
+        assert f"{lo:+.1f} … {hi:+.1f} °" in steer and "-621.0 … +623.0 °" in steer
+        mean = next(ln for ln in output.splitlines() if ln.startswith("speedometer, mean"))
+        assert f"{env['mean_speed'][0]:.1f} km/h" in mean and "19.6 km/h" in mean
+        assert "yaw rate" in output and "-66.6 … +64.0 °/s" in output
+    assert "guard: 0 scenario(s) left the stable envelope" in result.output
+    assert manifest["simulator"]["guard"] == []
 
 
 def test_simulate_vehicle_option_is_listed_and_named_in_the_manifest(tmp_path):

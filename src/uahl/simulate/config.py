@@ -496,7 +496,7 @@ class GuardParams(Config):
     redraws: int = 2
 
     _constraints: ClassVar[Constraints] = {
-        "beta_margin": [_unit_range(-10.0 * DEG, 30.0 * DEG)],
+        "beta_margin": [_unit_range(-30.0 * DEG, 30.0 * DEG)],
         "min_vx": [Interval(float, 0.0, None)],
         "yaw_rate_factor": [positive()],
         "yaw_rate_margin": [Interval(float, 0.0, None)],
