@@ -135,6 +135,21 @@ def per_maneuver(recordings) -> str:
     return "\n".join(lines)
 
 
+def guard_margins(bench) -> str:
+    """How close the kept scenarios came to the loss-of-control guard's limits: the largest
+    exact |β| and yaw rate as a fraction of their limits, the lowest v_x."""
+    from uahl.simulate.guard import StableEnvelope
+
+    env = StableEnvelope.of(bench.config.vehicle, bench.config.guard)
+    beta = max(np.abs(s.truth["sim_beta"]).max() for s in bench.simulated) / env.max_beta
+    yaw = max((np.abs(s.truth["sim_yaw_rate"])
+               / env.max_yaw_rate(s.truth["sim_speed"], s.spec.friction)).max()
+              for s in bench.simulated)
+    vx = min(s.truth["sim_vx"].min() for s in bench.simulated)
+    return (f"guard margins: |β| {beta:.3f} of {np.rad2deg(env.max_beta):.2f}°, yaw rate "
+            f"{yaw:.3f} of its limit, lowest v_x {vx:.2f} m/s")
+
+
 def variation_summary(specs) -> dict:
     """Spread of the drawn tyre state, payload, road slope and rear steer offset."""
     v = [s.variation for s in specs]
@@ -295,6 +310,7 @@ def main() -> None:
     print(envelope_table(envelope(bench.recordings), f"seed {args.seeds[0]}"))
     print(per_maneuver(bench.recordings))
     print(f"guard: {len(bench.guard)} scenario(s) re-drawn or dropped: {bench.guard}")
+    print(guard_margins(bench))
     for key, value in stats(bench.recordings).items():
         print(f"{key}: {value}")
     for key, value in variation_summary(bench.specs).items():
@@ -314,6 +330,7 @@ def main() -> None:
         print(shares_table(condition_shares(other.recordings), f"seed {seed}"))
         print(envelope_table(envelope(other.recordings), f"seed {seed}"))
         print(f"guard: {len(other.guard)} scenario(s) re-drawn or dropped: {other.guard}")
+        print(guard_margins(other))
     if not args.no_step_cost:
         for n, (us, us_flat) in step_cost().items():
             print(f"step cost (median of 3), batch of {n:4d} scenarios: {us:7.1f} µs/step "
