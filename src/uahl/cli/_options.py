@@ -105,11 +105,33 @@ def output_file(target: Path, name: str, *, many: bool) -> Path:
 #: The registered ML models (uahl.ml.registry), listed here so that `--help` needs no torch.
 MODEL_CHOICES = ("informer_star", "informer", "dnn", "ann_sse", "rann")
 
-#: ``--split FILE`` of every command that trains: a split.json instead of a new split.
+#: Split methods of ``--split`` (uahl.data.continuous.SPLIT_METHODS; listed here so that
+#: `--help` imports nothing).
+SPLIT_METHODS = ("time-continuous", "scenario")
+
+
+class SplitParam(click.ParamType):
+    """``--split``: a method name (``time-continuous``, ``scenario``) or an existing split.json."""
+
+    name = "time-continuous|scenario|FILE"
+
+    def convert(self, value, param, ctx):  # noqa: ANN001
+        text = os.fspath(value)
+        if text in SPLIT_METHODS:
+            return text
+        if not Path(text).is_file():
+            self.fail(f"{text!r} is neither a split method ({', '.join(SPLIT_METHODS)}) nor "
+                      "an existing split.json", param, ctx)  # fmt: skip
+        return text
+
+
+#: ``--split`` of every command that trains: a method or a split.json instead of the default.
 SPLIT_OPTION = click.option(
     "--split",
     "split_file",
-    type=click.Path(exists=True, dir_okay=False),
+    type=SplitParam(),
     default=None,
-    help="Use this split.json instead of splitting (seeded) anew.",
+    help="time-continuous (recordings in index order cut 70/10/20, ReV-StED's protocol), "
+    "scenario (seeded, stratified by maneuver) or a split.json FILE. Default: "
+    "time-continuous for the seven ReVSTED_recording_N files, else scenario.",
 )

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from uahl.cli._options import OutPath
+from uahl.cli._options import SPLIT_METHODS, OutPath
 from uahl.cli.vehicle_log_cmds import (
     VEHICLE_LOG_COMMANDS,
     inspect_vehicle_log,
@@ -106,20 +106,45 @@ def convert_cmd(
 @click.argument("dataset", type=click.Path(file_okay=False, path_type=Path))
 @click.argument("output", type=OutPath("file"))
 @click.option("--seed", type=int, default=0, show_default=True)
-def split_cmd(dataset: Path, output: Path, seed: int) -> None:
-    """Split the scenarios of DATASET 70/10/20 by duration and write the OUTPUT manifest."""
-    recordings = io.load_dataset(dataset)
-    split = split_scenarios(recordings, seed=seed)
-    try:
-        write_split(output, split)
-    except OSError as exc:
-        raise UahlError(f"cannot write {output}: {exc.strerror or exc}") from exc
+@click.option(
+    "--split",
+    "method",
+    type=click.Choice(SPLIT_METHODS),
+    default=None,
+    help="time-continuous: recordings in index order cut 70/10/20 (ReV-StED's protocol), "
+    "printed as pieces; scenario: whole scenarios 70/10/20 by duration, stratified, seeded. "
+    "Default: time-continuous for the seven ReVSTED_recording_N files, else scenario.",
+)
+def split_cmd(dataset: Path, output: Path, seed: int, method: str | None) -> None:
+    """Split DATASET and write the OUTPUT manifest (the method's name is printed)."""
+    from uahl.data import continuous
+
+    choice = continuous.choose(dataset, method)
+    click.echo(choice.describe())
+    if choice.method == continuous.TIME_CONTINUOUS:
+        recordings = continuous.load_in_index_order(dataset)
+        for note in (f"{r.name}: {n}" for r in recordings for n in r.notes):
+            click.echo(f"note: {note}")
+        split = continuous.split_time_continuous(recordings)
+        _write_split(output, split)
+        click.echo(continuous.pieces_table(split))
+        click.echo(f"wrote {output}")
+        return
+    split = split_scenarios(io.load_dataset(dataset), seed=seed)
+    _write_split(output, split)
     total = sum(split.durations.values())
     parts = ", ".join(
         f"{name} {len(getattr(split, name))} ({split.duration(name) / total:.1%})"
         for name in ("train", "validation", "test")
     )
     click.echo(f"wrote {output}: {parts} of {total:.1f} s")
+
+
+def _write_split(output: Path, split) -> None:
+    try:
+        write_split(output, split)
+    except OSError as exc:
+        raise UahlError(f"cannot write {output}: {exc.strerror or exc}") from exc
 
 
 for _command in VEHICLE_LOG_COMMANDS:

@@ -119,6 +119,7 @@ def train_cmd(
         train_overrides=train_overrides,
         resume=resume,
         device=device,
+        echo=click.echo if int(os.environ.get("RANK", "0")) == 0 else None,
     )
     if int(os.environ.get("RANK", "0")) != 0:
         return  # under torchrun, one summary

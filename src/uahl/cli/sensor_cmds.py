@@ -75,7 +75,7 @@ def fit(
     no_progress: bool,
 ) -> None:
     """Split, identify, fit VMM-2, train the ML model, build D_f, fit EF / DF / GF."""
-    from uahl.data.splits import read_split
+    from uahl.data.continuous import prepare as prepare_split
     from uahl.errors import ConfigError
     from uahl.evaluation.run import load_data
     from uahl.sensor.fit import FitConfig, fit_sensor
@@ -95,9 +95,10 @@ def fit(
         fusion_stride=fusion_stride,
         progress=not no_progress,
     )
-    split = read_split(split_file) if split_file else None
+    chosen = prepare_split(data, split_file, load_scenario_data=load_data)
+    click.echo(chosen.choice.describe())
     _, report = fit_sensor(
-        load_data(data), out_dir, config, split=split, resume=resume, echo=click.echo
+        chosen.recordings, out_dir, config, split=chosen.split, resume=resume, echo=click.echo
     )
     click.echo(f"wrote the sensor to {out_dir} (stages [s]: {report.timings_s})")
 

@@ -321,6 +321,7 @@ def read_recording(
     physics_checks: bool = True,
     require_target: bool = False,
     allow_target_nan: bool = False,
+    allow_gaps: bool = False,
 ) -> Recording:
     """Read a ReV-StED or canonical CSV/Parquet file into a validated SI :class:`Recording`.
 
@@ -333,6 +334,8 @@ def read_recording(
     ``allow_target_nan=True`` keeps missing/NaN β cells (reference-sensor dropouts) as NaN
     instead of refusing the file; inf and implausible β stay errors, and
     :class:`uahl.data.windows.WindowDataset` skips windows whose targets contain NaN.
+    ``allow_gaps=True`` keeps time gaps as stored (no rows inserted), for row-counting
+    protocols such as the time-continuous split (:mod:`uahl.data.continuous`).
     """
     path = Path(path)
     file = str(path)
@@ -349,7 +352,9 @@ def read_recording(
 
     notes: list[str] = []
     time = _read_time(frame[mapping[signals.TIME.key]], file, line_offset, notes)
-    problems = validate.check_time(time, column=mapping[signals.TIME.key], allow_gaps=fill_gaps)
+    problems = validate.check_time(
+        time, column=mapping[signals.TIME.key], allow_gaps=fill_gaps or allow_gaps
+    )
     validate.raise_first(problems, file, line_offset=line_offset)
     columns = [si(k) for k in signals.INPUT_KEYS]
     target_col = mapping[signals.TARGET.key]

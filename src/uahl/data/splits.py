@@ -48,6 +48,10 @@ class SplitManifest:
     """Duration in s of every scenario."""
     maneuvers: dict[str, str] = field(default_factory=dict)
     format: str = SPLIT_FORMAT
+    method: str = "scenario"
+    """``scenario`` (this module) or ``time-continuous`` (:mod:`uahl.data.continuous`)."""
+    pieces: list[dict] = field(default_factory=list)
+    """Time-continuous split only: ``{recording, start, rows, part}`` per piece, in order."""
 
     def __post_init__(self) -> None:
         sets = {name: set(getattr(self, name)) for name in SPLITS}
@@ -86,6 +90,8 @@ class SplitManifest:
             "fusion_check": self.fusion_check,
             "durations": self.durations,
             "maneuvers": self.maneuvers,
+            "method": self.method,
+            **({"pieces": self.pieces} if self.pieces else {}),
         }
 
     @classmethod
@@ -107,6 +113,8 @@ class SplitManifest:
                 fusion_fit_fraction=float(data.get("fusion_fit_fraction", 0.5)),
                 durations={str(k): float(v) for k, v in data.get("durations", {}).items()},
                 maneuvers={str(k): str(v) for k, v in data.get("maneuvers", {}).items()},
+                method=str(data.get("method", "scenario")),
+                pieces=[dict(p) for p in data.get("pieces", [])],
             )
         except (KeyError, TypeError, ValueError) as exc:
             if isinstance(exc, DataError):

@@ -64,16 +64,18 @@ def run_evaluation(
     was not fitted on (a real file) has none of its scenarios: it is scored whole
     (zero-shot) when ``scenarios`` is ``test`` and no test scenario is present.
     """
+    from uahl.data.continuous import load_for_split
     from uahl.data.splits import read_split
     from uahl.sensor import load
 
     start = time.perf_counter()
     bundle = load(sensor_dir)
-    recordings = load_data(data)
     split_path = Path(sensor_dir) / "split.json"
+    split = read_split(split_path) if split_path.is_file() else None
+    # A time-continuous split: rows as stored, its pieces as the scenarios.
+    recordings = load_for_split(data, split, load_scenario_data=load_data)
     split_ids = None
-    if split_path.is_file():
-        split = read_split(split_path)
+    if split is not None:
         split_ids = {k: getattr(split, k) for k in ("train", "validation", "test",
                                                      "fusion_fit", "fusion_check")}  # fmt: skip
     present = {sc.scenario_id for rec in recordings for sc in rec.scenarios}

@@ -6,6 +6,7 @@ The functions behind ``uahl train`` and ``uahl predict`` (the CLI only parses op
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -141,17 +142,24 @@ def train_on_folder(
     train_overrides: dict[str, Any] | None = None,
     resume: bool = False,
     device: str | None = None,
+    echo: Callable[[str], None] | None = None,
 ) -> TrainResult:
-    """Train ``model`` on a dataset folder; the split is written to ``out_dir/split.json``."""
+    """Train ``model`` on a dataset folder; the split is written to ``out_dir/split.json``.
+
+    ``split_file``: a split.json, a method (``time-continuous``, ``scenario``) or None for
+    the data's default (:func:`uahl.data.continuous.choose`); ``echo`` gets its name.
+    """
     out_dir = Path(out_dir)
     model_config = make_config(model, preset, **(model_overrides or {}))
     config = TrainConfig.preset(preset, model_config, **(train_overrides or {}))
-    recordings = load_dataset(data_dir)
-    split = None
-    if split_file is not None:
-        split = read_split(split_file)
-    elif resume and (out_dir / SPLIT_FILE).is_file():
-        split = read_split(out_dir / SPLIT_FILE)
+    from uahl.data.continuous import prepare as prepare_split
+
+    if split_file is None and resume and (out_dir / SPLIT_FILE).is_file():
+        split_file = out_dir / SPLIT_FILE
+    chosen = prepare_split(data_dir, split_file, load_scenario_data=load_dataset)
+    if echo is not None:
+        echo(chosen.choice.describe())
+    recordings, split = chosen.recordings, chosen.split
     data = prepare_data(
         recordings,
         model_config,
@@ -256,15 +264,18 @@ def predict_folder(
     ``scenarios``: ``all`` or a split name (``train``, ``validation``, ``test``,
     ``fusion_fit``, ``fusion_check``) of the checkpoint's ``split.json``.
     """
+    from uahl.data.continuous import load_for_split
+
     model, normalizer, config_json = load_model(checkpoint)
-    recordings = load_dataset(data_dir)
+    split_path = Path(checkpoint) / SPLIT_FILE
+    split = read_split(split_path) if split_path.is_file() else None
+    recordings = load_for_split(data_dir, split, load_scenario_data=load_dataset)
     check_sample_rate(recordings, checkpoint_rate(config_json))
     ids = None
     if scenarios != "all":
-        split_path = Path(checkpoint) / SPLIT_FILE
-        if not split_path.is_file():
+        if split is None:
             raise DataError("no split.json beside the checkpoint", file=str(split_path))
-        ids = getattr(read_split(split_path), scenarios)
+        ids = getattr(split, scenarios)
     w = model.window
     dataset = WindowDataset(
         recordings,
