@@ -33,11 +33,24 @@ from uahl.simulate.vehicles import VEHICLES
                                                     for k, p in VEHICLES.items()) + ".")
 @click.option("--workers", type=click.IntRange(min=1), default=min(2, os.cpu_count() or 1),
               show_default=True, help="Processes.")
+@click.option("--layout", type=click.Choice(["benchmark", "revsted"]), default="benchmark",
+              show_default=True,
+              help="revsted: a stand-in for the full ReV-StED, ReVSTED_recording_1 … _7 with "
+              "its lengths (--hours scales them), names, units and quirks; no manifest.")
+@click.option("--steering-offset", "steering_offset_deg", type=float, default=10.9,
+              show_default=True, help="--layout revsted: the steering wheel's zero offset, deg.")
 def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_truth, vehicle,
-             workers):
+             workers, layout, steering_offset_deg):
     """Simulate the benchmark: the paper's maneuvers and a test-track day's low-speed driving,
-    5 drivers, dry and wet; prints its Table 2 condition shares next to ReV-StED's."""
+    5 drivers, dry and wet; prints its Table 2 condition shares next to ReV-StED's.
+    With --layout revsted: seven recordings shaped like the full ReV-StED."""
     from tqdm import tqdm
+
+    if layout == "revsted":
+        if raw_streams or preset != "default":
+            raise UahlError("--raw-streams and --preset do not apply to --layout revsted")
+        return _simulate_revsted(hours, seed, out_dir, file_format, include_truth, vehicle,
+                                 workers, steering_offset_deg)  # fmt: skip
 
     from uahl.data.conditions import condition_shares, shares_table
     from uahl.simulate.benchmark import generate_benchmark_full, plan_scenarios, write_benchmark
@@ -71,6 +84,24 @@ def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_tru
         f"(simulated in {simulated:.1f} s, total {time.perf_counter() - start:.1f} s)"
     )
     click.echo(shares_table(condition_shares(bench.recordings), f"{vehicle}, seed {seed}"))
+
+
+def _simulate_revsted(hours, seed, out_dir, file_format, include_truth, vehicle, workers,
+                      steering_offset_deg) -> None:  # fmt: skip
+    from uahl.signals import DEG
+    from uahl.simulate.revsted_layout import RevstedLayout, generate_layout, summary, write_layout
+
+    layout = RevstedLayout(seed=seed, hours=hours, vehicle=vehicle,
+                           steering_offset=steering_offset_deg * DEG)  # fmt: skip
+    start = time.perf_counter()
+    recordings = generate_layout(layout, workers=workers, include_truth=include_truth)
+    try:
+        write_layout(recordings, out_dir, layout, file_format=file_format,
+                     include_truth=include_truth)  # fmt: skip
+    except OSError as exc:
+        raise UahlError(f"cannot write the dataset to {out_dir}: {exc.strerror or exc}") from exc
+    click.echo(f"wrote {summary(recordings, layout)}\nto {out_dir} "
+               f"({time.perf_counter() - start:.1f} s)")  # fmt: skip
 
 
 COMMANDS: list[click.Command] = [simulate]
