@@ -127,14 +127,43 @@ def fit(
     show_default=True,
     help="Score every N-th window.",
 )
-def evaluate(sensor_dir: Path, data: Path, scenarios: str, report_dir: Path, stride: int) -> None:
+@click.option(
+    "--protocol",
+    type=click.Choice(["revsted-ssa-1"]),
+    default=None,
+    help="Also score every estimator as the public benchmark does: causal runs over the "
+    "time-continuous test pieces of DATA, RMSE/MAE/P95/MaxE gated at 5 km/h and by speed "
+    "(tables.json 'protocol', a report section beside the published scores).",
+)
+@click.option(
+    "--export-predictions",
+    "export_dir",
+    type=OutPath("dir"),
+    default=None,
+    help="With --protocol: HDF5 prediction files per test recording (beta_deg), the "
+    "streaming sensor's in DIR, each estimator's in DIR/NAME (needs uahl[protocol]).",
+)
+def evaluate(sensor_dir: Path, data: Path, scenarios: str, report_dir: Path, stride: int,
+             protocol: str | None, export_dir: Path | None) -> None:  # fmt: skip
     """Score the sensor, its fusions and baselines: report.md, figures, tables.json."""
+    from uahl.errors import ConfigError
     from uahl.evaluation.report import format_tables
     from uahl.evaluation.run import run_evaluation
 
-    ev = run_evaluation(
-        sensor_dir, data, report_dir, scenarios=scenarios, stride=stride, echo=click.echo
-    )
+    if export_dir is not None and protocol is None:
+        raise ConfigError("--export-predictions writes the files of a protocol: add "
+                          "--protocol revsted-ssa-1")  # fmt: skip
+    if protocol is None:
+        ev = run_evaluation(
+            sensor_dir, data, report_dir, scenarios=scenarios, stride=stride, echo=click.echo
+        )
+    else:
+        from uahl.evaluation.protocol import evaluate_with_protocol, format_scores
+
+        ev, run = evaluate_with_protocol(sensor_dir, data, report_dir, protocol=protocol,
+                                         export_dir=export_dir, scenarios=scenarios,
+                                         stride=stride, echo=click.echo)  # fmt: skip
+        click.echo(format_scores(run))
     click.echo(format_tables(ev))
     click.echo(f"wrote {report_dir / 'report.md'} and {report_dir / 'tables.json'}")
 
