@@ -126,3 +126,23 @@ def test_load_in_index_order_keeps_gaps_as_stored_rows(tmp_path):
                                                 ("ReVSTED_recording_10", 300)]  # fmt: skip
     assert recs[0].notes[-1] == "1 time gap(s), 7 frame(s) missing: kept as stored"
     assert recs[0].time[100] - recs[0].time[99] == pytest.approx(8 / 50)
+
+
+def test_a_fitted_split_is_restored_on_its_data_and_other_data_stay_whole(tmp_path):
+    from uahl.data.continuous import load_for_split
+
+    for name, n in (("ReVSTED_recording_1", 600), ("ReVSTED_recording_2", 400)):
+        write_revsted(synthetic_recording(n, seed=n, name=name), tmp_path / f"{name}.csv")
+    split = split_time_continuous(load_in_index_order(tmp_path))
+
+    def refuse(path):
+        raise AssertionError("time-continuous data are read in index order")
+
+    recs = load_for_split(tmp_path, split, load_scenario_data=refuse)
+    assert [s.scenario_id for s in recs[1].scenarios] == [
+        "ReVSTED_recording_2/train", "ReVSTED_recording_2/validation/fit",
+        "ReVSTED_recording_2/validation/check", "ReVSTED_recording_2/test"]  # fmt: skip
+    other = split_time_continuous([synthetic_recording(500, name="ReVSTED_recording_1")])
+    recs = load_for_split(tmp_path, other, load_scenario_data=refuse)
+    assert [[s.scenario_id for s in r.scenarios] for r in recs] == [
+        ["ReVSTED_recording_1"], ["ReVSTED_recording_2"]]  # fmt: skip
