@@ -436,6 +436,7 @@ def read_recording(
     physics_checks: bool = True,
     require_target: bool = False,
     allow_target_nan: bool = False,
+    allow_gaps: bool = False,
 ) -> Recording:
     """Read a ReV-StED or canonical CSV/Parquet file into a validated SI :class:`Recording`.
 
@@ -448,11 +449,13 @@ def read_recording(
     ``allow_target_nan=True`` keeps missing/NaN β cells (reference-sensor dropouts) as NaN
     instead of refusing the file; inf and implausible β stay errors, and
     :class:`uahl.data.windows.WindowDataset` skips windows whose targets contain NaN.
+    ``allow_gaps=True`` keeps time gaps as stored (no rows inserted), for row-counting
+    protocols such as the time-continuous split (:mod:`uahl.data.continuous`).
     """
     path = Path(path)
     table = _open_table(path, require_target=require_target)
     notes: list[str] = []
-    time = _checked_time(table, allow_gaps=fill_gaps, notes=notes)
+    time = _checked_time(table, allow_gaps=fill_gaps or allow_gaps, notes=notes)
     columns, target = _checked_channels(table, allow_target_nan=allow_target_nan)
     values = _Values(time, columns, target, _extra_columns(table), tuple(scenarios), notes)
     if fill_gaps:
