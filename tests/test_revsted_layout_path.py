@@ -11,12 +11,12 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
+from helpers.sensor import TINY_INFORMER
 from uahl.cli import main
 from uahl.data.continuous import REVSTED_LENGTHS, pieces_of, prepare
 from uahl.data.splits import read_split
 from uahl.evaluation.run import load_data
 from uahl.sensor.fit import FitConfig, fit_sensor
-from uahl.sensor.testing import TINY_INFORMER
 from uahl.simulate.revsted_layout import RevstedLayout
 
 HOURS = 0.04

@@ -193,7 +193,8 @@ def test_error_cost_of_running_the_model_every_kth_tick(bundle):
         comps["beta_ml"] = beta_all[window, age]
         comps["delta_ml"] = np.minimum(var_all[window, age], DEG**2)
         h = np.column_stack([comps[c] for c in fusion.columns])
-        np.testing.assert_allclose(got["beta"][ticks], fusion.estimator.predict(h), rtol=0, atol=1e-6)
+        np.testing.assert_allclose(got["beta"][ticks], fusion.estimator.predict(h), rtol=0,
+                                   atol=1e-6)
     print(f"MAE (deg) by model period k: {mae}")
     ref = batch_reference(bundle, rec)
     rows = np.isfinite(ref["beta"])

@@ -494,7 +494,7 @@ def write_benchmark(bench: Benchmark, out_dir: str | os.PathLike, *, file_format
             "config": jsonable(bench.config.to_dict()),
             "drivers": {k: d.to_dict() for k, d in DRIVERS.items()},
             "scenario_info": info,
-            "guard": _jsonable(bench.guard),
+            "guard": jsonable(bench.guard),
         },
     )
     return write_manifest(out, manifest)
