@@ -165,3 +165,31 @@ def test_reversing_is_plausible_down_to_the_documented_speed():
     for ch in (signals.SPEEDOMETER, *(signals.BY_KEY[k] for k in signals.WHEEL_SPEED_KEYS)):
         assert ch.plausible_si[0] == -signals.REVERSE_MAX_MS
     assert signals.REVERSE_MAX_MS * 3.6 == pytest.approx(43.2)
+
+
+def test_jsonable_gives_strict_json_of_numpy_paths_and_non_finite_floats(tmp_path):
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from uahl.atomic import jsonable
+
+    obj = {1: np.float32(0.5), "a": (np.arange(3), [np.int64(2), math.nan]),
+           "p": Path("x/y"), "inf": np.float64(-math.inf), "ok": True}  # fmt: skip
+    out = jsonable(obj)
+    assert out == {"1": 0.5, "a": [[0, 1, 2], [2, None]], "p": "x/y", "inf": None, "ok": True}
+    assert type(out["a"][1][0]) is int
+    json.dumps(out, allow_nan=False)
+
+
+def test_stopwatch_laps_are_named_rounded_and_in_order():
+    from uahl.timing import Stopwatch
+
+    timings = {"earlier": 1.0}
+    clock = Stopwatch(timings, digits=1)
+    clock.lap("a")
+    clock.lap("b")
+    assert list(timings) == ["earlier", "a", "b"]
+    assert all(v >= 0 and round(v, 1) == v for v in timings.values())
+    assert clock.total() >= 0

@@ -13,6 +13,7 @@ from uahl.fusion import (
     MAIN_FUSIONS,
     DeepFusion,
     ExpertFusion,
+    FittedFusion,
     GaussianMixtureFusion,
     load_fusion,
     save_fusion,
@@ -72,6 +73,19 @@ def test_registry():
                                                            "delta_vm2_adaptive"}  # fmt: skip
         spec.estimator(**spec.params).get_params()  # the declared parameters exist
     assert FUSIONS["EF"].columns == EF_COLUMNS  # Eq. 11 reads v_s
+
+
+def test_fitted_record_takes_columns_display_and_kind_from_the_registry():
+    from uahl.errors import ConfigError
+    from uahl.fusion import H_COLUMNS, fitted
+
+    est = ExpertFusion()
+    assert fitted("EF", est) == FittedFusion(est, EF_COLUMNS, "UAHL-EF", "main")
+    assert fitted("DF-ml-vm1", est).columns == ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1")
+    assert fitted("DF-nll", est, H_COLUMNS[:4]).columns == H_COLUMNS[:4]  # as saved
+    assert fitted("mine", est, H_COLUMNS) == FittedFusion(est, H_COLUMNS, "mine", "variant")
+    with pytest.raises(ConfigError, match="give its columns"):
+        fitted("mine", est)
 
 
 def test_bad_files_are_data_errors(tmp_path, data):
