@@ -124,12 +124,14 @@ def test_every_package_of_uahl_has_a_layer():
 
 
 def test_no_import_circle_in_uahl():
-    assert circles(GRAPH) == []
+    found = circles(GRAPH)
+    assert not found, f"modules that import each other: {found}"
     graphlib.TopologicalSorter(GRAPH).prepare()  # the same check by the standard library
 
 
 def test_every_import_runs_down_the_layers():
-    assert against_the_layers(GRAPH) == []
+    wrong = against_the_layers(GRAPH)
+    assert not wrong, f"imports against the layer order: {wrong}"
 
 
 def test_the_checks_find_a_circle_and_an_arrow_up(tmp_path):
