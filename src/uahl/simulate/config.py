@@ -21,6 +21,7 @@ from uahl.config import Config, Constraints, Interval, Options, Predicate, posit
 from uahl.errors import ConfigError
 from uahl.physics.params import VehicleParams
 from uahl.signals import DEG, KMH, G
+from uahl.simulate.tyres import TyreParams
 
 __all__ = [
     "DEG", "KMH", "G", "DURATION_RANGE", "LOCK_STEERING_WHEEL_ANGLE", "MANEUVER_NAMES",
@@ -64,51 +65,6 @@ def _ordered_pair(lo: float | None = None, hi: float | None = None) -> Predicate
 def _positive_triple() -> Predicate:
     return Predicate(lambda v: len(v) == 3 and all(math.isfinite(x) for x in v),
                      "an (x, y, z) position in m")
-
-
-@dataclass(frozen=True)
-class TyreParams(Config):
-    """Pacejka Magic Formula (pure slip) + cosine combined-slip weights + relaxation.
-
-    Values are typical passenger-car tyre values (facts file: C ≈ 1.3–1.5, relaxation
-    length 0.3–0.5 m). The lateral stiffness is not a free parameter: it is the axle's
-    linear cornering stiffness of :class:`VehicleParams`, split over the two tyres and
-    scaled with the vertical load.
-    """
-
-    c_lat: float = 1.4
-    """C_y, lateral shape factor (peak-to-sliding ratio sin(C·π/2) ≈ 0.81)."""
-    e_lat: float = -0.6
-    """E_y, lateral curvature; negative puts the peak at a realistic 6–9° slip angle."""
-    c_long: float = 1.65
-    """C_x, longitudinal shape factor (Pacejka's typical value)."""
-    e_long: float = -0.5
-    """E_x, longitudinal curvature (peak near 10–12 % slip)."""
-    long_stiffness_per_load: float = 16.0
-    """K_x / F_z: longitudinal slip stiffness per unit load, 1 (≈ 15–20 for car tyres)."""
-    load_sensitivity_mu: float = 0.08
-    """Relative drop of μ per unit relative load increase (μ falls slightly with F_z)."""
-    load_sensitivity_stiffness: float = 0.2
-    """Degressive cornering stiffness: K_y = C_α f (1 − ε (f − 1)), f = F_z / F_z0."""
-    combined_b_lat: float = 10.0
-    """B of G_yκ = cos(C atan(B κ)): 10 halves F_y near 17 % slip."""
-    combined_b_long: float = 10.0
-    """B of G_xα = cos(C atan(B α))."""
-    relaxation_length: float = 0.4
-    """σ, m: first-order lateral relaxation α̇ = |v|/σ (α_ss − α)."""
-    rolling_resistance: float = 0.012
-    """f_r, rolling resistance torque f_r F_z R."""
-
-    _constraints: ClassVar[Constraints] = {
-        **{name: [positive()] for name in (
-            "c_lat", "c_long", "long_stiffness_per_load", "combined_b_lat", "combined_b_long",
-            "relaxation_length")},
-        "e_lat": [_unit_range(-2.0, 1.0, "neither")],
-        "e_long": [_unit_range(-2.0, 1.0, "neither")],
-        "load_sensitivity_mu": [_unit_range(0.0, 1.0)],
-        "load_sensitivity_stiffness": [_unit_range(0.0, 1.0)],
-        "rolling_resistance": [_unit_range(0.0, 0.1)],
-    }
 
 
 DRIVEN_AXLES = ("rear", "front")

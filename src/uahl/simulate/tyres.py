@@ -1,4 +1,5 @@
-"""Tyre forces: Pacejka Magic Formula, combined slip and first-order lateral relaxation.
+"""Tyre parameters (:class:`TyreParams`) and forces: Pacejka Magic Formula, combined slip and
+first-order lateral relaxation.
 
 All functions are elementwise on numpy arrays (any shape; the vehicle model passes
 ``(4, n_scenarios)``), so one call serves every wheel of every scenario.
@@ -16,9 +17,57 @@ All functions are elementwise on numpy arrays (any shape; the vehicle model pass
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import ClassVar
+
 import numpy as np
 
-from uahl.simulate.config import TyreParams
+from uahl.config import Config, Constraints, Interval, positive
+
+
+@dataclass(frozen=True)
+class TyreParams(Config):
+    """Pacejka Magic Formula (pure slip) + cosine combined-slip weights + relaxation.
+
+    Values are typical passenger-car tyre values (facts file: C ≈ 1.3–1.5, relaxation
+    length 0.3–0.5 m). The lateral stiffness is not a free parameter: it is the axle's
+    linear cornering stiffness of :class:`VehicleParams`, split over the two tyres and
+    scaled with the vertical load.
+    """
+
+    c_lat: float = 1.4
+    """C_y, lateral shape factor (peak-to-sliding ratio sin(C·π/2) ≈ 0.81)."""
+    e_lat: float = -0.6
+    """E_y, lateral curvature; negative puts the peak at a realistic 6–9° slip angle."""
+    c_long: float = 1.65
+    """C_x, longitudinal shape factor (Pacejka's typical value)."""
+    e_long: float = -0.5
+    """E_x, longitudinal curvature (peak near 10–12 % slip)."""
+    long_stiffness_per_load: float = 16.0
+    """K_x / F_z: longitudinal slip stiffness per unit load, 1 (≈ 15–20 for car tyres)."""
+    load_sensitivity_mu: float = 0.08
+    """Relative drop of μ per unit relative load increase (μ falls slightly with F_z)."""
+    load_sensitivity_stiffness: float = 0.2
+    """Degressive cornering stiffness: K_y = C_α f (1 − ε (f − 1)), f = F_z / F_z0."""
+    combined_b_lat: float = 10.0
+    """B of G_yκ = cos(C atan(B κ)): 10 halves F_y near 17 % slip."""
+    combined_b_long: float = 10.0
+    """B of G_xα = cos(C atan(B α))."""
+    relaxation_length: float = 0.4
+    """σ, m: first-order lateral relaxation α̇ = |v|/σ (α_ss − α)."""
+    rolling_resistance: float = 0.012
+    """f_r, rolling resistance torque f_r F_z R."""
+
+    _constraints: ClassVar[Constraints] = {
+        **{name: [positive()] for name in (
+            "c_lat", "c_long", "long_stiffness_per_load", "combined_b_lat", "combined_b_long",
+            "relaxation_length")},
+        "e_lat": [Interval(float, -2.0, 1.0, closed="neither")],
+        "e_long": [Interval(float, -2.0, 1.0, closed="neither")],
+        "load_sensitivity_mu": [Interval(float, 0.0, 1.0, closed="both")],
+        "load_sensitivity_stiffness": [Interval(float, 0.0, 1.0, closed="both")],
+        "rolling_resistance": [Interval(float, 0.0, 0.1, closed="both")],
+    }
 
 
 def magic_formula(slip: np.ndarray, stiffness: np.ndarray, peak: np.ndarray,
