@@ -107,7 +107,8 @@ def test_bad_configs_are_config_errors_naming_the_field(make, match):
 
 def test_no_import_cycle_inside_uahl_simulate():
     """Every import between uahl.simulate's modules, also inside functions, forms a DAG;
-    the configs are a leaf (maneuver names and durations live there)."""
+    the configs sit below everything but the tyre model, whose parameters they hold
+    (maneuver names and durations live there)."""
     import ast
     import graphlib
     from pathlib import Path
@@ -125,5 +126,5 @@ def test_no_import_cycle_inside_uahl_simulate():
                     "uahl.simulate."):
                 deps.add(node.module.split(".")[2])
         graph[path.stem] = deps
-    assert graph["config"] == set()
+    assert graph["config"] == {"tyres"} and graph["tyres"] == set()
     list(graphlib.TopologicalSorter(graph).static_order())  # raises CycleError on a cycle

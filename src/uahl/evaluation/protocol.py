@@ -227,18 +227,18 @@ def _filled(per_piece: list[np.ndarray], fallback: list[np.ndarray], window: int
 
 def batch_predictions(bundle, recs: list[Recording]) -> tuple[dict[str, list], dict[str, int]]:
     """Components, fusions and baselines on every piece (rad), first samples filled."""
-    from uahl.evaluation.sensor_eval import BASELINE_ORDER, FUSION_NAMES
+    from uahl.evaluation.sensor_eval import BASELINE_ORDER
+    from uahl.fusion.registry import by_kind
+    from uahl.ml.registry import ml_display_name
     from uahl.sensor.bundle import batch_estimates, ml_estimates
-    from uahl.sensor.fit import ml_display_name
 
     est = batch_estimates(bundle, recs)
     vm2 = [e["beta_vm2"] for e in est]
     L = bundle.window.encoder_length
     raw = {ml_display_name(bundle.ml_name): ([e["beta_ml"] for e in est], L),
            "VMM-1": ([e["beta_vm1"] for e in est], 1), "VMM-2": (vm2, 1)}  # fmt: skip
-    for key, name in FUSION_NAMES.items():
-        if key in bundle.fusions:
-            raw[name] = ([e[f"beta_{key}"] for e in est], L)
+    for key, fusion in by_kind(bundle.fusions, "main").items():
+        raw[fusion.display] = ([e[f"beta_{key}"] for e in est], L)
     for display in [*BASELINE_ORDER, *sorted(set(bundle.baselines) - set(BASELINE_ORDER))]:
         if display in bundle.baselines:
             base = bundle.baselines[display]
