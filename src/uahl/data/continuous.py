@@ -245,20 +245,13 @@ def load_in_index_order(path: str | os.PathLike) -> list[Recording]:
     their header) are left out; ``manifest.json`` is not needed.
     """
     from uahl.data import validate
-    from uahl.data.io import CSV_SUFFIXES, PARQUET_SUFFIXES, detect_schema, read_recording
+    from uahl.data.io import onboard_files, read_recording
 
     path = Path(path)
     if path.is_file():
         files = [path]
     elif path.is_dir():
-        files = []
-        for p in path.iterdir():
-            if p.is_file() and p.suffix.lower() in CSV_SUFFIXES + PARQUET_SUFFIXES:
-                try:
-                    detect_schema(p)
-                except DataError:
-                    continue
-                files.append(p)
+        files = onboard_files(path)
     else:
         raise DataError("no such file or folder", file=str(path))
     if not files:

@@ -336,6 +336,20 @@ def detect_schema(path: str | os.PathLike) -> str:
 _POW10 = np.array([float(f"1e{i}") for i in range(23)])  # exact doubles 1e0 ... 1e22
 
 
+def onboard_files(folder: Path) -> list[Path]:
+    """The CSV and Parquet files of ``folder`` that hold onboard recordings (by their
+    header, :func:`detect_schema`), sorted by name; others (e.g. a raw ADMA log) are left out."""
+    files = []
+    for p in sorted(folder.iterdir()):
+        if p.is_file() and p.suffix.lower() in CSV_SUFFIXES + PARQUET_SUFFIXES:
+            try:
+                detect_schema(p)
+            except DataError:
+                continue
+            files.append(p)
+    return files
+
+
 def round_significant(x: np.ndarray, digits: int = REVSTED_SIGNIFICANT_DIGITS) -> np.ndarray:
     """The double nearest to ``x`` rounded to ``digits`` significant decimal digits.
 

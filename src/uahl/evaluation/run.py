@@ -19,13 +19,7 @@ def load_data(path: str | Path) -> list[Recording]:
     ReV-StED sample's raw ADMA log) are left out by their header; if none is left, the
     error names the folder.
     """
-    from uahl.data.io import (
-        CSV_SUFFIXES,
-        PARQUET_SUFFIXES,
-        detect_schema,
-        load_dataset,
-        read_recording,
-    )
+    from uahl.data.io import load_dataset, onboard_files, read_recording
     from uahl.data.manifest import MANIFEST_NAME
 
     path = Path(path)
@@ -35,14 +29,7 @@ def load_data(path: str | Path) -> list[Recording]:
         raise DataError("no such file or folder", file=str(path))
     if (path / MANIFEST_NAME).is_file():
         return load_dataset(path)
-    files = []
-    for p in sorted(path.iterdir()):
-        if p.is_file() and p.suffix.lower() in CSV_SUFFIXES + PARQUET_SUFFIXES:
-            try:
-                detect_schema(p)
-            except DataError:
-                continue
-            files.append(p)
+    files = onboard_files(path)
     if not files:
         raise DataError("no onboard recording (ReV-StED or canonical file) found", file=str(path))
     return [read_recording(p, allow_target_nan=True) for p in files]
