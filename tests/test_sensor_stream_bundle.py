@@ -1,6 +1,7 @@
 """The streaming sensor on a real sensor bundle (``tiny_bundle``): equal to
-``batch_estimate`` for every fusion, on a simulated recording and the real sample; the
-onnxruntime backend equal to torch; the commands ``uahl run``, ``stream`` and ``export``."""
+``batch_estimate`` for every fusion on a short simulated recording (DF also on the real
+sample, EF also through v_th); the onnxruntime backend equal to torch; the commands
+``uahl run``, ``stream`` and ``export``."""
 
 from __future__ import annotations
 
@@ -177,6 +178,7 @@ def test_uahl_stream_answers_every_stdin_row(sensor_dir):
     out = list(csv.reader(io.StringIO(result.output)))
     assert tuple(out[0]) == ROW_COLUMNS and len(out) == 151
     assert "INVALID_VALUE" in out[120][ROW_COLUMNS.index("flags")]
+    assert np.all(np.isfinite([float(r[ROW_COLUMNS.index("beta_deg")]) for r in out[1:]]))
     rec = read_recording(folder / "OBD_Sample.csv")
     inputs = rec.inputs[:150].copy()
     inputs[119, IDX["yaw_rate"]] = np.nan
