@@ -67,7 +67,7 @@ def test_the_smarts_lock_is_the_recorded_one():
 
 
 def test_a_turning_circle_too_small_for_the_wheelbase_is_refused():
-    from uahl.simulate.config import lock_for_turning_circle
+    from uahl.simulate.vehicles import lock_for_turning_circle
 
     with pytest.raises(ConfigError, match="too small"):
         lock_for_turning_circle(2.6, 1.5, 5.0)

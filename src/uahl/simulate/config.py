@@ -25,7 +25,7 @@ from uahl.signals import DEG, KMH, G
 __all__ = [
     "DEG", "KMH", "G", "DURATION_RANGE", "LOCK_STEERING_WHEEL_ANGLE", "MANEUVER_NAMES",
     "PRESETS", "BenchmarkConfig", "GuardParams", "SensorParams", "SimVehicle", "TyreParams",
-    "VariationParams", "VehicleVariation", "lock_for_turning_circle", "turning_circle",
+    "TYRE_HALF_WIDTH", "VariationParams", "VehicleVariation",
 ]
 
 MANEUVER_NAMES: tuple[str, ...] = (
@@ -119,25 +119,6 @@ TYRE_HALF_WIDTH = 0.1
 """m, from the wheel centre's path to the tyre's outer edge (a kerb-to-kerb circle)."""
 
 
-def turning_circle(wheelbase: float, track_front: float, lock: float) -> float:
-    """Kerb-to-kerb turning circle, m, of a car whose mean front road-wheel angle at full
-    lock is ``lock`` (rad): rear-axle radius l / tan δ, the outer front wheel on
-    hypot(R + T_f/2, l), plus :data:`TYRE_HALF_WIDTH`."""
-    r_rear = wheelbase / math.tan(lock)
-    return 2.0 * (math.hypot(r_rear + 0.5 * track_front, wheelbase) + TYRE_HALF_WIDTH)
-
-
-def lock_for_turning_circle(wheelbase: float, track_front: float, diameter: float) -> float:
-    """The mean road-wheel angle at full lock, rad, that gives the kerb-to-kerb turning
-    ``diameter`` (m) of a data sheet: the inverse of :func:`turning_circle`."""
-    r_outer = 0.5 * diameter - TYRE_HALF_WIDTH
-    if r_outer <= wheelbase:
-        raise ConfigError(f"a {diameter} m turning circle is too small for a {wheelbase} m "
-                          "wheelbase")
-    r_rear = math.sqrt(r_outer**2 - wheelbase**2) - 0.5 * track_front
-    return math.atan2(wheelbase, r_rear)
-
-
 @dataclass(frozen=True)
 class SimVehicle(Config):
     """The simulated car: :class:`VehicleParams` plus the parameters only the simulator needs.
@@ -181,11 +162,9 @@ class SimVehicle(Config):
     """``"rear"`` (Smart: rear engine) or ``"front"`` (front-drive compact); an open
     differential splits the torque equally between the driven axle's wheels."""
     max_steer: float = LOCK_STEERING_WHEEL_ANGLE / 20.5
-    """Mean road-wheel angle at full lock, rad: the road wheels' own stop (rack travel),
-    the steering ratio staying constant up to it. Smart: the recorded lock
-    (:data:`LOCK_STEERING_WHEEL_ANGLE`, 620°) over the ratio 20.5 = 30.2°, which gives the
-    recordings' largest β (kinematic asin(l_r/R) = 14°) and an 8.9 m kerb-to-kerb turning
-    circle (:attr:`turning_circle`; docs/simulate.md, "Steering geometry")."""
+    """Mean road-wheel angle at full lock (the wheels' own stop, the ratio constant up to
+    it), rad. Smart: the recorded 620° over 20.5 = 30.2° (full-lock β 14°, an 8.9 m
+    circle; docs/simulate.md, "The real car's envelope")."""
 
     _constraints: ClassVar[Constraints] = {
         "params": [VehicleParams],
@@ -220,8 +199,10 @@ class SimVehicle(Config):
     @property
     def turning_circle(self) -> float:
         """Kerb-to-kerb turning circle at full lock, m: the outer front wheel's path around
-        the rear axle's centre of turn, plus half a tyre width (:data:`TYRE_HALF_WIDTH`)."""
-        return turning_circle(self.params.wheelbase, self.params.track_front, self.max_steer)
+        the rear axle's centre of turn (radius l / tan δ), plus :data:`TYRE_HALF_WIDTH`."""
+        p = self.params
+        r_rear = p.wheelbase / math.tan(self.max_steer)
+        return 2.0 * (math.hypot(r_rear + 0.5 * p.track_front, p.wheelbase) + TYRE_HALF_WIDTH)
 
     @property
     def roll_lever(self) -> float:
@@ -474,25 +455,17 @@ class VariationParams(Config):
 
 @dataclass(frozen=True)
 class GuardParams(Config):
-    """The loss-of-control guard (:mod:`uahl.simulate.guard`): how far a scenario may go
-    before it counts as having left the car's stable envelope, and what happens then.
-
-    A scenario leaves the envelope when its CoG sideslip exceeds the kinematic β at full
-    lock, ``asin(l_r / R_min)``, by more than ``beta_margin`` (only a sliding rear axle gets
-    there), when its ``v_x`` falls below ``min_vx`` (spun or stopped), or when its yaw rate
-    exceeds ``yaw_rate_factor`` × min(v / R_min, μ g / v) + ``yaw_rate_margin`` (more than
-    the lock allows at walking pace and more than the tyres sustain at speed: the car
-    rotates faster than its path). It is then re-drawn with a new seed up to ``redraws``
-    times, then dropped; both are noted in the manifest (``simulator.guard``).
+    """The loss-of-control guard (:mod:`uahl.simulate.guard`): a scenario has left the
+    car's stable envelope when |β| exceeds the full-lock kinematic ``asin(l_r / R_min)`` by
+    ``beta_margin``, ``v_x`` falls below ``min_vx``, or the yaw rate exceeds
+    ``yaw_rate_factor`` × min(v / R_min, μ g / v) + ``yaw_rate_margin``; it is then
+    re-drawn with a new seed up to ``redraws`` times, then dropped (noted in the manifest).
     """
 
-    beta_margin: float = 2.0 * DEG
-    """rad above the full-lock kinematic β (Smart: 14.0° + 2° = 16°)."""
-    min_vx: float = 0.5
-    """m/s; the slowest maneuver crawls at 1.5 m/s."""
+    beta_margin: float = 2.0 * DEG  # rad (Smart: 14.0° + 2° = 16°)
+    min_vx: float = 0.5  # m/s; the slowest maneuver crawls at 1.5 m/s
     yaw_rate_factor: float = 1.3
-    yaw_rate_margin: float = 0.1
-    """rad/s."""
+    yaw_rate_margin: float = 0.1  # rad/s
     redraws: int = 2
 
     _constraints: ClassVar[Constraints] = {

@@ -10,6 +10,7 @@ engineering estimates, not published figures.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -17,14 +18,15 @@ from uahl.errors import ConfigError
 from uahl.physics.params import VehicleParams
 from uahl.signals import DEG, G
 from uahl.simulate.config import (
+    TYRE_HALF_WIDTH,
     BenchmarkConfig,
     SensorParams,
     SimVehicle,
     TyreParams,
-    lock_for_turning_circle,
 )
 
-__all__ = ["VEHICLES", "VehiclePreset", "benchmark_config", "vehicle_preset"]
+__all__ = ["VEHICLES", "VehiclePreset", "benchmark_config", "lock_for_turning_circle",
+           "vehicle_preset"]
 
 
 @dataclass(frozen=True)
@@ -44,6 +46,17 @@ class VehiclePreset:
                        correvit_position=self.correvit_position,
                        acc_sensor_position=self.acc_sensor_position,
                        imu_position=self.imu_position)
+
+
+def lock_for_turning_circle(wheelbase: float, track_front: float, diameter: float) -> float:
+    """The mean road-wheel angle at full lock, rad, that gives a data sheet's kerb-to-kerb
+    turning ``diameter`` (m): the inverse of :attr:`SimVehicle.turning_circle`."""
+    r_outer = 0.5 * diameter - TYRE_HALF_WIDTH
+    if r_outer <= wheelbase:
+        raise ConfigError(f"a {diameter} m turning circle is too small for a {wheelbase} m "
+                          "wheelbase")
+    r_rear = math.sqrt(r_outer**2 - wheelbase**2) - 0.5 * track_front
+    return math.atan2(wheelbase, r_rear)
 
 
 def _brake_gains(mass: float, wheel_radius: float) -> tuple[float, float]:
