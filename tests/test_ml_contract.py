@@ -93,6 +93,8 @@ def test_shapes_and_horizons(name, output):
     model = _model(name, output).eval()
     batch = _batch(model)
     keys = {"mu", "sigma", "nu"} if output == "student_t" else {"mu"}
+    if output == "student_t" and getattr(model.config, "epistemic", "none") != "none":
+        keys |= {"epistemic"}  # the novelty term's added variance (uahl.ml.novelty)
     with torch.no_grad():
         full = model(batch)
         first = model(batch, horizon="L")

@@ -37,9 +37,12 @@ class PointModelConfig(WindowSpec):
     epochs: int = 20
     output: OutputKind = "point"
     sigma_eps: float = 1e-3
+    mirror: bool = False
+    """Make the model left/right mirror-symmetric (:mod:`uahl.ml.symmetry`)."""
 
     _constraints: ClassVar[Constraints] = {
         **WindowSpec._constraints,
+        "mirror": [bool],
         "learning_rate": [positive()],
         "batch_size": _AT_LEAST_ONE,
         "epochs": _AT_LEAST_ONE,

@@ -78,6 +78,19 @@ def save_model(
     return directory
 
 
+def update_model(
+    directory: str | os.PathLike, model: SideslipModel, *, metadata: dict[str, Any]
+) -> Path:
+    """Rewrite a model folder's weights and add ``metadata`` to its config.json (the
+    config and normaliser stay): e.g. after calibrating buffers of the saved model."""
+    directory = Path(directory)
+    data = read_config(directory)
+    data["metadata"] = {**data.get("metadata", {}), **metadata}
+    _save_tensors(directory / MODEL_FILE, dict(model.state_dict()), {"format": CHECKPOINT_FORMAT})
+    write_text_atomic(directory / CONFIG_FILE, json.dumps(data, indent=2) + "\n")
+    return directory
+
+
 def read_config(directory: str | os.PathLike) -> dict[str, Any]:
     path = Path(directory) / CONFIG_FILE
     try:

@@ -21,6 +21,7 @@ from uahl.ml.decoder import Decoder
 from uahl.ml.embedding import DataEmbedding
 from uahl.ml.encoder import Encoder
 from uahl.ml.interface import OUTPUT_KINDS, Horizon, OutputKind, SideslipModel, WindowSpec
+from uahl.ml.novelty import Novelty
 from uahl.ml.student_t import StudentTHead
 
 
@@ -41,6 +42,11 @@ class InformerConfig(WindowSpec):
     distil: bool = True
     output: OutputKind = "student_t"
     sigma_eps: float = 1e-3
+    epistemic: str = "none"
+    """``mahalanobis``: δ_ml adds the novelty of the window's features
+    (:mod:`uahl.ml.novelty`, Student-t output only); ``none``: the head's variance only."""
+    mirror: bool = False
+    """Make the model left/right mirror-symmetric (:mod:`uahl.ml.symmetry`)."""
     learning_rate: float = 1e-4
     batch_size: int = 128
     epochs: int = 20
@@ -58,6 +64,8 @@ class InformerConfig(WindowSpec):
         "distil": [bool],
         "output": [Options(OUTPUT_KINDS)],
         "sigma_eps": [positive()],
+        "epistemic": [Options(("none", "mahalanobis"))],
+        "mirror": [bool],
         "learning_rate": [positive()],
         "batch_size": [Interval(int, 1, None)],
         "epochs": [Interval(int, 1, None)],
@@ -72,10 +80,11 @@ class InformerConfig(WindowSpec):
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> InformerConfig:
-        """``paper`` (the defaults) or ``compact`` (d = 64, H = 4, d_ff = 256 for CPU)."""
+        """``paper`` (the defaults) or ``compact`` (d = 64, H = 4, d_ff = 256 for CPU, and
+        the epistemic novelty term in δ_ml: docs/ml.md, "Epistemic uncertainty")."""
         presets: dict[str, dict[str, Any]] = {
             "paper": {},
-            "compact": {"d_model": 64, "n_heads": 4, "d_ff": 256},
+            "compact": {"d_model": 64, "n_heads": 4, "d_ff": 256, "epistemic": "mahalanobis"},
         }
         if name not in presets:
             raise ConfigError(f"unknown preset {name!r}; known: {', '.join(presets)}")
@@ -112,6 +121,8 @@ class Informer(SideslipModel):
             self.head: nn.Module = StudentTHead(config.d_model, sigma_eps=config.sigma_eps)
         else:
             self.head = nn.Linear(config.d_model, 1)
+        with_novelty = config.epistemic == "mahalanobis" and config.output == "student_t"
+        self.novelty = Novelty(config.d_model) if with_novelty else None
 
     def set_key_generator(self, generator: torch.Generator | None) -> None:
         """Generator of the training key samples of every ProbSparse layer (None: global)."""
@@ -119,14 +130,24 @@ class Informer(SideslipModel):
             if isinstance(module, ProbAttention):
                 module.generator = generator
 
-    def forward(self, batch: dict[str, Tensor], *, horizon: Horizon = "all") -> dict[str, Tensor]:
-        """{"x_enc": (N, L, 9), "x_dec": (N, B+F+1, 9)} → outputs (N, F+1) (normalised);
-        ``horizon="L"``: (N, 1), and the decoder computes only the row of t = L."""
+    def features(self, batch: dict[str, Tensor], *, horizon: Horizon = "all") -> Tensor:
+        """The head's input h (N, F+1 or 1, d): the decoder's output at t = L … L+F."""
         x_enc, x_dec = self.check_batch(batch)
         memory = self.encoder(self.embedding(x_enc))  # (N, ⌈L/2⌉, d)
         b = self.window.context_length  # decoder row of t = L
         keep = slice(b, b + self.output_steps(horizon))
-        h = self.decoder(self.embedding(x_dec), memory, keep=keep)  # (N, F+1 or 1, d)
-        if self.output == "student_t":
-            return self.head(h)
-        return {"mu": self.head(h).squeeze(-1)}
+        return self.decoder(self.embedding(x_dec), memory, keep=keep)
+
+    def forward(self, batch: dict[str, Tensor], *, horizon: Horizon = "all") -> dict[str, Tensor]:
+        """{"x_enc": (N, L, 9), "x_dec": (N, B+F+1, 9)} → outputs (N, F+1) (normalised);
+        ``horizon="L"``: (N, 1), and the decoder computes only the row of t = L.
+        With the novelty term, ``"epistemic"`` (N, F+1) is its added variance."""
+        h = self.features(batch, horizon=horizon)
+        if self.output != "student_t":
+            return {"mu": self.head(h).squeeze(-1)}
+        out = self.head(h)
+        if self.novelty is not None:
+            # The window's novelty: the features at t = L (where it was calibrated) for
+            # every step; the forecast rows' features sit elsewhere in feature space.
+            out["epistemic"] = self.novelty(h[:, :1]).expand_as(out["mu"])
+        return out

@@ -128,6 +128,10 @@ class SideslipModel(nn.Module):
             return student_t_nll(y_norm, out["mu"], out["sigma"], out["nu"]).sum(dim=-1)
         return ((out["mu"] - y_norm) ** 2).sum(dim=-1)
 
+    def point_losses(self, out: dict[str, Tensor], y: Tensor) -> Tensor:
+        """Per-window squared error of μ (N,), normalised units (the point warm start)."""
+        return ((out["mu"] - self.normalise_target(y)) ** 2).sum(dim=-1)
+
     def loss(self, out: dict[str, Tensor], y: Tensor) -> Tensor:
         """Training loss: :meth:`sample_losses` averaged over the batch."""
         return self.sample_losses(out, y).mean()
@@ -139,6 +143,11 @@ class SideslipModel(nn.Module):
             return Prediction(beta=beta)
         sigma = out["sigma"] * self.target_scale
         variance = predictive_variance(sigma, out["nu"])
+        if "epistemic" in out:
+            # The novelty term adds to the variance; σ widens with it at the same ν, so
+            # intervals and δ_ml agree: ν/(ν−2)·σ'² = aleatoric + epistemic.
+            variance = variance + out["epistemic"] * self.target_scale**2
+            sigma = torch.sqrt(variance * (out["nu"] - 2) / out["nu"])
         return Prediction(
             beta=beta, variance=variance, delta=delta_ml(variance), sigma=sigma, nu=out["nu"]
         )

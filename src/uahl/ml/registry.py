@@ -110,10 +110,16 @@ def config_from_dict(name: str, data: Mapping[str, Any], *, source: str = "<dict
 
 
 def build_model(name: str, config):  # noqa: ANN001
-    """A freshly initialised model (seed torch first for reproducible weights)."""
+    """A freshly initialised model (seed torch first for reproducible weights); a config
+    with ``mirror=True`` gives it wrapped in :class:`uahl.ml.symmetry.MirrorSymmetric`."""
     e = entry(name)
     if not isinstance(config, e.config_class):
         raise ConfigError(
             f"model {name!r} needs a {e.config}, got {type(config).__name__}"
         )
-    return e.model_class(config)
+    model = e.model_class(config)
+    if getattr(config, "mirror", False):
+        from uahl.ml.symmetry import MirrorSymmetric
+
+        model = MirrorSymmetric(model)
+    return model

@@ -30,13 +30,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Protocol
 
+import numpy as np
 import torch
 import torch.distributed as dist
 from torch import Tensor
 from tqdm.auto import tqdm
 
 from uahl.atomic import write_text_atomic
-from uahl.config import Config, Constraints, Interval, positive
+from uahl.config import Config, Constraints, Interval, Options, positive
 from uahl.data.recording import common_rate
 from uahl.data.windows import Normalizer
 from uahl.errors import ConfigError, DataError, UahlError
@@ -48,7 +49,6 @@ from uahl.ml.distributed import (
     init_distributed,
     shard,
 )
-from uahl.ml.informer import Informer
 from uahl.ml.interface import SideslipModel, WindowSpec
 from uahl.ml.registry import build_model
 from uahl.signals import DEG
@@ -93,8 +93,22 @@ class TrainConfig(Config):
     """Also save the resume state every this many steps (0: at epoch ends only)."""
     eval_batch_size: int = 1024
     progress: bool = True
+    window_sampling: str = "fixed"
+    """``fixed``: every epoch goes through the same every-``train_stride``-th windows.
+    ``fresh``: every epoch draws as many windows as those, without replacement, from all
+    the training windows (seeded by seed and epoch), so that three epochs see three
+    times as many distinct windows at the same cost (docs/ml.md, "Training strategies")."""
+    rare_weight: float = 0.0
+    """With ``fresh`` sampling: draw window w with probability ∝ (1/n_bin(w))^rare_weight,
+    n_bin the training windows in w's (speed, |β|) bin (0: uniform). Oversamples the
+    rare regimes (low speed, large |β|) without extra steps."""
+    point_warmup_epochs: int = 0
+    """Epochs trained on the squared error of μ before the Student-t NLL (warm start)."""
 
     _constraints: ClassVar[Constraints] = {
+        "window_sampling": [Options(("fixed", "fresh"))],
+        "rare_weight": [Interval(float, 0.0, 2.0)],
+        "point_warmup_epochs": [Interval(int, 0, None)],
         "epochs": [Interval(int, 1, None)],
         "batch_size": [Interval(int, 1, None)],
         "learning_rate": [positive()],
@@ -278,6 +292,10 @@ class _Run:
     sample_rate_hz: float | None
     state: TrainState = field(default_factory=TrainState)
     start_time: float = 0.0
+    pool: Any = None
+    """The windows the batches index (the training data, or all its windows: ``fresh``)."""
+    pool_weights: Tensor | None = None
+    """Draw weights over :attr:`pool` (``fresh`` sampling), else None."""
 
     @property
     def last(self) -> Path:
@@ -332,8 +350,10 @@ def _build(
     torch.manual_seed(config.seed)  # identical initial weights on every rank
     model = build_model(name, model_config)
     model.set_target_scaling(normalizer.target_mean, normalizer.target_std)
+    if hasattr(model, "set_input_scaling"):  # the mirror acts on physical inputs
+        model.set_input_scaling(normalizer.input_mean, normalizer.input_std)
     key_gen = torch.Generator().manual_seed(config.seed + 1)
-    if isinstance(model, Informer):
+    if hasattr(model, "set_key_generator"):
         model.set_key_generator(key_gen)
     if info.active:
         model = convert_global_batchnorm(model)
@@ -364,14 +384,76 @@ def _restore(run: _Run) -> None:
     run.state = TrainState.from_saved(saved)
 
 
+RARE_SPEED_EDGES_MS = (2.0, 5.0, 10.0, 20.0, 30.0)
+"""Speed bins of the rare-regime weights (m/s): standstill, manoeuvring, urban, rural."""
+RARE_BETA_EDGES_DEG = (1.0, 2.0, 4.0, 8.0)
+
+
+def regime_weights(pool: Any, exponent: float) -> Tensor:
+    """(1/n_bin)^exponent per window of ``pool``, bins of speed × |β| at t = L (SI from
+    the normalised inputs), normalised to mean 1; uniform where exponent is 0."""
+    if exponent == 0.0:
+        return torch.ones(len(pool.starts), dtype=torch.float64)
+    from uahl.signals import I_SPEEDOMETER
+
+    at_l = pool.starts + (pool.encoder_length - 1)
+    norm = pool.normalizer
+    speed = pool.inputs[at_l, I_SPEEDOMETER] * norm.input_std[I_SPEEDOMETER]
+    speed = speed + norm.input_mean[I_SPEEDOMETER]
+    beta = np.abs(np.nan_to_num(pool.target[at_l].astype(np.float64))) / DEG
+    bins = np.digitize(speed, RARE_SPEED_EDGES_MS) * (len(RARE_BETA_EDGES_DEG) + 1)
+    bins = bins + np.digitize(beta, RARE_BETA_EDGES_DEG)
+    counts = np.bincount(bins)
+    w = counts[bins].astype(np.float64) ** -exponent
+    return torch.from_numpy(w / w.mean())
+
+
+def full_window_pool(train_data: Any) -> Any:
+    """Every training window (stride 1) of a strided WindowDataset, for ``fresh`` draws."""
+    from uahl.data.windows import WindowDataset
+
+    if not isinstance(train_data, WindowDataset):
+        raise ConfigError("window_sampling='fresh' needs a WindowDataset as training data")
+    if train_data.stride == 1:
+        return train_data
+    return WindowDataset(
+        train_data.recordings,
+        scenario_ids=train_data.scenario_ids,
+        encoder_length=train_data.encoder_length,
+        context_length=train_data.context_length,
+        forecast_length=train_data.forecast_length,
+        normalizer=train_data.normalizer,
+    )
+
+
+def epoch_order(n_train: int, seed: int, epoch: int, weights: Tensor | None = None) -> Tensor:
+    """Window indices of epoch ``epoch``: a seeded permutation of ``range(n_train)``, or
+    (``weights`` over a pool) ``n_train`` pool indices drawn without replacement."""
+    order_gen = torch.Generator().manual_seed(seed * 1_000_003 + epoch)
+    if weights is None:
+        return torch.randperm(n_train, generator=order_gen)
+    n_draw = min(n_train, len(weights))
+    return torch.multinomial(weights, n_draw, replacement=False, generator=order_gen)
+
+
 def _epoch_batches(n_train: int, run: _Run) -> tuple[Tensor, ...]:
-    """The seeded order of epoch ``state.epoch``, cut into global batches."""
-    order_gen = torch.Generator().manual_seed(run.config.seed * 1_000_003 + run.state.epoch)
-    order = torch.randperm(n_train, generator=order_gen)
+    """The seeded order of epoch ``state.epoch``, cut into global batches.
+
+    ``fresh`` sampling: ``n_train`` windows drawn without replacement from the pool (with
+    the rare-regime weights), indices into :attr:`_Run.pool`."""
+    order = epoch_order(n_train, run.config.seed, run.state.epoch, run.pool_weights)
     batches = order.split(run.config.batch_size)
     if run.info.active and len(batches[-1]) < run.info.world_size:
         batches = batches[:-1]  # a rank would get no rows
     return batches
+
+
+def _set_pool(run: _Run, train_data: BatchSource) -> None:
+    if run.config.window_sampling == "fresh":
+        run.pool = full_window_pool(train_data)
+        run.pool_weights = regime_weights(run.pool, run.config.rare_weight)
+    else:
+        run.pool = train_data
 
 
 def _gradients_finite(model: SideslipModel) -> bool:
@@ -382,8 +464,12 @@ def _gradients_finite(model: SideslipModel) -> bool:
 def _training_step(run: _Run, train_data: BatchSource, global_idx: Tensor) -> None:
     """One optimiser step on a global batch; stops at a non-finite loss or gradient."""
     info, state = run.info, run.state
-    batch = _to_device(train_data.get_batch(shard(global_idx, info)), info.device)
-    losses = run.model.sample_losses(run.ddp_model(batch), batch["y"])
+    batch = _to_device(run.pool.get_batch(shard(global_idx, info)), info.device)
+    out = run.ddp_model(batch)
+    if state.epoch < run.config.point_warmup_epochs:
+        losses = run.model.point_losses(out, batch["y"])
+    else:
+        losses = run.model.sample_losses(out, batch["y"])
     # Scaled so that DDP's average over ranks is the global batch mean.
     loss = losses.sum() * (info.world_size / len(global_idx))
     run.optimizer.zero_grad(set_to_none=True)
@@ -513,6 +599,25 @@ def _run_epochs(
         stop.restore()
 
 
+def _has_novelty(model: SideslipModel) -> bool:
+    core = model.epistemic_core() if hasattr(model, "epistemic_core") else model
+    return getattr(core, "novelty", None) is not None
+
+
+def state_has_best(run: _Run) -> bool:
+    return run.state.best_epoch >= 0 and (run.out_dir / ckpt.MODEL_FILE).is_file()
+
+
+def _calibrate_best(run: _Run, train_data: BatchSource, val_data: BatchSource) -> None:
+    """Fit the novelty term of the saved best model (uahl.ml.novelty) and save it again;
+    the training weights stay as they are (a resumed run continues from them)."""
+    from uahl.ml import novelty
+
+    best, _, _ = ckpt.load_model(run.out_dir, map_location=run.info.device)
+    summary = novelty.calibrate(best, train_data, val_data, batch_size=run.config.eval_batch_size)
+    ckpt.update_model(run.out_dir, best, metadata={"epistemic": summary})
+
+
 def train(
     name: str,
     model_config: WindowSpec,
@@ -563,8 +668,11 @@ def train(
             model, device_ids=[info.device.index] if info.device.type == "cuda" else None
         )
         run.ddp_model = ddp_model
+    _set_pool(run, train_data)
     run.start_time = time.perf_counter() - run.state.elapsed
     _run_epochs(run, train_data, val_data, on_step)
+    if info.is_main and _has_novelty(model) and state_has_best(run):
+        _calibrate_best(run, train_data, val_data)
     state = run.state
     return TrainResult(
         out_dir=run.out_dir,

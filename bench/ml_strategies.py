@@ -1,0 +1,180 @@
+"""Training strategies of the ML component at one fixed budget: MAE / MaxE / coverage.
+
+Every variant trains Informer* (compact sizes) for the same epochs on the same number of
+windows per epoch (the demo's: 3 epochs, as many windows as every 25th training window)
+on a benchmark folder with a fixed split, then scores the best epoch's model on the test
+windows at ``--test-stride`` (the same subset for every variant): MAE and MaxE (deg) at
+t = L, per Table 2 condition, and the coverage of the 90 % Student-t interval. One
+variant per call (one training at a time on a shared machine); rows are appended to
+``--out``. ``--checkpoint`` scores an existing model folder instead (no training).
+
+    python bench/ml_strategies.py DATA --split SPLIT.json --variant fixed --out rows.json
+    python bench/ml_strategies.py DATA --split SPLIT.json --variant fresh --out rows.json
+    python bench/ml_strategies.py DATA --split SPLIT.json --checkpoint FOLDER --out rows.json
+
+Variants (TrainConfig overrides): ``fixed`` (the same every-25th windows each epoch),
+``fresh`` (new seeded draws each epoch), ``fresh_rare`` (plus rare-regime weights),
+``fresh_warm`` (plus one point-loss warm-start epoch), ``fresh_rare_warm`` and
+``mirror`` options via ``--model-override mirror=true``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uahl.data.io import load_dataset
+from uahl.data.splits import read_split
+from uahl.data.windows import WindowDataset
+from uahl.ml.checkpoint import load_model
+from uahl.ml.pipeline import predict_windows, prepare_data
+from uahl.ml.registry import make_config
+from uahl.ml.student_t import central_interval
+from uahl.ml.trainer import TrainConfig, train
+from uahl.physics.quality import condition_masks
+from uahl.signals import DEG, I_LAT_ACC, I_SPEEDOMETER
+
+VARIANTS: dict[str, dict] = {
+    "fixed": {"window_sampling": "fixed"},
+    "fresh": {"window_sampling": "fresh"},
+    "fresh_rare": {"window_sampling": "fresh", "rare_weight": 0.5},
+    "fresh_warm": {"window_sampling": "fresh", "point_warmup_epochs": 1},
+    "fresh_rare_warm": {"window_sampling": "fresh", "rare_weight": 0.5, "point_warmup_epochs": 1},
+}
+
+
+def test_windows(recordings, split, normalizer, cfg, stride: int) -> WindowDataset:
+    return WindowDataset(
+        recordings,
+        scenario_ids=split.test,
+        encoder_length=cfg.encoder_length,
+        context_length=cfg.context_length,
+        forecast_length=cfg.forecast_length,
+        normalizer=normalizer,
+        stride=stride,
+    )
+
+
+def score(model, test: WindowDataset) -> dict:
+    """Point and interval scores at t = L on ``test`` (deg), with the predict seconds."""
+    start = time.perf_counter()
+    pred = predict_windows(model, test)
+    seconds = time.perf_counter() - start
+    at_l = test.starts + (test.encoder_length - 1)
+    y = test.target[at_l].astype(np.float64)
+    err = np.abs(pred["beta"] - y) / DEG
+    raw = test.inputs[at_l].astype(np.float64) * test.normalizer.input_std
+    raw = raw + test.normalizer.input_mean
+    masks = condition_masks(raw[:, I_SPEEDOMETER], raw[:, I_LAT_ACC])
+    row = {
+        "test_windows": len(test),
+        "mae_deg": float(err.mean()),
+        "maxe_deg": float(err.max()),
+        "mae_by_condition": {c: float(err[m].mean()) for c, m in masks.items() if m.any()},
+        "predict_seconds": round(seconds, 1),
+    }
+    if "sigma" in pred:
+        lo, hi = central_interval(pred["beta"], pred["sigma"], pred["nu"], 0.9)
+        row["coverage90"] = float(np.mean((y >= lo) & (y <= hi)))
+        row["spearman_delta_abs_err"] = float(
+            _spearman(pred["delta"], err) if len(err) > 2 else np.nan
+        )
+    return row
+
+
+def _spearman(a: np.ndarray, b: np.ndarray) -> float:
+    import scipy.stats
+
+    return float(scipy.stats.spearmanr(a, b).statistic)
+
+
+def _overrides(pairs: list[str]) -> dict:
+    out = {}
+    for pair in pairs:
+        key, value = pair.split("=", 1)
+        out[key] = json.loads(value)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("data", help="benchmark folder (uahl simulate output)")
+    parser.add_argument("--split", required=True, help="split.json to reuse")
+    parser.add_argument("--variant", choices=sorted(VARIANTS), default="fixed")
+    parser.add_argument("--checkpoint", help="score this model folder instead of training")
+    parser.add_argument("--model-override", action="append", default=[], help="key=json")
+    parser.add_argument("--epochs", type=int, default=3)
+    parser.add_argument("--train-stride", type=int, default=25)
+    parser.add_argument("--test-stride", type=int, default=25)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--keep", help="copy the trained model folder here")
+    parser.add_argument("--out", default="ml_strategies.json")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    recordings = load_dataset(args.data)
+    split = read_split(args.split)
+    model_overrides = _overrides(args.model_override)
+    cfg = make_config("informer_star", "compact", **model_overrides)
+    load_before = os.getloadavg()
+    if args.checkpoint:
+        model, normalizer, _ = load_model(args.checkpoint)
+        row = {"variant": f"checkpoint:{args.checkpoint}"}
+        test = test_windows(recordings, split, normalizer, cfg, args.test_stride)
+        row.update(score(model, test))
+    else:
+        config = TrainConfig.preset(
+            "compact",
+            cfg,
+            epochs=args.epochs,
+            train_stride=args.train_stride,
+            seed=args.seed,
+            progress=False,
+            **VARIANTS[args.variant],
+        )
+        data = prepare_data(
+            recordings, cfg, split=split, train_stride=config.train_stride, val_stride=20
+        )
+        out_dir = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="ml_strat_"))
+        start = time.perf_counter()
+        result = train(
+            "informer_star",
+            cfg,
+            data.train,
+            data.validation,
+            normalizer=data.normalizer,
+            out_dir=out_dir,
+            config=config,
+        )
+        wall = time.perf_counter() - start
+        model, normalizer, _ = load_model(out_dir)
+        test = test_windows(recordings, split, normalizer, cfg, args.test_stride)
+        row = {
+            "variant": args.variant,
+            "model_overrides": model_overrides,
+            "train_config": {k: v for k, v in config.to_dict().items() if k != "progress"},
+            "train_windows_per_epoch": len(data.train),
+            "best_epoch": result.best_epoch,
+            "val_mae_deg": [round(h["val_mae_deg"], 4) for h in result.history],
+            "train_wall_seconds": round(wall, 1),
+            "train_seconds_in_trainer": round(result.train_seconds, 1),
+        }
+        row.update(score(model, test))
+    row["load_average_before"] = [round(v, 2) for v in load_before]
+    row["load_average_after"] = [round(v, 2) for v in os.getloadavg()]
+    row["threads"] = args.threads
+    print(json.dumps(row), flush=True)
+    path = Path(args.out)
+    rows = json.loads(path.read_text()) if path.is_file() else []
+    path.write_text(json.dumps([*rows, row], indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,257 @@
+"""Mirror symmetry, the epistemic novelty term in δ_ml and the training strategies."""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from uahl.data.synthetic import synthetic_recording
+from uahl.data.windows import Normalizer, WindowDataset
+from uahl.ml import checkpoint as ckpt
+from uahl.ml import novelty
+from uahl.ml.registry import build_model, make_config
+from uahl.ml.symmetry import MirrorSymmetric, mirror_physical
+from uahl.ml.trainer import TrainConfig, epoch_order, full_window_pool, regime_weights, train
+from uahl.signals import (
+    I_BRAKE,
+    I_LAT_ACC,
+    I_SPEEDOMETER,
+    I_STEERING,
+    I_WHEEL_FL,
+    I_WHEEL_FR,
+    I_WHEEL_RL,
+    I_WHEEL_RR,
+    I_YAW_RATE,
+    N_INPUTS,
+)
+
+WINDOW = {"encoder_length": 20, "context_length": 5}
+TINY = {"d_model": 16, "n_heads": 2, "d_ff": 32, "dropout": 0.0, **WINDOW}
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _data(seed: int = 0):
+    rec = synthetic_recording(1500, scenario_length=300, noise=0.01, seed=seed)
+    ids = [s.scenario_id for s in rec.scenarios]
+    norm = Normalizer.fit([rec], ids[:4])
+    kw = {"encoder_length": 20, "context_length": 5, "forecast_length": 5, "normalizer": norm}
+    train_ds = WindowDataset([rec], scenario_ids=ids[:4], stride=4, **kw)
+    val_ds = WindowDataset([rec], scenario_ids=ids[4:], stride=8, **kw)
+    return train_ds, val_ds, norm
+
+
+def _mirror_normalised_reference(z: torch.Tensor, norm: Normalizer) -> torch.Tensor:
+    """S on physical values, written out channel by channel (independent of the module)."""
+    mean = torch.as_tensor(norm.input_mean, dtype=torch.float32)
+    std = torch.as_tensor(norm.input_std, dtype=torch.float32)
+    x = z * std + mean
+    m = x.clone()
+    for k in (I_STEERING, I_YAW_RATE, I_LAT_ACC):
+        m[..., k] = -x[..., k]
+    m[..., I_WHEEL_FL], m[..., I_WHEEL_FR] = x[..., I_WHEEL_FR], x[..., I_WHEEL_FL]
+    m[..., I_WHEEL_RL], m[..., I_WHEEL_RR] = x[..., I_WHEEL_RR], x[..., I_WHEEL_RL]
+    return (m - mean) / std
+
+
+def _symmetric_model(name: str, norm: Normalizer, **kw):
+    torch.manual_seed(0)
+    cfg = make_config(name, "compact", output="student_t", mirror=True, **{**WINDOW, **kw})
+    model = build_model(name, cfg)
+    model.set_target_scaling(0.004, 0.02)  # a non-zero β mean must not break oddness
+    model.set_input_scaling(norm.input_mean, norm.input_std)
+    return model.eval()
+
+
+def test_mirror_physical_negates_odd_signals_and_swaps_wheels():
+    x = torch.arange(1.0, N_INPUTS + 1.0)
+    m = mirror_physical(x)
+    assert m[I_STEERING] == -x[I_STEERING] and m[I_YAW_RATE] == -x[I_YAW_RATE]
+    assert m[I_LAT_ACC] == -x[I_LAT_ACC]
+    assert m[I_WHEEL_FL] == x[I_WHEEL_FR] and m[I_WHEEL_RR] == x[I_WHEEL_RL]
+    assert m[I_SPEEDOMETER] == x[I_SPEEDOMETER] and m[I_BRAKE] == x[I_BRAKE]
+    assert torch.equal(mirror_physical(m), x)
+
+
+@pytest.mark.parametrize(
+    ("name", "kw"),
+    [("informer_star", {"d_model": 16, "n_heads": 2, "d_ff": 32, "dropout": 0.0}),
+     ("ann_sse", {})],
+)  # fmt: skip
+def test_mirror_wrapper_is_odd_in_beta_and_even_in_delta(name, kw):
+    train_ds, _, norm = _data()
+    model = _symmetric_model(name, norm, **kw)
+    batch = train_ds.get_batch(np.arange(0, 40, 3))
+    mirrored = model.mirror_batch(batch)
+    known = WINDOW["context_length"] + 1
+    ref_enc = _mirror_normalised_reference(batch["x_enc"], norm)
+    torch.testing.assert_close(mirrored["x_enc"], ref_enc, rtol=0, atol=1e-5)
+    torch.testing.assert_close(
+        mirrored["x_dec"][:, :known], _mirror_normalised_reference(batch["x_dec"][:, :known], norm),
+        rtol=0, atol=1e-5,
+    )  # fmt: skip
+    assert torch.all(mirrored["x_dec"][:, known:] == 0)  # placeholders stay the mean
+    p = model.predict(batch)
+    q = model.predict(mirrored)
+    assert p.beta.abs().max() > 1e-4  # not trivially zero
+    torch.testing.assert_close(q.beta, -p.beta, rtol=0, atol=1e-6)
+    torch.testing.assert_close(q.delta, p.delta, rtol=1e-5, atol=1e-12)
+    torch.testing.assert_close(q.sigma, p.sigma, rtol=1e-5, atol=1e-9)
+
+
+def test_mirror_model_round_trips_through_a_checkpoint(tmp_path):
+    train_ds, _, norm = _data()
+    model = _symmetric_model("informer_star", norm, d_model=16, n_heads=2, d_ff=32)
+    ckpt.save_model(tmp_path, model, name="informer_star", normalizer=norm)
+    loaded, _, _ = ckpt.load_model(tmp_path)
+    assert isinstance(loaded, MirrorSymmetric)
+    batch = train_ds.get_batch(np.arange(8))
+    torch.testing.assert_close(loaded.predict(batch).beta, model.predict(batch).beta)
+
+
+def test_novelty_is_zero_at_the_mean_and_grows_with_the_distance():
+    nov = novelty.Novelty(3)
+    nov.precision.copy_(torch.diag(torch.tensor([1.0, 4.0, 0.25])))
+    nov.threshold.fill_(2.0)
+    nov.gain.fill_(0.5)
+    h = torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 6.0]])
+    # d² = 0, 1, 4, 9 → excess max(d²/2 − 1, 0) = 0, 0, 1, 3.5 → ·0.5
+    torch.testing.assert_close(nov(h), torch.tensor([0.0, 0.0, 0.5, 1.75]))
+
+
+def test_choose_gain_widens_where_errors_exceed_the_head_spread():
+    g = torch.Generator().manual_seed(0)
+    n = 4000
+    v1 = torch.rand(n, generator=g, dtype=torch.float64) * 4  # novelty excess per window
+    true_var = 0.01 + 0.3 * v1  # the errors grow with the novelty
+    y = torch.randn(n, generator=g, dtype=torch.float64) * true_var.sqrt()
+    nu = torch.full((n,), 30.0, dtype=torch.float64)
+    sigma = torch.full((n,), 0.1, dtype=torch.float64) * ((nu - 2) / nu).sqrt()
+    outputs = {"mu": torch.zeros(n, dtype=torch.float64), "sigma": sigma, "nu": nu,
+               "epistemic": v1, "y": y}  # fmt: skip
+    gain, scores = novelty.choose_gain(outputs)
+    assert 0.15 < gain < 0.6
+    assert scores["nll_chosen"] < scores["nll_gain0"] - 0.1
+    outputs["y"] = torch.randn(n, generator=g, dtype=torch.float64) * 0.1  # no excess error
+    gain0, _ = novelty.choose_gain(outputs)
+    assert gain0 <= 1e-3
+
+
+def test_training_calibrates_the_novelty_and_delta_includes_it(tmp_path):
+    train_ds, val_ds, norm = _data()
+    cfg = make_config("informer_star", "compact", **TINY)
+    assert cfg.epistemic == "mahalanobis"
+    tc = TrainConfig(epochs=1, batch_size=32, learning_rate=1e-3, progress=False)
+    train("informer_star", cfg, train_ds, val_ds, normalizer=norm, out_dir=tmp_path, config=tc)
+    meta = json.loads((tmp_path / ckpt.CONFIG_FILE).read_text())["metadata"]["epistemic"]
+    model, _, _ = ckpt.load_model(tmp_path)
+    assert float(model.novelty.threshold) == pytest.approx(meta["threshold_d2"])
+    assert float(model.novelty.gain) == meta["gain"]
+    assert meta["nll_chosen"] <= meta["nll_gain0"]
+    batch = val_ds.get_batch(np.arange(len(val_ds)))
+    out = model(batch)
+    pred = model.to_si(out)
+    aleatoric = out["nu"] / (out["nu"] - 2) * (out["sigma"] * model.target_scale) ** 2
+    torch.testing.assert_close(
+        pred.variance, aleatoric + out["epistemic"] * model.target_scale**2
+    )
+    # A window far from the training features: the novelty term dominates.
+    far = {k: v * 8.0 for k, v in batch.items() if k != "y"}
+    model.novelty.gain.fill_(max(meta["gain"], 1e-2))
+    assert model(far)["epistemic"][:, 0].mean() > 3 * model(batch)["epistemic"][:, 0].mean()
+    # One novelty per window, for all its steps.
+    torch.testing.assert_close(out["epistemic"], out["epistemic"][:, :1].expand(-1, 6))
+
+
+def test_fresh_sampling_draws_new_windows_each_epoch_and_weights_rare_bins():
+    train_ds, _, _ = _data()
+    pool = full_window_pool(train_ds)
+    assert len(pool) > 3 * len(train_ds)
+    # The pool holds the strided windows too (stride 4 keeps every 4th start).
+    np.testing.assert_array_equal(pool.starts[::4][: len(train_ds)], train_ds.starts)
+    w = regime_weights(pool, 0.5)
+    assert w.mean().item() == pytest.approx(1.0)
+    torch.testing.assert_close(regime_weights(pool, 0.0), torch.ones(len(pool), dtype=w.dtype))
+    n = len(train_ds)
+    epochs = [epoch_order(n, 0, e, w) for e in range(2)]
+    for order in epochs:
+        assert len(order) == n and len(set(order.tolist())) == n  # no repeats within one
+        assert int(order.max()) < len(pool)
+    overlap = len(set(epochs[0].tolist()) & set(epochs[1].tolist()))
+    assert overlap < 0.6 * n  # mostly new windows
+    torch.testing.assert_close(epoch_order(n, 0, 1, w), epochs[1])  # seeded
+    fixed = epoch_order(n, 0, 0)
+    assert sorted(fixed.tolist()) == list(range(n))
+
+
+def test_rare_regime_weights_follow_the_bin_counts():
+    # 900 windows at 25 m/s and |β| 0.5°, 100 at 3 m/s and 5°: w ∝ n_bin^-0.5, mean 1,
+    # i.e. 25/30 and 25/10 (the rare bin three times as likely per window).
+    n, length = 1000, 4
+    inputs = np.zeros((n, N_INPUTS), dtype=np.float32)
+    target = np.zeros(n, dtype=np.float32)
+    inputs[:900, I_SPEEDOMETER], target[:900] = 25.0, np.radians(0.5)
+    inputs[900:, I_SPEEDOMETER], target[900:] = 3.0, -np.radians(5.0)
+    norm = Normalizer(np.zeros(N_INPUTS), np.ones(N_INPUTS), 0.0, 1.0)
+    pool = SimpleNamespace(inputs=inputs, target=target, normalizer=norm,
+                           encoder_length=length, starts=np.arange(n) - (length - 1))  # fmt: skip
+    w = regime_weights(pool, 0.5).numpy()
+    np.testing.assert_allclose(w[:900], 25 / 30)
+    np.testing.assert_allclose(w[900:], 25 / 10)
+    draws = torch.cat([epoch_order(200, 0, e, torch.from_numpy(w)) for e in range(10)])
+    assert (draws >= 900).double().mean() > 0.2  # uniform draws would give 0.1
+
+
+def test_fresh_sampling_and_warm_start_train_and_resume_exactly(tmp_path):
+    train_ds, val_ds, norm = _data()
+    cfg = make_config("informer_star", "compact", **TINY)
+    kw = {"batch_size": 32, "progress": False, "window_sampling": "fresh",
+          "rare_weight": 0.5, "point_warmup_epochs": 1}  # fmt: skip
+    straight = train("informer_star", cfg, train_ds, val_ds, normalizer=norm,
+                     out_dir=tmp_path / "a", config=TrainConfig(epochs=2, **kw))  # fmt: skip
+    train("informer_star", cfg, train_ds, val_ds, normalizer=norm,
+          out_dir=tmp_path / "b", config=TrainConfig(epochs=1, **kw))  # fmt: skip
+    resumed = train("informer_star", cfg, train_ds, val_ds, normalizer=norm,
+                    out_dir=tmp_path / "b", config=TrainConfig(epochs=2, **kw),
+                    resume=True)  # fmt: skip
+    assert straight.history[0]["steps"] == -(-len(train_ds) // 32)
+    for key, value in straight.final_state.items():
+        torch.testing.assert_close(resumed.final_state[key], value, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+def test_onnx_and_trace_give_the_same_delta_with_novelty_and_mirror(mirror):
+    ort = pytest.importorskip("onnxruntime")
+    from uahl.sensor.backends import TorchBackend, example_window, si_module
+    from uahl.sensor.onnx_export import _export
+
+    train_ds, _, norm = _data()
+    torch.manual_seed(1)
+    cfg = make_config("informer_star", "compact", mirror=mirror, **TINY)
+    model = build_model("informer_star", cfg)
+    model.set_target_scaling(0.003, 0.02)
+    if mirror:
+        model.set_input_scaling(norm.input_mean, norm.input_std)
+    novelty.calibrate(model, train_ds, train_ds)
+    core = model.inner if mirror else model
+    core.novelty.gain.fill_(0.5)  # an active term whatever the calibration chose
+    model.eval()
+    batch = train_ds.get_batch(np.arange(0, 60, 7))
+    want = model.predict(batch)
+    assert (want.variance > want.sigma**2 * 1.0001).all()  # the epistemic part is there
+    data = _export(si_module(model), example_window(model.window), ("x_enc", "x_dec"),
+                   ("beta", "variance"))  # fmt: skip
+    session = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
+    traced = TorchBackend(model)
+    for i in range(len(batch["x_enc"])):
+        x_enc, x_dec = batch["x_enc"][i].numpy(), batch["x_dec"][i].numpy()
+        beta, var = session.run(None, {"x_enc": x_enc[None], "x_dec": x_dec[None]})
+        np.testing.assert_allclose(beta[0], want.beta[i].numpy(), rtol=1e-4, atol=1e-7)
+        np.testing.assert_allclose(var[0], want.variance[i].numpy(), rtol=1e-4)
+        t_beta, t_var = traced(x_enc, x_dec)
+        np.testing.assert_allclose(t_var, want.variance[i].numpy(), rtol=1e-5)
+        np.testing.assert_allclose(t_beta, want.beta[i].numpy(), rtol=1e-5, atol=1e-8)
