@@ -357,8 +357,7 @@ def test_paper_preset_size_and_compact_preset_changes_only_width():
         0.05,
     )
     differing = {f for f in paper.to_dict() if paper.to_dict()[f] != compact.to_dict()[f]}
-    # compact: narrower, and δ_ml with the epistemic novelty term (docs/ml.md)
-    assert differing == {"d_model", "n_heads", "d_ff", "epistemic"}
+    assert differing == {"d_model", "n_heads", "d_ff"}
     n_params = sum(p.numel() for p in Informer(paper).parameters())
     assert 11.2e6 < n_params < 11.4e6  # the official model has 11.33 M (two embeddings)
     with pytest.raises(ValueError, match="n_heads"):

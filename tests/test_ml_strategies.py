@@ -115,7 +115,7 @@ def test_mirror_model_round_trips_through_a_checkpoint(tmp_path):
 
 def test_novelty_is_zero_at_the_mean_and_grows_with_the_distance():
     nov = novelty.Novelty(3)
-    nov.precision.copy_(torch.diag(torch.tensor([1.0, 4.0, 0.25])))
+    nov.whitening.copy_(torch.diag(torch.tensor([1.0, 2.0, 0.5])))  # Σ⁻¹ = diag(1, 4, 1/4)
     nov.threshold.fill_(2.0)
     nov.gain.fill_(0.5)
     h = torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 6.0]])
@@ -143,8 +143,7 @@ def test_choose_gain_widens_where_errors_exceed_the_head_spread():
 
 def test_training_calibrates_the_novelty_and_delta_includes_it(tmp_path):
     train_ds, val_ds, norm = _data()
-    cfg = make_config("informer_star", "compact", **TINY)
-    assert cfg.epistemic == "mahalanobis"
+    cfg = make_config("informer_star", "compact", epistemic="mahalanobis", **TINY)
     tc = TrainConfig(epochs=1, batch_size=32, learning_rate=1e-3, progress=False)
     train("informer_star", cfg, train_ds, val_ds, normalizer=norm, out_dir=tmp_path, config=tc)
     meta = json.loads((tmp_path / ckpt.CONFIG_FILE).read_text())["metadata"]["epistemic"]
@@ -231,7 +230,7 @@ def test_onnx_and_trace_give_the_same_delta_with_novelty_and_mirror(mirror):
 
     train_ds, _, norm = _data()
     torch.manual_seed(1)
-    cfg = make_config("informer_star", "compact", mirror=mirror, **TINY)
+    cfg = make_config("informer_star", "compact", mirror=mirror, epistemic="mahalanobis", **TINY)
     model = build_model("informer_star", cfg)
     model.set_target_scaling(0.003, 0.02)
     if mirror:

@@ -21,7 +21,7 @@ from uahl.ml.decoder import Decoder
 from uahl.ml.embedding import DataEmbedding
 from uahl.ml.encoder import Encoder
 from uahl.ml.interface import OUTPUT_KINDS, Horizon, OutputKind, SideslipModel, WindowSpec
-from uahl.ml.novelty import Novelty
+from uahl.ml.novelty import N_NOVELTY_FEATURES, Novelty, novelty_features
 from uahl.ml.student_t import StudentTHead
 
 
@@ -80,11 +80,10 @@ class InformerConfig(WindowSpec):
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> InformerConfig:
-        """``paper`` (the defaults) or ``compact`` (d = 64, H = 4, d_ff = 256 for CPU, and
-        the epistemic novelty term in δ_ml: docs/ml.md, "Epistemic uncertainty")."""
+        """``paper`` (the defaults) or ``compact`` (d = 64, H = 4, d_ff = 256 for CPU)."""
         presets: dict[str, dict[str, Any]] = {
             "paper": {},
-            "compact": {"d_model": 64, "n_heads": 4, "d_ff": 256, "epistemic": "mahalanobis"},
+            "compact": {"d_model": 64, "n_heads": 4, "d_ff": 256},
         }
         if name not in presets:
             raise ConfigError(f"unknown preset {name!r}; known: {', '.join(presets)}")
@@ -122,7 +121,7 @@ class Informer(SideslipModel):
         else:
             self.head = nn.Linear(config.d_model, 1)
         with_novelty = config.epistemic == "mahalanobis" and config.output == "student_t"
-        self.novelty = Novelty(config.d_model) if with_novelty else None
+        self.novelty = Novelty(N_NOVELTY_FEATURES) if with_novelty else None
 
     def set_key_generator(self, generator: torch.Generator | None) -> None:
         """Generator of the training key samples of every ProbSparse layer (None: global)."""
@@ -147,7 +146,7 @@ class Informer(SideslipModel):
             return {"mu": self.head(h).squeeze(-1)}
         out = self.head(h)
         if self.novelty is not None:
-            # The window's novelty: the features at t = L (where it was calibrated) for
-            # every step; the forecast rows' features sit elsewhere in feature space.
-            out["epistemic"] = self.novelty(h[:, :1]).expand_as(out["mu"])
+            # One novelty per window, for every step (uahl.ml.novelty).
+            score = self.novelty(novelty_features(batch["x_enc"]))
+            out["epistemic"] = score[:, None].expand_as(out["mu"])
         return out

@@ -1,13 +1,15 @@
-"""An epistemic term in δ_ml: the novelty of a window in the model's own feature space.
+"""An epistemic term in δ_ml: the novelty of a window against the training windows.
 
 The Student-t head gives the aleatoric spread the model learned on its training
 distribution; it says nothing about a window unlike any it was trained on (another
-car, a real recording). Here the features h the head reads (the decoder's output at
-each step) are compared with the training windows' features by a Mahalanobis distance
+car, a real recording). Here each window is summarised by the mean and the standard
+deviation of its 9 normalised inputs over the encoder window (18 numbers, float64) and
+compared with the training windows by a Mahalanobis distance
 
-    d²(h) = (h − m)ᵀ P (h − m),        m, P = Σ⁻¹ of the training features,
+    d²(h) = (h − m)ᵀ Σ⁻¹ (h − m) = ‖W (h − m)‖²,   Σ = C Cᵀ, W = C⁻¹,
 
-and mapped to an added variance (normalised target units)
+m and Σ of the training windows' summaries (a sum of squares of whitened values), and
+mapped to an added variance (normalised target units)
 
     v_epi = g · max(d²/q − 1, 0),      q = the training windows' 95th percentile of d²,
 
@@ -16,7 +18,9 @@ The gain g is chosen on the validation windows (held-out scenarios): the value o
 log grid (0 included) with the smallest Student-t NLL of the widened predictive
 distribution. Everything lives in buffers (saved with the weights as safetensors) and
 is plain tensor arithmetic, so batch prediction, the streaming sensor and the ONNX
-export compute the same δ_ml = min(ν/(ν−2)·σ² + v_epi·scale², 1 deg²).
+export compute the same δ_ml = min(ν/(ν−2)·σ² + v_epi·scale², 1 deg²). The network's
+own features (the decoder's output) were tried first: their float32 round-off between a
+window alone and a batch, amplified by the score, moved δ_ml by up to 1e-4.
 """
 
 from __future__ import annotations
@@ -29,32 +33,54 @@ import torch
 from torch import Tensor, nn
 
 from uahl.ml.student_t import student_t_nll
+from uahl.signals import N_INPUTS
+
+N_NOVELTY_FEATURES = 2 * N_INPUTS
+
+
+def novelty_features(x_enc: Tensor) -> Tensor:
+    """Per window (N, 18), float64: mean and standard deviation of each normalised input
+    over the encoder window — reductions along time only, so a window alone and in a
+    batch give the same value to float64 round-off (the network's float32 features do
+    not: their round-off, amplified by the score, moved δ_ml by 1e-4 between the
+    streaming sensor and batch prediction)."""
+    x = x_enc.double()
+    return torch.cat([x.mean(dim=1), x.std(dim=1, correction=0)], dim=-1)
+
 
 THRESHOLD_QUANTILE = 0.95
 FEATURE_WINDOWS = 8192
 """At most this many training windows (evenly spaced) for m and Σ."""
-SHRINKAGE = 1e-3
-"""Σ + shrinkage · tr(Σ)/d · I before the inverse (features can be nearly collinear)."""
-GAIN_GRID = (0.0, *np.logspace(-3, 2, 31).tolist())
+SHRINKAGE = 0.1
+"""Σ + shrinkage · tr(Σ)/d · I before the factorisation: features can be nearly
+collinear, and the directions of tiny variance would amplify float32 round-off of h
+(a window alone vs. in a batch) into the score; 0.1 bounds W's condition number by
+√(1 + d/0.1) and kept the streaming sensor equal to batch prediction within 1e-5."""
+GAIN_GRID = (0.0, *np.logspace(-4, 1, 31).tolist())
+"""Candidate gains g (normalised target variance per unit of excess): at g = 10 a window
+at d² = 2q gets √10 target standard deviations more, far past the 1 deg² clip of δ_ml;
+larger gains only amplify round-off of the features."""
 
 
 class Novelty(nn.Module):
     """h (..., d) → v_epi (...), zero until :func:`calibrate` has run (gain 0)."""
 
-    def __init__(self, d_model: int) -> None:
+    def __init__(self, n_features: int) -> None:
         super().__init__()
-        self.register_buffer("mean", torch.zeros(d_model))
-        self.register_buffer("precision", torch.eye(d_model))
-        self.register_buffer("threshold", torch.ones(()))
-        self.register_buffer("gain", torch.zeros(()))
+        # float64: the score's inputs are exact, keep the score so too.
+        self.register_buffer("mean", torch.zeros(n_features, dtype=torch.float64))
+        self.register_buffer("whitening", torch.eye(n_features, dtype=torch.float64))
+        self.register_buffer("threshold", torch.ones((), dtype=torch.float64))
+        self.register_buffer("gain", torch.zeros((), dtype=torch.float64))
 
     def distance2(self, h: Tensor) -> Tensor:
-        diff = h - self.mean
-        return ((diff @ self.precision) * diff).sum(dim=-1)
+        # float64 for the score itself: only the features' own round-off remains.
+        z = (h.double() - self.mean) @ self.whitening.T
+        return (z * z).sum(dim=-1)
 
     def forward(self, h: Tensor) -> Tensor:
         excess = torch.relu(self.distance2(h) / self.threshold - 1.0)
-        return self.gain * excess
+        return (self.gain * excess).float()
 
 
 def _core(model: nn.Module) -> nn.Module:
@@ -66,16 +92,15 @@ def _core(model: nn.Module) -> nn.Module:
 
 
 def _features_at_l(model: nn.Module, data: Any, indices: np.ndarray, batch_size: int) -> Tensor:
-    """Head features at t = L (N, d) of the windows ``indices``; with a mirror wrapper
-    the mirrored windows' features too (2N, d): both are the training distribution."""
+    """Novelty features (N, 18) of the windows ``indices``; with a mirror wrapper the
+    mirrored windows' too (2N, 18): both are the training distribution."""
     core = _core(model)
     feats = []
-    with torch.inference_mode():
-        for chunk in np.array_split(indices, max(1, math.ceil(len(indices) / batch_size))):
-            batch = data.get_batch(chunk)
-            feats.append(core.features(batch, horizon="L")[:, 0])
-            if core is not model:
-                feats.append(core.features(model.mirror_batch(batch), horizon="L")[:, 0])
+    for chunk in np.array_split(indices, max(1, math.ceil(len(indices) / batch_size))):
+        batch = data.get_batch(chunk)
+        feats.append(novelty_features(batch["x_enc"]))
+        if core is not model:
+            feats.append(novelty_features(model.mirror_batch(batch)["x_enc"]))
     return torch.cat(feats).double()
 
 
@@ -86,11 +111,11 @@ def _fit_distribution(model: nn.Module, feats: Tensor) -> None:
     cov = centred.T @ centred / max(len(feats) - 1, 1)
     d = cov.shape[0]
     cov = cov + SHRINKAGE * torch.trace(cov) / d * torch.eye(d, dtype=cov.dtype)
-    precision = torch.linalg.inv(cov)
-    novelty.mean.copy_(mean.float())
-    novelty.precision.copy_(((precision + precision.T) / 2).float())
-    d2 = novelty.distance2(feats.float())
-    novelty.threshold.copy_(torch.quantile(d2.double(), THRESHOLD_QUANTILE).float())
+    whitening = torch.linalg.inv(torch.linalg.cholesky(cov))
+    novelty.mean.copy_(mean)
+    novelty.whitening.copy_(whitening)
+    d2 = novelty.distance2(feats)
+    novelty.threshold.copy_(torch.quantile(d2, THRESHOLD_QUANTILE))
 
 
 def _validation_outputs(model: nn.Module, data: Any, batch_size: int) -> dict[str, Tensor]:
@@ -127,7 +152,7 @@ def choose_gain(outputs: dict[str, Tensor]) -> tuple[float, dict[str, float]]:
 def calibrate(
     model: nn.Module, train_data: Any, val_data: Any, *, batch_size: int = 1024
 ) -> dict[str, float]:
-    """Fit m, P, q on the training windows and g on the validation windows, in place;
+    """Fit m, W, q on the training windows and g on the validation windows, in place;
     returns what was chosen (for the checkpoint's metadata)."""
     was_training = model.training
     model.eval()
