@@ -126,10 +126,10 @@ class TrainConfig(Config):
         """``paper``: the model config's lr/batch/epochs on every window. ``compact``:
         every 50th training window (20th validation window), at most 5 epochs, patience 2,
         lr at least 1e-3 — a few minutes per model on one CPU core for the 5 h default
-        benchmark — with ``fresh`` window draws each epoch (the same number of windows
-        and steps as the stride gives; docs/ml.md, "Training strategies"). The paper's
-        lr 1e-4 is for its 20 epochs on every window; within a CPU budget it barely moves
-        Informer* (docs/ml.md, "Training budget and loss")."""
+        benchmark. The paper's lr 1e-4 is for its 20 epochs on every window; within a CPU
+        budget it barely moves Informer* (docs/ml.md, "Training budget and loss"). Fresh
+        window draws per epoch did not help at the demo budget (docs/ml.md, "Training
+        strategies"), so the compact preset keeps the fixed windows."""
         base = {
             "learning_rate": getattr(model_config, "learning_rate", 1e-4),
             "batch_size": getattr(model_config, "batch_size", 128),
@@ -144,7 +144,6 @@ class TrainConfig(Config):
                 "patience": 2,
                 "train_stride": 50,
                 "val_stride": 20,
-                "window_sampling": "fresh",
             }
         else:
             raise ConfigError(f"unknown preset {name!r}; known: paper, compact")
