@@ -177,7 +177,7 @@ def test_uahl_stream_answers_every_stdin_row(sensor_dir):
     assert result.exit_code == 0, result.output
     out = list(csv.reader(io.StringIO(result.output)))
     assert tuple(out[0]) == ROW_COLUMNS and len(out) == 151
-    assert "INVALID_VALUE" in out[120][ROW_COLUMNS.index("flags")]
+    assert "yaw_rate_nan" in out[120][ROW_COLUMNS.index("flags")].split("|")
     assert np.all(np.isfinite([float(r[ROW_COLUMNS.index("beta_deg")]) for r in out[1:]]))
     rec = read_recording(folder / "OBD_Sample.csv")
     inputs = rec.inputs[:150].copy()

@@ -41,6 +41,7 @@ from uahl.signals import (
     I_WHEEL_RR,
     I_WHEELS,
     I_YAW_RATE,
+    INPUT_KEYS,
     N_INPUTS,
 )
 
@@ -88,6 +89,40 @@ class Flag(enum.IntFlag):
 
 #: Flags that are about the data, i.e. make a tick not clean.
 FAULT_FLAGS = Flag(~0) & ~(Flag.ML_FORECAST)
+
+#: A flag's name in :func:`flag_names` where it is not its own name in lower case.
+FLAG_LABELS = {Flag.MISSING_TICK: "gap"}
+#: Flags that a channel's own label (``"yaw_rate_nan"``) replaces when it is known.
+CHANNEL_FLAGS = Flag.INVALID_VALUE | Flag.SPIKE | Flag.STUCK | Flag.WHEEL_FAULT
+_EVENTS = (Flag.MISSING_TICK, Flag.GAP_FILLED, Flag.RESTART, Flag.OUT_OF_ORDER, Flag.DUPLICATE,
+           Flag.LATE, Flag.STALE_CHANNEL)  # fmt: skip
+_CHANNEL_FAULTS = (Flag.INVALID_VALUE, Flag.SPIKE, Flag.STUCK, Flag.WHEEL_FAULT)
+_STATES = (Flag.STANDSTILL, Flag.REVERSING, Flag.COLD_START, Flag.ML_FORECAST, Flag.ML_FALLBACK,
+           Flag.FUSION_FALLBACK, Flag.RAISED_UNCERTAINTY)  # fmt: skip
+_NAME_CACHE: dict[tuple[int, tuple[str, ...]], str] = {}
+
+
+def flag_label(flag: Flag) -> str:
+    return FLAG_LABELS.get(flag) or str(flag.name).lower()
+
+
+def flag_names(flags: int, faults: tuple[str, ...] = ()) -> str:
+    """The flags of a tick as names joined by ``|``, in the order: what happened to the
+    tick (``gap``, ``restart`` ...), the faulty channels (``yaw_rate_nan``,
+    ``wheel_speed_rl_stuck``; the bare flag where no channel is named), the motion and
+    model states, the consequences (``ml_fallback``, ``raised_uncertainty``); ``"ok"``
+    for a clean tick. ``faults``: the channel labels (:attr:`InputGuard.faults`)."""
+    key = (int(flags), tuple(faults))
+    name = _NAME_CACHE.get(key)
+    if name is None:
+        f = Flag(key[0])
+        parts = [flag_label(e) for e in _EVENTS if e in f]
+        parts += key[1] or [flag_label(e) for e in _CHANNEL_FAULTS if e in f]
+        parts += [flag_label(e) for e in _STATES if e in f]
+        name = "|".join(parts) or "ok"
+        if len(_NAME_CACHE) < 4096:
+            _NAME_CACHE[key] = name
+    return name
 
 _DEG = signals.DEG
 # Largest physical change per 20 ms tick, SI, in channel order: speedometer (50 m/s²),
@@ -155,6 +190,9 @@ _PARTNER = {I_WHEEL_FL: I_WHEEL_FR, I_WHEEL_FR: I_WHEEL_FL, I_WHEEL_RL: I_WHEEL_
 _LOW = tuple(c.plausible_si[0] for c in signals.INPUT_CHANNELS)
 _HIGH = tuple(c.plausible_si[1] for c in signals.INPUT_CHANNELS)
 _CHANNELS = range(N_INPUTS)
+_NO_BAD = [False] * N_INPUTS
+_INVALID, _SPIKE, _STUCK, _WHEEL = (int(f) for f in (Flag.INVALID_VALUE, Flag.SPIKE, Flag.STUCK,
+                                                    Flag.WHEEL_FAULT))  # fmt: skip
 
 
 class InputGuard:
@@ -170,12 +208,18 @@ class InputGuard:
         self._l = params.wheelbase
         self._slew = tuple(float(v) for v in self.config.slew_per_tick)
         self._stuck_range = tuple(float(v) for v in self.config.stuck_reference_range)
+        self._dropout_abs = float(self.config.wheel_dropout_abs)
+        self._dropout_rel = float(self.config.wheel_dropout_rel)
+        # Channels that can be stuck: a finite reference range (brake: never).
+        self._stuck_channels = tuple(i for i in _CHANNELS if math.isfinite(self._stuck_range[i]))
+        self._stuck_mask = [i in self._stuck_channels for i in _CHANNELS]
         self.reset()
 
     def reset(self) -> None:
         n = N_INPUTS
         self.last_good: list[float] | None = None
-        self._last_raw = [math.nan] * n
+        self._last_raw: tuple[float, ...] | list[float] = (math.nan,) * n
+        self._prev_seen: tuple[float, ...] = (math.nan,) * n
         self._spike_count = [0] * n
         self._spike_level = [math.nan] * n
         self._same_count = [0] * n
@@ -183,6 +227,9 @@ class InputGuard:
         self._ref_max = [-math.inf] * n
         self.stuck = [False] * n
         self._since = [1] * n  # ticks since the channel's last trusted value
+        self.faults: tuple[str, ...] = ()
+        """What the last :meth:`check` found, ``"<channel>_<fault>"`` (nan, implausible,
+        spike, dropout, stuck); empty for a clean row."""
 
     # ------------------------------------------------------------------ references
     def _references(self, x: list[float]) -> list[float]:
@@ -219,35 +266,53 @@ class InputGuard:
         return 0.0 if self.last_good is None else self.last_good[i]
 
     # ------------------------------------------------------------------ one row
-    def check(self, raw, ticks: int = 1) -> tuple[list[float], Flag, bool]:
-        """(finite repaired row, flags, row_is_bad) for one raw SI row of 9 values.
+    def check(self, raw, ticks: int = 1) -> tuple[list[float], int, bool]:
+        """(finite repaired row, :class:`Flag` bits as an int, row_is_bad) for one raw SI
+        row of 9 values; :attr:`faults` names what was found (``"yaw_rate_nan"`` ...).
 
         ``ticks``: ticks since the previous row (> 1 after a gap: the slew limits scale).
+        Written for the per-tick cost (plain floats and ints, one pass per detector, no
+        enum arithmetic); :meth:`_check_slow` keeps the general path for rows with faults.
         """
         if ticks > 1:
             self._since = [k + ticks - 1 for k in self._since]
         x = [float(v) for v in raw]
-        flags = Flag.OK
         # NaN fails the comparison too
         invalid = [not (lo <= v <= hi) for v, lo, hi in zip(x, _LOW, _HIGH, strict=True)]
-        if any(invalid):
-            flags |= Flag.INVALID_VALUE
         spikes = self._spikes(x, invalid)
-        if any(spikes):
-            flags |= Flag.SPIKE
+        if True in invalid or True in spikes or not self._wheels_agree(x):
+            return self._check_slow(x, invalid, spikes)
+        self._update_stuck(x, _NO_BAD)
+        if True in self.stuck:
+            return self._check_slow(x, invalid, spikes, stuck_done=True)
+        self._since = [1] * N_INPUTS
+        self.faults = ()
+        self.last_good = x
+        return x, 0, False
+
+    def _check_slow(self, x: list[float], invalid: list[bool], spikes: list[bool],
+                    stuck_done: bool = False) -> tuple[list[float], int, bool]:  # fmt: skip
+        """The row with a fault (or a wheel to look at closely): detect, name, substitute."""
+        flags = 0
+        if True in invalid:
+            flags |= _INVALID
+        if True in spikes:
+            flags |= _SPIKE
         bad = [a or b for a, b in zip(invalid, spikes, strict=True)]
         wheel_bad = self._wheel_dropouts(x, bad)
         if wheel_bad:
-            flags |= Flag.WHEEL_FAULT
+            flags |= _WHEEL
             for i in wheel_bad:
                 bad[i] = True
-        self._update_stuck(x, bad)
-        if any(self.stuck):
-            flags |= Flag.STUCK
+        if not stuck_done:
+            self._update_stuck(x, bad)
+        if True in self.stuck:
+            flags |= _STUCK
             bad = [a or b for a, b in zip(bad, self.stuck, strict=True)]
         # A spike keeps its limit (it is being rejected); a missing value widens it.
         self._since = [k + 1 if b else 1 for k, b in zip(self._since, invalid, strict=True)]
-        any_bad = any(bad)
+        any_bad = True in bad
+        self.faults = self._names(x, invalid, spikes, wheel_bad) if any_bad else ()
         if any_bad:
             for i in _CHANNELS:
                 if bad[i]:
@@ -256,6 +321,36 @@ class InputGuard:
         self.last_good = x
         return x, flags, any_bad
 
+    def _names(self, x: list[float], invalid: list[bool], spikes: list[bool],
+               wheel_bad: list[int]) -> tuple[str, ...]:  # fmt: skip
+        """``"<channel>_<fault>"`` for each channel found bad on this row (raw values)."""
+        out = []
+        for i in _CHANNELS:
+            key = INPUT_KEYS[i]
+            if invalid[i]:
+                out.append(f"{key}_nan" if math.isnan(x[i]) else f"{key}_implausible")
+            elif spikes[i]:
+                out.append(f"{key}_spike")
+            elif i in wheel_bad:
+                out.append(f"{key}_dropout")
+            elif self.stuck[i]:
+                out.append(f"{key}_stuck")
+        return tuple(out)
+
+    def _wheels_agree(self, x: list[float]) -> bool:
+        """No wheel far from the median of the other three (all four valid): the fast
+        form of :meth:`_wheel_dropouts` (the median of three others is the second or the
+        third of the four sorted values)."""
+        w = [x[i] for i in I_WHEELS]
+        s = sorted(w)
+        lo, hi = s[1], s[2]
+        a, r = self._dropout_abs, self._dropout_rel
+        for v in w:
+            med = hi if v <= lo else lo
+            if abs(v - med) > a + r * abs(med):
+                return False
+        return True
+
     def hold(self) -> list[float]:
         """A tick without a sample: the last good row again (every channel untrusted)."""
         self._since = [k + 1 for k in self._since]
@@ -263,10 +358,15 @@ class InputGuard:
 
     def _spikes(self, x: list[float], invalid: list[bool]) -> list[bool]:
         """Jumps beyond the slew limit from the last good value, until confirmed."""
-        out = [False] * N_INPUTS
         g = self.last_good
         if g is None:
-            return out
+            return _NO_BAD
+        jumps = [abs(a - b) > s * k for a, b, s, k in zip(x, g, self._slew, self._since,
+                                                           strict=True)]  # fmt: skip
+        if True not in jumps:  # the usual row: no channel jumped (NaN does not compare)
+            self._spike_count = [0] * N_INPUTS
+            return _NO_BAD
+        out = [False] * N_INPUTS
         confirm = self.config.spike_confirm_ticks
         for i in _CHANNELS:
             limit = self._slew[i] * self._since[i]  # a longer gap allows a larger change
@@ -298,35 +398,63 @@ class InputGuard:
         return out
 
     def _update_stuck(self, x: list[float], bad: list[bool]) -> None:
-        """Exactly repeated values while the channel's reference moves → stuck."""
-        g = self.last_good
-        seen = [g[i] if (bad[i] and g is not None) else (0.0 if bad[i] else x[i])
-                for i in _CHANNELS]  # fmt: skip
+        """Exactly repeated values while the channel's reference moves → stuck.
+
+        The reference range of a run of repeats starts at the reference of the row before
+        the first repeat; it is computed only when a run starts (exact floats rarely
+        repeat, so most rows compute no reference at all)."""
+        last = self._last_raw
+        if bad is _NO_BAD:
+            seen = tuple(x)
+            same = [a == b and m for a, b, m in zip(x, last, self._stuck_mask, strict=True)]
+            self._last_raw = seen
+        else:
+            g = self.last_good
+            seen = tuple(g[i] if (bad[i] and g is not None) else (0.0 if bad[i] else x[i])
+                         for i in _CHANNELS)  # fmt: skip
+            same = [not b and a == r and m
+                    for a, r, b, m in zip(x, last, bad, self._stuck_mask, strict=True)]  # fmt: skip
+            self._last_raw = tuple(r if b else a for a, r, b in zip(x, last, bad, strict=True))
+        prev, self._prev_seen = self._prev_seen, seen
+        if True not in same:
+            self._same_count = [0] * N_INPUTS
+            self.stuck = [False] * N_INPUTS
+            return
         ref = self._references(seen)
+        start = None
         need = self.config.stuck_ticks - 1
-        for i in _CHANNELS:
-            same = not bad[i] and x[i] == self._last_raw[i]
-            if not bad[i]:
-                self._last_raw[i] = x[i]
+        count, lo, hi = self._same_count, self._ref_min, self._ref_max
+        for i in self._stuck_channels:  # brake (infinite range): never stuck
+            if not same[i]:
+                count[i] = 0
+                self.stuck[i] = False
+                continue
+            if count[i] == 0:  # a run starts: its range starts at the previous reference
+                start = self._references(prev) if start is None else start
+                lo[i] = hi[i] = start[i]
             r = ref[i]
-            if same and r == r:  # r == r: not NaN
-                self._same_count[i] += 1
-                self._ref_min[i] = min(self._ref_min[i], r)
-                self._ref_max[i] = max(self._ref_max[i], r)
+            count[i] += 1
+            if r == r:  # r == r: not NaN
+                lo[i] = min(lo[i], r)
+                hi[i] = max(hi[i], r)
             else:
-                self._same_count[i] = 0 if not same else self._same_count[i] + 1
-                self._ref_min[i] = self._ref_max[i] = r
-            self.stuck[i] = (
-                self._same_count[i] >= need
-                and self._ref_max[i] - self._ref_min[i] > self._stuck_range[i]
-            )
+                lo[i] = hi[i] = r
+            self.stuck[i] = count[i] >= need and hi[i] - lo[i] > self._stuck_range[i]
 
 
 def motion_state(x, config: FaultConfig) -> Flag:
     """STANDSTILL / REVERSING from a repaired row (wheel speeds and speedometer)."""
+    return Flag(motion_bits(x, config))
+
+
+_REVERSING, _STANDSTILL = int(Flag.REVERSING), int(Flag.STANDSTILL)
+
+
+def motion_bits(x, config: FaultConfig) -> int:
+    """:func:`motion_state` as an int (the sensor's per-tick path)."""
     v = 0.25 * (x[I_WHEEL_FL] + x[I_WHEEL_FR] + x[I_WHEEL_RL] + x[I_WHEEL_RR])
     if v < config.reverse_speed or x[I_SPEEDOMETER] < config.reverse_speed:
-        return Flag.REVERSING
+        return _REVERSING
     if abs(v) < config.standstill_speed:
-        return Flag.STANDSTILL
-    return Flag.OK
+        return _STANDSTILL
+    return 0

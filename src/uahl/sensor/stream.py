@@ -51,7 +51,14 @@ from uahl.ml.student_t import delta_ml
 from uahl.physics.vmm1 import Vmm1
 from uahl.sensor.backends import make_backend
 from uahl.sensor.bundle import load
-from uahl.sensor.faults import FAULT_FLAGS, FaultConfig, Flag, InputGuard, motion_state
+from uahl.sensor.faults import (
+    FAULT_FLAGS,
+    FaultConfig,
+    Flag,
+    InputGuard,
+    flag_names,
+    motion_bits,
+)
 from uahl.signals import DEG, INPUT_KEYS, N_INPUTS, SAMPLE_RATE_HZ
 
 Z90 = 1.6448536269514722  # standard normal 95 % quantile: a central 90 % interval
@@ -68,7 +75,8 @@ class Estimate:
     ``beta`` and ``variance`` are the sensor's answer (never NaN); ``beta_fused`` and
     ``variance_fused`` the fusion's own output (NaN when it did not run); ``components``
     the fusion inputs of this tick; ``ml_age`` the forecast step used (ticks since the ML
-    window closed, −1 without an ML value); ``flags`` the status bits.
+    window closed, −1 without an ML value); ``flags`` the status bits; ``faults`` the
+    channels behind them.
     """
 
     time: float
@@ -80,6 +88,8 @@ class Estimate:
     flags: Flag
     ml_age: int = -1
     fusion: str = ""
+    faults: tuple[str, ...] = ()
+    """The input faults of this tick by channel (``"yaw_rate_nan"``; :mod:`uahl.sensor.faults`)."""
 
     @property
     def std(self) -> float:
@@ -100,7 +110,8 @@ class Estimate:
         return not (self.flags & FAULT_FLAGS)
 
     def row(self) -> dict[str, Any]:
-        """File units for CSV output: degrees, deg², the flags as int and as names."""
+        """File units for CSV output: degrees, deg², the flags as int and as names
+        (:func:`uahl.sensor.faults.flag_names`: ``"gap|ml_fallback|raised_uncertainty"``)."""
         out: dict[str, Any] = {
             "time": self.time,
             "beta_deg": self.beta / DEG,
@@ -120,9 +131,16 @@ class Estimate:
                 out[f"{key}_deg2"] = value / DEG**2
         out["ml_age"] = self.ml_age
         out["status"] = int(self.flags)
-        out["flags"] = self.flags.names()
+        out["flags"] = flag_names(self.flags, self.faults)
         return out
 
+
+# Flag bits as ints for the per-tick path
+_RESTART, _MISSING_TICK, _GAP_FILLED, _ML_FORECAST, _COLD_START, _RAISED, _FUSION_FALLBACK = (
+    int(f) for f in (Flag.RESTART, Flag.MISSING_TICK, Flag.GAP_FILLED, Flag.ML_FORECAST,
+                     Flag.COLD_START, Flag.RAISED_UNCERTAINTY, Flag.FUSION_FALLBACK))  # fmt: skip
+_ML_FALLBACK, _REVERSING = int(Flag.ML_FALLBACK), int(Flag.REVERSING)
+_NOT_MOVING, _FAULT_BITS = int(Flag.STANDSTILL | Flag.REVERSING), int(FAULT_FLAGS)
 
 ROW_COLUMNS = tuple(
     Estimate(0.0, 0.0, 1.0, 0.0, 1.0, {}, Flag.OK).row().keys()
@@ -185,6 +203,7 @@ class VirtualSensor:
             self.fusion = row_predictor(record.estimator)
         self._mean = np.asarray(bundle.normalizer.input_mean, dtype=np.float64)
         self._std = np.asarray(bundle.normalizer.input_std, dtype=np.float64)
+        self._mean_list, self._std_list = self._mean.tolist(), self._std.tolist()
         self._vmm1 = Vmm1(bundle.params)
         self.reset()
 
@@ -223,6 +242,7 @@ class VirtualSensor:
         self._guard = InputGuard(self.bundle.params, self.faults)
         self._ring = np.zeros((2 * self.L, N_INPUTS), dtype=np.float32)
         self._bad = np.zeros(self.L, dtype=bool)
+        self._n_bad = 0  # == self._bad.sum(), kept per tick
         self._pos = 0
         self._filled = 0
         self._tick = -1
@@ -242,7 +262,13 @@ class VirtualSensor:
     @property
     def bad_rows(self) -> int:
         """Bad rows in the current ML window."""
-        return int(self._bad.sum())
+        return self._n_bad
+
+    def _mark_last_row_bad(self) -> None:
+        i = (self._pos - 1) % self.L
+        if not self._bad[i]:
+            self._bad[i] = True
+            self._n_bad += 1
 
     # ------------------------------------------------------------------ input parsing
     def _row_of(self, sample) -> tuple[np.ndarray, float | None]:
@@ -260,7 +286,7 @@ class VirtualSensor:
     def step(self, sample, t: float | None = None) -> Estimate:
         """One 50 Hz row: a mapping (canonical keys, optional ``time``), 9 SI values in
         Eq. 15 order, or ``None`` for a tick without a sample (the last inputs are held)."""
-        flags = Flag.OK
+        flags = 0  # Flag bits as an int until the Estimate (enum arithmetic costs per tick)
         if sample is not None:
             x, t_sample = self._row_of(sample)
             t = t_sample if t_sample is not None else t
@@ -278,7 +304,7 @@ class VirtualSensor:
                 return self._repeat(Flag.DUPLICATE, t)
             if ticks - 1 > self.faults.max_gap_ticks:
                 self._restart()
-                flags |= Flag.RESTART
+                flags |= _RESTART
                 ticks = 1
         elif not math.isfinite(t):
             t = 0.0
@@ -289,15 +315,19 @@ class VirtualSensor:
             self._t_grid = nominal + 0.05 * (t - nominal)
         if sample is None:
             row, bad = self._guard.hold(), True
-            flags |= Flag.MISSING_TICK
+            flags |= _MISSING_TICK
+            faults = ()
         else:
             row, guard_flags, bad = self._guard.check(x, ticks)
             flags |= guard_flags
+            faults = self._guard.faults
         if ticks > 1:
             self._fill_gap(row, ticks - 1)
-            flags |= Flag.GAP_FILLED
+            flags |= _GAP_FILLED
         self._t_last = t
-        return self._advance(t, row, bad, flags)
+        est = self._advance(t, row, bad, flags)
+        est.faults = faults
+        return est
 
     def _fill_gap(self, row: np.ndarray, n: int) -> None:
         """Bridge ``n`` missing ticks by linear interpolation (marked bad in the window)."""
@@ -337,25 +367,28 @@ class VirtualSensor:
         return comps
 
     def _push_window(self, row, bad: bool) -> None:
-        # (x − mean)/std in float64, then float32: the batch windows' arithmetic exactly
-        z = ((np.asarray(row, dtype=np.float64) - self._mean) / self._std).astype(np.float32)
+        # (x − mean)/std in float64, then float32 on assignment: the batch windows'
+        # arithmetic exactly (plain floats: cheaper than numpy for 9 values)
+        z = [(v - m) / sd for v, m, sd in zip(row, self._mean_list, self._std_list, strict=True)]
         i = self._pos
         self._ring[i] = z
         self._ring[i + self.L] = z
+        self._n_bad += bool(bad) - bool(self._bad[i])
         self._bad[i] = bad
         self._pos = (i + 1) % self.L
         self._filled += 1
 
-    def _advance(self, t: float, row, bad: bool, flags: Flag) -> Estimate:
+    def _advance(self, t: float, row, bad: bool, flags: int) -> Estimate:
         self._tick += 1
         comps = self._models(row)
         self._push_window(row, bad)
-        flags |= self._push_flags
-        self._push_flags = Flag.OK
-        motion = motion_state(row, self.faults)
+        if self._push_flags:
+            flags |= int(self._push_flags)
+            self._push_flags = Flag.OK
+        motion = motion_bits(row, self.faults)
         flags |= motion
-        if motion & Flag.REVERSING:
-            self._bad[(self._pos - 1) % self.L] = True
+        if motion & _REVERSING:
+            self._mark_last_row_bad()
         self._run_ml()
         ml = self._current_ml()
         age = -1 if ml is None else self._tick - ml.window_tick
@@ -366,33 +399,33 @@ class VirtualSensor:
                 comps["variance_ml"] = float(ml.variance[age])
                 comps["delta_ml"] = delta_ml(comps["variance_ml"])
             if age > 0:
-                flags |= Flag.ML_FORECAST
+                flags |= _ML_FORECAST
         if not self.window_full:
-            flags |= Flag.COLD_START
+            flags |= _COLD_START
         comps["speed"] = float(row[signals.I_SPEEDOMETER])
         ml_ok = (
             ml is not None
             and ml.bad_rows <= self.faults.max_bad_rows
             and math.isfinite(comps["beta_ml"])
-            and not (motion & (Flag.STANDSTILL | Flag.REVERSING))
+            and not (motion & _NOT_MOVING)
         )
         beta_f = var_f = math.nan
         if ml is not None and math.isfinite(comps["beta_ml"]):
             beta_f, var_f = self._fuse(comps)
         if ml_ok and math.isfinite(beta_f) and math.isfinite(var_f) and var_f >= 0:
             beta, var = beta_f, var_f
-            if flags & FAULT_FLAGS or ml.bad_rows or self.bad_rows:
+            if flags & _FAULT_BITS or ml.bad_rows or self._n_bad:
                 var *= self.faults.fault_inflation
-                flags |= Flag.RAISED_UNCERTAINTY
+                flags |= _RAISED
             else:
                 self._track_clean(var)
         else:
             if ml_ok:
-                flags |= Flag.FUSION_FALLBACK
+                flags |= _FUSION_FALLBACK
             beta, var = self._fallback(comps)
-            flags |= Flag.ML_FALLBACK | Flag.RAISED_UNCERTAINTY
+            flags |= _ML_FALLBACK | _RAISED
         del comps["speed"]
-        est = Estimate(t, beta, var, beta_f, var_f, comps, flags, age, self.fusion_name)
+        est = Estimate(t, beta, var, beta_f, var_f, comps, Flag(flags), age, self.fusion_name)
         self._last = est
         return est
 
@@ -416,9 +449,11 @@ class VirtualSensor:
 
     # ------------------------------------------------------------------ fusion, fallback
     def _fuse(self, comps: dict[str, float]) -> tuple[float, float]:
-        X = np.array([[comps[c] for c in self.columns]], dtype=np.float64)
-        if not np.all(np.isfinite(X)):
-            return math.nan, math.nan
+        values = [comps[c] for c in self.columns]
+        for v in values:  # plain floats: cheaper than np.isfinite on one row
+            if not math.isfinite(v):
+                return math.nan, math.nan
+        X = np.array([values], dtype=np.float64)
         with np.errstate(all="ignore"):
             beta, var = self.fusion.predict(X, return_var=True)
         return float(np.asarray(beta).reshape(-1)[0]), float(np.asarray(var).reshape(-1)[0])
