@@ -124,6 +124,7 @@ def flag_names(flags: int, faults: tuple[str, ...] = ()) -> str:
             _NAME_CACHE[key] = name
     return name
 
+
 _DEG = signals.DEG
 # Largest physical change per 20 ms tick, SI, in channel order: speedometer (50 m/s²),
 # steering wheel (1500 deg/s, a fast human), yaw rate (10 rad/s²), lateral acceleration
