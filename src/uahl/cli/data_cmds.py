@@ -27,10 +27,17 @@ def data() -> None:
 
 @data.command("inspect")
 @click.argument("file", type=click.Path(path_type=Path))
+@click.option("--sensor", "sensor_dir", type=click.Path(exists=True, file_okay=False,
+              path_type=Path), default=None,
+              help="A sensor folder: also test each channel against the range it was "
+                   "trained on.")  # fmt: skip
 @vehicle_log_options
-def inspect_cmd(file: Path, channel_map: Path | None, dbc: Path | None, gaps: str) -> None:
+def inspect_cmd(file: Path, sensor_dir: Path | None, channel_map: Path | None, dbc: Path | None,
+                gaps: str) -> None:  # fmt: skip
     """Print duration, rate, channel ranges, gaps and problems of FILE.
 
+    Names a channel that cannot be the signal a sensor was trained on (constant, only two
+    values such as a brake switch, with --sensor: far outside its training range).
     On a dataset folder: its Table 2 condition shares and its envelope (steering, β,
     a_y, yaw rate, speed) next to ReV-StED's.
     Exits with status 2 and a one-line error when the file would not load as it is.
@@ -45,7 +52,12 @@ def inspect_cmd(file: Path, channel_map: Path | None, dbc: Path | None, gaps: st
         return
     if channel_map is not None or is_vehicle_log(file):  # docs/vehicle-logs.md
         return inspect_vehicle_log(file, channel_map, dbc, gaps)
-    report = inspect_file(file)
+    normalizer = None
+    if sensor_dir is not None:
+        from uahl.data.windows import Normalizer
+
+        normalizer = Normalizer.load(sensor_dir / "ml" / "normalizer.json")
+    report = inspect_file(file, normalizer=normalizer)
     click.echo(report.to_text())
     if report.error is not None:
         raise report.error

@@ -69,7 +69,12 @@ def _line(row: dict, time_digits: int = 4) -> list[str]:
     "out_file",
     required=True,
     type=OutPath("file"),
-    help="CSV with one row per tick.",
+    help="CSV with one row per nominal tick.",
+)
+@click.option(
+    "--strict",
+    is_flag=True,
+    help="Refuse a damaged file (gaps, NaN, impossible values) instead of replaying it.",
 )
 @_BACKEND
 @_FUSION
@@ -77,31 +82,52 @@ def _line(row: dict, time_digits: int = 4) -> list[str]:
 @_EVERY
 @vehicle_log_options
 def run_cmd(
-    sensor_dir, file, out_file, backend, fusion, onnx_dir, ml_every, channel_map, dbc, gaps
-):
-    """Run one recording FILE (CSV or Parquet, ReV-StED or canonical) through the sensor.
+    sensor_dir, file, out_file, strict, backend, fusion, onnx_dir, ml_every, channel_map, dbc,
+    gaps,
+):  # fmt: skip
+    """Replay one recording FILE (CSV or Parquet, ReV-StED or canonical) through the sensor.
 
     FILE may also be an MDF4/BLF/ASC vehicle log read through --map (and --dbc).
-    Writes time, beta_deg, its 90 % interval, the fused and component estimates and the
-    status flags for every tick; with a reference β in FILE also beta_true_deg.
+    The rows go through the streaming sensor as the car would have sent them: gaps,
+    NaN or impossible values, spikes, stuck channels and dead wheel sensors are repaired
+    and flagged, not refused (--strict refuses them). Writes one row per nominal 50 Hz
+    tick: time, beta_deg, its 90 % interval, the fused and component estimates, the
+    status bits and the flags by name (e.g. gap|yaw_rate_nan|ml_fallback); with a
+    reference β in FILE also beta_true_deg. Ends with one line of what was flagged.
     """
     from uahl.atomic import atomic_path
+    from uahl.data.validate import check_distribution
+    from uahl.sensor.replay import ReplaySummary, replay
+    from uahl.sensor.stream import ROW_COLUMNS
     from uahl.signals import DEG
 
-    rec = read_input(Path(file), channel_map, dbc, gaps, allow_target_nan=True)
+    if strict:
+        rec = read_input(Path(file), channel_map, dbc, gaps, allow_target_nan=True)
+    else:
+        rec = read_input(Path(file), channel_map, dbc, gaps, as_logged=True)
+        for note in rec.notes:
+            click.echo(f"note: {note}", err=True)
     sensor = _sensor(sensor_dir, backend, fusion, onnx_dir, ml_every)
-    estimates = sensor.run(rec.inputs, rec.time)
-    rows = [e.row() for e in estimates]
-    if rec.has_target:
-        for row, beta in zip(rows, rec.target, strict=True):
-            row["beta_true_deg"] = beta / DEG
+    findings = check_distribution(rec.inputs, sensor.bundle.normalizer)
+    for finding in findings:
+        click.echo(f"warning: {finding.message}; flagged {finding.label}", err=True)
+    summary = ReplaySummary()
+    target = rec.target if rec.has_target else None
+    columns = [*ROW_COLUMNS, *(("beta_true_deg",) if target is not None else ())]
+    ticks = replay(sensor, rec.time, rec.inputs, extra_faults=[f.label for f in findings],
+                   summary=summary)  # fmt: skip
     with atomic_path(out_file) as tmp, open(tmp, "w", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(rows[0].keys())
-        writer.writerows(_line(r) for r in rows)
-    flagged = sum(1 for e in estimates if not e.ok)
-    click.echo(f"{len(rows)} ticks → {out_file} ({flagged} with a fault flag; "
-               f"fusion {sensor.fusion_name}, backend {backend})")  # fmt: skip
+        writer.writerow(columns)
+        for est, row_index, names in ticks:
+            row = est.row()
+            row["flags"] = names
+            if target is not None:
+                row["beta_true_deg"] = math.nan if row_index is None else target[row_index] / DEG
+            writer.writerow(_line(row))
+    click.echo(f"{summary.ticks} ticks → {out_file} (fusion {sensor.fusion_name}, backend "
+               f"{backend})")  # fmt: skip
+    click.echo(summary.line())
 
 
 def _stdin_columns(header: list[str]):

@@ -89,8 +89,12 @@ class FileInspection:
         return "\n".join(lines)
 
 
-def inspect_file(path: str | os.PathLike) -> FileInspection:
-    """Summarise ``path``; never raises for bad data (the verdict is in ``.error``)."""
+def inspect_file(path: str | os.PathLike, *, normalizer=None) -> FileInspection:
+    """Summarise ``path``; never raises for bad data (the verdict is in ``.error``).
+
+    Channels that cannot be the trained signal (:func:`uahl.data.validate.check_distribution`;
+    the training range from ``normalizer``, a :class:`uahl.data.windows.Normalizer`) are
+    listed as problems whether the file loads or not."""
     path = Path(path)
     report = FileInspection(path=str(path))
     try:
@@ -109,6 +113,7 @@ def inspect_file(path: str | os.PathLike) -> FileInspection:
         report.error = exc
         return report
     _summarise(report, frame, mapping)
+    _distribution(report, path, mapping, normalizer)
     if report.error is not None:
         return report
     if mapping.get(signals.TARGET.key) is None:
@@ -138,6 +143,17 @@ def inspect_file(path: str | os.PathLike) -> FileInspection:
     for p in validate.check_physics(rec.inputs, names=names):
         report.problems.append(f"warning, {p.column}: {p.message}")
     return report
+
+
+def _distribution(report: FileInspection, path: Path, mapping: dict, normalizer) -> None:
+    """Channels whose values cannot come from the distribution the sensor was trained on."""
+    try:
+        rec = io.read_as_logged(path, physics_checks=False)
+    except DataError:
+        return  # the loader's verdict says why
+    names = {k: v for k, v in mapping.items() if v is not None}
+    for finding in validate.check_distribution(rec.inputs, normalizer, names=names):
+        report.problems.append(finding.message)
 
 
 def _summarise(report: FileInspection, frame: pd.DataFrame, mapping: dict) -> None:

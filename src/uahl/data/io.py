@@ -105,6 +105,16 @@ def resolve_columns(columns: Sequence[str], file: str) -> tuple[str, dict[str, s
 def _numeric(series: pd.Series, column: str, file: str, line_offset: int | None) -> np.ndarray:
     if pd.api.types.is_numeric_dtype(series) and not pd.api.types.is_bool_dtype(series):
         return series.to_numpy(np.float64)
+    if pd.api.types.is_bool_dtype(series):
+        # True/False is a switch; read as 1/0 it would pass for a measured value
+        raise validate.Problem(
+            "boolean",
+            "the column holds True/False (a switch, e.g. a brake switch), not the measured "
+            "values this channel needs; `uahl run` replays such a file with the channel "
+            "flagged",
+            column,
+            1,
+        ).to_error(file, line_offset=line_offset)
     values = pd.to_numeric(series, errors="coerce")
     bad = np.flatnonzero(values.isna().to_numpy() & series.notna().to_numpy())
     if bad.size:
@@ -298,6 +308,91 @@ def read_recording(
         )
     except DataError as exc:  # scenario boundaries outside the file
         raise DataError(str(exc), file=table.file) from exc
+
+
+def _logged_numbers(series: pd.Series) -> tuple[np.ndarray, int]:
+    """A column as float64 with damaged cells (non-numeric text) as NaN, and their count;
+    ``True``/``False`` cells as 1/0 (:func:`uahl.data.validate.check_distribution` then
+    names the channel two-valued)."""
+    if pd.api.types.is_bool_dtype(series):
+        return series.to_numpy(np.float64), 0
+    if pd.api.types.is_numeric_dtype(series):
+        return series.to_numpy(np.float64), 0
+    text = series.astype(str).str.strip()
+    lowered = text.str.lower()
+    values = pd.to_numeric(series, errors="coerce")
+    switch = lowered.isin(("true", "false"))
+    values = values.where(~switch, (lowered == "true").astype(np.float64))
+    damaged = int((values.isna() & series.notna()).sum())
+    return values.to_numpy(np.float64), damaged
+
+
+def _logged_time(table: _Table, notes: list[str]) -> np.ndarray:
+    """The time column in s as logged: damaged cells NaN; unit and resolution as checked by
+    :mod:`uahl.data.timebase` (those stay errors: no time base, no replay)."""
+    column = table.mapping[signals.TIME.key]
+    series = table.frame[column]
+    seconds, note = timebase.time_to_seconds(series, column=column, file=table.file)
+    if seconds is None:  # text: damaged cells among numbers
+        numbers, damaged = _logged_numbers(series)
+        if damaged:
+            notes.append(f"{column}: {damaged} damaged cell(s) read as no time")
+        seconds, note = timebase.time_to_seconds(
+            pd.Series(numbers, name=column), column=column, file=table.file
+        )
+    if note:
+        notes.append(note)
+    return seconds
+
+
+def read_as_logged(
+    path: str | os.PathLike, *, name: str | None = None, physics_checks: bool = True
+) -> Recording:
+    """A ReV-StED or canonical CSV/Parquet file as its logger wrote it, for a replay
+    through the streaming sensor (``uahl run``), which detects and flags the damage.
+
+    Kept as they are (and counted in ``Recording.notes``): gaps, duplicate and backward
+    timestamps, non-finite times, NaN, empty or non-numeric cells (NaN) and physically
+    impossible values. Still refused, because the sensor cannot repair them: a missing
+    column, a time column whose unit or resolution cannot be told
+    (:mod:`uahl.data.timebase`), and a unit or sign that the physics checks contradict
+    (:func:`uahl.data.validate.check_physics`, on the rows without damage).
+    """
+    path = Path(path)
+    table = _open_table(path, require_target=False)
+    notes: list[str] = []
+    time = _logged_time(table, notes)
+    column = table.mapping[signals.TIME.key]
+    for p in validate.check_time(time, column=column, allow_gaps=True):
+        if p.kind == "placeholder_time":  # not a time: the replay skips the row
+            time = time.copy()
+            time[0] = np.nan
+            notes.append(f"{column}: {p.message.split('; drop')[0]}; row 1 is not replayed")
+            continue
+        notes.append(f"{column}: {p.message.split('; repair with')[0]} (row {p.row}; kept)")
+    columns = []
+    for key in (*signals.INPUT_KEYS, signals.TARGET.key):
+        col = table.mapping[key]
+        if col is None:
+            continue
+        raw, damaged = _logged_numbers(table.frame[col])
+        values = raw if table.schema == "canonical" else signals.BY_KEY[key].file_to_si(raw)
+        columns.append(values)
+        lo, hi = signals.BY_KEY[key].plausible_si
+        n_bad = int(np.count_nonzero(~((values >= lo) & (values <= hi))))
+        if n_bad and key != signals.TARGET.key:
+            notes.append(f"{col}: {n_bad} missing, damaged or impossible value(s) kept "
+                         f"({damaged} non-numeric)")  # fmt: skip
+    inputs = np.column_stack(columns[: signals.N_INPUTS])
+    target = columns[signals.N_INPUTS] if len(columns) > signals.N_INPUTS else None
+    if physics_checks:
+        clean = np.all(np.isfinite(inputs), axis=1) & np.isfinite(time)
+        for j, channel in enumerate(signals.INPUT_CHANNELS):
+            lo, hi = channel.plausible_si
+            clean &= (inputs[:, j] >= lo) & (inputs[:, j] <= hi)
+        _check_physics(inputs[clean], table)
+    return Recording(name=name or path.stem, time=time, inputs=inputs, target=target,
+                     source=table.file, notes=tuple(notes))  # fmt: skip
 
 
 def _move_scenarios(

@@ -83,14 +83,34 @@ def _check_precision(values: np.ndarray, dtype: np.dtype, column: str, file: str
     repeats = int(np.count_nonzero(steps == 0))
     if repeats >= 3 and repeats >= STAIRCASE_SHARE * steps.size:
         rising = steps[steps > 0]
-        quantum = float(np.min(rising)) if rising.size else float("nan")
+        resolution = written_resolution(finite)
+        if rising.size:
+            how = f"the values rise in steps of {float(np.min(rising)):.6g}"
+        else:
+            how = f"all {finite.size} hold the same value {float(finite[0]):.10g}"
+        digits = "" if resolution is None else f"rounded to {resolution:g}, "
         raise DataError(
             f"low-precision time column: {repeats} of {steps.size} rows repeat the previous "
-            f"timestamp and the values rise in steps of {quantum:.6g} (too few digits "
-            f"written, or float32 at {magnitude:.6g}); write time with full precision",
+            f"timestamp and {how}: the time resolution ({digits}too few digits written, "
+            f"e.g. in scientific notation, or float32 at {magnitude:.6g}) is coarser than "
+            f"the sample period; write time with full precision",
             file=file,
             column=column,
         )
+
+
+def written_resolution(values: np.ndarray) -> float | None:
+    """The largest power of ten (1e-9 ... 1e12) of which every value is a whole multiple:
+    the resolution the numbers were written with (None: finer than 1e-9 or no values)."""
+    values = np.asarray(values, dtype=np.float64)
+    values = values[np.isfinite(values) & (values != 0)]
+    if values.size == 0:
+        return None
+    for k in range(12, -10, -1):
+        scaled = values / 10.0**k
+        if np.all(np.abs(scaled - np.rint(scaled)) <= 1e-6 + 1e-12 * np.abs(scaled)):
+            return 10.0**k
+    return None
 
 
 def time_to_seconds(

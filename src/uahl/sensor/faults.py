@@ -99,25 +99,27 @@ _EVENTS = (Flag.MISSING_TICK, Flag.GAP_FILLED, Flag.RESTART, Flag.OUT_OF_ORDER, 
 _CHANNEL_FAULTS = (Flag.INVALID_VALUE, Flag.SPIKE, Flag.STUCK, Flag.WHEEL_FAULT)
 _STATES = (Flag.STANDSTILL, Flag.REVERSING, Flag.COLD_START, Flag.ML_FORECAST, Flag.ML_FALLBACK,
            Flag.FUSION_FALLBACK, Flag.RAISED_UNCERTAINTY)  # fmt: skip
-_NAME_CACHE: dict[tuple[int, tuple[str, ...]], str] = {}
+_NAME_CACHE: dict[tuple[int, tuple[str, ...], tuple[str, ...]], str] = {}
 
 
 def flag_label(flag: Flag) -> str:
     return FLAG_LABELS.get(flag) or str(flag.name).lower()
 
 
-def flag_names(flags: int, faults: tuple[str, ...] = ()) -> str:
+def flag_names(flags: int, faults: tuple[str, ...] = (), extra: tuple[str, ...] = ()) -> str:
     """The flags of a tick as names joined by ``|``, in the order: what happened to the
     tick (``gap``, ``restart`` ...), the faulty channels (``yaw_rate_nan``,
-    ``wheel_speed_rl_stuck``; the bare flag where no channel is named), the motion and
-    model states, the consequences (``ml_fallback``, ``raised_uncertainty``); ``"ok"``
-    for a clean tick. ``faults``: the channel labels (:attr:`InputGuard.faults`)."""
-    key = (int(flags), tuple(faults))
+    ``wheel_speed_rl_stuck``; the bare flag where no channel is named), ``extra`` labels
+    (findings about the whole file), the motion and model states, the consequences
+    (``ml_fallback``, ``raised_uncertainty``); ``"ok"`` for a clean tick.
+    ``faults``: the channel labels (:attr:`InputGuard.faults`)."""
+    key = (int(flags), tuple(faults), tuple(extra))
     name = _NAME_CACHE.get(key)
     if name is None:
         f = Flag(key[0])
         parts = [flag_label(e) for e in _EVENTS if e in f]
         parts += key[1] or [flag_label(e) for e in _CHANNEL_FAULTS if e in f]
+        parts += key[2]
         parts += [flag_label(e) for e in _STATES if e in f]
         name = "|".join(parts) or "ok"
         if len(_NAME_CACHE) < 4096:
@@ -280,6 +282,8 @@ class InputGuard:
         x = [float(v) for v in raw]
         # NaN fails the comparison too
         invalid = [not (lo <= v <= hi) for v, lo, hi in zip(x, _LOW, _HIGH, strict=True)]
+        if True in self.stuck:
+            return self._check_slow(x, invalid)
         spikes = self._spikes(x, invalid)
         if True in invalid or True in spikes or not self._wheels_agree(x):
             return self._check_slow(x, invalid, spikes)
@@ -291,22 +295,32 @@ class InputGuard:
         self.last_good = x
         return x, 0, False
 
-    def _check_slow(self, x: list[float], invalid: list[bool], spikes: list[bool],
+    def _check_slow(self, x: list[float], invalid: list[bool], spikes: list[bool] | None = None,
                     stuck_done: bool = False) -> tuple[list[float], int, bool]:  # fmt: skip
-        """The row with a fault (or a wheel to look at closely): detect, name, substitute."""
+        """The row with a fault (or a wheel to look at closely): detect, name, substitute.
+
+        A channel found stuck stays stuck while its raw value does not change: it is not
+        compared with its substitute (the jump would look like a spike, and a level that
+        is then confirmed would pass as good until the stuck test has seen another run).
+        """
+        held = _NO_BAD
+        if spikes is None:
+            held = [s and a == r for s, a, r in zip(self.stuck, x, self._last_raw, strict=True)]
+            skip = [a or h for a, h in zip(invalid, held, strict=True)]
+            spikes = self._spikes(x, skip)
         flags = 0
         if True in invalid:
             flags |= _INVALID
         if True in spikes:
             flags |= _SPIKE
-        bad = [a or b for a, b in zip(invalid, spikes, strict=True)]
+        bad = [a or b or h for a, b, h in zip(invalid, spikes, held, strict=True)]
         wheel_bad = self._wheel_dropouts(x, bad)
         if wheel_bad:
             flags |= _WHEEL
             for i in wheel_bad:
                 bad[i] = True
         if not stuck_done:
-            self._update_stuck(x, bad)
+            self._update_stuck(x, bad, held)
         if True in self.stuck:
             flags |= _STUCK
             bad = [a or b for a, b in zip(bad, self.stuck, strict=True)]
@@ -398,7 +412,7 @@ class InputGuard:
                 out.append(i)
         return out
 
-    def _update_stuck(self, x: list[float], bad: list[bool]) -> None:
+    def _update_stuck(self, x: list[float], bad: list[bool], held: list[bool] = _NO_BAD) -> None:
         """Exactly repeated values while the channel's reference moves → stuck.
 
         The reference range of a run of repeats starts at the reference of the row before
@@ -413,8 +427,10 @@ class InputGuard:
             g = self.last_good
             seen = tuple(g[i] if (bad[i] and g is not None) else (0.0 if bad[i] else x[i])
                          for i in _CHANNELS)  # fmt: skip
-            same = [not b and a == r and m
-                    for a, r, b, m in zip(x, last, bad, self._stuck_mask, strict=True)]  # fmt: skip
+            # a stuck channel's unchanged value (``held``) goes on counting as a repeat
+            same = [(not b or h) and a == r and m
+                    for a, r, b, h, m in zip(x, last, bad, held, self._stuck_mask,
+                                             strict=True)]  # fmt: skip
             self._last_raw = tuple(r if b else a for a, r, b in zip(x, last, bad, strict=True))
         prev, self._prev_seen = self._prev_seen, seen
         if True not in same:

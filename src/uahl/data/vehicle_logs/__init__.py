@@ -55,6 +55,7 @@ def read_vehicle_log(
     gaps: GapPolicy = "error",
     start: float | None = None,
     name: str | None = None,
+    as_logged: bool = False,
 ) -> tuple[Recording, SyncReport]:
     """An MDF4 (``.mf4``/``.mdf``) or CAN (``.blf``/``.asc``, needs ``dbc``) log as a
     validated SI :class:`Recording` on the map's grid (default 50 Hz), and its sync report.
@@ -64,13 +65,15 @@ def read_vehicle_log(
     default, or "split": cut them out, one scenario per remaining part).
     ``start``: the first grid time (Unix s); default the first raster time
     ``k / rate_hz`` at which every mapped signal has a sample.
+    ``as_logged``: keep what a replay through the streaming sensor repairs (NaN samples,
+    impossible values, a signal without a current sample: NaN on those rows; rows where
+    no signal has one are cut), see :func:`.build.build_recording`.
     """
     path = Path(path)
     cmap = as_channel_map(channel_map)
     contents = read_mapped_signals(path, cmap.entries.values(), dbc)
-    return build_recording(
-        contents, cmap, file=str(path), name=name or path.stem, gaps=gaps, start=start
-    )
+    return build_recording(contents, cmap, file=str(path), name=name or path.stem, gaps=gaps,
+                           start=start, as_logged=as_logged)  # fmt: skip
 
 
 def load_recording(
@@ -83,7 +86,10 @@ def load_recording(
 ) -> Recording:
     """Any recording file a command accepts: a vehicle log (with ``channel_map``) or a
     ReV-StED / canonical CSV/Parquet file (``read_kwargs`` go to
-    :func:`uahl.data.io.read_recording`)."""
+    :func:`uahl.data.io.read_recording`). ``as_logged=True``: the file with its damage
+    kept for a replay through the streaming sensor (:func:`uahl.data.io.read_as_logged`,
+    ``read_vehicle_log(as_logged=True)``)."""
+    as_logged = bool(read_kwargs.pop("as_logged", False))
     if is_vehicle_log(path):
         if channel_map is None:
             raise DataError(
@@ -97,7 +103,8 @@ def load_recording(
                 "out with gaps='split' (--gaps split)",
                 file=str(path),
             )
-        return read_vehicle_log(path, channel_map=channel_map, dbc=dbc, gaps=gaps)[0]
+        return read_vehicle_log(path, channel_map=channel_map, dbc=dbc, gaps=gaps,
+                                as_logged=as_logged)[0]  # fmt: skip
     if channel_map is not None or dbc is not None:
         raise DataError(
             f"--map/--dbc apply to vehicle logs ({', '.join(LOG_SUFFIXES)}) only",
@@ -105,4 +112,6 @@ def load_recording(
         )
     from uahl.data import io
 
+    if as_logged:
+        return io.read_as_logged(path)
     return io.read_recording(path, **read_kwargs)

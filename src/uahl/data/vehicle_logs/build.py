@@ -102,13 +102,14 @@ class SyncReport:
         return "\n".join(line.rstrip() for line in lines)
 
 
-def _clean(raw: RawSignal, entry: MapEntry, file: str) -> tuple[np.ndarray, np.ndarray, int]:
+def _clean(raw: RawSignal, entry: MapEntry, file: str,
+           as_logged: bool = False) -> tuple[np.ndarray, np.ndarray, int]:  # fmt: skip
     """Time-sorted samples with unique timestamps, finite and in package units.
 
     NaN samples of the reference β are kept (a reference-sensor dropout; windows whose
-    targets contain NaN are skipped); in an input they are an error."""
+    targets contain NaN are skipped); in an input they are an error (kept ``as_logged``)."""
     t, v = raw.time, raw.values
-    dropout_ok = entry.key == signals.TARGET.key
+    dropout_ok = entry.key == signals.TARGET.key or as_logged
     bad = np.flatnonzero(~np.isfinite(t) | ~(np.isfinite(v) | (dropout_ok & np.isnan(v))))
     if bad.size:
         raise DataError(
@@ -192,14 +193,15 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
 
 
-def _streams(contents: LogContents, entries: dict[str, MapEntry], file: str):
+def _streams(contents: LogContents, entries: dict[str, MapEntry], file: str,
+             as_logged: bool = False):  # fmt: skip
     """Per map key: (time, values in package units), and the dropped duplicate stamps."""
     streams: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     dups: dict[str, int] = {}
     for key, entry in entries.items():
         raw = contents.signals[key][0]
         _declared_unit_check(raw, entry, file)
-        t, v, dups[key] = _clean(raw, entry, file)
+        t, v, dups[key] = _clean(raw, entry, file, as_logged)
         if t.size < 2:
             raise DataError(f"{entry.label}: only {t.size} sample(s) in the log", file=file)
         streams[key] = (t, v)
@@ -247,16 +249,21 @@ def build_recording(
     gaps: GapPolicy = "error",
     start: float | None = None,
     checks: bool = True,
+    as_logged: bool = False,
 ) -> tuple[Recording, SyncReport]:
     """Synchronise the mapped signals (``contents.signals`` by map key) onto the grid; see
     the module docstring.
 
     ``checks=False`` skips the value and unit/sign checks (map templates run their own
-    plausibility tests on the unchecked recording)."""
+    plausibility tests on the unchecked recording). ``as_logged=True`` keeps the damage a
+    replay through the streaming sensor repairs and flags: NaN samples and impossible
+    values stay, a signal without a current sample is NaN on those rows, and only rows
+    where no signal has one are cut (gaps in time); the unit/sign physics checks run on
+    the rows without damage."""
     if gaps not in ("error", "split"):
         raise DataError(f"gaps must be 'error' or 'split', got {gaps!r}")
     entries = channel_map.entries
-    streams, dups = _streams(contents, entries, file)
+    streams, dups = _streams(contents, entries, file, as_logged)
     ticks = _grid(streams, channel_map.rate_hz, start, file)
     synced = sync_to_reference(ticks, streams, before_first="nan")
     report = SyncReport(file, channel_map.rate_hz, float(ticks[0]), n_frames=contents.n_frames,
@@ -272,7 +279,11 @@ def build_recording(
     for a, b in _runs(stale):
         keys = [k for k, d in dead.items() if d[a:b].any()]
         report.cut.append((float(ticks[a] - ticks[0]), float(ticks[b - 1] - ticks[0]), keys))
-    if report.cut and gaps == "error":
+    if as_logged:
+        for key, d in dead.items():
+            synced[key] = np.where(d, np.nan, synced[key])
+        stale = np.logical_and.reduce(list(dead.values()))
+    elif report.cut and gaps == "error":
         raise _gap_error(report, entries, int(np.flatnonzero(stale)[0]), file)
     keep = ~stale
     report.n_rows = int(keep.sum())
@@ -280,7 +291,9 @@ def build_recording(
         raise DataError("fewer than 2 grid rows are left between the gaps", file=file)
     inputs = np.column_stack([synced[k][keep] for k in signals.INPUT_KEYS])
     target = synced[signals.TARGET.key][keep] if signals.TARGET.key in synced else None
-    if checks:
+    if checks and as_logged:
+        _check_logged_physics(inputs, channel_map, file)
+    elif checks:
         _check_values(inputs, target, channel_map, file, report)
     rec = Recording(name=name, time=ticks[keep], inputs=inputs, target=target,
                     scenarios=_scenarios(name, keep), source=file)  # fmt: skip
@@ -296,6 +309,15 @@ def _scenarios(name: str, keep: np.ndarray) -> tuple[Scenario, ...]:
         out.append(Scenario(scenario_id=f"{name}/part{k:03d}", start=row, stop=row + b - a))
         row += b - a
     return tuple(out)
+
+
+def _check_logged_physics(inputs: np.ndarray, channel_map: ChannelMap, file: str) -> None:
+    """The unit/sign physics on the rows without NaN or impossible values (``as_logged``)."""
+    clean = np.all(np.isfinite(inputs), axis=1)
+    for j, channel in enumerate(signals.INPUT_CHANNELS):
+        clean &= (inputs[:, j] >= channel.plausible_si[0]) & (inputs[:, j] <= channel.plausible_si[1])
+    labels = {k: e.label for k, e in channel_map.entries.items()}
+    validate.raise_first(validate.check_physics(inputs[clean], names=labels), file)
 
 
 def _check_values(inputs: np.ndarray, target: np.ndarray | None, channel_map: ChannelMap,
