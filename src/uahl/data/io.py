@@ -386,11 +386,7 @@ def read_as_logged(
     inputs = np.column_stack(columns[: signals.N_INPUTS])
     target = columns[signals.N_INPUTS] if len(columns) > signals.N_INPUTS else None
     if physics_checks:
-        clean = np.all(np.isfinite(inputs), axis=1) & np.isfinite(time)
-        for j, channel in enumerate(signals.INPUT_CHANNELS):
-            lo, hi = channel.plausible_si
-            clean &= (inputs[:, j] >= lo) & (inputs[:, j] <= hi)
-        _check_physics(inputs[clean], table)
+        _check_physics(inputs[validate.undamaged_rows(inputs) & np.isfinite(time)], table)
     return Recording(name=name or path.stem, time=time, inputs=inputs, target=target,
                      source=table.file, notes=tuple(notes))  # fmt: skip
 

@@ -242,6 +242,14 @@ def check_values(values: np.ndarray, channel: signals.Channel, *, column: str) -
     return []
 
 
+def undamaged_rows(inputs: np.ndarray) -> np.ndarray:
+    """Rows of the SI inputs ``(N, 9)`` whose every value is finite and plausible."""
+    inputs = np.asarray(inputs, dtype=np.float64)
+    lo = np.array([c.plausible_si[0] for c in signals.INPUT_CHANNELS])
+    hi = np.array([c.plausible_si[1] for c in signals.INPUT_CHANNELS])
+    return np.all((inputs >= lo) & (inputs <= hi), axis=1)  # NaN compares False
+
+
 def _slope(y: np.ndarray, x: np.ndarray) -> tuple[float, float]:
     """Least-squares slope of y = k x through the origin, and the correlation of x, y."""
     sxx = float(np.dot(x, x))

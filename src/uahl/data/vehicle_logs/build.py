@@ -313,10 +313,8 @@ def _scenarios(name: str, keep: np.ndarray) -> tuple[Scenario, ...]:
 
 def _check_logged_physics(inputs: np.ndarray, channel_map: ChannelMap, file: str) -> None:
     """The unit/sign physics on the rows without NaN or impossible values (``as_logged``)."""
-    clean = np.all(np.isfinite(inputs), axis=1)
-    for j, channel in enumerate(signals.INPUT_CHANNELS):
-        clean &= (inputs[:, j] >= channel.plausible_si[0]) & (inputs[:, j] <= channel.plausible_si[1])
     labels = {k: e.label for k, e in channel_map.entries.items()}
+    clean = validate.undamaged_rows(inputs)
     validate.raise_first(validate.check_physics(inputs[clean], names=labels), file)
 
 
