@@ -41,6 +41,8 @@ def fitted(tmp_path_factory):
 def test_fit_then_evaluate_writes_the_report_with_the_agreed_keys(fitted):
     root, _, output = fitted
     assert "Table 1" in output and "UAHL-DF" in output
+    # what is scored, before the scoring: the stride and the number of windows
+    assert output.index("every window (--stride 1)") < output.index("windows at t = L (stride 1)")
     tables = json.loads((root / "report" / "tables.json").read_text())
     assert set(tables["table1"]) == TABLE1_NAMES
     for row in tables["table1"].values():
@@ -140,6 +142,22 @@ def test_real_sample_is_scored_zero_shot(fitted):
     # 999 rows, windows of L + F = 105 rows: 895 at most (fewer where β drops out).
     assert 800 < tables["n_windows"] <= 895
     assert TABLE1_NAMES - {"DNN"} <= set(tables["table1"])
+
+
+@pytest.mark.skipif(not SAMPLE_DIR.is_dir(), reason=f"real sample not found at {SAMPLE_DIR}")
+def test_evaluate_flags_a_brake_switch_where_pressures_were_trained(fitted, tmp_path):
+    import pandas as pd
+
+    root, _, _ = fitted
+    df = pd.read_csv(SAMPLE_DIR / "OBD_Sample.csv")
+    df["brake_pressure_obd"] = (df["brake_pressure_obd"] > 1.0).astype(int)  # 0/1
+    (tmp_path / "data").mkdir()
+    df.to_csv(tmp_path / "data" / "switch.csv", index=False)
+    result = CliRunner().invoke(main, ["evaluate", str(root / "sensor"), str(tmp_path / "data"),
+                                       "--report", str(tmp_path / "report")])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert ("warning: switch.csv: brake_pressure: only two values, 0 and 1"
+            in result.output and "(brake_pressure_two_valued)" in result.output)  # fmt: skip
 
 
 def test_evaluate_refuses_a_split_the_data_lacks(fitted):

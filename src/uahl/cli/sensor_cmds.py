@@ -153,19 +153,49 @@ def evaluate(sensor_dir: Path, data: Path, scenarios: str, report_dir: Path, str
     if export_dir is not None and protocol is None:
         raise ConfigError("--export-predictions writes the files of a protocol: add "
                           "--protocol revsted-ssa-1")  # fmt: skip
-    if protocol is None:
-        ev = run_evaluation(
-            sensor_dir, data, report_dir, scenarios=scenarios, stride=stride, echo=click.echo
-        )
-    else:
-        from uahl.evaluation.protocol import evaluate_with_protocol, format_scores
+    from uahl.progress import Heartbeat
 
-        ev, run = evaluate_with_protocol(sensor_dir, data, report_dir, protocol=protocol,
-                                         export_dir=export_dir, scenarios=scenarios,
-                                         stride=stride, echo=click.echo)  # fmt: skip
+    click.echo(f"evaluate {sensor_dir} on {data}: {scenarios} scenarios, every "
+               f"{'' if stride == 1 else f'{stride}th '}window (--stride {stride})")  # fmt: skip
+    _warn_distribution(sensor_dir, data, click.echo)
+    with Heartbeat(click.echo, "evaluate") as beat:  # a line every 15 s while scoring
+        if protocol is None:
+            ev = run_evaluation(
+                sensor_dir, data, report_dir, scenarios=scenarios, stride=stride, echo=beat.echo
+            )
+        else:
+            from uahl.evaluation.protocol import evaluate_with_protocol, format_scores
+
+            ev, run = evaluate_with_protocol(sensor_dir, data, report_dir, protocol=protocol,
+                                             export_dir=export_dir, scenarios=scenarios,
+                                             stride=stride, echo=beat.echo)  # fmt: skip
+    if protocol is not None:
         click.echo(format_scores(run))
     click.echo(format_tables(ev))
     click.echo(f"wrote {report_dir / 'report.md'} and {report_dir / 'tables.json'}")
+
+
+def _warn_distribution(sensor_dir: Path, data: Path, echo) -> None:
+    """A warning per channel of a data file that cannot be the trained signal (a brake
+    switch where pressures were trained, a dead channel, another unit)."""
+    from uahl.data.io import onboard_files, read_as_logged
+    from uahl.data.manifest import MANIFEST_NAME
+    from uahl.data.validate import check_distribution
+    from uahl.data.windows import Normalizer
+    from uahl.errors import DataError
+
+    if data.is_dir() and (data / MANIFEST_NAME).is_file():
+        return  # a benchmark folder: the data the sensor was fitted on
+    files = onboard_files(data) if data.is_dir() else [data]
+    normalizer = Normalizer.load(sensor_dir / "ml" / "normalizer.json")
+    for file in files:
+        try:
+            rec = read_as_logged(file, physics_checks=False)
+        except DataError:
+            continue  # the evaluation's own reading says why
+        for finding in check_distribution(rec.inputs, normalizer):
+            echo(f"warning: {file.name}: {finding.message} ({finding.label}); its scores "
+                 f"do not measure the sensor on the signal it was trained on")  # fmt: skip
 
 
 @click.command("reproduce")

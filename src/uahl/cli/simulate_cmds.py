@@ -46,7 +46,7 @@ def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_tru
     (steering, β, a_y, yaw rate, speed) next to ReV-StED's, and every scenario the
     loss-of-control guard re-drew or dropped.
     With --layout revsted: seven recordings shaped like the full ReV-StED."""
-    from tqdm import tqdm
+    from uahl.progress import progress_bar
 
     if layout == "revsted":
         if raw_streams or preset != "default":
@@ -70,7 +70,7 @@ def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_tru
         raise UahlError(f"cannot create the output folder {out_dir}: {exc.strerror}") from exc
     n = len(plan_scenarios(config))
     start = time.perf_counter()
-    with tqdm(total=100.0, desc=f"simulate {n} scenarios", unit="%",
+    with progress_bar(total=100.0, desc=f"simulate {n} scenarios", unit="%",
               bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f}% [{elapsed}<{remaining}]") as bar:
         bench = generate_benchmark_full(config, workers=workers,
                                         on_progress=lambda f: bar.update(100.0 * f))

@@ -33,7 +33,6 @@ from typing import Any, ClassVar, Protocol
 import torch
 import torch.distributed as dist
 from torch import Tensor
-from tqdm.auto import tqdm
 
 from uahl.atomic import write_text_atomic
 from uahl.config import Config, Constraints, Interval, positive
@@ -51,6 +50,7 @@ from uahl.ml.distributed import (
 from uahl.ml.informer import Informer
 from uahl.ml.interface import SideslipModel, WindowSpec
 from uahl.ml.registry import build_model
+from uahl.progress import progress_bar
 from uahl.signals import DEG
 
 LOG_FILE = "train_log.csv"
@@ -411,7 +411,7 @@ def _train_epoch(
     config, state = run.config, run.state
     batches = _epoch_batches(len(train_data), run)
     run.model.train()
-    bar = tqdm(
+    bar = progress_bar(  # a tqdm bar on a terminal, lines in a log file
         total=len(batches),
         initial=state.step,
         desc=f"{run.name} epoch {state.epoch + 1}/{config.epochs}",
