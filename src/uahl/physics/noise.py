@@ -32,7 +32,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.optimize import minimize
 
 from uahl.data.recording import Recording, same_rate
 from uahl.errors import ConfigError, DataError
@@ -100,6 +99,154 @@ def _objective(
     return float(np.mean(err**2))
 
 
+def _mse(beta_sorted: np.ndarray, prep: PreparedBatch, targets: list, masks: list) -> float:
+    """The ``"mse"`` objective from β in the loop's sorted (T, B) order (as :func:`_objective`)."""
+    beta = beta_sorted.T if prep.identity else beta_sorted.T[np.argsort(prep.order)]
+    err = np.concatenate(
+        [(beta[i, :n] - t)[k] for i, (n, t, k) in enumerate(zip(prep.lens, targets, masks,
+                                                                strict=True))]  # fmt: skip
+    )
+    return float(np.mean(err**2))
+
+
+def _beta_for_many_q(model: Vmm2, prep: PreparedBatch, qs: np.ndarray) -> np.ndarray:
+    """VMM-2's β (T, B, K) in the loop's sorted order for K process-noise pairs
+    ``qs[k] = (q_β, q_ψ)`` at once: the time loop of
+    :func:`uahl.physics.vmm2.kernel._loop_diagonal_r` with a trailing axis of K columns.
+
+    The Q-independent inputs (Φ, u, z, the Φ P Φᵀ coefficients) are (k, 1) column views
+    that broadcast over the K columns, so each element goes through the same sequence of
+    IEEE operations as in a run with one Q: the β equal the kernel's bit for bit (tested),
+    while the per-step dispatch cost is paid once for all K (the loop is dispatch-bound).
+    """
+    from uahl.physics.vmm2 import filter as kf
+    from uahl.physics.vmm2.kernel import _BUFFERS, _predict_into, _update_into
+
+    noise = model.noise
+    phi, u, z, w = prep.phi, prep.u, prep.z, prep.w
+    n_t, n_rec = z[0].shape
+    n_q = len(qs)
+    lens_sorted = prep.lens[prep.order]
+    active = np.searchsorted(-lens_sorted, -np.arange(n_t), side="left")
+    out = np.full((n_t, n_rec, n_q), np.nan)
+    p0 = tuple(np.full(n_rec, c) for c in noise.p0)
+    first = kf.first(z[0][0], z[1][0], p0, noise.r)  # Q does not enter the first sample
+    state_all = np.repeat(np.array(first[:5])[:, :, None], n_q, axis=2)  # (5, B, K)
+    buf_all = np.empty((len(_BUFFERS), n_rec, n_q))
+    for name, value in (("q11", qs[:, 0]), ("q12", 0.0), ("q22", qs[:, 1]), ("r11", noise.r[0]),
+                        ("r22", noise.r[2]), ("one", 1.0)):  # fmt: skip
+        buf_all[_BUFFERS.index(name)] = value
+    out[0] = state_all[0]
+    arrays = (*phi, *u, *z, *w[0], *w[1], *w[2])
+    k_prev = -1
+    for t in range(1, n_t):
+        k = active[t]
+        if k != k_prev:  # (re)bind the views; shrinks when recordings end
+            state, buf = tuple(state_all[:, :k]), tuple(buf_all[:, :k])
+            k_prev = k
+        row = tuple(a[t, :k, None] for a in arrays)
+        _predict_into(state, buf, row)
+        _update_into(state, buf, row)
+        out[t, :k] = state_all[0, :k]
+    return out
+
+
+class _MaxCalls(Exception):
+    """The objective's call budget is spent (scipy's ``_MaxFuncCallError``)."""
+
+
+def nelder_mead(func, x0, bounds, *, maxfev: int, xatol: float, fatol: float,
+                prefetch=None) -> tuple[np.ndarray, float, int]:  # fmt: skip
+    """(x, f(x), calls) of scipy's bounded Nelder-Mead (``minimize(method="Nelder-Mead",
+    bounds=..., options={"maxfev", "xatol", "fatol"})``, scipy 1.11-1.17), step for step.
+
+    Written out so that each iteration can ``prefetch`` every point it may ask for
+    (reflection, expansion and both contractions; all shrink points) in one batch before
+    the first is needed; the points asked, the calls counted and the result are scipy's
+    (tested against it).
+    """
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in zip(*bounds, strict=True))
+    x0 = np.clip(np.asarray(x0, dtype=np.float64).flatten(), lo, hi)
+    n = len(x0)
+    rho, chi, psi, sigma = 1.0, 2.0, 0.5, 0.5
+    sim = np.empty((n + 1, n))
+    sim[0] = x0
+    for k in range(n):
+        y = np.array(x0, copy=True)
+        y[k] = (1 + 0.05) * y[k] if y[k] != 0 else 0.00025
+        sim[k + 1] = y
+    sim = np.clip(np.where(sim > hi, 2 * hi - sim, sim), lo, hi)
+    calls = [0]
+
+    def f(x) -> float:
+        if calls[0] >= maxfev:
+            raise _MaxCalls
+        calls[0] += 1
+        return float(func(np.copy(x)))
+
+    def ahead(points) -> None:
+        if prefetch is not None:
+            prefetch([np.clip(p, lo, hi) for p in points])
+
+    fsim = np.full(n + 1, np.inf)
+    ahead(list(sim))
+    try:
+        for k in range(n + 1):
+            fsim[k] = f(sim[k])
+    except _MaxCalls:
+        pass
+    ind = np.argsort(fsim)
+    sim, fsim = np.take(sim, ind, 0), np.take(fsim, ind, 0)
+    while calls[0] < maxfev:
+        try:
+            if (np.max(np.ravel(np.abs(sim[1:] - sim[0]))) <= xatol
+                    and np.max(np.abs(fsim[0] - fsim[1:])) <= fatol):  # fmt: skip
+                break
+            xbar = np.add.reduce(sim[:-1], 0) / n
+            xr = np.clip((1 + rho) * xbar - rho * sim[-1], lo, hi)
+            xe = np.clip((1 + rho * chi) * xbar - rho * chi * sim[-1], lo, hi)
+            xc = np.clip((1 + psi * rho) * xbar - psi * rho * sim[-1], lo, hi)
+            xcc = np.clip((1 - psi) * xbar + psi * sim[-1], lo, hi)
+            ahead([xr, xe, xc, xcc])
+            fxr = f(xr)
+            shrink = False
+            if fxr < fsim[0]:
+                fxe = f(xe)
+                sim[-1], fsim[-1] = (xe, fxe) if fxe < fxr else (xr, fxr)
+            elif fxr < fsim[-2]:
+                sim[-1], fsim[-1] = xr, fxr
+            elif fxr < fsim[-1]:
+                fxc = f(xc)
+                if fxc <= fxr:
+                    sim[-1], fsim[-1] = xc, fxc
+                else:
+                    shrink = True
+            else:
+                fxcc = f(xcc)
+                if fxcc < fsim[-1]:
+                    sim[-1], fsim[-1] = xcc, fxcc
+                else:
+                    shrink = True
+            if shrink:
+                ahead([sim[0] + sigma * (sim[j] - sim[0]) for j in range(1, n + 1)])
+                for j in range(1, n + 1):
+                    sim[j] = np.clip(sim[0] + sigma * (sim[j] - sim[0]), lo, hi)
+                    fsim[j] = f(sim[j])
+        except _MaxCalls:
+            pass
+        ind = np.argsort(fsim)
+        sim, fsim = np.take(sim, ind, 0), np.take(fsim, ind, 0)
+    return sim[0], float(np.min(fsim)), calls[0]
+
+
+def _batchable(model: Vmm2, prep: PreparedBatch, objective: str) -> bool:
+    """Whether the kernel runs this batch in its vectorised diagonal-R loop (then
+    :func:`_beta_for_many_q` gives its β exactly)."""
+    from uahl.physics.vmm2.kernel import SMALL_BATCH
+
+    return objective == "mse" and model.noise.r[1] == 0.0 and len(prep.lens) >= SMALL_BATCH
+
+
 def fit_q(
     model: Vmm2,
     val: Sequence[Recording],
@@ -115,33 +262,51 @@ def fit_q(
     if objective == "mse" and not all(r.has_target for r in val):
         raise DataError("objective 'mse' needs ground-truth β in every validation recording")
     cache: dict[tuple[float, float], float] = {}
+    asked: set[tuple[float, float]] = set()  # the points the search asked for
     prep = model.prepare(*Vmm2.pad([r.inputs for r in val]))  # Q does not change Φ, u, z
     targets = [r.target for r in val]
     masks = [wheel_speeds_consistent(r.inputs) for r in val]
     lo, hi = min(grid) - 3.0, max(grid) + 3.0
 
-    def cost(log_q: np.ndarray) -> float:
-        key = (round(float(log_q[0]), 6), round(float(log_q[1]), 6))
-        if key not in cache:
+    batched = _batchable(model, prep, objective)
+
+    def key_of(log_q) -> tuple[float, float]:
+        return (round(float(log_q[0]), 6), round(float(log_q[1]), 6))
+
+    def evaluate(keys: list[tuple[float, float]]) -> None:
+        """The objective at every new key, in one time loop where the kernel allows."""
+        new = [k for k in dict.fromkeys(keys) if k not in cache]
+        if batched and new:
+            qs = np.array([[10.0 ** a, 10.0 ** b] for a, b in new])
+            beta = _beta_for_many_q(model, prep, qs)
+            for j, key in enumerate(new):
+                cache[key] = _mse(beta[:, :, j], prep, targets, masks)
+            return
+        for key in new:
             q = (10.0 ** key[0], 0.0, 10.0 ** key[1])
             cache[key] = _objective(
                 model.with_(noise=model.noise.with_q(q)), prep, targets, masks, objective
             )
+
+    def cost(log_q: np.ndarray) -> float:
+        key = key_of(log_q)
+        evaluate([key])
+        asked.add(key)
         return cache[key]
 
+    def prefetch(points) -> None:  # the points an iteration may ask for, in one loop
+        if batched:
+            evaluate([key_of(p) for p in points])
+
     points = [np.array([a, b], dtype=np.float64) for a in grid for b in grid]
+    evaluate([key_of(p) for p in points])  # the whole grid in one loop
     values = [cost(p) for p in points]
     best = points[int(np.argmin(values))]
     if refine:
-        res = minimize(
-            cost,
-            best,
-            method="Nelder-Mead",
-            bounds=[(lo, hi), (lo, hi)],
-            options={"maxfev": max_evals, "xatol": 0.02, "fatol": 0.0},
-        )
-        if res.fun <= min(values):
-            best = res.x
+        x, fun, _ = nelder_mead(cost, best, [(lo, hi), (lo, hi)], maxfev=max_evals, xatol=0.02,
+                                fatol=0.0, prefetch=prefetch)  # fmt: skip
+        if fun <= min(values):
+            best = x
     q = (float(10.0 ** best[0]), 0.0, float(10.0 ** best[1]))
     # A q within a decade of the search's lower edge means "trust the model": the filter
     # then all but ignores that measurement (gain P/R → 0); variants then give ~equal β.
@@ -152,7 +317,7 @@ def fit_q(
         "(log10 grid, then Nelder-Mead)",
         "objective": objective,
         "objective_value": cost(best),
-        "n_evaluations": len(cache),
+        "n_evaluations": len(asked),
         "log10_q_bounds": [lo, hi],
         "at_lower_bound": at_lower,
     }
