@@ -609,7 +609,7 @@ def check_distribution(
         v = v[np.isfinite(v)]
         if v.size < MIN_DISTRIBUTION_SAMPLES:
             continue
-        distinct = np.unique(v[: 10_000]) if v.size > 10_000 else np.unique(v)
+        distinct = np.unique(v[:10_000]) if v.size > 10_000 else np.unique(v)
         if distinct.size <= 2 and v.size > 10_000:
             distinct = np.unique(v)
         f = channel.si_to_file

@@ -103,8 +103,10 @@ def _mse(beta_sorted: np.ndarray, prep: PreparedBatch, targets: list, masks: lis
     """The ``"mse"`` objective from β in the loop's sorted (T, B) order (as :func:`_objective`)."""
     beta = beta_sorted.T if prep.identity else beta_sorted.T[np.argsort(prep.order)]
     err = np.concatenate(
-        [(beta[i, :n] - t)[k] for i, (n, t, k) in enumerate(zip(prep.lens, targets, masks,
-                                                                strict=True))]  # fmt: skip
+        [
+            (beta[i, :n] - t)[k]
+            for i, (n, t, k) in enumerate(zip(prep.lens, targets, masks, strict=True))
+        ]  # fmt: skip
     )
     return float(np.mean(err**2))
 
@@ -277,7 +279,7 @@ def fit_q(
         """The objective at every new key, in one time loop where the kernel allows."""
         new = [k for k in dict.fromkeys(keys) if k not in cache]
         if batched and new:
-            qs = np.array([[10.0 ** a, 10.0 ** b] for a, b in new])
+            qs = np.array([[10.0**a, 10.0**b] for a, b in new])
             beta = _beta_for_many_q(model, prep, qs)
             for j, key in enumerate(new):
                 cache[key] = _mse(beta[:, :, j], prep, targets, masks)
