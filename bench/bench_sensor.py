@@ -5,8 +5,12 @@ Prints, as tables:
 * per-tick latency p50 / p99 / max of the whole sensor (``VirtualSensor.step``: input
   checks, VMM-1, VMM-2, ring buffer, ML model, fusion) for the torch and onnxruntime
   backends and the compact and paper Informer* presets;
+* the ML forward pass alone per preset and backend, beside its FLOP floor (the forward
+  pass's multiply-adds, counted by torch's FLOP counter, at the measured sgemm peak):
+  p50 / floor and p99 / p50;
 * the cost per tick of everything except the ML model (input checks + VMMs + fusion),
-  and of VMMs + fusion alone;
+  of the input checks alone (``InputGuard.check``) and of VMMs + fusion alone, with
+  their ratio;
 * replay throughput (a recording through the sensor, as a multiple of real time),
   measured on ``--replay-seconds`` of 50 Hz data and extrapolated to one hour;
 * the machine: CPU, load average, measured fp32 sgemm peak of one thread.
@@ -85,6 +89,53 @@ def _window(bundle) -> dict:
     w = bundle.window
     return {"encoder_length": w.encoder_length, "context_length": w.context_length,
             "forecast_length": w.forecast_length}  # fmt: skip
+
+
+def forward_flops(bundle) -> float:
+    """FLOPs (2 per multiply-add) of one forward pass of the bundle's ML model."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from uahl.sensor.backends import example_window, si_module
+
+    x_enc, x_dec = example_window(bundle.window)
+    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+        si_module(bundle.ml_model)(x_enc, x_dec)
+    return float(counter.get_total_flops())
+
+
+def forward_latencies(backend, bundle, rec, ticks: int, warmup: int = 20) -> list[float]:
+    """The ML backend alone on the sensor's window arrays (float32, contiguous)."""
+    w = bundle.window
+    n = bundle.normalizer
+    z = ((rec.inputs - n.input_mean) / n.input_std).astype(np.float32)
+    out = []
+    for i in range(warmup + ticks):
+        a = i % (len(z) - w.encoder_length)
+        x_enc = np.ascontiguousarray(z[a : a + w.encoder_length])
+        x_dec = np.zeros((w.context_length + w.forecast_length + 1, z.shape[1]), np.float32)
+        x_dec[: w.context_length + 1] = x_enc[w.encoder_length - 1 - w.context_length :]
+        t = time.perf_counter()
+        backend(x_enc, x_dec)
+        if i >= warmup:
+            out.append(time.perf_counter() - t)
+    return out
+
+
+def guard_cost(bundle, rec, ticks: int) -> dict[str, float]:
+    """Per tick: the input checks alone (``InputGuard.check`` on clean rows)."""
+    from uahl.sensor.faults import InputGuard
+
+    guard = InputGuard(bundle.params)
+    rows = rec.inputs.tolist()
+    out = []
+    for i in range(ticks):
+        row = rows[i % len(rows)]
+        if i % len(rows) == 0:
+            guard.reset()
+        t = time.perf_counter()
+        guard.check(row)
+        out.append(time.perf_counter() - t)
+    return percentiles(out)
 
 
 def tick_latencies(sensor: VirtualSensor, rec, ticks: int, warmup: int) -> list[float]:
@@ -176,13 +227,23 @@ def main() -> None:
     results: dict = {"machine": machine, "latency": {}, "replay": {}}
     warm = 50
     lat_rows = []
+    forward_rows = []
+    results["forward"] = {}
+    peak = machine["sgemm_gflops_1thread"]
     for preset in args.presets.split(","):
         bundle = with_preset(base, preset)
         onnx_dir = Path(tmp.name) / f"onnx-{preset}"
+        flops = forward_flops(bundle)
+        floor_ms = flops / (peak * 1e9) * 1e3
         for backend in args.backends.split(","):
             kw = {"onnx_dir": export_onnx(bundle, onnx_dir)} if backend == "onnx" else {}
             sensor = VirtualSensor(bundle, backend=backend, **kw)
             n = args.ticks if preset == "compact" else args.paper_ticks
+            f = percentiles(forward_latencies(sensor.backend, bundle, rec, n))
+            f.update(gflop=flops / 1e9, floor_ms=floor_ms, p50_over_floor=f["p50"] / floor_ms,
+                     p99_over_p50=f["p99"] / f["p50"])  # fmt: skip
+            results["forward"][f"{preset}/{backend}"] = f
+            forward_rows.append((f"{preset}, {backend}", f))
             p = percentiles(tick_latencies(sensor, rec, n, warm + bundle.window.encoder_length))
             results["latency"][f"{preset}/{backend}"] = p
             lat_rows.append((f"{preset}, {backend}, whole sensor", p))
@@ -208,15 +269,35 @@ def main() -> None:
     )
     results["latency"]["no_ml"] = lat_rows[-1][1]
     parts = vmm_fusion_cost(base, rec, args.ticks)
+    parts["input checks"] = guard_cost(base, rec, args.ticks)
     results["parts"] = parts
     for name, p in parts.items():
         lat_rows.append((name + " alone", p))
+    no_ml, vf = results["latency"]["no_ml"]["p50"], parts["VMMs + fusion"]["p50"]
+    results["checks_ratio"] = {
+        "no_ml_minus_vmms_fusion_p50_ms": no_ml - vf,
+        "input_checks_p50_ms": parts["input checks"]["p50"],
+        "vmms_fusion_p50_ms": vf,
+        "(no ML − VMMs − fusion) / (VMMs + fusion)": (no_ml - vf) / vf,
+        "input checks / (VMMs + fusion)": parts["input checks"]["p50"] / vf,
+    }
     machine["load_after"] = os.getloadavg()
     print(f"\nCPU: {machine['cpu']} ({machine['cores']} cores), torch {machine['torch']}, "
           f"one thread; load average before {machine['load_before'][0]:.2f}, after "
           f"{machine['load_after'][0]:.2f}; measured fp32 sgemm peak "
           f"{machine['sgemm_gflops_1thread']:.1f} GFLOP/s")  # fmt: skip
     print_table("Per-tick latency (one thread)", lat_rows)
+    print("\nRatios (p50, measured side by side in this run)\n")
+    for name, value in results["checks_ratio"].items():
+        print(f"- {name}: {value:.3f}" if "/" in name else f"- {name}: {value:.4f} ms")
+    print("\nML forward pass alone, against its FLOP floor at the measured sgemm peak\n")
+    print("| preset, backend | GFLOP | floor ms | p50 ms | p99 ms | p50 / floor | p99 / p50 |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for name, f in forward_rows:
+        print(f"| {name} | {f['gflop']:.3f} | {f['floor_ms']:.2f} | {f['p50']:.2f} | "
+              f"{f['p99']:.2f} | {f['p50_over_floor']:.2f} | {f['p99_over_p50']:.2f} |")  # fmt: skip
+    print("targets: p50 / floor <= 1.2, p99 / p50 <= 1.5; "
+          "(no ML − VMMs − fusion) / (VMMs + fusion) < 1")
     print("\nReplay throughput (compact preset, extrapolated to one hour)\n")
     print("| backend | data s | wall s | × real time | one hour takes (s) |")
     print("|---|---:|---:|---:|---:|")
