@@ -294,8 +294,9 @@ def main() -> None:
     print("| preset, backend | GFLOP | floor ms | p50 ms | p99 ms | p50 / floor | p99 / p50 |")
     print("|---|---:|---:|---:|---:|---:|---:|")
     for name, f in forward_rows:
-        print(f"| {name} | {f['gflop']:.3f} | {f['floor_ms']:.2f} | {f['p50']:.2f} | "
-              f"{f['p99']:.2f} | {f['p50_over_floor']:.2f} | {f['p99_over_p50']:.2f} |")  # fmt: skip
+        cells = (f["gflop"], f["floor_ms"], f["p50"], f["p99"], f["p50_over_floor"],
+                 f["p99_over_p50"])  # fmt: skip
+        print(f"| {name} | " + " | ".join(f"{c:.3f}" for c in cells) + " |")
     print("targets: p50 / floor <= 1.2, p99 / p50 <= 1.5; "
           "(no ML − VMMs − fusion) / (VMMs + fusion) < 1")
     print("\nReplay throughput (compact preset, extrapolated to one hour)\n")

@@ -142,6 +142,17 @@ _RESTART, _MISSING_TICK, _GAP_FILLED, _ML_FORECAST, _COLD_START, _RAISED, _FUSIO
 _ML_FALLBACK, _REVERSING = int(Flag.ML_FALLBACK), int(Flag.REVERSING)
 _NOT_MOVING, _FAULT_BITS = int(Flag.STANDSTILL | Flag.REVERSING), int(FAULT_FLAGS)
 
+_FLAGS: dict[int, Flag] = {}
+
+
+def _flag(bits: int) -> Flag:
+    """``Flag(bits)``, cached (constructing a composite enum value costs per tick)."""
+    flag = _FLAGS.get(bits)
+    if flag is None:
+        flag = _FLAGS[bits] = Flag(bits)
+    return flag
+
+
 ROW_COLUMNS = tuple(
     Estimate(0.0, 0.0, 1.0, 0.0, 1.0, {}, Flag.OK).row().keys()
 )  # column order of :meth:`Estimate.row`
@@ -194,6 +205,7 @@ class VirtualSensor:
             )
         record = bundle.fusions[self.fusion_name]
         self.columns = record.columns
+        self._fusion_row = np.zeros((1, len(self.columns)), dtype=np.float64)
         self.uncertainty_key = bundle.uncertainty_key
         self.backend = make_backend(bundle, backend, onnx_dir)
         # The fusion of one row: an exported DF net on the onnx backend, otherwise the
@@ -425,7 +437,7 @@ class VirtualSensor:
             beta, var = self._fallback(comps)
             flags |= _ML_FALLBACK | _RAISED
         del comps["speed"]
-        est = Estimate(t, beta, var, beta_f, var_f, comps, Flag(flags), age, self.fusion_name)
+        est = Estimate(t, beta, var, beta_f, var_f, comps, _flag(flags), age, self.fusion_name)
         self._last = est
         return est
 
@@ -453,10 +465,11 @@ class VirtualSensor:
         for v in values:  # plain floats: cheaper than np.isfinite on one row
             if not math.isfinite(v):
                 return math.nan, math.nan
-        X = np.array([values], dtype=np.float64)
+        X = self._fusion_row  # one preallocated row: cheaper than a new array per tick
+        X[0] = values
         with np.errstate(all="ignore"):
             beta, var = self.fusion.predict(X, return_var=True)
-        return float(np.asarray(beta).reshape(-1)[0]), float(np.asarray(var).reshape(-1)[0])
+        return float(np.asarray(beta).flat[0]), float(np.asarray(var).flat[0])
 
     def _track_clean(self, var: float) -> None:
         """Slow average (1 s) of the clean variance: the fallback never claims less."""
