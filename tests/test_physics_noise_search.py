@@ -4,6 +4,8 @@ one filter per point (the procedure before the batched form)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.optimize import minimize
@@ -94,3 +96,29 @@ def test_fit_q_equals_the_one_point_at_a_time_search(small_case):
     assert q == want_q  # to the last digit
     assert info["objective_value"] == want_value and info["n_evaluations"] == want_n
     assert info["n_evaluations"] > 49  # the grid and the refinement both ran
+
+
+def test_the_variants_in_lockstep_equal_the_variants_one_after_the_other(small_case):
+    recs, model = small_case
+    train, val = recs[:5], recs[4:]
+    fit = noise.fit_vmm2(model.params, train, val)
+    base = Vmm2Config(dt=noise.fitting_period([*train, *val]))
+    for measurement, got in fit.variants.items():
+        alone = noise.fit_variant(model.params, replace(base, measurement=measurement), train, val)
+        assert got.noise.q == alone.noise.q and got.noise.r == alone.noise.r, measurement
+        assert got.noise.procedure == alone.noise.procedure, measurement
+    assert len(fit.variants) == 3
+
+
+def test_a_failing_variant_fails_the_fit_without_a_hang(small_case, monkeypatch):
+    recs, model = small_case
+    real = noise.estimate_r
+
+    def broken(m, train):
+        if m.config.measurement == "steady_state":
+            raise noise.DataError("broken on purpose")
+        return real(m, train)
+
+    monkeypatch.setattr(noise, "estimate_r", broken)
+    with pytest.raises(noise.DataError, match="broken on purpose"):
+        noise.fit_vmm2(model.params, recs[:5], recs[4:])

@@ -28,6 +28,7 @@ procedure's record (objective values, sample counts).
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
@@ -113,44 +114,154 @@ def _mse(beta_sorted: np.ndarray, prep: PreparedBatch, targets: list, masks: lis
 
 def _beta_for_many_q(model: Vmm2, prep: PreparedBatch, qs: np.ndarray) -> np.ndarray:
     """VMM-2's β (T, B, K) in the loop's sorted order for K process-noise pairs
-    ``qs[k] = (q_β, q_ψ)`` at once: the time loop of
-    :func:`uahl.physics.vmm2.kernel._loop_diagonal_r` with a trailing axis of K columns.
+    ``qs[k] = (q_β, q_ψ)`` at once (:func:`_beta_for_variants` with one variant)."""
+    return _beta_for_variants([model], [prep], [qs])[0]
 
-    The Q-independent inputs (Φ, u, z, the Φ P Φᵀ coefficients) are (k, 1) column views
-    that broadcast over the K columns, so each element goes through the same sequence of
-    IEEE operations as in a run with one Q: the β equal the kernel's bit for bit (tested),
-    while the per-step dispatch cost is paid once for all K (the loop is dispatch-bound).
+
+def _beta_for_variants(
+    models: Sequence[Vmm2], preps: Sequence[PreparedBatch], qs: Sequence[np.ndarray]
+) -> list[np.ndarray]:
+    """β (T, B, K_v) in the loop's sorted order for each variant v (its own measurement
+    z₁, R and P0, on the same Φ, u, ψ̇ and lengths) and each of its K_v process-noise pairs
+    ``qs[v][k] = (q_β, q_ψ)``, in one run of the time loop of
+    :func:`uahl.physics.vmm2.kernel._loop_diagonal_r` with trailing (V, K) axes.
+
+    The shared inputs (Φ, u, ψ̇, the Φ P Φᵀ coefficients) are (k, 1, 1) views and z₁ a
+    (k, V, 1) view that broadcast over the columns, so each element goes through the same
+    sequence of IEEE operations as in a run of the kernel with one Q: the β equal the
+    kernel's bit for bit (tested), while the per-step dispatch cost, which dominates the
+    loop, is paid once for all columns.
     """
     from uahl.physics.vmm2 import filter as kf
     from uahl.physics.vmm2.kernel import _BUFFERS, _predict_into, _update_into
 
-    noise = model.noise
-    phi, u, z, w = prep.phi, prep.u, prep.z, prep.w
-    n_t, n_rec = z[0].shape
-    n_q = len(qs)
+    prep = preps[0]
+    phi, u, z2, w = prep.phi, prep.u, prep.z[1], prep.w
+    n_t, n_rec = z2.shape
+    n_v, n_q = len(models), max(len(q) for q in qs)
+    q_all = np.empty((n_v, n_q, 2))
+    for v, q in enumerate(qs):  # a variant with fewer pairs repeats its first (unused)
+        q_all[v] = q[0]
+        q_all[v, : len(q)] = q
     lens_sorted = prep.lens[prep.order]
     active = np.searchsorted(-lens_sorted, -np.arange(n_t), side="left")
-    out = np.full((n_t, n_rec, n_q), np.nan)
-    p0 = tuple(np.full(n_rec, c) for c in noise.p0)
-    first = kf.first(z[0][0], z[1][0], p0, noise.r)  # Q does not enter the first sample
-    state_all = np.repeat(np.array(first[:5])[:, :, None], n_q, axis=2)  # (5, B, K)
-    buf_all = np.empty((len(_BUFFERS), n_rec, n_q))
-    for name, value in (("q11", qs[:, 0]), ("q12", 0.0), ("q22", qs[:, 1]), ("r11", noise.r[0]),
-                        ("r22", noise.r[2]), ("one", 1.0)):  # fmt: skip
+    out = np.full((n_t, n_rec, n_v, n_q), np.nan)
+    state_all = np.empty((5, n_rec, n_v, n_q))
+    for v, (m, pv) in enumerate(zip(models, preps, strict=True)):
+        p0 = tuple(np.full(n_rec, c) for c in m.noise.p0)
+        first = kf.first(pv.z[0][0], z2[0], p0, m.noise.r)  # Q does not enter the first sample
+        state_all[:, :, v, :] = np.array(first[:5])[:, :, None]
+    buf_all = np.empty((len(_BUFFERS), n_rec, n_v, n_q))
+    r11 = np.array([m.noise.r[0] for m in models])[:, None]
+    r22 = np.array([m.noise.r[2] for m in models])[:, None]
+    for name, value in (("q11", q_all[:, :, 0]), ("q12", 0.0), ("q22", q_all[:, :, 1]),
+                        ("r11", r11), ("r22", r22), ("one", 1.0)):  # fmt: skip
         buf_all[_BUFFERS.index(name)] = value
     out[0] = state_all[0]
-    arrays = (*phi, *u, *z, *w[0], *w[1], *w[2])
+    z1 = np.stack([pv.z[0] for pv in preps], axis=2)  # (T, B, V)
+    head, tail = (*phi, *u), (z2, *w[0], *w[1], *w[2])
     k_prev = -1
     for t in range(1, n_t):
         k = active[t]
         if k != k_prev:  # (re)bind the views; shrinks when recordings end
             state, buf = tuple(state_all[:, :k]), tuple(buf_all[:, :k])
             k_prev = k
-        row = tuple(a[t, :k, None] for a in arrays)
+        row = (*(a[t, :k, None, None] for a in head), z1[t, :k, :, None],
+               *(a[t, :k, None, None] for a in tail))  # fmt: skip
         _predict_into(state, buf, row)
         _update_into(state, buf, row)
         out[t, :k] = state_all[0, :k]
-    return out
+    return [out[:, :, v, : len(q)] for v, q in enumerate(qs)]
+
+
+def _same_dynamics(a: PreparedBatch, b: PreparedBatch) -> bool:
+    """Whether two prepared batches differ in their measurement z₁ only."""
+    if a is b:
+        return True
+    if not (np.array_equal(a.lens, b.lens) and np.array_equal(a.order, b.order)):
+        return False
+    pairs = zip((*a.phi, *a.u, a.z[1], *a.w[0], *a.w[1], *a.w[2]),
+                (*b.phi, *b.u, b.z[1], *b.w[0], *b.w[1], *b.w[2]), strict=True)  # fmt: skip
+    return all(x.shape == y.shape and np.array_equal(x, y) for x, y in pairs)
+
+
+class _Lockstep:
+    """The Q searches of several measurement variants (one thread each) in lockstep: a
+    request for β waits until every search still running has made one, then all of them
+    go through one time loop (:func:`_beta_for_variants`; the loop's cost hardly grows
+    with its columns). The values are those of separate runs, bit for bit."""
+
+    #: Requests with more points (the grid) run alone: the loop's memory grows with them.
+    MAX_POINTS = 16
+
+    def __init__(self, parties: int) -> None:
+        self._cond = threading.Condition()
+        self._active = parties
+        self._pending: dict[int, tuple] = {}
+        self._done: dict[int, object] = {}
+
+    def beta(self, party: int, model: Vmm2, prep: PreparedBatch, qs: np.ndarray) -> np.ndarray:
+        if len(qs) > self.MAX_POINTS:
+            return _beta_for_many_q(model, prep, qs)
+        with self._cond:
+            self._pending[party] = (model, prep, qs)
+            self._run_if_complete()
+            while party not in self._done:
+                self._cond.wait()
+            result = self._done.pop(party)
+        if isinstance(result, BaseException):
+            raise result
+        return result
+
+    def leave(self) -> None:
+        """A search has ended (or failed): the others no longer wait for it."""
+        with self._cond:
+            self._active -= 1
+            self._run_if_complete()
+
+    def _run_if_complete(self) -> None:
+        if not self._pending or len(self._pending) < self._active:
+            return
+        requests, self._pending = self._pending, {}
+        parties = list(requests)
+        groups: list[list[int]] = []  # parties whose batches differ in z₁ only
+        for party in parties:
+            for group in groups:
+                if _same_dynamics(requests[group[0]][1], requests[party][1]):
+                    group.append(party)
+                    break
+            else:
+                groups.append([party])
+        for group in groups:
+            try:
+                betas = _beta_for_variants(*zip(*(requests[p] for p in group), strict=True))
+            except Exception as exc:  # handed to every waiting search, raised there
+                betas = [exc] * len(group)
+            self._done.update(zip(group, betas, strict=True))
+        self._cond.notify_all()
+
+
+def _in_threads(calls: Sequence) -> list:
+    """Run the zero-argument ``calls`` in one thread each; their results in order (the
+    first failure, in the calls' order, is raised)."""
+    results: list = [None] * len(calls)
+    errors: list = [None] * len(calls)
+
+    def run(i: int) -> None:
+        try:
+            results[i] = calls[i]()
+        except BaseException as exc:  # re-raised below, in the caller's thread
+            errors[i] = exc
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(len(calls))]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    for exc in errors:
+        if exc is not None:
+            raise exc
+    return results
 
 
 class _MaxCalls(Exception):
@@ -257,8 +368,12 @@ def fit_q(
     grid: Sequence[float] = (-10, -9, -8, -7, -6, -5, -4),
     refine: bool = True,
     max_evals: int = 40,
+    lockstep: _Lockstep | None = None,
+    party: int = 0,
 ) -> tuple[tuple[float, float, float], dict]:
-    """Q = diag(q_β, q_ψ) minimising the validation objective (procedure step 2)."""
+    """Q = diag(q_β, q_ψ) minimising the validation objective (procedure step 2).
+
+    ``lockstep``/``party``: run as one of several searches in lockstep (:func:`fit_vmm2`)."""
     if objective not in OBJECTIVES:
         raise ConfigError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     if objective == "mse" and not all(r.has_target for r in val):
@@ -280,7 +395,10 @@ def fit_q(
         new = [k for k in dict.fromkeys(keys) if k not in cache]
         if batched and new:
             qs = np.array([[10.0**a, 10.0**b] for a, b in new])
-            beta = _beta_for_many_q(model, prep, qs)
+            if lockstep is None:
+                beta = _beta_for_many_q(model, prep, qs)
+            else:
+                beta = lockstep.beta(party, model, prep, qs)
             for j, key in enumerate(new):
                 cache[key] = _mse(beta[:, :, j], prep, targets, masks)
             return
@@ -367,8 +485,22 @@ def fit_vmm2(
         raise DataError("fitting VMM-2 needs training and validation recordings")
     base = config if config is not None else Vmm2Config(dt=fitting_period([*train, *val]))
     fit = Vmm2Fit(model=None)  # type: ignore[arg-type]
-    for measurement in measurements:
-        model = fit_variant(params, replace(base, measurement=measurement), train, val, objective)
+    # The variants' Q searches run in lockstep, one thread each (the time loop, not the
+    # threads, is what is shared: see _Lockstep); each search's values are its own.
+    lockstep = _Lockstep(len(measurements))
+
+    def variant(i: int, measurement: str):
+        def run() -> Vmm2:
+            try:
+                return fit_variant(params, replace(base, measurement=measurement), train, val,
+                                   objective, lockstep=lockstep, party=i)  # fmt: skip
+            finally:
+                lockstep.leave()
+
+        return run
+
+    models = _in_threads([variant(i, m) for i, m in enumerate(measurements)])
+    for measurement, model in zip(measurements, models, strict=True):
         fit.variants[measurement] = model
         fit.validation_mae_deg[measurement] = validation_mae_deg(model, val)
     ranked = sorted(fit.variants, key=lambda k: np.nan_to_num(fit.validation_mae_deg[k], nan=1e9))
@@ -392,6 +524,9 @@ def fit_variant(
     train: Sequence[Recording],
     val: Sequence[Recording],
     objective: str = "mse",
+    *,
+    lockstep: _Lockstep | None = None,
+    party: int = 0,
 ) -> Vmm2:
     """One measurement variant: (its gain and offset,) R on train, Q on validation."""
     info: dict = {}
@@ -408,7 +543,7 @@ def fit_variant(
     model = Vmm2(params, Vmm2Noise.prior(), config)
     r, r_info = estimate_r(model, train)
     model = model.with_(noise=Vmm2Noise(q=model.noise.q, r=r, p0=r))
-    q, q_info = fit_q(model, val, objective=objective)
+    q, q_info = fit_q(model, val, objective=objective, lockstep=lockstep, party=party)
     return model.with_(noise=Vmm2Noise(q=q, r=r, p0=r, procedure={**info, **r_info, **q_info}))
 
 
