@@ -65,3 +65,7 @@ def test_readme_walkthrough_runs_as_written(tmp_path):
     assert tomllib.loads((tmp_path / "car.toml").read_text())["signals"]["yaw_rate"]["sign"] == -1
     assert len(read_recording(tmp_path / "drive.parquet")) == 1499
     assert pd.read_csv(tmp_path / "drive_beta.csv")["beta_deg"].notna().all()
+    # A bus-off replayed as logged: one row per 20 ms tick, the gap's ticks flagged "gap".
+    cut = pd.read_csv(tmp_path / "cut_beta.csv")
+    np.testing.assert_allclose(np.diff(cut["time"]), 0.02, atol=1e-6)
+    assert 18 <= cut["flags"].str.split("|").apply(lambda f: "gap" in f).sum() <= 26

@@ -284,6 +284,8 @@ class VirtualSensor:
 
     # ------------------------------------------------------------------ input parsing
     def _row_of(self, sample) -> tuple[np.ndarray, float | None]:
+        if type(sample) is list and len(sample) == N_INPUTS:  # the usual row: no ABC check
+            return sample, None
         if isinstance(sample, Mapping):
             t = sample.get("time")
             x = [float(sample.get(k, math.nan)) for k in INPUT_KEYS]
@@ -404,25 +406,28 @@ class VirtualSensor:
         self._run_ml()
         ml = self._current_ml()
         age = -1 if ml is None else self._tick - ml.window_tick
-        comps["beta_ml"] = comps["delta_ml"] = comps["variance_ml"] = math.nan
         if ml is not None:
-            comps["beta_ml"] = float(ml.beta[age])
+            comps["beta_ml"] = beta_ml = float(ml.beta[age])
             if ml.variance is not None:
-                comps["variance_ml"] = float(ml.variance[age])
-                comps["delta_ml"] = delta_ml(comps["variance_ml"])
+                comps["variance_ml"] = variance = float(ml.variance[age])
+                comps["delta_ml"] = delta_ml(variance)
+            else:
+                comps["delta_ml"] = comps["variance_ml"] = math.nan
             if age > 0:
                 flags |= _ML_FORECAST
+        else:
+            comps["beta_ml"] = comps["delta_ml"] = comps["variance_ml"] = beta_ml = math.nan
         if not self.window_full:
             flags |= _COLD_START
         comps["speed"] = float(row[signals.I_SPEEDOMETER])
         ml_ok = (
             ml is not None
             and ml.bad_rows <= self.faults.max_bad_rows
-            and math.isfinite(comps["beta_ml"])
+            and math.isfinite(beta_ml)
             and not (motion & _NOT_MOVING)
         )
         beta_f = var_f = math.nan
-        if ml is not None and math.isfinite(comps["beta_ml"]):
+        if ml is not None and math.isfinite(beta_ml):
             beta_f, var_f = self._fuse(comps)
         if ml_ok and math.isfinite(beta_f) and math.isfinite(var_f) and var_f >= 0:
             beta, var = beta_f, var_f
