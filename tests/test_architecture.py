@@ -18,7 +18,7 @@ import uahl
 #: Lowest first; the packages (or top-level modules) of ``uahl`` in each layer.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("uahl", "errors"),
-    ("atomic", "config", "metrics", "signals", "timing"),
+    ("atomic", "config", "metrics", "progress", "signals", "timing"),
     ("data",),
     ("physics", "ml"),
     ("fusion", "simulate"),
