@@ -22,6 +22,7 @@ Checks (in this order, each on the SI arrays after unit conversion):
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -599,7 +600,8 @@ def check_distribution(
     names = names or {}
     out: list[DistributionFinding] = []
     wheels = inputs[:, [signals.IDX[k] for k in signals.WHEEL_SPEED_KEYS]]
-    with np.errstate(all="ignore"):
+    with warnings.catch_warnings():  # rows without any finite wheel speed: no speed
+        warnings.simplefilter("ignore", RuntimeWarning)
         speed = np.nanmedian(np.abs(np.nanmean(wheels, axis=1))) if len(inputs) else 0.0
     moving = bool(np.isfinite(speed) and speed > MOVING_SPEED)
     for j, channel in enumerate(signals.INPUT_CHANNELS):
