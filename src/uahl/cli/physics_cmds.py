@@ -12,6 +12,7 @@ from pathlib import Path
 import click
 
 from uahl.cli._options import OutPath, output_file
+from uahl.cli._vehicle import VEHICLE_OPTION, chosen_params
 
 COMMANDS: list[click.Command] = []
 
@@ -40,19 +41,26 @@ _PARAMS = click.option(
 @click.command()
 @_DATA
 @_PARAMS
+@VEHICLE_OPTION
 @click.option("--out", type=OutPath("file"), default=None, help="Write params JSON.")
 @click.option("--n-boot", type=click.IntRange(10), default=100, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
-def identify(data: str, params_file: str | None, out: str | None, n_boot: int, seed: int) -> None:
+def identify(data: str, params_file: str | None, vehicle: str | None, out: str | None,
+             n_boot: int, seed: int) -> None:  # fmt: skip
     """Identify the steering ratio (onboard signals) and, with ground-truth β, l_r, C_f, C_r.
 
-    DATA is a ReV-StED/canonical file or a dataset folder. Prints estimates with 95 %
-    block-bootstrap confidence intervals; --out writes a file that --params accepts.
+    DATA is a ReV-StED/canonical file or a dataset folder. Only r_s / wheelbase is
+    observable onboard: the car (--vehicle, the folder's manifest, or the announced
+    default) gives the wheelbase. Prints estimates with 95 % block-bootstrap confidence
+    intervals and which parameters the data determined, the car gave or the prior
+    supplied; --out writes a file that --params accepts.
     """
     from uahl.physics.identification import IdentificationConfig
     from uahl.physics.identification import identify as run
 
-    result = run(_load(data), _params(params_file), IdentificationConfig(n_boot=n_boot, seed=seed))
+    choice, params = chosen_params(vehicle, params_file, data)
+    result = run(_load(data), params, IdentificationConfig(n_boot=n_boot, seed=seed),
+                 vehicle=choice.name, prior_fields=choice.supplied_by_prior)
     click.echo(result.report())
     if out:
         result.params.save(out)
@@ -62,6 +70,7 @@ def identify(data: str, params_file: str | None, out: str | None, n_boot: int, s
 @click.command("vmm2-fit")
 @_DATA
 @_PARAMS
+@VEHICLE_OPTION
 @click.option("--out", type=OutPath("file"), required=True, help="Model JSON.")
 @click.option(
     "--objective", type=click.Choice(["mse", "nll"]), default="mse", show_default=True,
@@ -73,7 +82,8 @@ def identify(data: str, params_file: str | None, out: str | None, n_boot: int, s
 )  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True)
 def vmm2_fit(
-    data: str, params_file: str | None, out: str, objective: str, split_file: str | None, seed: int
+    data: str, params_file: str | None, vehicle: str | None, out: str, objective: str,
+    split_file: str | None, seed: int,
 ) -> None:
     """Estimate VMM-2's R (train) and Q (validation), choose the measurement, save the model."""
     from uahl.physics.api import split_for_fit
@@ -87,7 +97,8 @@ def vmm2_fit(
         split = read_split(split_file)
         train_ids, val_ids = split.train, split.validation
     train, val, how = split_for_fit(recordings, train_ids, val_ids, seed=seed)
-    fit = fit_vmm2(_params(params_file), train, val, objective=objective)
+    _, params = chosen_params(vehicle, params_file, data)
+    fit = fit_vmm2(params, train, val, objective=objective)
     for name, mae in fit.validation_mae_deg.items():
         n = fit.variants[name].noise
         click.echo(f"validation MAE {name:<13} {mae:.4f} deg  (q_beta {n.q[0]:.3g}, "

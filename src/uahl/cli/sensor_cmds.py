@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from uahl.cli._options import SPLIT_OPTION, OutPath
+from uahl.cli._vehicle import VEHICLE_OPTION
 from uahl.ml.registry import BASELINES, MODEL_NAMES
 
 COMMANDS: list[click.Command] = []
@@ -58,6 +59,7 @@ COMMANDS: list[click.Command] = []
     show_default=True,
     help="Every N-th fusion-fit / fusion-check window enters D_f.",
 )
+@VEHICLE_OPTION
 @click.option("--resume", is_flag=True, help="Continue interrupted trainings.")
 @click.option("--no-progress", is_flag=True)
 def fit(
@@ -71,14 +73,19 @@ def fit(
     train_stride,
     baselines: str,
     fusion_stride: int,
+    vehicle: str | None,
     resume: bool,
     no_progress: bool,
 ) -> None:
-    """Split, identify, fit VMM-2, train the ML model, build D_f, fit EF / DF / GF."""
+    """Split, identify, fit VMM-2, train the ML model, build D_f, fit EF / DF / GF.
+
+    Prints the car (--vehicle, the data's manifest, or the announced default) and the
+    vehicle parameters used (identified, given, or from the generic prior)."""
     from uahl.data.continuous import prepare as prepare_split
     from uahl.errors import ConfigError
     from uahl.evaluation.run import load_data
     from uahl.sensor.fit import FitConfig, fit_sensor
+    from uahl.simulate.vehicle_choice import choose_vehicle
 
     names = {"none": (), "all": BASELINES}.get(baselines)
     if names is None:
@@ -95,10 +102,12 @@ def fit(
         fusion_stride=fusion_stride,
         progress=not no_progress,
     )
+    car = choose_vehicle(vehicle, data)
     chosen = prepare_split(data, split_file, load_scenario_data=load_data)
     click.echo(chosen.choice.describe())
     _, report = fit_sensor(
-        chosen.recordings, out_dir, config, split=chosen.split, resume=resume, echo=click.echo
+        chosen.recordings, out_dir, config, split=chosen.split, resume=resume, echo=click.echo,
+        vehicle=car,
     )
     click.echo(f"wrote the sensor to {out_dir} (stages [s]: {report.timings_s})")
 

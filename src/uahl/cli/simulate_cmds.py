@@ -27,10 +27,13 @@ from uahl.simulate.vehicles import VEHICLES
               show_default=True)
 @click.option("--include-truth", is_flag=True,
               help="Append the exact simulator states (sim_*) to every file.")
-@click.option("--vehicle", type=click.Choice(list(VEHICLES)), default=next(iter(VEHICLES)),
-              show_default=True,
+@click.option("--vehicle", default=next(iter(VEHICLES)), show_default=True,
+              metavar="PRESET|FILE",
               help="The simulated car: " + "; ".join(f"{k}: {p.description}"
-                                                    for k, p in VEHICLES.items()) + ".")
+                                                    for k, p in VEHICLES.items())
+              + "; or a TOML/JSON file with VehicleParams fields in SI (at least wheelbase "
+              "and mass; a generic prior supplies the rest, the preset of the nearest "
+              "wheelbase the tyres, drivetrain, lock and sensor positions).")
 @click.option("--workers", type=click.IntRange(min=1), default=min(2, os.cpu_count() or 1),
               show_default=True, help="Processes.")
 @click.option("--layout", type=click.Choice(["benchmark", "revsted"]), default="benchmark",
@@ -49,6 +52,9 @@ def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_tru
     from tqdm import tqdm
 
     if layout == "revsted":
+        if vehicle not in VEHICLES:
+            raise UahlError("--layout revsted simulates a preset car: --vehicle "
+                            + "|".join(VEHICLES))  # fmt: skip
         if raw_streams or preset != "default":
             raise UahlError("--raw-streams and --preset do not apply to --layout revsted")
         return _simulate_revsted(hours, seed, out_dir, file_format, include_truth, vehicle,
@@ -57,12 +63,11 @@ def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_tru
     from uahl.data.conditions import condition_shares, shares_table
     from uahl.data.inspect import envelope, envelope_table
     from uahl.simulate.benchmark import generate_benchmark_full, plan_scenarios, write_benchmark
-    from uahl.simulate.vehicles import benchmark_config
 
     overrides = {"seed": seed, "raw_streams": raw_streams}
     if hours is not None:
         overrides["hours"] = hours
-    config = benchmark_config(preset, vehicle, **overrides)
+    config = _vehicle_config(preset, vehicle, overrides)
     # Fail before minutes of simulation, not after, when the folder cannot be written.
     try:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
@@ -86,7 +91,7 @@ def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_tru
         f"({rows / config.output_rate_hz / 3600:.2f} h) to {out_dir} "
         f"(simulated in {simulated:.1f} s, total {time.perf_counter() - start:.1f} s)"
     )
-    title = f"{vehicle}, seed {seed}"
+    title = f"{config.vehicle_name}, seed {seed}"
     click.echo(shares_table(condition_shares(bench.recordings), title))
     click.echo(envelope_table(envelope(bench.recordings), title))
     for note in bench.guard:
@@ -94,6 +99,23 @@ def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_tru
                    f"{note['reason']}")
     click.echo(f"guard: {len(bench.guard)} scenario(s) left the stable envelope "
                "(re-drawn or dropped, listed in manifest.json under simulator.guard)")
+
+
+def _vehicle_config(preset: str, vehicle: str, overrides: dict):
+    """The benchmark's config for a preset car, or for a vehicle file's car (its
+    parameters, the nearest preset's simulator-only parts and sensor positions)."""
+    from dataclasses import replace
+
+    from uahl.simulate.vehicle_choice import choose_vehicle, sim_vehicle
+    from uahl.simulate.vehicles import benchmark_config
+
+    if vehicle in VEHICLES:
+        return benchmark_config(preset, vehicle, **overrides)
+    choice = choose_vehicle(vehicle)
+    car, base = sim_vehicle(choice)
+    click.echo(f"{choice.note}; tyres, drivetrain, lock and sensor positions of {base}")
+    config = benchmark_config(preset, base, **overrides)
+    return replace(config, vehicle=car, vehicle_name=choice.name)
 
 
 def _simulate_revsted(hours, seed, out_dir, file_format, include_truth, vehicle, workers,

@@ -121,16 +121,35 @@ class IdentificationResult:
     """The input parameters with the identified ones replaced."""
     estimates: dict[str, Estimate] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    vehicle: str = "given parameters"
+    """The car the given parameters describe (a preset, a file)."""
+    provenance: dict[str, str] = field(default_factory=dict)
+    """Every VehicleParams field → ``data`` (identified here), ``vehicle`` (as given) or
+    ``prior`` (the generic prior of :mod:`uahl.physics.vehicle_prior`)."""
 
     def report(self) -> str:
-        """A plain-text table (file units: deg, m, N/rad)."""
+        """A plain-text table (file units: deg, m, N/rad), then the parameters used and
+        which of them the data determined, the vehicle gave or the prior supplied."""
         lines = [f"{'parameter':<28} {'estimate':>12} {'CI low':>12} {'CI high':>12}  unit   n"]
         for e in self.estimates.values():
             lines.append(
                 f"{e.name:<28} {e.value:>12.5g} {e.low:>12.5g} {e.high:>12.5g}  "
                 f"{e.unit:<6} {e.n_samples}"
             )
-        return "\n".join(lines + [f"note: {n}" for n in self.notes])
+        return "\n".join(lines + [f"note: {n}" for n in self.notes] + self.used_lines())
+
+    def used_lines(self) -> list[str]:
+        """The parameters used (SI; the offset in deg), grouped by where they came from."""
+        values = self.params.to_dict()
+        values["steering_offset"] = values["steering_offset"] / DEG
+        groups = (("data", "determined by the data"), ("vehicle", f"from {self.vehicle}"),
+                  ("prior", "supplied by the generic prior"))  # fmt: skip
+        out = [f"parameters used ({self.vehicle}; SI, steering_offset in deg):"]
+        for key, title in groups:
+            names = [k for k, v in self.provenance.items() if v == key]
+            if names:
+                out.append(f"  {title}: " + ", ".join(f"{k} {values[k]:.5g}" for k in names))
+        return out
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -339,12 +358,30 @@ def identify_cornering_stiffness(
     return out
 
 
+def _provenance(result: IdentificationResult, prior_fields: Sequence[str]) -> dict[str, str]:
+    """Where each parameter came from (the stiffnesses count as data only where their
+    estimates replaced the given ones)."""
+    data = {"steering_ratio", "steering_offset", *result.estimates}
+    stiff = result.estimates.get("cornering_stiffness_rear")
+    if stiff is None or result.params.cornering_stiffness_rear != stiff.value:
+        data -= {"cornering_stiffness_front", "cornering_stiffness_rear"}
+    return {f: "data" if f in data else "prior" if f in prior_fields else "vehicle"
+            for f in result.params.to_dict()}
+
+
 def identify(
     recordings: Sequence[Recording],
     params: VehicleParams | None = None,
     config: IdentificationConfig | None = None,
+    *,
+    vehicle: str = "given parameters",
+    prior_fields: Sequence[str] = (),
 ) -> IdentificationResult:
-    """Identify r_s (onboard only) and, when every recording has β, l_r, C_f and C_r."""
+    """Identify r_s (onboard only) and, when every recording has β, l_r, C_f and C_r.
+
+    ``params`` must be the car's: r_s is identified relative to its wheelbase (only
+    r_s / l is observable onboard). ``vehicle`` names the car in the report,
+    ``prior_fields`` the fields that came from the generic prior (reported as such)."""
     params = params if params is not None else VehicleParams()
     cfg = config if config is not None else IdentificationConfig()
     recordings = list(recordings)
@@ -352,7 +389,7 @@ def identify(
         raise DataError("no recordings to identify parameters from")
     inputs = np.concatenate([r.inputs for r in recordings])
     yaw_accel = _yaw_accel(recordings)
-    result = IdentificationResult(params=params)
+    result = IdentificationResult(params=params, vehicle=vehicle)
     est, notes = identify_steering_ratio(inputs, yaw_accel, params, cfg)
     result.estimates.update(est)
     result.notes += notes
@@ -367,7 +404,9 @@ def identify(
         result.notes += notes
         lr = float(est["lr"].value)
         if not 0.0 < lr < params.wheelbase:
-            raise DataError(f"identified l_r = {lr:.3f} m is outside (0, l); check β's sign/unit")
+            raise DataError(f"identified l_r = {lr:.3f} m is outside (0, l = "
+                            f"{params.wheelbase:.3f} m); check β's sign/unit and the car's "
+                            "wheelbase (--vehicle)")
         current = current.with_(lr=lr)
         try:
             est = identify_cornering_stiffness(inputs, beta, yaw_accel, current, cfg)
@@ -391,4 +430,5 @@ def identify(
     else:
         result.notes.append("no ground-truth β in every recording: l_r, C_f, C_r not identified")
     result.params = current
+    result.provenance = _provenance(result, prior_fields)
     return result

@@ -301,14 +301,23 @@ def _checked_split(recordings, split, config: FitConfig, echo) -> SplitManifest:
     return split
 
 
-def _identify_and_fit_vmm2(recordings, split, report: FitReport, echo):
-    """Vehicle parameters from the train scenarios, VMM-2's noise from train/validation."""
+def _identify_and_fit_vmm2(recordings, split, report: FitReport, echo, vehicle=None):
+    """Vehicle parameters from the train scenarios (starting from ``vehicle``, a
+    :class:`uahl.simulate.vehicle_choice.VehicleChoice`; default: the announced default
+    car), VMM-2's noise from train/validation."""
     from uahl.physics.identification import identify
     from uahl.physics.noise import fit_vmm2
-    from uahl.physics.params import VehicleParams
+    from uahl.simulate.vehicle_choice import choose_vehicle
 
+    vehicle = vehicle if vehicle is not None else choose_vehicle(None)
+    echo("  " + vehicle.note)
+    report.choices["vehicle"] = vehicle.to_dict()
     train_recs = scenarios_of(recordings, split.train)
-    ident = identify(train_recs, VehicleParams())
+    ident = identify(train_recs, vehicle.params, vehicle=vehicle.name,
+                     prior_fields=vehicle.supplied_by_prior)
+    for line in ident.used_lines():
+        echo("  " + line)
+    report.choices["parameters_used"] = ident.provenance
     vfit = fit_vmm2(ident.params, train_recs, scenarios_of(recordings, split.validation))
     report.choices["vmm2_measurement"] = vfit.model.noise.procedure.get("measurement_choice")
     report.choices["identified"] = {
@@ -386,6 +395,7 @@ def _manifest(bundle: SensorBundle, recordings, config: FitConfig, report: FitRe
         "data_fingerprint": fingerprint(recordings),
         "n_recordings": len(recordings),
         "uncertainty_key": bundle.uncertainty_key,
+        "vehicle": report.choices.get("vehicle"),
         "training": report.training,
         "training_budget": report.budget,
         "fusion_data": report.fusion_data,
@@ -403,8 +413,12 @@ def fit_sensor(
     work_dir: str | Path | None = None,
     resume: bool = False,
     echo: Callable[[str], None] = print,
+    vehicle=None,
 ) -> tuple[SensorBundle, FitReport]:
     """Fit the whole sensor on ``recordings`` and save it to ``out_dir`` (module docstring).
+
+    ``vehicle``: the car (:class:`uahl.simulate.vehicle_choice.VehicleChoice`); without
+    it the default car is assumed, announced and recorded in the manifest.
 
     ``work_dir`` (default: ``OUT_DIR-training`` beside it) keeps the training folders,
     so that a rerun with ``resume=True`` continues an interrupted training.
@@ -418,7 +432,7 @@ def fit_sensor(
     recordings = list(recordings)
     split = _checked_split(recordings, split, config, echo)
 
-    params, vmm2 = _identify_and_fit_vmm2(recordings, split, report, echo)
+    params, vmm2 = _identify_and_fit_vmm2(recordings, split, report, echo, vehicle)
     stopwatch.lap("identify+fit_vmm2")
     model, normalizer, info = _train_ml_component(
         recordings, split, work_dir, config, report, resume, echo

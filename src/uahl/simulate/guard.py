@@ -4,9 +4,11 @@ Every simulated scenario is checked on its exact states (:class:`GuardParams` sa
 far it may go): the CoG sideslip against the largest β a rolling car reaches, the
 kinematic ``asin(l_r / R_min)`` at full lock; a spin (``v_x`` near or below zero); the yaw
 rate against what the car can do, ``min(v / R_min, μ g / v)`` (the lock at walking pace,
-the tyres at speed). ReV-StED has no spin, and its |β| never exceeds 15.1°, the kinematic
-full-lock value of its Smart. A scenario that leaves the envelope is re-drawn with a new
-seed (its maneuver, driver, road and car state stay) or, after
+the tyres at speed), never more than 90 % of the plausible ±150 °/s that the loader and
+``uahl identify`` accept (a file the simulator writes must be readable). ReV-StED has
+no spin, and its |β| never exceeds 15.1°, the kinematic full-lock value of its Smart. A
+scenario that leaves the envelope is re-drawn with a new seed (its maneuver, driver, road
+and car state stay) or, after
 ``GuardParams.redraws`` tries, dropped; :func:`uahl.simulate.benchmark.write_benchmark`
 lists both in the manifest (``simulator.guard``).
 """
@@ -18,8 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uahl.signals import G
+from uahl.signals import YAW_RATE, G
 from uahl.simulate.config import GuardParams, SimVehicle
+
+PLAUSIBLE_YAW_SHARE = 0.9
+"""The share of the loader's plausible yaw-rate range no scenario may exceed."""
 
 
 @dataclass(frozen=True)
@@ -47,10 +52,11 @@ class StableEnvelope:
     def max_yaw_rate(self, speed: np.ndarray, friction: float) -> np.ndarray:
         """The most yaw rate the car can turn with at ``speed`` (m/s) on ``friction``,
         rad/s: the full lock's ``v / R_min`` or the tyres' ``μ g / v``, whichever is less,
-        times the factor plus the margin."""
+        times the factor plus the margin, at most 90 % of the plausible range."""
         v = np.maximum(speed, 0.1)
         plain = np.minimum(v / self.min_turning_radius, friction * G / v)
-        return self.yaw_rate_factor * plain + self.yaw_rate_margin
+        return np.minimum(self.yaw_rate_factor * plain + self.yaw_rate_margin,
+                          PLAUSIBLE_YAW_SHARE * YAW_RATE.plausible_si[1])
 
     def violation(self, truth: dict[str, np.ndarray], friction: float,
                   rate_hz: float = 50.0) -> str | None:
