@@ -11,6 +11,7 @@ H columns it reads, display name) and a manifest saying how it was made. :func:`
     vehicle_params.json
     vmm2.json
     fusions/NAME.json, NAME.safetensors
+    adaptation/VEHICLE.json  optional online-adaptation state per car (uahl.sensor.adaptation)
     baselines/NAME/          optional baseline checkpoints (Table 1), same format as ml/
     split.json               the scenario split the sensor was fitted on
 
@@ -72,6 +73,8 @@ class SensorBundle:
     manifest: dict = field(default_factory=dict)
     baselines: dict[str, Baseline] = field(default_factory=dict)
     """Display name (``DNN``, ``ANN-SSE``, …) → baseline."""
+    adaptation: dict[str, dict] = field(default_factory=dict)
+    """Vehicle name → its saved online-adaptation state (:mod:`uahl.sensor.adaptation`)."""
 
 
 # ------------------------------------------------------------------ estimates
@@ -251,6 +254,10 @@ def save(bundle: SensorBundle, directory: str | os.PathLike) -> Path:
         folder = f"baselines/{base.name}"
         save_model(directory / folder, base.model, name=base.name, normalizer=base.normalizer)
         baselines[display] = {"model": base.name, "dir": folder}
+    for vehicle, state in bundle.adaptation.items():
+        (directory / "adaptation").mkdir(exist_ok=True)
+        write_text_atomic(directory / "adaptation" / f"{vehicle}.json",
+                          json.dumps(state, indent=2) + "\n")  # fmt: skip
     manifest = {
         **bundle.manifest,
         "format": BUNDLE_FORMAT,
@@ -308,4 +315,6 @@ def load(directory: str | os.PathLike, *, baselines: bool = True) -> SensorBundl
         uncertainty_key=manifest["uncertainty_key"],
         manifest=manifest,
         baselines=base,
+        adaptation={p.stem: read_json(p, what="adaptation state")
+                    for p in sorted((directory / "adaptation").glob("*.json"))},
     )

@@ -49,6 +49,13 @@ from uahl.errors import ConfigError, DataError
 from uahl.fusion import row_predictor
 from uahl.ml.student_t import delta_ml
 from uahl.physics.vmm1 import Vmm1
+from uahl.sensor.adaptation import (
+    AdaptationConfig,
+    adaptation_for,
+    retuned,
+    save_adaptation,
+)
+from uahl.sensor.adaptation import vehicle_name as adaptation_vehicle
 from uahl.sensor.backends import make_backend
 from uahl.sensor.bundle import load
 from uahl.sensor.faults import FAULT_FLAGS, FaultConfig, Flag, InputGuard, motion_state
@@ -161,8 +168,17 @@ class VirtualSensor:
         faults: FaultConfig | None = None,
         onnx_dir: str | os.PathLike | None = None,
         dt: float = 1.0 / SAMPLE_RATE_HZ,
+        adapt: bool | AdaptationConfig = False,
+        vehicle: str | None = None,
     ) -> None:
         self.bundle = bundle
+        # Online adaptation (uahl.sensor.adaptation): VMM-2's offset, ratio and stiffness
+        # learnt while driving, per car, kept across restarts (it is slow by design).
+        self.adaptation = None
+        if adapt:
+            self.adaptation = adaptation_for(
+                bundle, vehicle, adapt if isinstance(adapt, AdaptationConfig) else None)
+            self.vehicle = vehicle or adaptation_vehicle(bundle)
         w = bundle.window
         self.L, self.B, self.F = w.encoder_length, w.context_length, w.forecast_length
         if ml_every < 1 or ml_delay < 0:
@@ -211,9 +227,18 @@ class VirtualSensor:
         self._push_flags = Flag.OK
         self._last_tick_time = -math.inf
 
+    def save_adaptation(self, sensor_dir: str | os.PathLike) -> None:
+        """Keep what the online adaptation learnt with the sensor folder (per car)."""
+        if self.adaptation is None:
+            raise ConfigError("this sensor runs without online adaptation (adapt=True)")
+        save_adaptation(sensor_dir, self.vehicle, self.adaptation)
+        self.bundle.adaptation[self.vehicle] = self.adaptation.to_dict()
+
     def _restart(self) -> None:
         """Empty window and fresh filters; pushed bus updates are kept (a long gap)."""
         self._vmm2 = self.bundle.vmm2.stream()
+        if getattr(self, "adaptation", None) is not None:
+            self._vmm2 = retuned(self._vmm2, self.adaptation.params(), self.bundle.vmm2)
         self._adaptive = hasattr(self._vmm2, "delta_adaptive")
         if self.uncertainty_key != "delta_vm2" and not self._adaptive:
             raise ConfigError(
@@ -349,6 +374,9 @@ class VirtualSensor:
     def _advance(self, t: float, row, bad: bool, flags: Flag) -> Estimate:
         self._tick += 1
         comps = self._models(row)
+        if self.adaptation is not None and self.adaptation.update(
+                row, bad=bad or bool(flags & FAULT_FLAGS)):
+            self._vmm2 = retuned(self._vmm2, self.adaptation.params(), self.bundle.vmm2)
         self._push_window(row, bad)
         flags |= self._push_flags
         self._push_flags = Flag.OK
