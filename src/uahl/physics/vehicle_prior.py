@@ -65,6 +65,8 @@ def complete_params(given: Mapping[str, Any], *, source: str = "vehicle") -> tup
     if not (l > 0 and m > 0):
         raise ConfigError(f"{source}: wheelbase and mass must be positive")
     lr = values.setdefault("lr", FRONT_LOAD_SHARE * l)
+    if not 0 < lr < l:
+        raise ConfigError(f"{source}: lr ({lr}) must lie between 0 and the wheelbase ({l})")
     lf = l - lr
     track = min(max(TRACK_PER_WHEELBASE * l, TRACK_RANGE[0]), TRACK_RANGE[1])
     prior = {
