@@ -160,3 +160,86 @@ def test_retuned_vmm2_keeps_its_state_and_uses_the_new_parameters():
         setattr(reference, name, getattr(stream, name))
     assert new.update(x) == reference.update(x)
 
+
+
+def test_the_streaming_sensor_retunes_vmm2_and_keeps_the_state_per_car(tmp_path):
+    """adapt=True: VMM-2 follows the adaptation once a second; the state goes to
+    adaptation/VEHICLE.json and a sensor built on a bundle holding it starts from it;
+    without adapt the sensor is unchanged."""
+    from helpers.sensor import make_bundle
+    from uahl.sensor.adaptation import adaptation_for
+    from uahl.sensor.stream import VirtualSensor
+
+    bundle = make_bundle()
+    rows = _steady_drive(SMART, 3.0 * DEG, 20.5, bundle.params.understeer_gradient(),
+                         minutes=1)
+    rare = {"ml_every": 10**6}  # the ML model runs once: VMM-2 is what this is about
+    plain = VirtualSensor(bundle, **rare)
+    adapted = VirtualSensor(bundle, adapt=True, vehicle="test_car", **rare)
+    assert plain.adaptation is None
+    for k, x in enumerate(rows):
+        a, b = plain.step(x, t=k * 0.02), adapted.step(x, t=k * 0.02)
+    assert adapted.adaptation.offset.value / DEG == pytest.approx(3.0, abs=0.3)
+    assert adapted._vmm2._offset == pytest.approx(adapted.adaptation.params().steering_offset,
+                                                  abs=0.2 * DEG / 50 * 50)
+    assert plain._vmm2._offset == bundle.params.steering_offset
+    assert a.components["beta_vm2"] != b.components["beta_vm2"]
+    adapted.save_adaptation(tmp_path)
+    saved = json.loads((tmp_path / "adaptation" / "test_car.json").read_text())
+    assert saved["valid"] == {"steering_offset": True, "steering_ratio": True,
+                              "stiffness_factor": True}
+    bundle.adaptation = {"test_car": saved}
+    again = adaptation_for(bundle, "test_car")
+    assert _snapshot(again) == pytest.approx(_snapshot(adapted.adaptation), abs=1e-12)
+    fresh = adaptation_for(bundle, "another_car")
+    assert fresh.offset.value == bundle.params.steering_offset
+    restarted = VirtualSensor(bundle, adapt=True, vehicle="test_car", **rare)
+    assert restarted._vmm2._offset == pytest.approx(adapted.adaptation.offset.value)
+
+
+@pytest.mark.slow
+def test_a_wrong_vmm2_comes_within_10_percent_of_the_correct_one_on_a_simulated_drive():
+    """0.5 h of the Smart's default mix (seed 4): three quarters of its scenarios as a
+    drive (one shuffled order), the rest to score. VMM-2 with C × 0.7 and the offset + 3°
+    adapts along the drive; after every minute it is frozen and scored. Measured (see
+    docs/physics.md, "Online adaptation"): within 10 % after 5 min in this order (8 and 15
+    in two others), 0.99 × the correct MAE at the end; always valid and inside bounds."""
+    from uahl.physics.identification import IdentificationConfig, identify
+    from uahl.simulate import VEHICLES, benchmark_config, generate_benchmark
+
+    recs = generate_benchmark(benchmark_config("default", "smart_fortwo", hours=0.5, seed=4),
+                              workers=2)
+    pieces = [r.scenario(sc.scenario_id) for r in recs for sc in r.scenarios]
+    order = np.random.default_rng(2).permutation(len(pieces))
+    held = set(order[::4].tolist())
+    drive = [pieces[i] for i in order if i not in held]
+    evaluation = [pieces[i] for i in sorted(held)]
+    true = VEHICLES["smart_fortwo"].vehicle.params
+    onboard = identify(recs, true, IdentificationConfig(n_boot=10)).params
+    correct = true.with_(steering_ratio=onboard.steering_ratio,
+                         steering_offset=onboard.steering_offset)
+    wrong = correct.with_(cornering_stiffness_front=0.7 * correct.cornering_stiffness_front,
+                          cornering_stiffness_rear=0.7 * correct.cornering_stiffness_rear,
+                          steering_offset=correct.steering_offset + 3.0 * DEG)
+
+    def mae(params):
+        outs = Vmm2(params).run_batch([p.inputs for p in evaluation])
+        return np.nanmean(np.concatenate([np.abs(o.beta - p.target)
+                                          for o, p in zip(outs, evaluation, strict=True)]))
+
+    target = mae(correct)
+    assert mae(wrong) > 1.15 * target  # the wrong filter is clearly wrong
+    ad = OnlineAdaptation(wrong)
+    ratios, n = [], 0
+    for piece in drive:
+        for row in piece.inputs.tolist():
+            ad.update(row)
+            n += 1
+            if n % 3000 == 0:
+                ratios.append(mae(ad.params()) / target)
+                assert all(ad.valid().values())
+    first = next(i + 1 for i, r in enumerate(ratios) if r <= 1.1)
+    assert first <= 10
+    assert ratios[-1] <= 1.05
+    assert 1.1 < ad.stiffness_factor < 1.6  # towards the true 1 / 0.7 = 1.43
+    assert abs(ad.offset.value - correct.steering_offset) < 1.0 * DEG

@@ -407,7 +407,7 @@ def adaptation_for(bundle, vehicle: str | None = None,
     """The bundle's saved adaptation of ``vehicle`` (default: the bundle's car), or a fresh
     one around the bundle's parameters."""
     name = vehicle or vehicle_name(bundle)
-    state = bundle.adaptation.get(name)
+    state = getattr(bundle, "adaptation", {}).get(name)
     if state is not None:
         out = OnlineAdaptation.from_dict(state, source=f"adaptation/{name}.json")
         return out if config is None else _with_config(out, config)

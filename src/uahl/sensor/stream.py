@@ -232,7 +232,8 @@ class VirtualSensor:
         if self.adaptation is None:
             raise ConfigError("this sensor runs without online adaptation (adapt=True)")
         save_adaptation(sensor_dir, self.vehicle, self.adaptation)
-        self.bundle.adaptation[self.vehicle] = self.adaptation.to_dict()
+        if hasattr(self.bundle, "adaptation"):
+            self.bundle.adaptation[self.vehicle] = self.adaptation.to_dict()
 
     def _restart(self) -> None:
         """Empty window and fresh filters; pushed bus updates are kept (a long gap)."""
