@@ -17,7 +17,7 @@ from uahl.cli import main
 from uahl.errors import ConfigError, DataError
 from uahl.physics.identification import IdentificationConfig, identify
 from uahl.physics.vehicle_prior import complete_params
-from uahl.signals import DEG, G, I_YAW_RATE
+from uahl.signals import DEG, I_YAW_RATE, G
 from uahl.simulate import VEHICLES, benchmark_config, generate_benchmark
 from uahl.simulate.config import GuardParams, SimVehicle
 from uahl.simulate.guard import StableEnvelope

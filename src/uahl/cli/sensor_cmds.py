@@ -60,6 +60,20 @@ COMMANDS: list[click.Command] = []
     help="Every N-th fusion-fit / fusion-check window enters D_f.",
 )
 @VEHICLE_OPTION
+@click.option(
+    "--init", "init_dir", type=click.Path(exists=True, file_okay=False, path_type=Path),
+    default=None,
+    help="Start from this fitted sensor (another car's): re-identify the physics on DATA's "
+    "onboard signals (no β needed), keep its ML model and fusions.",
+)
+@click.option(
+    "--finetune-minutes", type=click.FloatRange(min=0.0), default=0.0, show_default=True,
+    help="With --init: refit the fusions on this many minutes of DATA with β.",
+)
+@click.option(
+    "--finetune-ml", is_flag=True,
+    help="With --init and --finetune-minutes: fine-tune the ML model on the same minutes.",
+)
 @click.option("--resume", is_flag=True, help="Continue interrupted trainings.")
 @click.option("--no-progress", is_flag=True)
 def fit(
@@ -74,6 +88,9 @@ def fit(
     baselines: str,
     fusion_stride: int,
     vehicle: str | None,
+    init_dir: Path | None,
+    finetune_minutes: float,
+    finetune_ml: bool,
     resume: bool,
     no_progress: bool,
 ) -> None:
@@ -105,11 +122,28 @@ def fit(
     car = choose_vehicle(vehicle, data)
     chosen = prepare_split(data, split_file, load_scenario_data=load_data)
     click.echo(chosen.choice.describe())
+    if init_dir is not None or finetune_minutes or finetune_ml:
+        _transfer(init_dir, chosen, out_dir, car, finetune_minutes, finetune_ml, seed)
+        return
     _, report = fit_sensor(
         chosen.recordings, out_dir, config, split=chosen.split, resume=resume, echo=click.echo,
         vehicle=car,
     )
     click.echo(f"wrote the sensor to {out_dir} (stages [s]: {report.timings_s})")
+
+
+def _transfer(init_dir, chosen, out_dir, car, minutes: float, ml: bool, seed: int) -> None:
+    """``fit --init``: the sensor of another car moved to this one (uahl.sensor.transfer)."""
+    from uahl.errors import ConfigError
+    from uahl.sensor.transfer import TransferConfig, transfer_sensor
+
+    if init_dir is None:
+        raise ConfigError("--finetune-minutes / --finetune-ml start from a fitted sensor: "
+                          "add --init SENSOR_DIR")  # fmt: skip
+    config = TransferConfig(finetune_minutes=minutes, finetune_ml=ml, seed=seed)
+    transfer_sensor(init_dir, chosen.recordings, out_dir, car, config, split=chosen.split,
+                    echo=click.echo)
+    click.echo(f"wrote the sensor to {out_dir} (from {init_dir})")
 
 
 @click.command("evaluate")
