@@ -126,7 +126,7 @@ def finetune_ml(bundle: SensorBundle, recordings: Sequence[Recording], config: T
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
-            total += float(loss) * len(idx)
+            total += float(loss.detach()) * len(idx)
         losses.append(total / len(ds))
     model.eval()
     echo(f"  fine-tuned {bundle.ml_name} on {len(ds)} windows, {config.ml_epochs} epochs: "
