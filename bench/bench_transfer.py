@@ -98,6 +98,12 @@ def scores(sensor: Path, test_recs) -> dict[str, dict[str, float]]:
     return out
 
 
+def _cell(scores_of_step: dict, label: str, cov: bool = True) -> str:
+    r = scores_of_step[label]
+    text = f"{r['mae']:.3f}° / {r['maxe']:.2f}°"
+    return text + (f" / {r['cov90']:.0%}" if cov else "")
+
+
 def _table(results: dict, minutes) -> str:
     lines = []
     for car, steps in results.items():
@@ -108,12 +114,8 @@ def _table(results: dict, minutes) -> str:
                   "cov90 | output MAE / MaxE / cov90 | output / ceiling |",
                   "|---|---|---|---|---|---|"]
         for step, s in steps.items():
-            def cell(label, cov=True):
-                r = s[label]
-                text = f"{r['mae']:.3f}° / {r['maxe']:.2f}°"
-                return text + (f" / {r['cov90']:.0%}" if cov else "")
-            lines.append(f"| {step} | {cell('ML')} | {cell('VMM-1', False)} | "
-                         f"{cell('VMM-2')} | {cell('output (DF)')} | "
+            lines.append(f"| {step} | {_cell(s, 'ML')} | {_cell(s, 'VMM-1', False)} | "
+                         f"{_cell(s, 'VMM-2')} | {_cell(s, 'output (DF)')} | "
                          f"{s['output (DF)']['mae'] / ceiling:.2f} |")
     return "\n".join(lines) + "\n"
 
