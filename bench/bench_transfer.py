@@ -7,7 +7,8 @@
 Reduced budget (two CPU cores shared): each car's data is ``--hours`` of the default
 mix (seed ``--seed``; ``uahl simulate --hours 1 --seed 5 --vehicle CAR``), each sensor the
 compact preset with ``--epochs`` epochs at ``--train-stride``, D_f every 4th window, no
-baselines and no ablations — the same budget for the source (Smart) sensor and for the
+baselines and no ablations, (d)'s fine-tuning on every 10th window of the k minutes,
+scores at every 10th test window — the same budget for the source (Smart) sensor and for the
 target-trained ceilings. Steps per target car, all scored on the target's held-out test
 scenarios (the seeded 70:10:20 split, the same for every step):
 
@@ -68,20 +69,22 @@ def _fitted(out: Path, car: str, folder: Path, recs, args) -> Path:
 
 
 def _transferred(out: Path, source: Path, car: str, folder: Path, recs, minutes: float,
-                 ml: bool) -> Path:
+                 ml: bool, ml_stride: int) -> Path:
     name = f"{car}_b" if not minutes else f"{car}_{'d' if ml else 'c'}{minutes:g}"
     sensor = out / f"transfer_{name}"
     if not (sensor / "manifest.json").is_file():
         transfer_sensor(source, recs, sensor, choose_vehicle(None, folder),
-                        TransferConfig(finetune_minutes=minutes, finetune_ml=ml),
+                        TransferConfig(finetune_minutes=minutes, finetune_ml=ml,
+                                       ml_stride=ml_stride),
                         echo=lambda _m: None)
     return sensor
 
 
-def scores(sensor: Path, test_recs) -> dict[str, dict[str, float]]:
-    """MAE, MaxE (deg) and 90 % coverage per component on the test recordings."""
+def scores(sensor: Path, test_recs, stride: int) -> dict[str, dict[str, float]]:
+    """MAE, MaxE (deg) and 90 % coverage per component on the test recordings, at every
+    ``stride``-th window (where the sensor's output exists)."""
     bundle = load(sensor, baselines=False)
-    est = batch_estimates(bundle, test_recs, fusions=[bundle.default_fusion])
+    est = batch_estimates(bundle, test_recs, fusions=[bundle.default_fusion], stride=stride)
     truth = np.concatenate([r.target for r in test_recs])
     out = {}
     for label, key, var in COMPONENTS:
@@ -157,6 +160,10 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=3)
     ap.add_argument("--train-stride", type=int, default=25)
     ap.add_argument("--minutes", type=float, nargs="+", default=[5, 15, 30])
+    ap.add_argument("--score-stride", type=int, default=10,
+                    help="score every N-th test window")
+    ap.add_argument("--ml-stride", type=int, default=10,
+                    help="every N-th window of the k minutes fine-tunes the ML model")
     ap.add_argument("--table", type=Path, default=None)
     ap.add_argument("--figure", type=Path, default=None)
     args = ap.parse_args()
@@ -172,14 +179,15 @@ def main() -> None:
         test = scenarios_of(recs, split_scenarios(recs, seed=0).test)
         steps = {"(a) as is": source,
                  "(b) physics re-identified": _transferred(args.out, source, car, folder,
-                                                           recs, 0, False)}
+                                                           recs, 0, False, args.ml_stride)}
         for tag, ml in (("c", False), ("d", True)):
             for k in args.minutes:
-                steps[f"({tag}) k = {k:g} min"] = _transferred(args.out, source, car, folder,
-                                                               recs, k, ml)
+                steps[f"({tag}) k = {k:g} min"] = _transferred(
+                    args.out, source, car, folder, recs, k, ml, args.ml_stride)
         steps["ceiling"] = _fitted(args.out, car, folder, recs, args)
         print(f"{car}: sensors ready after {time.perf_counter() - t0:.0f} s")
-        results[car] = {step: scores(path, test) for step, path in steps.items()}
+        results[car] = {step: scores(path, test, args.score_stride)
+                        for step, path in steps.items()}
         for step, s in results[car].items():
             o = s["output (DF)"]
             print(f"  {step:<28} output MAE {o['mae']:.4f}° MaxE {o['maxe']:.2f}° "

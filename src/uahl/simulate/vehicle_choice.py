@@ -113,7 +113,9 @@ def choose_vehicle(option: str | None, data: str | Path | None = None) -> Vehicl
         found = _from_manifest(Path(data))
         if found is not None:
             return found
-    return VehicleChoice(DEFAULT_VEHICLE, VEHICLES[DEFAULT_VEHICLE].vehicle.params, "default")
+    # The package's default parameters (VehicleParams(): the Smart Fortwo's, l_r 0.75 m
+    # by the 40/60 estimate), as every command used before the car could be named.
+    return VehicleChoice(DEFAULT_VEHICLE, VehicleParams(), "default")
 
 
 def sim_vehicle(choice: VehicleChoice) -> tuple[SimVehicle, str]:
