@@ -63,7 +63,7 @@ def _fitted(out: Path, car: str, folder: Path, recs, args) -> Path:
     if not (sensor / "manifest.json").is_file():
         config = FitConfig(epochs=args.epochs, train_stride=args.train_stride,
                            fusion_stride=4, ablations=False, progress=False)
-        fit_sensor(recs, sensor, config, echo=lambda _m: None,
+        fit_sensor(recs, sensor, config, echo=lambda _m: None, resume=True,
                    vehicle=choose_vehicle(None, folder))
     return sensor
 
@@ -140,8 +140,9 @@ def _figure(results: dict, minutes, path: Path) -> None:
                    color="tab:blue", ls="--", label="(b) physics re-identified")
         for tag, color, label in (("c", "tab:green", "(c) + fusion refit"),
                                   ("d", "tab:purple", "(d) + ML fine-tuned")):
-            ys = [steps[f"({tag}) k = {k:g} min"]["output (DF)"]["mae"] for k in minutes]
-            ax.plot(minutes, ys, "o-", color=color, label=label)
+            ks = [k for k in minutes if f"({tag}) k = {k:g} min" in steps]
+            ys = [steps[f"({tag}) k = {k:g} min"]["output (DF)"]["mae"] for k in ks]
+            ax.plot(ks, ys, "o-", color=color, label=label)
         ax.set_title(car)
         ax.set_xlabel("k, minutes of the target car with β")
         ax.grid(alpha=0.3)
@@ -172,27 +173,36 @@ def main() -> None:
     t0 = time.perf_counter()
     folder, recs = _data(args.out, SOURCE, args.hours, args.seed)
     source = _fitted(args.out, SOURCE, folder, recs, args)
-    print(f"source sensor ({SOURCE}) ready after {time.perf_counter() - t0:.0f} s")
-    results: dict = {}
-    for car in TARGETS:
+    print(f"source sensor ({SOURCE}) ready after {time.perf_counter() - t0:.0f} s", flush=True)
+    results: dict = {car: {} for car in TARGETS}
+
+    def score(car, step, path, test):
+        results[car][step] = s = scores(path, test, args.score_stride)
+        o = s["output (DF)"]
+        print(f"  {car} {step:<28} output MAE {o['mae']:.4f}° MaxE {o['maxe']:.2f}° "
+              f"cov90 {o['cov90']:.1%}; ML {s['ML']['mae']:.4f}° VMM-2 "
+              f"{s['VMM-2']['mae']:.4f}° ({time.perf_counter() - t0:.0f} s)", flush=True)
+        (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+
+    targets = {}
+    for car in TARGETS:  # first what the 1.3 × ceiling target needs: (a), (b), the ceiling
         folder, recs = _data(args.out, car, args.hours, args.seed)
         test = scenarios_of(recs, split_scenarios(recs, seed=0).test)
-        steps = {"(a) as is": source,
-                 "(b) physics re-identified": _transferred(args.out, source, car, folder,
-                                                           recs, 0, False, args.ml_stride)}
+        targets[car] = folder, recs, test
+        score(car, "(a) as is", source, test)
+        score(car, "(b) physics re-identified",
+              _transferred(args.out, source, car, folder, recs, 0, False, args.ml_stride), test)
+        score(car, "ceiling", _fitted(args.out, car, folder, recs, args), test)
+    for k in args.minutes:
         for tag, ml in (("c", False), ("d", True)):
-            for k in args.minutes:
-                steps[f"({tag}) k = {k:g} min"] = _transferred(
-                    args.out, source, car, folder, recs, k, ml, args.ml_stride)
-        steps["ceiling"] = _fitted(args.out, car, folder, recs, args)
-        print(f"{car}: sensors ready after {time.perf_counter() - t0:.0f} s")
-        results[car] = {step: scores(path, test, args.score_stride)
-                        for step, path in steps.items()}
-        for step, s in results[car].items():
-            o = s["output (DF)"]
-            print(f"  {step:<28} output MAE {o['mae']:.4f}° MaxE {o['maxe']:.2f}° "
-                  f"cov90 {o['cov90']:.1%}; ML {s['ML']['mae']:.4f}° VMM-2 "
-                  f"{s['VMM-2']['mae']:.4f}°")
+            for car, (folder, recs, test) in targets.items():
+                score(car, f"({tag}) k = {k:g} min",
+                      _transferred(args.out, source, car, folder, recs, k, ml, args.ml_stride),
+                      test)
+    order = ["(a) as is", "(b) physics re-identified",
+             *[f"({t}) k = {k:g} min" for t in "cd" for k in args.minutes], "ceiling"]
+    results = {car: {step: steps[step] for step in order if step in steps}
+               for car, steps in results.items()}
     (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     table = _table(results, args.minutes)
     print(table)

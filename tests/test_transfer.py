@@ -67,8 +67,8 @@ def test_a_smart_sensor_moved_to_the_golf_step_by_step(tmp_path):
     assert moved.manifest["transfer"]["source_vehicle"] == "smart_fortwo"
     for name, fusion in source.fusions.items():  # (b) keeps the fusions
         assert moved.fusions[name].columns == fusion.columns
-    w0 = next(iter(source.ml_model.state_dict().values()))
-    assert torch.equal(next(iter(moved.ml_model.state_dict().values())), w0)
+    w0 = next(source.ml_model.parameters()).detach().clone()  # a weight, not a buffer
+    assert torch.equal(next(moved.ml_model.parameters()), w0)
     d = runner.invoke(main, ["fit", str(tmp_path / "golf"), "--init", str(sensor),
                              "--finetune-minutes", "1", "--finetune-ml",
                              "--out", str(tmp_path / "d"), "--no-progress"])
@@ -77,7 +77,7 @@ def test_a_smart_sensor_moved_to_the_golf_step_by_step(tmp_path):
     record = tuned.manifest["transfer"]
     assert record["finetune_minutes_used"] >= 1.0
     assert record["ml_finetune"]["epochs"] == 3
-    assert not torch.equal(next(iter(tuned.ml_model.state_dict().values())), w0)
+    assert not torch.equal(next(tuned.ml_model.parameters()).detach(), w0)
     assert record["fusions"]["fusion_fit_windows"] > 0
     bad = runner.invoke(main, ["fit", str(tmp_path / "golf"), "--finetune-minutes", "1",
                                "--out", str(tmp_path / "x")])
