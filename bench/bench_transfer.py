@@ -101,6 +101,30 @@ def scores(sensor: Path, test_recs, stride: int) -> dict[str, dict[str, float]]:
     return out
 
 
+def fusion_maes(sensor: Path, test_recs, stride: int) -> dict[str, float]:
+    """MAE (deg) of every component and every fusion of a sensor on the test recordings."""
+    bundle = load(sensor, baselines=False)
+    est = batch_estimates(bundle, test_recs, stride=stride)
+    truth = np.concatenate([r.target for r in test_recs])
+    ok = np.isfinite(np.concatenate([e["beta_ml"] for e in est])) & np.isfinite(truth)
+    keys = ["beta_ml", "beta_vm1", "beta_vm2", *[f"beta_{n}" for n in bundle.fusions]]
+    return {k.removeprefix("beta_"): float(np.mean(np.abs(
+        np.concatenate([e[k] for e in est])[ok] - truth[ok])) / DEG) for k in keys}
+
+
+def fusions_table(out: Path, stride: int) -> None:
+    """``--fusions``: every fusion's MAE for the sensors already in ``out``."""
+    for car in TARGETS:
+        recs = load_dataset(out / f"data_{car}")
+        test = scenarios_of(recs, split_scenarios(recs, seed=0).test)
+        for name in ("sensor_smart_fortwo", f"transfer_{car}_b", f"sensor_{car}",
+                     *sorted(p.name for p in out.glob(f"transfer_{car}_[cd]*"))):
+            if (out / name / "manifest.json").is_file():
+                maes = fusion_maes(out / name, test, stride)
+                print(f"{car} {name}: " + ", ".join(f"{k} {v:.3f}" for k, v in maes.items()),
+                      flush=True)
+
+
 def _cell(scores_of_step: dict, label: str, cov: bool = True) -> str:
     r = scores_of_step[label]
     text = f"{r['mae']:.3f}° / {r['maxe']:.2f}°"
@@ -167,7 +191,11 @@ def main() -> None:
                     help="every N-th window of the k minutes fine-tunes the ML model")
     ap.add_argument("--table", type=Path, default=None)
     ap.add_argument("--figure", type=Path, default=None)
+    ap.add_argument("--fusions", action="store_true",
+                    help="only print every fusion's MAE for the sensors already in --out")
     args = ap.parse_args()
+    if args.fusions:
+        return fusions_table(args.out, args.score_stride)
     args.out.mkdir(parents=True, exist_ok=True)
     print(f"load average before: {os.getloadavg()[0]:.2f}")
     t0 = time.perf_counter()
