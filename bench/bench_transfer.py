@@ -167,6 +167,7 @@ def _figure(results: dict, minutes, path: Path) -> None:
             ks = [k for k in minutes if f"({tag}) k = {k:g} min" in steps]
             ys = [steps[f"({tag}) k = {k:g} min"]["output (DF)"]["mae"] for k in ks]
             ax.plot(ks, ys, "o-", color=color, label=label)
+        ax.set_xlim(0, max(minutes) + 2)
         ax.set_title(car)
         ax.set_xlabel("k, minutes of the target car with β")
         ax.grid(alpha=0.3)
