@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from uahl.cli._options import SPLIT_OPTION, OutPath
+from uahl.cli._vehicle import VEHICLE_OPTION
 from uahl.ml.registry import BASELINES, MODEL_NAMES
 
 COMMANDS: list[click.Command] = []
@@ -58,6 +59,21 @@ COMMANDS: list[click.Command] = []
     show_default=True,
     help="Every N-th fusion-fit / fusion-check window enters D_f.",
 )
+@VEHICLE_OPTION
+@click.option(
+    "--init", "init_dir", type=click.Path(exists=True, file_okay=False, path_type=Path),
+    default=None,
+    help="Start from this fitted sensor (another car's): re-identify the physics on DATA's "
+    "onboard signals (no β needed), keep its ML model and fusions.",
+)
+@click.option(
+    "--finetune-minutes", type=click.FloatRange(min=0.0), default=0.0, show_default=True,
+    help="With --init: refit the fusions on this many minutes of DATA with β.",
+)
+@click.option(
+    "--finetune-ml", is_flag=True,
+    help="With --init and --finetune-minutes: fine-tune the ML model on the same minutes.",
+)
 @click.option("--resume", is_flag=True, help="Continue interrupted trainings.")
 @click.option("--no-progress", is_flag=True)
 def fit(
@@ -71,14 +87,22 @@ def fit(
     train_stride,
     baselines: str,
     fusion_stride: int,
+    vehicle: str | None,
+    init_dir: Path | None,
+    finetune_minutes: float,
+    finetune_ml: bool,
     resume: bool,
     no_progress: bool,
 ) -> None:
-    """Split, identify, fit VMM-2, train the ML model, build D_f, fit EF / DF / GF."""
+    """Split, identify, fit VMM-2, train the ML model, build D_f, fit EF / DF / GF.
+
+    Prints the car (--vehicle, the data's manifest, or the announced default) and the
+    vehicle parameters used (identified, given, or from the generic prior)."""
     from uahl.data.continuous import prepare as prepare_split
     from uahl.errors import ConfigError
     from uahl.evaluation.run import load_data
     from uahl.sensor.fit import FitConfig, fit_sensor
+    from uahl.simulate.vehicle_choice import choose_vehicle
 
     names = {"none": (), "all": BASELINES}.get(baselines)
     if names is None:
@@ -95,12 +119,31 @@ def fit(
         fusion_stride=fusion_stride,
         progress=not no_progress,
     )
+    car = choose_vehicle(vehicle, data)
     chosen = prepare_split(data, split_file, load_scenario_data=load_data)
     click.echo(chosen.choice.describe())
+    if init_dir is not None or finetune_minutes or finetune_ml:
+        _transfer(init_dir, chosen, out_dir, car, finetune_minutes, finetune_ml, seed)
+        return
     _, report = fit_sensor(
-        chosen.recordings, out_dir, config, split=chosen.split, resume=resume, echo=click.echo
+        chosen.recordings, out_dir, config, split=chosen.split, resume=resume, echo=click.echo,
+        vehicle=car,
     )
     click.echo(f"wrote the sensor to {out_dir} (stages [s]: {report.timings_s})")
+
+
+def _transfer(init_dir, chosen, out_dir, car, minutes: float, ml: bool, seed: int) -> None:
+    """``fit --init``: the sensor of another car moved to this one (uahl.sensor.transfer)."""
+    from uahl.errors import ConfigError
+    from uahl.sensor.transfer import TransferConfig, transfer_sensor
+
+    if init_dir is None:
+        raise ConfigError("--finetune-minutes / --finetune-ml start from a fitted sensor: "
+                          "add --init SENSOR_DIR")  # fmt: skip
+    config = TransferConfig(finetune_minutes=minutes, finetune_ml=ml, seed=seed)
+    transfer_sensor(init_dir, chosen.recordings, out_dir, car, config, split=chosen.split,
+                    echo=click.echo)
+    click.echo(f"wrote the sensor to {out_dir} (from {init_dir})")
 
 
 @click.command("evaluate")
