@@ -89,7 +89,7 @@ def test_variance_and_recalibrated_coverage(data, df, loss):
 def test_bad_loss_is_a_config_error(data):
     H, y, *_ = data
     with pytest.raises(ConfigError, match="loss"):
-        DeepFusion(loss="l1").fit(H, y)
+        DeepFusion(loss="huber").fit(H, y)
     with pytest.raises(ConfigError, match="epochs"):
         DeepFusion(epochs=0).fit(H, y)
 

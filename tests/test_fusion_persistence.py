@@ -8,6 +8,10 @@ import pytest
 from uahl.errors import DataError
 from uahl.fusion import (
     EF_COLUMNS,
+    GATED_COLUMNS,
+    H_COLUMNS,
+    ComponentFusion,
+    CrossFitFusion,
     FUSION_CLASSES,
     FUSIONS,
     MAIN_FUSIONS,
@@ -33,6 +37,11 @@ CASES = {
     "DF-t": lambda: DeepFusion(epochs=3, loss="student_t_nll"),
     "DF-g": lambda: DeepFusion(epochs=3, loss="gaussian_nll"),
     "GF": lambda: GaussianMixtureFusion(candidates=(1, 2)),
+    "GDF": lambda: DeepFusion(epochs=3, gate=True, loss="l1", correction=0.003,
+                              log_uncertainty=True, clip_estimates=False, columns=H_COLUMNS),
+    "GF-log": lambda: GaussianMixtureFusion(candidates=(1, 2), log_uncertainty=True,
+                                            clip_estimates=False, columns=H_COLUMNS),
+    "EF-check": lambda: ExpertFusion(trusted="vm2", quantile=70.0),
 }
 
 
@@ -41,7 +50,7 @@ CASES = {
 def test_round_trip(tmp_path, data, name, recalibrated):
     X, y, Xc, yc = data
     est = CASES[name]()
-    cols = slice(None) if name == "EF" else slice(0, 6)
+    cols = slice(None) if name.startswith("EF") else slice(0, 6)
     est.fit(X[:, cols], y)
     if recalibrated:
         est.recalibrate(Xc[:, cols], yc)
@@ -61,18 +70,29 @@ def test_round_trip(tmp_path, data, name, recalibrated):
 
 
 def test_registry():
-    assert MAIN_FUSIONS == ("EF", "DF", "GF")
+    assert MAIN_FUSIONS == ("EF", "DF", "GDF", "GF")
     assert {n: FUSIONS[n].estimator for n in MAIN_FUSIONS} == {
-        "EF": ExpertFusion, "DF": DeepFusion, "GF": GaussianMixtureFusion}  # fmt: skip
-    assert FUSION_CLASSES == {c.__name__: c for c in (ExpertFusion, DeepFusion,
-                                                      GaussianMixtureFusion)}  # fmt: skip
+        "EF": ExpertFusion, "DF": DeepFusion, "GDF": DeepFusion,
+        "GF": GaussianMixtureFusion}  # fmt: skip
+    assert FUSION_CLASSES == {c.__name__: c for c in (
+        ExpertFusion, DeepFusion, GaussianMixtureFusion, ComponentFusion,
+        CrossFitFusion)}  # fmt: skip
     displays = [spec.display for spec in FUSIONS.values()]
     assert len(set(displays)) == len(displays)
     for name, spec in FUSIONS.items():
-        assert spec.name == name and set(spec.columns) <= {*EF_COLUMNS, "delta_vm2_paper",
-                                                           "delta_vm2_adaptive"}  # fmt: skip
+        assert spec.name == name and set(spec.columns) <= {
+            *EF_COLUMNS, *GATED_COLUMNS, "delta_vm2_paper", "delta_vm2_adaptive"}  # fmt: skip
         spec.estimator(**spec.params).get_params()  # the declared parameters exist
     assert FUSIONS["EF"].columns == EF_COLUMNS  # Eq. 11 reads v_s
+    # The paper's six-input DF and GF stay, the estimates unclipped; the shipped DF
+    # (every input clipped) is a variant.
+    assert FUSIONS["DF"].columns == FUSIONS["GF"].columns == H_COLUMNS
+    assert FUSIONS["DF"].params["clip_estimates"] is False and FUSIONS["DF"].cross_fit
+    assert FUSIONS["GF"].params["clip_estimates"] is False
+    assert FUSIONS["DF-paper"].params == {} and FUSIONS["DF-paper"].kind == "variant"
+    assert FUSIONS["GDF"].params["gate"] and FUSIONS["GDF"].columns == GATED_COLUMNS
+    assert [n for n, s in FUSIONS.items() if s.kind == "component"] == [
+        "only-ml", "only-vm1", "only-vm2"]
 
 
 def test_fitted_record_takes_columns_display_and_kind_from_the_registry():

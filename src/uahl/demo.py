@@ -44,7 +44,9 @@ class DemoConfig(Config):
     train_stride: int | None = 25
     """Every how many training windows (None: the preset's)."""
     baselines: tuple[str, ...] = BASELINES
-    fusion_stride: int = 4
+    fusion_stride: int = 1
+    """Every how many windows of fusion-fit / fusion-check enter D_f (1: all; measured on
+    the default benchmark, the gated DF 0.189° MAE at stride 4, 0.166° at stride 1)."""
     eval_stride: int = 5
     resume: bool = False
     progress: bool = True
@@ -75,6 +77,20 @@ class DemoResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     report: Path | None = None
     sensor: Path | None = None
+
+
+def environment() -> dict[str, Any]:
+    """Threads, cores and library versions of this run (numbers move with them)."""
+    import os
+    import platform
+
+    import torch
+
+    from uahl.sensor.bundle import _versions
+
+    return {"torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
+            "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+            "python": platform.python_version(), "versions": _versions()}  # fmt: skip
 
 
 def _simulate(config: DemoConfig, data_dir: Path, echo: Callable[[str], None]):
@@ -127,7 +143,8 @@ def run_demo(config: DemoConfig, echo: Callable[[str], None] = print) -> DemoRes
     echo(f"[3/3] evaluating every estimator on the test scenarios into {out / 'report'} ...")
     ev = run_evaluation(out / "sensor", out / "data", out / "report", scenarios="test",
                         stride=config.eval_stride, echo=echo,
-                        extra_context={"demo": jsonable(asdict(config))})  # fmt: skip
+                        extra_context={"demo": jsonable(asdict(config)),
+                                       "environment": environment()})  # fmt: skip
     for stage, seconds in ev.timings_s.items():
         result.timings_s[f"evaluate/{stage}"] = seconds
     clock.lap("evaluate")

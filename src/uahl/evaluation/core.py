@@ -42,6 +42,9 @@ class Evaluation:
     table2: dict[str, dict[str, float]] = field(default_factory=dict)
     condition_shares: dict[str, float] = field(default_factory=dict)
     uncertainty: dict[str, dict[str, float]] = field(default_factory=dict)
+    uncertainty_by_condition: dict[str, dict[str, dict[str, float]]] = field(
+        default_factory=dict)
+    """Estimator → Table 2 condition → NLL, 90 % coverage and width, CRPS."""
     spearman: dict[str, float] = field(default_factory=dict)
     reliability: dict[str, list[float]] = field(default_factory=dict)
     predictions: dict[str, Prediction] = field(default_factory=dict, repr=False)
@@ -53,6 +56,7 @@ class Evaluation:
             "table2": self.table2,
             "condition_shares": self.condition_shares,
             "uncertainty": self.uncertainty,
+            "uncertainty_by_condition": self.uncertainty_by_condition,
             "spearman_delta_abs_error": self.spearman,
             "reliability": {
                 "levels": list(scores.RELIABILITY_LEVELS),
@@ -99,6 +103,9 @@ def evaluate(
             result.spearman[name] = scores.spearman(pred.delta, abs_err)
         if pred.has_distribution:
             result.uncertainty[name] = scores.uncertainty_scores(pred, truth)
+            result.uncertainty_by_condition[name] = {
+                c: scores.uncertainty_scores(pred.subset(m), truth[m])
+                for c, m in masks.items() if m.any()}  # fmt: skip
             result.reliability[name] = scores.reliability(pred, truth)
     for label, delta in (spearman_only or {}).items():
         # The first estimator whose name the label starts with gives the error.

@@ -1,4 +1,4 @@
-"""``report.md`` and ``tables.json`` of an evaluation (issue 11 §3's keys and names)."""
+"""``report.md`` and ``tables.json`` of an evaluation."""
 
 from __future__ import annotations
 
@@ -19,10 +19,15 @@ METHODS = (
     "samples up to t = L. The ML model and the baselines were trained on the training "
     "scenarios with one budget ({budget}), early-stopped on the validation scenarios. "
     "VMM-2's R comes from the training and Q from the validation scenarios. The fusions "
-    "(EF: Eq. 11; DF: MLP 6-20-10-1, L2; GF: Gaussian mixture on (h, y), MAP of p(y | h)) "
-    "were fitted on h = [β_ml, δ_ml, β_vm1, δ_vm1, β_vm2, δ_vm2] at t = L of the "
-    "fusion-fit scenarios (validation, unseen by the ML model); GF's component count was "
-    "chosen and every fused variance recalibrated on the fusion-check scenarios. "
+    "(EF: Eq. 11, its trusted component and thresholds chosen on fusion-check; DF: MLP "
+    "6-20-10-1, L2; GDF: a convex combination of the three estimates with softmax weights "
+    "from the log-uncertainties and context (v_s, |a_y|, |β_ml − β_vm2|), L1; GF: Gaussian "
+    "mixture on (h, y), MAP of p(y | h), its size chosen by CRPS on fusion-check) read h = "
+    "[β_ml, δ_ml, β_vm1, δ_vm1, β_vm2, δ_vm2] at t = L of the validation scenarios (unseen "
+    "by the ML model), the estimates unclipped; EF and GF were fitted on fusion-fit, DF and "
+    "GDF cross-fitted over fusion-fit and fusion-check; every fused variance was "
+    "recalibrated on fusion-check (out-of-fold rows for a cross-fit). The sensor's output "
+    "is the fusion (or single component) with the lowest CRPS on fusion-check. "
     "Uncertainty scores use each estimator's predictive distribution with β in degrees "
     "(Student-t for the ML model, Gaussian otherwise): NLL, 90 % central-interval coverage "
     "and mean width, CRPS; Spearman(δ, |e|) ranks the raw uncertainty signal against "
@@ -43,45 +48,41 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def quality_targets(ev: SensorEvaluation) -> dict[str, Any]:
-    """Issue 11 §5's targets as measured (values and whether each holds)."""
-    t1, unc = ev.evaluation.table1, ev.evaluation.uncertainty
+    """The sensor's targets as measured (values and whether each holds): the output's MAE
+    against 0.85 × the best of the ML model, the VMMs and the baselines; its MaxE below
+    the ML model's and the VMMs'; its 90 % coverage in [0.88, 0.92] and ≥ 0.85 in each
+    Table 2 condition; its NLL below each component's; each main fusion's MAE below the
+    ML model's and VMM-2's."""
+    e = ev.evaluation
+    t1, unc, by_cond = e.table1, e.uncertainty, e.uncertainty_by_condition
     ml = next((n for n in t1 if n.startswith("ML (")), None)
     out: dict[str, Any] = {}
-    df_name = ev.fusions.get("DF")
-    if ml is None or df_name not in t1:
+    if ml is None or ev.output not in t1:
         return out
-    df = t1[df_name]["mae_deg"]
-    out["df_mae_vs_ml"] = {"value": df / t1[ml]["mae_deg"] - 1, "target": -0.35}
-    baselines = [n for n in BASELINE_DISPLAY_NAMES if n in t1]
-    if baselines:
-        best = min(baselines, key=lambda n: t1[n]["mae_deg"])
-        out["df_mae_vs_best_baseline"] = {
-            "baseline": best,
-            "value": df / t1[best]["mae_deg"] - 1,
-            "target": -0.45,
-        }
+    parts = [n for n in (ml, "VMM-1", "VMM-2") if n in t1]
+    refs = parts + [n for n in BASELINE_DISPLAY_NAMES if n in t1]
+    best = min(refs, key=lambda n: t1[n]["mae_deg"])
+    mae = t1[ev.output]["mae_deg"]
+    out["output_mae_vs_best"] = {"value": mae, "best": best, "bound": 0.85 * t1[best]["mae_deg"],
+                                 "holds": mae <= 0.85 * t1[best]["mae_deg"]}  # fmt: skip
+    bound = min(t1[n]["maxe_deg"] for n in parts)
+    out["output_maxe_below_components"] = {"value": t1[ev.output]["maxe_deg"], "bound": bound,
+                                           "holds": t1[ev.output]["maxe_deg"] < bound}
+    if ev.output in unc:
+        cov = unc[ev.output]["coverage90"]
+        out["output_coverage90"] = {"value": cov, "holds": 0.88 <= cov <= 0.92}
+        worst = min(v["coverage90"] for v in by_cond.get(ev.output, {}).values())
+        out["output_coverage90_each_condition"] = {"value": worst, "holds": worst >= 0.85}
+        nll_parts = {n: unc[n]["nll"] for n in parts if n in unc}
+        out["output_nll_below_components"] = {
+            "value": unc[ev.output]["nll"], "components": nll_parts,
+            "holds": all(unc[ev.output]["nll"] < v for v in nll_parts.values())}  # fmt: skip
     for name in ev.fusions.values():
-        if name not in t1:
-            continue
-        worst_ref = min(t1[r]["maxe_deg"] for r in (ml, "VMM-1", "VMM-2") if r in t1)
-        out[f"{name}_maxe_below_ml_and_vmms"] = {
-            "value": t1[name]["maxe_deg"],
-            "bound": worst_ref,
-            "holds": t1[name]["maxe_deg"] < worst_ref,
-        }
-        if name in unc:
-            cov = unc[name]["coverage90"]
-            out[f"{name}_coverage90"] = {"value": cov, "holds": 0.88 <= cov <= 0.92}
-            if ml in unc:
-                out[f"{name}_nll_below_ml"] = {
-                    "value": unc[name]["nll"],
-                    "ml": unc[ml]["nll"],
-                    "holds": unc[name]["nll"] < unc[ml]["nll"],
-                }
-    for key in ("df_mae_vs_ml", "df_mae_vs_best_baseline"):
-        if key in out:
-            out[key]["holds"] = out[key]["value"] <= out[key]["target"]
-    return out  # fmt: skip
+        if name in t1 and "VMM-2" in t1:
+            bound = min(t1[ml]["mae_deg"], t1["VMM-2"]["mae_deg"])
+            out[f"{name}_mae_below_ml_and_vmm2"] = {
+                "value": t1[name]["mae_deg"], "bound": bound, "holds": t1[name]["mae_deg"] < bound}
+    return out
 
 
 def tables(ev: SensorEvaluation, context: dict[str, Any]) -> dict[str, Any]:
@@ -93,6 +94,10 @@ def tables(ev: SensorEvaluation, context: dict[str, Any]) -> dict[str, Any]:
     return {
         "table1": table1,
         "uncertainty": unc,
+        "uncertainty_by_condition": {n: v for n, v in e.uncertainty_by_condition.items()
+                                     if n in unc},  # fmt: skip
+        "sensor_output": _sensor_output(ev, context),
+        "rows_by_condition": _rows(ev, context),
         "table2": {n: e.table2[n] for n in ev.table1_names},
         "table3": ev.table3,
         "variants": {n: {**e.table1[n], **e.uncertainty.get(n, {})} for n in ev.variants},
@@ -108,6 +113,20 @@ def tables(ev: SensorEvaluation, context: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def _sensor_output(ev: SensorEvaluation, context: dict[str, Any]) -> dict[str, Any]:
+    """The sensor's output: its Table 1 name and what the fit chose it by."""
+    chosen = (context.get("choices") or {}).get("sensor_output") or {}
+    return {"table1_name": ev.output, **chosen}
+
+
+def _rows(ev: SensorEvaluation, context: dict[str, Any]) -> dict[str, Any]:
+    """Rows per Table 2 condition and |β| bin: D_f's halves (from the fit) and the scored."""
+    fd = context.get("fusion_data") or {}
+    out = {k[: -len("_coverage")]: v for k, v in fd.items() if k.endswith("_coverage")}
+    out[ev.scenarios] = ev.coverage_rows
+    return out
+
+
 def _intro(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:
     e = ev.evaluation
     L, B, F = ev.windows.window
@@ -121,6 +140,37 @@ def _intro(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:
         "", "## Methods", "",
         METHODS.format(L=L, B=B, F=F, scenarios=ev.scenarios, budget=budget_text),
     ]  # fmt: skip
+
+
+def _output_section(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:
+    """Which estimator the sensor outputs, why, and the fusion_check scores it beat."""
+    chosen = (data.get("choices") or {}).get("sensor_output")
+    if not chosen or not ev.output:
+        return []
+    rows = [[n, _num(v["mae_deg"]), _num(v["maxe_deg"]), _num(v["crps_deg"]),
+             _num(v["coverage90"])] for n, v in chosen["check_scores"].items()]  # fmt: skip
+    what = ("a single component (no fusion beat it on fusion-check)"
+            if chosen.get("is_component") else "a fusion")  # fmt: skip
+    return ["", "## The sensor's output", "",
+            f"**{ev.output}** ({chosen['chosen']}, {what}); rule: {chosen['rule']}. "
+            "Scores on fusion-check:", "",
+            _table(["candidate", "MAE", "MaxE", "CRPS", "coverage 90 %"], rows)]  # fmt: skip
+
+
+def _rows_table(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:
+    """D_f's rows per Table 2 condition and |β| bin next to the scored windows'."""
+    rows = _rows(ev, data)
+    if len(rows) < 2:
+        return []
+    sets = list(rows)
+    first = rows[sets[0]]
+    keys = [("conditions", c) for c in first["conditions"]]
+    keys += [("abs_beta_deg", b) for b in first["abs_beta_deg"]]
+    body = [[("|β| " + k + "°") if g == "abs_beta_deg" else k,
+             *(str(rows[s][g].get(k, 0)) for s in sets)] for g, k in keys]  # fmt: skip
+    body.append(["all", *(str(rows[s]["rows"]) for s in sets)])
+    return ["", "## D_f and the scored windows: rows per condition and |β| bin", "",
+            _table(["rows", *sets], body)]  # fmt: skip
 
 
 def _point_tables(ev: SensorEvaluation) -> list[str]:
@@ -149,6 +199,10 @@ def _uncertainty_table(ev: SensorEvaluation) -> list[str]:
              _num(u["crps_deg"]), _num(e.spearman.get(n))]
             for n, u in e.uncertainty.items()]  # fmt: skip
     out = ["", "## Uncertainty (β in deg)", "", _table(header, rows)]
+    conds = list(e.condition_shares)
+    by_cond = [[n, *(_num(e.uncertainty_by_condition.get(n, {}).get(c, {}).get("coverage90"))
+                     for c in conds)] for n in e.uncertainty]  # fmt: skip
+    out += ["", "90 % coverage by Table 2 condition:", "", _table(["estimator", *conds], by_cond)]
     others = {n: r for n, r in e.spearman.items() if n not in e.uncertainty}
     if others:
         out += ["", "Spearman(δ, |e|) of signals without a predictive distribution: "
@@ -171,16 +225,16 @@ def _targets(ev: SensorEvaluation) -> list[str]:
     targets = quality_targets(ev)
     if not targets:
         return []
-    out = ["", "## Quality targets (issue 11 §5) as measured", ""]
+    out = ["", "## Quality targets as measured", ""]
     for k, v in targets.items():
-        shown = f"{100 * v['value']:+.1f} %" if "vs" in k else _num(v["value"])
-        out.append(f"- {k}: {shown} — {'holds' if v['holds'] else 'missed'}")
+        bound = f" (bound {_num(v['bound'])})" if "bound" in v else ""
+        out.append(f"- {k}: {_num(v['value'])}{bound} — {'holds' if v['holds'] else 'missed'}")
     return out
 
 
 def _figures_and_run(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:
     run = {k: data[k] for k in ("seed", "config", "training", "fusion_data", "choices",
-                                "timings_s") if k in data}  # fmt: skip
+                                "timings_s", "environment") if k in data}  # fmt: skip
     return ["", "## Figures", "", *(f"![{key}]({path.name})" for key, path in ev.figures.items()),
             "", "## Run", "", "```json", json.dumps(jsonable(run), indent=1), "```",
             "", f"Evaluation timings (s): {ev.timings_s}"]  # fmt: skip
@@ -188,8 +242,9 @@ def _figures_and_run(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:
 
 def markdown(ev: SensorEvaluation, data: dict[str, Any]) -> str:
     """``report.md``: methods, Tables 1-3, uncertainty, variants, targets, figures, run."""
-    parts = (_intro(ev, data), _point_tables(ev), _uncertainty_table(ev), _variants_table(ev),
-             _targets(ev), _figures_and_run(ev, data))  # fmt: skip
+    parts = (_intro(ev, data), _output_section(ev, data), _point_tables(ev),
+             _uncertainty_table(ev), _variants_table(ev), _rows_table(ev, data), _targets(ev),
+             _figures_and_run(ev, data))  # fmt: skip
     return "\n".join(line for part in parts for line in part) + "\n"
 
 

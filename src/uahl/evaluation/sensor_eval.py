@@ -47,6 +47,10 @@ class SensorEvaluation:
     timings_s: dict[str, float] = field(default_factory=dict)
     hypothesis1: dict | None = None
     scenarios: str = "test"
+    output: str | None = None
+    """Table 1's name of the sensor's output (:func:`output_name`)."""
+    coverage_rows: dict = field(default_factory=dict)
+    """The evaluated windows per Table 2 condition and |β| bin (beside D_f's)."""
 
 
 def select_scenarios(
@@ -94,6 +98,11 @@ def baseline_prediction(base, recordings: Sequence[Recording], ws: WindowSet) ->
     return Prediction(pred["beta"])
 
 
+def output_name(bundle: SensorBundle) -> str:
+    """Table 1's name of the sensor's output: ``UAHL (sensor output: UAHL-GDF)``."""
+    return f"UAHL (sensor output: {bundle.fusions[bundle.default_fusion].display})"
+
+
 def sensor_predictions(bundle: SensorBundle, per_rec: list[dict], ws: WindowSet):
     """(name → Prediction, extra Spearman signals) of the sensor's components and fusions."""
     at = lambda key: ws.at([e[key] for e in per_rec])  # noqa: E731
@@ -104,13 +113,24 @@ def sensor_predictions(bundle: SensorBundle, per_rec: list[dict], ws: WindowSet)
         "VMM-1": Prediction(at("beta_vm1"), delta=at("delta_vm1")),
         "VMM-2": Prediction(at("beta_vm2"), at("delta_vm2_paper")),
     }
-    for kind in KINDS:  # Table 1's fusions, the variants, Table 3's
+    for kind in KINDS:  # Table 1's fusions, the variants, Table 3's (a component: as output)
         for key, fusion in by_kind(bundle.fusions, kind).items():
+            if kind == "component" and key != bundle.default_fusion:
+                continue
             preds[fusion.display] = Prediction(at(f"beta_{key}"), at(f"variance_{key}"))
+    out = bundle.fusions.get(bundle.default_fusion)
+    if out is not None:  # the sensor's output under its own name (Table 1)
+        preds[output_name(bundle)] = preds[out.display]
     extra = {}
     if "delta_vm2_adaptive" in per_rec[0]:
         extra["VMM-2 (adaptive δ)"] = at("delta_vm2_adaptive")
     return preds, extra
+
+
+def _coverage_rows(ws: WindowSet) -> dict:
+    from uahl.sensor.fit import coverage_rows
+
+    return coverage_rows(ws.speed, ws.lat_acc, ws.truth)
 
 
 def _figure_eight(recs: Sequence[Recording], ws: WindowSet) -> int:
@@ -162,13 +182,15 @@ def evaluate_sensor(
         result.uncertainty["VMM-2 (adaptive δ)"] = uncertainty_scores(adaptive, ws.truth)
     ml_name = ml_display_name(bundle.ml_name)
     main = {key: f.display for key, f in by_kind(bundle.fusions, "main").items()}
-    table1_names = [n for n in (*BASELINE_ORDER, ml_name, "VMM-1", "VMM-2", *main.values())
-                    if n in preds]  # fmt: skip
+    output = output_name(bundle) if bundle.default_fusion in bundle.fusions else None
+    table1_names = [n for n in (*BASELINE_ORDER, ml_name, "VMM-1", "VMM-2", *main.values(),
+                                output) if n in preds]  # fmt: skip
     table3 = {f.display: {k: result.table1[f.display][k] for k in ("mae_deg", "maxe_deg")}
               for f in by_kind(bundle.fusions, "ablation").values()}  # fmt: skip
     variants = [f.display for f in by_kind(bundle.fusions, "variant").values()]
     out = SensorEvaluation(result, ws, table1_names, table3, variants, fusions=main,
-                           scenarios=scenarios)  # fmt: skip
+                           scenarios=scenarios, output=output)  # fmt: skip
+    out.coverage_rows = _coverage_rows(ws)
     clock.lap("scores")
 
     # Figures.

@@ -13,7 +13,16 @@ store them as JSON + safetensors. :data:`FUSIONS` declares the fusions a sensor 
 
 from uahl.fusion.ablation import TABLE3_SUBSETS, table3_ablation
 from uahl.fusion.calibration import Recalibration, VarianceMap
-from uahl.fusion.columns import EF_COLUMNS, H_COLUMNS, column_indices, fusion_matrix
+from uahl.fusion.columns import (
+    CONTEXT_COLUMNS,
+    EF_COLUMNS,
+    GATED_COLUMNS,
+    H_COLUMNS,
+    column_indices,
+    column_value,
+    fusion_matrix,
+)
+from uahl.fusion.crossfit import ComponentFusion, CrossFitFusion, cross_fit
 from uahl.fusion.deep import DeepFusion, row_predictor
 from uahl.fusion.expert import ExpertFusion
 from uahl.fusion.mixture import GaussianMixtureFusion, mixture_mode, select_components
@@ -23,13 +32,21 @@ from uahl.fusion.registry import (
     FUSION_SPECS,
     FUSIONS,
     MAIN_FUSIONS,
+    OUTPUT_KINDS,
     FittedFusion,
     FusionSpec,
     fitted,
 )
 
 __all__ = [
+    "CONTEXT_COLUMNS",
     "EF_COLUMNS",
+    "GATED_COLUMNS",
+    "OUTPUT_KINDS",
+    "ComponentFusion",
+    "CrossFitFusion",
+    "column_value",
+    "cross_fit",
     "FUSIONS",
     "FUSION_CLASSES",
     "FUSION_SPECS",

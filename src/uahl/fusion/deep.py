@@ -49,7 +49,8 @@ from uahl.fusion.calibration import VarianceMixin
 from uahl.fusion.scaling import ScalingMixin
 from uahl.ml.student_t import predictive_variance, student_t_nll, student_t_params
 
-LOSSES = {"l2": 1, "gaussian_nll": 2, "student_t_nll": 3}  # loss → outputs of the net
+LOSSES = {"l2": 1, "l1": 1, "gaussian_nll": 2, "student_t_nll": 3}  # loss → outputs of the net
+POINT_LOSSES = ("l2", "l1")  # losses with a separate variance head
 EPS = 1e-6  # variance / scale floor in standardised units
 Softplus = Callable  # an array library's softplus: torch's F.softplus or numpy_softplus
 
@@ -64,7 +65,7 @@ def head_outputs(raw, loss: str, softplus: Softplus = F.softplus) -> dict:
     """Net outputs (N, LOSSES[loss]) → μ and, for the NLL losses, the variance (and σ, ν
     of the Student-t head), standardised units; torch tensors or numpy arrays."""
     mu = raw[:, 0]
-    if loss == "l2":
+    if loss in POINT_LOSSES:
         return {"mu": mu}
     if loss == "gaussian_nll":
         return {"mu": mu, "var": softplus(raw[:, 1]) + EPS}
@@ -72,14 +73,42 @@ def head_outputs(raw, loss: str, softplus: Softplus = F.softplus) -> dict:
     return {**out, "var": predictive_variance(out["sigma"], out["nu"])}
 
 
+def numpy_softmax(x: np.ndarray) -> np.ndarray:
+    """Row-wise softmax in numpy (torch.softmax(x, dim=1) to rounding)."""
+    e = np.exp(x - np.max(x, axis=1, keepdims=True))
+    return e / np.sum(e, axis=1, keepdims=True)
+
+
+def torch_softmax(x):
+    return torch.softmax(x, dim=1)
+
+
+def gate_mean(raw, beta_y, bound: float, softmax=torch_softmax, tanh=torch.tanh):
+    """The gated DF's estimate, standardised units: a convex combination of the component
+    estimates ``beta_y`` (N, C) with weights w = softmax of the first C net outputs, plus,
+    when ``bound`` > 0, a correction bound·tanh(g) from output C + 1 (|correction| < bound):
+
+        β_GDF = Σ_c w_c(h) β_c + b·tanh(g(h)),   w = softmax(z(h)).          (gated DF)
+
+    The combination cannot leave [min_c β_c − b, max_c β_c + b], however far h lies
+    outside the fit data. torch tensors or numpy arrays (with their softmax and tanh)."""
+    n = beta_y.shape[1]
+    mu = (softmax(raw[:, :n]) * beta_y).sum(1)
+    if bound > 0:
+        mu = mu + bound * tanh(raw[:, n])
+    return mu
+
+
 def variance_head(raw, softplus: Softplus = F.softplus):
     """The L2 net's variance head: v = softplus(·) + ε from its one output (N, 1)."""
     return softplus(raw[:, 0]) + EPS
 
 
-def mean_variance(raw, var_raw, loss: str, softplus: Softplus = F.softplus) -> tuple:
-    """(μ, variance) in standardised units from the point net's and (L2 only) the variance
-    head's outputs."""
+def mean_variance(raw, var_raw, loss: str, softplus: Softplus = F.softplus, gate=None) -> tuple:
+    """(μ, variance) in standardised units from the point net's and (L2 / L1) the variance
+    head's outputs; ``gate`` = (β_y, bound, softmax, tanh) for the gated DF."""
+    if gate is not None:
+        return gate_mean(raw, *gate), variance_head(var_raw, softplus)
     out = head_outputs(raw, loss, softplus)
     return out["mu"], (out["var"] if var_raw is None else variance_head(var_raw, softplus))
 
@@ -120,6 +149,8 @@ def _build(n_in: int, hidden: tuple[int, ...], n_out: int, seed: int) -> nn.Sequ
 def _loss(out: dict[str, torch.Tensor], y: torch.Tensor, loss: str) -> torch.Tensor:
     if loss == "l2":
         return torch.mean((out["mu"] - y) ** 2)  # Eq. 12a
+    if loss == "l1":
+        return torch.mean(torch.abs(out["mu"] - y))
     if loss == "gaussian_nll":
         return torch.mean(0.5 * (torch.log(out["var"]) + (y - out["mu"]) ** 2 / out["var"]))
     return torch.mean(student_t_nll(y, out["mu"], out["sigma"], out["nu"]))
@@ -163,6 +194,18 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
         Epochs of the variance head of the L2 net (None: ``epochs``).
     clip_inputs : bool
         Clip X to the fit data's per-column range first (see :mod:`uahl.fusion.scaling`).
+    clip_estimates : bool
+        With ``clip_inputs``, clip the β columns too (the paper's DF as first shipped);
+        False lets them pass unclipped (needs ``columns``).
+    log_uncertainty : bool
+        The uncertainty columns enter as logs (:mod:`uahl.fusion.scaling`; needs ``columns``).
+    columns : tuple of str or None
+        Names of X's columns (the H columns and context, :mod:`uahl.fusion.columns`).
+    gate : bool
+        The gated DF: the net's outputs are the softmax logits of a convex combination of
+        the β columns (:func:`gate_mean`); needs ``columns`` and an L2 or L1 loss.
+    correction : float
+        The gated DF's bounded correction b (rad; 0: none).
     random_state : int
         Seed of the initial weights and of the batch order.
     """
@@ -178,6 +221,12 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
         "weight_decay": [Interval(float, 0, None)],
         "variance_epochs": [None, Interval(int, 1, None)],
         "clip_inputs": [bool],
+        "clip_estimates": [bool],
+        "log_uncertainty": [bool],
+        "columns": [None, Predicate(lambda c: all(isinstance(n, str) for n in c),
+                                    "a sequence of column names")],  # fmt: skip
+        "gate": [bool],
+        "correction": [Interval(float, 0, None)],
         "random_state": [Interval(int, 0, None)],
     }
 
@@ -191,6 +240,11 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
         weight_decay: float = 0.0,
         variance_epochs: int | None = None,
         clip_inputs: bool = True,
+        clip_estimates: bool = True,
+        log_uncertainty: bool = False,
+        columns: tuple[str, ...] | None = None,
+        gate: bool = False,
+        correction: float = 0.0,
         random_state: int = 0,
     ):
         self.hidden = hidden
@@ -201,10 +255,43 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
         self.weight_decay = weight_decay
         self.variance_epochs = variance_epochs
         self.clip_inputs = clip_inputs
+        self.clip_estimates = clip_estimates
+        self.log_uncertainty = log_uncertainty
+        self.columns = columns
+        self.gate = gate
+        self.correction = correction
         self.random_state = random_state
 
     def _scaled(self, X: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(self._standardise(X))
+
+    def estimate_indices(self) -> list[int]:
+        """Positions of the β columns the gated DF combines."""
+        if self.columns is None:
+            raise ConfigError("DeepFusion(gate=True) needs the column names (columns=...)")
+        idx = [j for j, c in enumerate(self.columns) if str(c).startswith("beta_")]
+        if len(idx) < 2:
+            raise ConfigError(f"DeepFusion(gate=True) needs two or more beta_ columns, got "
+                              f"{list(self.columns)}")  # fmt: skip
+        return idx
+
+    def _n_out(self) -> int:
+        if not self.gate:
+            return LOSSES[self.loss]
+        if self.loss not in POINT_LOSSES:
+            raise ConfigError(f"DeepFusion(gate=True) takes loss in {POINT_LOSSES}, got "
+                              f"{self.loss!r}")  # fmt: skip
+        return len(self.estimate_indices()) + (1 if self.correction > 0 else 0)
+
+    def _gate_inputs(self, X: np.ndarray, softmax=torch_softmax, tanh=torch.tanh):
+        """(β_y, bound, softmax, tanh) of the gate on X's rows (β_y unclipped, standardised
+        by y's scaling), or None for the plain DF."""
+        if not self.gate:
+            return None
+        beta_y = (X[:, self.estimate_indices()] - self.y_mean_) / self.y_scale_
+        if softmax is torch_softmax:
+            beta_y = torch.from_numpy(np.ascontiguousarray(beta_y))
+        return beta_y, float(self.correction) / self.y_scale_, softmax, tanh
 
     def fit(self, X, y):
         validate_fields(self)
@@ -223,20 +310,24 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
             "batch_size": int(self.batch_size),
             "weight_decay": self.weight_decay,
         }
-        self.net_ = _build(X.shape[1], hidden, LOSSES[self.loss], seed)
+        self.net_ = _build(X.shape[1], hidden, self._n_out(), seed)
+        gate = self._gate_inputs(X)
+        if gate is None:
+            target = yt
+            loss_fn = lambda raw, t: _loss(head_outputs(raw, self.loss), t, self.loss)  # noqa: E731
+        else:  # the batch's component estimates travel with its target
+            target = torch.column_stack([yt, gate[0]])
+            loss_fn = lambda raw, t: _loss(  # noqa: E731
+                {"mu": gate_mean(raw, t[:, 1:], gate[1])}, t[:, 0], self.loss)
         self.loss_curve_ = _train(
-            self.net_,
-            Xt,
-            yt,
-            lambda raw, t: _loss(head_outputs(raw, self.loss), t, self.loss),
-            epochs=int(self.epochs),
-            seed=seed,
-            **common,
+            self.net_, Xt, target, loss_fn, epochs=int(self.epochs), seed=seed, **common
         )
         self.var_net_ = None
-        if self.loss == "l2":
+        if self.loss in POINT_LOSSES:
             with torch.no_grad():
-                resid = yt - self.net_(Xt)[:, 0]
+                raw = self.net_(Xt)
+                mu = raw[:, 0] if gate is None else gate_mean(raw, gate[0], gate[1])
+                resid = yt - mu
             self.var_net_ = _build(X.shape[1], hidden, 1, seed + 1)
             epochs = self.epochs if self.variance_epochs is None else self.variance_epochs
             self.variance_loss_curve_ = _train(
@@ -257,7 +348,8 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
         Xt = self._scaled(X)
         with torch.no_grad(), _one_thread():
             var_raw = None if self.var_net_ is None else self.var_net_(Xt)
-            mu, var = mean_variance(self.net_(Xt), var_raw, self.loss)
+            mu, var = mean_variance(self.net_(Xt), var_raw, self.loss,
+                                    gate=self._gate_inputs(X))  # fmt: skip
         return to_si(mu.numpy(), var.numpy(), self.y_mean_, self.y_scale_)
 
     def torch_module(self, softplus: Softplus = F.softplus) -> nn.Module:
@@ -271,6 +363,8 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
         check_is_fitted(self)
         params = self.get_params()
         params["hidden"] = [int(h) for h in params["hidden"]]
+        if params["columns"] is not None:
+            params["columns"] = [str(c) for c in params["columns"]]
         meta = {
             "params": params,
             "n_features_in_": int(self.n_features_in_),
@@ -289,16 +383,19 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
     def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> DeepFusion:
         params = dict(meta["params"])
         params["hidden"] = tuple(params["hidden"])
+        if params.get("columns") is not None:
+            params["columns"] = tuple(params["columns"])
         est = cls(**params)
         est.n_features_in_ = int(meta["n_features_in_"])
         est._set_scaling_state(meta, arrays)
         est.loss_curve_ = list(meta["loss_curve_"])
-        if est.loss == "l2":
+        point = est.loss in POINT_LOSSES
+        if point:
             est.variance_loss_curve_ = list(meta["variance_loss_curve_"])
-        est.net_ = _load_net(arrays, "net_", est.n_features_in_, params["hidden"], LOSSES[est.loss])
+        est.net_ = _load_net(arrays, "net_", est.n_features_in_, params["hidden"], est._n_out())
         est.var_net_ = (
             _load_net(arrays, "var_net_", est.n_features_in_, params["hidden"], 1)
-            if est.loss == "l2"
+            if point
             else None
         )
         est._set_calibration_state(meta["variance_map_"])
@@ -339,16 +436,33 @@ class _DeepFusionModule(nn.Module):
         self.clip = bool(est.clip_inputs)
         self.register_buffer("x_mean", _buffer(est.x_mean_))
         self.register_buffer("x_scale", _buffer(est.x_scale_))
+        mask = est._log_mask()
+        self.log = bool(mask.any())
+        if self.log:  # as ScalingMixin._transform: ln(max(u, 0) + u0) of the δ columns
+            self.register_buffer("log_mask", torch.from_numpy(mask))
+            self.register_buffer("log_floor", _buffer(np.where(mask, est.x_log_floor_, 1.0)))
         if self.clip:  # as ScalingMixin._standardise: X clipped to the fit data's range first
             self.register_buffer("x_min", _buffer(est.x_min_))
             self.register_buffer("x_max", _buffer(est.x_max_))
+        self.gate = bool(est.gate)
+        if self.gate:
+            self.estimates = est.estimate_indices()
+            self.bound = float(est.correction) / self.y[1]
 
     def forward(self, x):
+        raw_x = x
+        if self.log:
+            logged = torch.log(torch.clamp(x, min=0.0) + self.log_floor)
+            x = torch.where(self.log_mask, logged, x)
         if self.clip:
             x = torch.minimum(torch.maximum(x, self.x_min), self.x_max)
         xs = (x - self.x_mean) / self.x_scale
         var_raw = None if self.var_net is None else self.var_net(xs)
-        mu, var = mean_variance(self.net(xs), var_raw, self.loss, self.softplus)
+        gate = None
+        if self.gate:
+            beta_y = (raw_x[:, self.estimates] - self.y[0]) / self.y[1]
+            gate = (beta_y, self.bound, torch_softmax, torch.tanh)
+        mu, var = mean_variance(self.net(xs), var_raw, self.loss, self.softplus, gate=gate)
         return to_si(mu, var, *self.y)
 
 
@@ -373,14 +487,20 @@ class RowDeepFusion(VarianceMixin):
         return self.estimator.variance_map_
 
     def _predict_mean_var(self, X):
-        xs = self.estimator._standardise(np.asarray(X, dtype=np.float64))
+        X = np.asarray(X, dtype=np.float64)
+        xs = self.estimator._standardise(X)
         var_raw = None if self._var_net is None else _numpy_forward(self._var_net, xs)
-        mu, var = mean_variance(_numpy_forward(self._net, xs), var_raw, self.loss, numpy_softplus)
+        gate = self.estimator._gate_inputs(X, numpy_softmax, np.tanh)
+        mu, var = mean_variance(_numpy_forward(self._net, xs), var_raw, self.loss,
+                                numpy_softplus, gate=gate)  # fmt: skip
         return to_si(mu, var, *self._y)
 
 
 def row_predictor(est):
-    """The per-row form of a fitted fusion: :class:`RowDeepFusion` for DF, else itself."""
+    """The per-row form of a fitted fusion: :class:`RowDeepFusion` for DF, a cross-fit's
+    ``row_form()``, else itself."""
+    if hasattr(est, "row_form"):
+        return est.row_form()
     return RowDeepFusion(est) if isinstance(est, DeepFusion) else est
 
 

@@ -20,9 +20,13 @@ the MAP, E[(y − β_GF)² | h] = variance + (mean − β_GF)², the expected sq
 the estimate under the model (equal to the conditional variance where mean = MAP).
 
 Number of components: ``n_components`` an int, or "auto": chosen among ``candidates``
-by the mean conditional log-likelihood ln p(y | h) on fusion_check data when
-``fit(X, y, X_check=, y_check=)`` gets it (see :func:`select_components`), else by BIC
-of the joint on the fit data.
+on fusion_check data when ``fit(X, y, X_check=, y_check=)`` gets it (see
+:func:`select_components`), else by BIC of the joint on the fit data. The check score is
+``selection``: ``"log_likelihood"``, the mean conditional ln p(y | h) (the first rule;
+noisy: on the default benchmark it ranked K = 1, 2, 3, 4, 6, 8 as −5.03, 0.007, −0.047,
+−2.75, −0.48, 0.28 with one EM start each), or ``"crps"``, the CRPS of the estimate with
+its variance recalibrated on the check data (a point-and-interval score; lower is
+better, stored negated so that the highest score wins). ``n_init`` EM starts per size.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 from uahl.config import Constraints, Interval, Options, Predicate, validate_fields
 from uahl.errors import DataError
-from uahl.fusion.calibration import VarianceMixin
+from uahl.fusion.calibration import Recalibration, VarianceMixin, gaussian_crps
 from uahl.fusion.scaling import ScalingMixin
 
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -166,6 +170,10 @@ class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEst
     max_iter, n_init, tol : EM settings of ``GaussianMixture``.
     clip_inputs : bool
         Clip X to the fit data's per-column range first (see :mod:`uahl.fusion.scaling`).
+    clip_estimates, log_uncertainty, columns :
+        As :class:`uahl.fusion.DeepFusion` (:mod:`uahl.fusion.scaling`).
+    selection : {"log_likelihood", "crps"}
+        The check score that chooses the size (module docstring).
     random_state : int or None
         Seed of EM's initialisation.
     """
@@ -180,6 +188,11 @@ class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEst
         "n_init": [Interval(int, 1, None)],
         "tol": [Interval(float, 0, None)],
         "clip_inputs": [bool],
+        "clip_estimates": [bool],
+        "log_uncertainty": [bool],
+        "columns": [None, Predicate(lambda c: all(isinstance(n, str) for n in c),
+                                    "a sequence of column names")],  # fmt: skip
+        "selection": [Options(("log_likelihood", "crps"))],
         "random_state": [None, Interval(int, 0, None)],
     }
 
@@ -192,8 +205,16 @@ class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEst
         n_init: int = 1,
         tol: float = 1e-4,
         clip_inputs: bool = True,
+        clip_estimates: bool = True,
+        log_uncertainty: bool = False,
+        columns: tuple[str, ...] | None = None,
+        selection: str = "log_likelihood",
         random_state: int = 0,
     ):
+        self.clip_estimates = clip_estimates
+        self.log_uncertainty = log_uncertainty
+        self.columns = columns
+        self.selection = selection
         self.n_components = n_components
         self.candidates = candidates
         self.reg_covar = reg_covar
@@ -241,7 +262,9 @@ class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEst
             best = None
             for k in candidates:
                 self._fit_k(Z, k)
-                if X_check is not None:
+                if X_check is not None and self.selection == "crps":
+                    score = -self._check_crps(X_check, y_check)
+                elif X_check is not None:
                     score = float(np.mean(self.conditional_log_likelihood(X_check, y_check)))
                 else:  # BIC of the joint: lower is better, so store its negative
                     score = -float(self._mixture_from_params().bic(Z))
@@ -256,6 +279,12 @@ class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEst
             self._cond = ConditionalParams(w, m, c)
         self.variance_map_ = None
         return self
+
+    def _check_crps(self, X_check, y_check) -> float:
+        """CRPS (rad) on the check rows of the estimate with its variance recalibrated there."""
+        beta, var = self._predict_mean_var(X_check)
+        y = np.asarray(y_check, float).reshape(-1)
+        return gaussian_crps(beta, Recalibration().fit(var, y - beta)(var), y)
 
     def _mixture_from_params(self) -> GaussianMixture:
         gm = self._mixture(len(self.weights_))
@@ -324,6 +353,8 @@ class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEst
         check_is_fitted(self)
         params = self.get_params()
         params["candidates"] = [int(k) for k in params["candidates"]]
+        if params["columns"] is not None:
+            params["columns"] = [str(c) for c in params["columns"]]
         meta = {
             "params": params,
             "n_features_in_": int(self.n_features_in_),
@@ -346,6 +377,8 @@ class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEst
     def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> GaussianMixtureFusion:
         params = dict(meta["params"])
         params["candidates"] = tuple(params["candidates"])
+        if params.get("columns") is not None:
+            params["columns"] = tuple(params["columns"])
         est = cls(**params)
         est.n_features_in_ = int(meta["n_features_in_"])
         est.n_components_ = int(meta["n_components_"])

@@ -16,13 +16,17 @@ from typing import Any
 
 from uahl.errors import ConfigError
 from uahl.fusion.ablation import TABLE3_SUBSETS
-from uahl.fusion.columns import EF_COLUMNS, H_COLUMNS
+from uahl.fusion.columns import EF_COLUMNS, GATED_COLUMNS, H_COLUMNS
+from uahl.fusion.crossfit import ComponentFusion, CrossFitFusion
 from uahl.fusion.deep import DeepFusion
 from uahl.fusion.expert import ExpertFusion
 from uahl.fusion.mixture import GaussianMixtureFusion
 
-KINDS = ("main", "variant", "ablation")
-"""``main``: a Table 1 row; ``variant``: beside Table 1; ``ablation``: a Table 3 row."""
+KINDS = ("main", "variant", "ablation", "component")
+"""``main``: a Table 1 row; ``variant``: beside Table 1; ``ablation``: a Table 3 row;
+``component``: one component as an output (scored only when it is the sensor's output)."""
+OUTPUT_KINDS = ("main", "variant", "component")
+"""The kinds the sensor's output is chosen among (:func:`uahl.sensor.fit.choose_output`)."""
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,8 @@ class FusionSpec:
     only_with_delta: str | None = None
     """Fitted only when this VMM-2 δ is the one the other fusions do not read (the same
     DF fed the other δ)."""
+    cross_fit: bool = False
+    """Cross-fitted over fusion_fit and fusion_check (:mod:`uahl.fusion.crossfit`)."""
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -54,26 +60,41 @@ def _df(name: str, display: str, columns, kind: str, **kw) -> FusionSpec:
     return FusionSpec(name, display, DeepFusion, tuple(columns), kind, **kw)
 
 
+UNCLIPPED = {"clip_estimates": False}
+"""β columns pass unclipped (:mod:`uahl.fusion.scaling`); δ and context stay clipped."""
+GATE = {"gate": True, "loss": "l1", "clip_estimates": False, "log_uncertainty": True}
+"""The gated DF (:func:`uahl.fusion.deep.gate_mean`): L1 loss (the MAE it is judged by),
+clipped-log δ, unclipped β."""
+GF_PARAMS = {"n_components": "auto", "n_init": 3, "selection": "crps", **UNCLIPPED}
+
 FUSION_SPECS: tuple[FusionSpec, ...] = (
-    FusionSpec("EF", "UAHL-EF", ExpertFusion, EF_COLUMNS),
-    _df("DF", "UAHL-DF", H_COLUMNS, "main"),
-    _df("DF-nll", "UAHL-DF (Gaussian NLL)", H_COLUMNS, "variant",
-        params={"loss": "gaussian_nll"}),
-    _df("DF-pbb", "UAHL-DF (paper P_ββ)", (*H_COLUMNS[:5], "delta_vm2_paper"), "variant",
-        only_with_delta="delta_vm2_paper"),
-    _df("DF-adaptive", "UAHL-DF (adaptive δ_vm2)", (*H_COLUMNS[:5], "delta_vm2_adaptive"),
-        "variant", only_with_delta="delta_vm2_adaptive"),
-    _df("DF-ml-vm1", "DF (ML, VMM-1)", TABLE3_SUBSETS["ML+VMM-1"], "ablation"),
-    _df("DF-ml-vm2", "DF (ML, VMM-2)", TABLE3_SUBSETS["ML+VMM-2"], "ablation"),
-    _df("DF-vm1-vm2", "DF (VMM-1, VMM-2)", TABLE3_SUBSETS["VMM-1+VMM-2"], "ablation"),
-    FusionSpec("GF", "UAHL-GF", GaussianMixtureFusion, H_COLUMNS,
-               params={"n_components": "auto"}, fit_params={"candidates": "gf_components"},
+    FusionSpec("EF", "UAHL-EF", ExpertFusion, EF_COLUMNS, params={"choose_on_check": True},
                selects_on_check=True),
+    FusionSpec("EF-paper", "UAHL-EF (paper rule)", ExpertFusion, EF_COLUMNS, "variant"),
+    _df("DF", "UAHL-DF", H_COLUMNS, "main", params=UNCLIPPED, cross_fit=True),
+    _df("GDF", "UAHL-GDF", GATED_COLUMNS, "main", params=GATE, cross_fit=True),
+    _df("DF-paper", "UAHL-DF (paper, inputs clipped)", H_COLUMNS, "variant"),
+    _df("DF-nll", "UAHL-DF (Gaussian NLL)", H_COLUMNS, "variant",
+        params={"loss": "gaussian_nll", **UNCLIPPED}),
+    _df("DF-pbb", "UAHL-DF (paper P_ββ)", (*H_COLUMNS[:5], "delta_vm2_paper"), "variant",
+        params=UNCLIPPED, only_with_delta="delta_vm2_paper"),
+    _df("DF-adaptive", "UAHL-DF (adaptive δ_vm2)", (*H_COLUMNS[:5], "delta_vm2_adaptive"),
+        "variant", params=UNCLIPPED, only_with_delta="delta_vm2_adaptive"),
+    _df("DF-ml-vm1", "DF (ML, VMM-1)", TABLE3_SUBSETS["ML+VMM-1"], "ablation", params=UNCLIPPED),
+    _df("DF-ml-vm2", "DF (ML, VMM-2)", TABLE3_SUBSETS["ML+VMM-2"], "ablation", params=UNCLIPPED),
+    _df("DF-vm1-vm2", "DF (VMM-1, VMM-2)", TABLE3_SUBSETS["VMM-1+VMM-2"], "ablation",
+        params=UNCLIPPED),
+    FusionSpec("GF", "UAHL-GF", GaussianMixtureFusion, H_COLUMNS, params=GF_PARAMS,
+               fit_params={"candidates": "gf_components"}, selects_on_check=True),
+    *(FusionSpec(f"only-{c}", f"{name} alone", ComponentFusion, (f"beta_{c}", f"delta_{c}"),
+                 "component", params={"component": c})
+      for c, name in (("ml", "ML"), ("vm1", "VMM-1"), ("vm2", "VMM-2"))),
 )  # fmt: skip
 FUSIONS: dict[str, FusionSpec] = {spec.name: spec for spec in FUSION_SPECS}
 MAIN_FUSIONS = tuple(spec.name for spec in FUSION_SPECS if spec.kind == "main")
-"""The Table 1 fusions (EF, DF, GF): the choices of a sensor's default fusion."""
-FUSION_CLASSES = {cls.__name__: cls for cls in dict.fromkeys(s.estimator for s in FUSION_SPECS)}
+"""The Table 1 fusions (EF, DF, GDF, GF)."""
+FUSION_CLASSES = {cls.__name__: cls for cls in dict.fromkeys(
+    [*(s.estimator for s in FUSION_SPECS), CrossFitFusion])}  # fmt: skip
 """Estimator classes by class name (the ``class`` of a saved fusion file)."""
 
 

@@ -154,6 +154,7 @@ def component_arrays(
         "delta_vm2": vmm[uncertainty_key],
         "delta_vm2_paper": vmm["delta_vm2"],
         "speed": rec.inputs[:, IDX["speedometer"]],
+        "lat_acc": rec.inputs[:, IDX["lateral_acceleration"]],
     }
     if "delta_vm2_adaptive" in vmm:
         comp["delta_vm2_adaptive"] = vmm["delta_vm2_adaptive"]

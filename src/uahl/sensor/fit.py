@@ -8,12 +8,14 @@ Steps (docs/conventions.md, "Splits", "Fusion"):
 3. The ML model (Informer* by default; any registered model with a Student-t head) trained
    on train, early-stopped on validation. Baselines for Table 1 get the very same budget:
    the same windows (stride), epochs, patience and early stopping.
-4. The fusion dataset D_f: h = [β_ml, δ_ml, β_vm1, δ_vm1, β_vm2, δ_vm2] (plus v_s for EF)
-   and y at t = L for every window of the fusion-fit and fusion-check scenarios, which
-   the ML model never trained on.
-5. Every fusion of :data:`uahl.fusion.FUSIONS` (EF, DF, GF and variants) fitted on
-   fusion-fit; GF's component count chosen by the conditional log-likelihood on
-   fusion-check; each fusion's variance recalibrated on fusion-check.
+4. The fusion dataset D_f: h = [β_ml, δ_ml, β_vm1, δ_vm1, β_vm2, δ_vm2] (plus v_s, a_y
+   for EF and the context of the gated DF) and y at t = L for every window of the
+   fusion-fit and fusion-check scenarios, which the ML model never trained on.
+5. Every fusion of :data:`uahl.fusion.FUSIONS` (EF, DF, GDF, GF, variants, each component
+   alone): EF and GF fitted on fusion-fit with their rule / component count chosen on
+   fusion-check, DF and GDF cross-fitted over both halves; every variance recalibrated
+   on fusion-check (out-of-fold rows for a cross-fit).
+6. The sensor's output chosen on fusion-check (:func:`choose_output`), never on test.
 """
 
 from __future__ import annotations
@@ -32,7 +34,17 @@ from uahl.data.recording import Recording
 from uahl.data.splits import SplitManifest, scenarios_of, split_scenarios, write_split
 from uahl.data.window_rows import window_set
 from uahl.errors import ConfigError, DataError
-from uahl.fusion import FUSION_SPECS, MAIN_FUSIONS, FittedFusion, FusionSpec, fitted, fusion_matrix
+from uahl.fusion import (
+    FUSION_SPECS,
+    FUSIONS,
+    OUTPUT_KINDS,
+    FittedFusion,
+    FusionSpec,
+    cross_fit,
+    fitted,
+    fusion_matrix,
+)
+from uahl.fusion.calibration import gaussian_crps
 from uahl.ml.registry import MODEL_NAMES, MODELS, ml_display_name
 from uahl.sensor.bundle import (
     Baseline,
@@ -70,7 +82,9 @@ class FitConfig(Config):
     stays P_ββ: on the default benchmark the remedy did not improve DF (test MaxE 3.38° vs
     3.15°) and made the zero-shot real-sample fusions worse (DF MAE 0.51° vs 0.29°); the
     other δ is always fitted as a DF variant, so the report shows both."""
-    default_fusion: str = "DF"
+    default_fusion: str = "auto"
+    """The sensor's output: ``auto`` (chosen on fusion_check, :func:`choose_output`) or a
+    fusion key of :data:`uahl.fusion.FUSIONS`."""
     gf_components: tuple[int, ...] = (1, 2, 3, 4, 6, 8)
     ablations: bool = True
     model_overrides: dict | None = None
@@ -86,7 +100,7 @@ class FitConfig(Config):
         "patience": [None, Interval(int, 1, None)],
         "fusion_stride": [Interval(int, 1, None)],
         "uncertainty_key": [Options(("auto", "delta_vm2", "delta_vm2_adaptive"))],
-        "default_fusion": [Options(MAIN_FUSIONS)],
+        "default_fusion": [Options(("auto", *FUSIONS))],
     }
 
     def _check(self) -> None:
@@ -227,7 +241,25 @@ def fusion_data(
     comp = components(bundle, recordings, stride=stride)
     keys = comp[0].keys()
     columns = {k: ws.at([c[k] for c in comp]) for k in keys}
+    columns["lat_acc"] = ws.lat_acc
     return FusionData(columns, ws.truth)
+
+
+BETA_BINS_DEG = (0.0, 1.0, 2.0, 4.0, 7.5, 12.0, float("inf"))
+"""|β| bins (deg) of the rows-per-bin table of D_f and test."""
+
+
+def coverage_rows(speed: np.ndarray, lat_acc: np.ndarray, truth: np.ndarray) -> dict:
+    """Rows per Table 2 condition and per |β| bin (:data:`BETA_BINS_DEG`)."""
+    from uahl.metrics import table2_masks
+    from uahl.signals import DEG
+
+    edges = np.asarray(BETA_BINS_DEG)
+    counts, _ = np.histogram(np.abs(truth) / DEG, bins=edges)
+    labels = [f"{a:g}-{b:g}" for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    return {"rows": int(truth.size),
+            "conditions": {c: int(m.sum()) for c, m in table2_masks(speed, lat_acc).items()},
+            "abs_beta_deg": dict(zip(labels, (int(n) for n in counts), strict=True))}  # fmt: skip
 
 
 # ------------------------------------------------------------------ fusions
@@ -246,39 +278,95 @@ def _estimator(spec: FusionSpec, config: FitConfig):
     for param, option in spec.fit_params.items():
         value = getattr(config, option)
         params[param] = tuple(value) if isinstance(value, list) else value
-    if "random_state" in spec.estimator().get_params():
+    defaults = spec.estimator().get_params()
+    if "random_state" in defaults:
         params["random_state"] = config.seed
+    if "columns" in defaults:  # the transforms of uahl.fusion.scaling read the names
+        params["columns"] = tuple(spec.columns)
     return spec.estimator(**params)
 
 
 def _choices(name: str, est) -> dict[str, Any]:
-    """What a fusion chose on fusion-check (GF: its component count and the scores)."""
+    """What a fusion chose on fusion-check (GF: its component count; EF: its rule)."""
     if not getattr(est, "selection_scores_", None):
         return {}
+    if hasattr(est, "trusted_"):
+        return {f"{name.lower()}_rule": {
+            "trusted": est.trusted_, "quantile": est.quantile_, "v_th_kmh": est.v_th_ * 3.6,
+            "check_mae_deg": dict(est.selection_scores_)}}  # fmt: skip
     return {f"{name.lower()}_components": {
         "chosen": int(est.n_components_),
-        "check_mean_log_likelihood": {str(k): float(v) for k, v in est.selection_scores_.items()},
+        "selection": getattr(est, "selection", "log_likelihood"),
+        "check_scores": {str(k): float(v) for k, v in est.selection_scores_.items()},
     }}  # fmt: skip
+
+
+def check_scores(beta: np.ndarray, variance: np.ndarray, y: np.ndarray) -> dict[str, float]:
+    """MAE, MaxE, CRPS (deg) and 90 % coverage of recalibrated predictions on check rows."""
+    from uahl.signals import DEG
+
+    err = np.abs(beta - y)
+    return {"mae_deg": float(np.mean(err) / DEG), "maxe_deg": float(np.max(err) / DEG),
+            "crps_deg": gaussian_crps(beta, variance, y) / DEG,
+            "coverage90": float(np.mean(err <= 1.6448536269514722 * np.sqrt(variance)))}  # fmt: skip
+
+
+OUTPUT_RULE = ("lowest CRPS on fusion_check (a cross-fitted fusion: its out-of-fold rows "
+               "there, from the member fitted on fusion_fit), over the main and variant "
+               "fusions and each component alone; never scored on test")  # fmt: skip
+
+
+def choose_output(fusions: dict[str, FittedFusion], scores: dict[str, dict]) -> dict[str, Any]:
+    """The sensor's output by :data:`OUTPUT_RULE`; says whether a component won."""
+    candidates = [n for n, f in fusions.items() if f.kind in OUTPUT_KINDS and n in scores]
+    chosen = min(candidates, key=lambda n: (scores[n]["crps_deg"], scores[n]["mae_deg"]))
+    parts = [n for n in candidates if fusions[n].kind == "component"]
+    best_part = min(parts, key=lambda n: scores[n]["crps_deg"]) if parts else None
+    return {"chosen": chosen, "display": fusions[chosen].display, "rule": OUTPUT_RULE,
+            "is_component": fusions[chosen].kind == "component",
+            "best_component": best_part,
+            "check_scores": {n: scores[n] for n in candidates}}  # fmt: skip
+
+
+def _fit_one(spec: FusionSpec, fit: FusionData, check: FusionData, config: FitConfig):
+    """(fitted estimator, its recalibrated (β, variance) on the check rows)."""
+    Xf, Xc = fit.X(spec.columns), check.X(spec.columns)
+    if spec.cross_fit:
+        return cross_fit(lambda: _estimator(spec, config), Xf, fit.y, Xc, check.y)
+    est = _estimator(spec, config)
+    if spec.selects_on_check:
+        est.fit(Xf, fit.y, X_check=Xc, y_check=check.y)
+    else:
+        est.fit(Xf, fit.y)
+    est.recalibrate(Xc, check.y)
+    return est, est.predict(Xc, return_var=True)
 
 
 def fit_fusions(
     fit: FusionData, check: FusionData, config: FitConfig, *, other_delta: str | None
 ) -> tuple[dict[str, FittedFusion], dict[str, Any]]:
-    """Every fusion of :data:`uahl.fusion.FUSIONS` that this fit fits (EF, DF, GF, the
-    variants, Table 3's ablations), each recalibrated on fusion-check; GF's component
-    count chosen on fusion-check. (name → fitted fusion, choices)."""
-    fusions, choices = {}, {}
+    """Every fusion of :data:`uahl.fusion.FUSIONS` that this fit fits (EF, DF, GDF, GF,
+    the variants, Table 3's ablations, each component alone), each recalibrated on
+    fusion-check or cross-fitted over both halves; then the sensor's output chosen on
+    fusion-check (``choices["sensor_output"]``). (name → fitted fusion, choices)."""
+    fusions, choices, scores = {}, {}, {}
     for spec in FUSION_SPECS:
         if not _fitted_here(spec, config, other_delta):
             continue
-        cols = spec.columns
-        est = _estimator(spec, config)
-        if spec.selects_on_check:
-            est.fit(fit.X(cols), fit.y, X_check=check.X(cols), y_check=check.y)
-        else:
-            est.fit(fit.X(cols), fit.y)
-        fusions[spec.name] = fitted(spec.name, est.recalibrate(check.X(cols), check.y))
-        choices.update(_choices(spec.name, est))
+        est, (beta, var) = _fit_one(spec, fit, check, config)
+        fusions[spec.name] = fitted(spec.name, est)
+        scores[spec.name] = check_scores(beta, var, check.y)
+        member = getattr(est, "members_", [est])[0]
+        choices.update(_choices(spec.name, member))
+    if config.default_fusion == "auto":
+        choices["sensor_output"] = choose_output(fusions, scores)
+    else:
+        choices["sensor_output"] = {
+            "chosen": config.default_fusion, "display": fusions[config.default_fusion].display,
+            "rule": "given (FitConfig.default_fusion)", "is_component":
+            fusions[config.default_fusion].kind == "component",
+            "check_scores": {n: scores[n] for n in fusions
+                             if fusions[n].kind in OUTPUT_KINDS}}  # fmt: skip
     return fusions, choices
 
 
@@ -367,16 +455,34 @@ def _fit_bundle_fusions(bundle, recordings, split, config: FitConfig, report, ec
     bundle.uncertainty_key = key
     d_fit = fusion_data(bundle, fit_recs, stride=config.fusion_stride)
     d_check = fusion_data(bundle, check_recs, stride=config.fusion_stride)
-    report.fusion_data = {"fusion_fit_windows": len(d_fit), "fusion_check_windows": len(d_check)}
+    report.fusion_data = {"fusion_fit_windows": len(d_fit), "fusion_check_windows": len(d_check),
+                          "stride": config.fusion_stride}  # fmt: skip
+    for name, d in (("fusion_fit", d_fit), ("fusion_check", d_check)):
+        report.fusion_data[f"{name}_coverage"] = coverage_rows(
+            d.columns["speed"], d.columns["lat_acc"], d.y)
     stopwatch.lap("fusion_data")
 
-    echo(f"  fitting EF, DF, GF on {len(d_fit)} windows, checking on {len(d_check)} ...")
+    echo(f"  fitting the fusions on {len(d_fit)} windows, checking on {len(d_check)} "
+         "(DF, GDF cross-fitted over both) ...")  # fmt: skip
     other = None
     if has_adaptive:
         other = "delta_vm2_paper" if key == "delta_vm2_adaptive" else "delta_vm2_adaptive"
     bundle.fusions, choices = fit_fusions(d_fit, d_check, config, other_delta=other)
     report.choices.update(choices)
+    out = choices["sensor_output"]
+    bundle.default_fusion = out["chosen"]
+    echo("  " + output_summary(out))
     stopwatch.lap("fit_fusions")
+
+
+def output_summary(out: dict[str, Any]) -> str:
+    """One line naming the sensor's output and its fusion_check scores."""
+    s = out["check_scores"][out["chosen"]]
+    what = ("a single component: no fusion beat it on fusion_check" if out.get("is_component")
+            else "chosen on fusion_check")  # fmt: skip
+    return (f"sensor output: {out['display']} ({out['chosen']}; {what}); check MAE "
+            f"{s['mae_deg']:.3f}°, MaxE {s['maxe_deg']:.2f}°, CRPS {s['crps_deg']:.3f}°, "
+            f"90 % coverage {s['coverage90']:.3f}")
 
 
 def _manifest(bundle: SensorBundle, recordings, config: FitConfig, report: FitReport) -> dict:
@@ -436,7 +542,7 @@ def fit_sensor(
         params=params,
         vmm2=vmm2,
         fusions={},
-        default_fusion=config.default_fusion,
+        default_fusion=config.default_fusion,  # "auto": set by the choice on fusion_check
         baselines=baselines,
     )
     _fit_bundle_fusions(bundle, recordings, split, config, report, echo, stopwatch)

@@ -6,7 +6,8 @@
   (1, B+F+1, 9), float32) with its SI conversion inside: outputs β (1, F+1) in rad and,
   for a Student-t model, the predictive variance (1, F+1) in rad². The ProbSparse key
   sample is the model's fixed eval buffer, so the graph has no random op;
-* ``fusion_NAME.onnx`` for every DeepFusion of the bundle (DF and its variants): the
+* ``fusion_NAME.onnx`` for every DeepFusion of the bundle (DF, the gated DF and their
+  variants; a cross-fit of them as one graph averaging its members): the
   module of :meth:`uahl.fusion.DeepFusion.torch_module` (input clip and scaling, nets,
   heads), X (n, k) float64 → β and raw variance (rad, rad²); the variance recalibration
   map (a monotone table, :mod:`uahl.fusion.calibration`) is applied after the graph, in
@@ -25,7 +26,7 @@ import warnings
 from pathlib import Path
 
 from uahl.atomic import atomic_path, write_text_atomic
-from uahl.fusion import DeepFusion
+from uahl.fusion import CrossFitFusion, DeepFusion
 from uahl.sensor.backends import (
     MANIFEST,
     ML_FILE,
@@ -89,6 +90,14 @@ def _export_deep_fusion(name: str, fusion, out_dir: Path) -> dict:
     return {"file": file, "columns": list(fusion.columns), "dtype": "float64"}
 
 
+def _exportable(est) -> bool:
+    """A DeepFusion, or a cross-fit of DeepFusions (one graph averaging its members)."""
+    members = getattr(est, "members_", None)
+    if isinstance(est, CrossFitFusion) and members:
+        return all(isinstance(m, DeepFusion) for m in members)
+    return isinstance(est, DeepFusion)
+
+
 def export_onnx(bundle, out_dir: str | os.PathLike) -> Path:
     """Write the ML model and the DeepFusion nets of ``bundle`` as ONNX under ``out_dir``."""
     require_onnx()
@@ -97,7 +106,7 @@ def export_onnx(bundle, out_dir: str | os.PathLike) -> Path:
     manifest = {"format": ONNX_FORMAT, "opset": OPSET, "ml": _export_ml(bundle, out_dir),
                 "fusions": {}}  # fmt: skip
     for name, fusion in bundle.fusions.items():
-        if isinstance(fusion.estimator, DeepFusion):
+        if _exportable(fusion.estimator):
             manifest["fusions"][name] = _export_deep_fusion(name, fusion, out_dir)
     write_text_atomic(out_dir / MANIFEST, json.dumps(manifest, indent=2) + "\n")
     return out_dir

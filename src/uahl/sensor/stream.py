@@ -46,7 +46,7 @@ import numpy as np
 
 from uahl import signals
 from uahl.errors import ConfigError, DataError
-from uahl.fusion import row_predictor
+from uahl.fusion import column_value, row_predictor
 from uahl.ml.student_t import delta_ml
 from uahl.physics.vmm1 import Vmm1
 from uahl.sensor.backends import make_backend
@@ -370,6 +370,7 @@ class VirtualSensor:
         if not self.window_full:
             flags |= Flag.COLD_START
         comps["speed"] = float(row[signals.I_SPEEDOMETER])
+        comps["lat_acc"] = float(row[signals.IDX["lateral_acceleration"]])  # fusion context
         ml_ok = (
             ml is not None
             and ml.bad_rows <= self.faults.max_bad_rows
@@ -391,7 +392,7 @@ class VirtualSensor:
                 flags |= Flag.FUSION_FALLBACK
             beta, var = self._fallback(comps)
             flags |= Flag.ML_FALLBACK | Flag.RAISED_UNCERTAINTY
-        del comps["speed"]
+        del comps["speed"], comps["lat_acc"]
         est = Estimate(t, beta, var, beta_f, var_f, comps, flags, age, self.fusion_name)
         self._last = est
         return est
@@ -416,7 +417,7 @@ class VirtualSensor:
 
     # ------------------------------------------------------------------ fusion, fallback
     def _fuse(self, comps: dict[str, float]) -> tuple[float, float]:
-        X = np.array([[comps[c] for c in self.columns]], dtype=np.float64)
+        X = np.array([[column_value(comps, c) for c in self.columns]], dtype=np.float64)
         if not np.all(np.isfinite(X)):
             return math.nan, math.nan
         with np.errstate(all="ignore"):

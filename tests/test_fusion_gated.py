@@ -1,0 +1,191 @@
+"""The fusion inputs' transforms, the gated DF, cross-fitting, EF's rule chosen on check,
+components as outputs and the choice of the sensor's output."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uahl.errors import ConfigError
+from uahl.fusion import (
+    EF_COLUMNS,
+    GATED_COLUMNS,
+    H_COLUMNS,
+    ComponentFusion,
+    CrossFitFusion,
+    DeepFusion,
+    ExpertFusion,
+    GaussianMixtureFusion,
+    cross_fit,
+    fitted,
+    fusion_matrix,
+    load_fusion,
+    row_predictor,
+    save_fusion,
+)
+from uahl.fusion.deep import gate_mean, numpy_softmax
+from uahl.fusion.synthetic import synthetic_fusion_data
+from uahl.signals import DEG
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
+
+
+def _with_context(X: np.ndarray) -> np.ndarray:
+    cols = {c: X[:, i] for i, c in enumerate(EF_COLUMNS)}
+    cols["lat_acc"] = np.linspace(-4.0, 4.0, X.shape[0])
+    return fusion_matrix(cols, GATED_COLUMNS)
+
+
+@pytest.fixture(scope="module")
+def data():
+    (X, y, _), (Xc, yc, _) = synthetic_fusion_data(4000, 0), synthetic_fusion_data(2000, 1)
+    return X, y, Xc, yc
+
+
+@pytest.fixture(scope="module")
+def gdf(data):
+    X, y, Xc, yc = data
+    est = DeepFusion(gate=True, loss="l1", clip_estimates=False, log_uncertainty=True,
+                     columns=GATED_COLUMNS, epochs=20, correction=0.2 * DEG)  # fmt: skip
+    return est.fit(_with_context(X), y).recalibrate(_with_context(Xc), yc)
+
+
+def test_derived_context_columns():
+    comps = {"beta_ml": np.array([0.01, -0.02]), "beta_vm2": np.array([0.03, -0.01]),
+             "lat_acc": np.array([-2.0, 5.0])}  # fmt: skip
+    M = fusion_matrix(comps, ("abs_lat_acc", "beta_gap"))
+    np.testing.assert_allclose(M, [[2.0, 0.02], [5.0, 0.01]])
+
+
+def test_log_transform_and_unclipped_estimates(data):
+    X, y, *_ = data
+    est = DeepFusion(clip_estimates=False, log_uncertainty=True, columns=H_COLUMNS, epochs=1)
+    est.fit(X[:, :6], y)
+    floor = est.x_log_floor_
+    assert np.all(floor[[1, 3, 5]] > 0) and np.all(floor[[0, 2, 4]] == 0)
+    d = X[:, 3]
+    np.testing.assert_allclose(floor[3], 0.01 * np.median(d[d > 0]))
+    far = X[:2, :6].copy()
+    far[:, 0] = 30 * DEG  # β far outside the fit range passes, a δ far above is clipped
+    far[:, 1] = 100.0
+    T = est._standardise(far) * est.x_scale_ + est.x_mean_
+    assert T[0, 0] == pytest.approx(30 * DEG)
+    assert T[0, 1] == pytest.approx(np.log(X[:, 1].max() + floor[1]))
+    with pytest.raises(ConfigError, match="column names"):
+        DeepFusion(log_uncertainty=True, epochs=1).fit(X[:, :6], y)
+
+
+def test_gate_is_a_bounded_convex_combination(gdf, data):
+    _, _, Xc, _ = data
+    Xg = _with_context(Xc)
+    rng = np.random.default_rng(3)
+    Xg[:200] *= rng.uniform(-20, 20, size=(200, Xg.shape[1]))  # far outside the fit data
+    Xg[:200, [1, 3, 5]] = np.abs(Xg[:200, [1, 3, 5]])
+    beta = gdf.predict(Xg)
+    est = Xg[:, [0, 2, 4]]
+    bound = 0.2 * DEG
+    assert np.all(beta <= est.max(axis=1) + bound + 1e-12)
+    assert np.all(beta >= est.min(axis=1) - bound - 1e-12)
+    raw = np.array([[0.0, np.log(3.0), 0.0, 0.0]])
+    by = np.array([[1.0, 2.0, 4.0]])
+    w = numpy_softmax(raw[:, :3])
+    np.testing.assert_allclose(w, [[0.2, 0.6, 0.2]])
+    np.testing.assert_allclose(gate_mean(raw, by, 0.5, numpy_softmax, np.tanh), [0.2 + 1.2 + 0.8])
+
+
+def test_gated_df_beats_each_component_and_its_row_form_equals_predict(gdf, data):
+    _, _, Xc, yc = data
+    Xg = _with_context(Xc)
+    beta, var = gdf.predict(Xg, return_var=True)
+    mae = np.mean(np.abs(beta - yc))
+    assert all(mae < np.mean(np.abs(Xg[:, j] - yc)) for j in (0, 2, 4))
+    b1, v1 = row_predictor(gdf).predict(Xg[:50], return_var=True)
+    np.testing.assert_allclose(b1, beta[:50], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(v1, var[:50], rtol=1e-12)
+
+
+def test_gate_needs_two_estimates_and_a_point_loss(data):
+    X, y, *_ = data
+    with pytest.raises(ConfigError, match="beta_"):
+        DeepFusion(gate=True, columns=("beta_ml", "delta_ml"), epochs=1).fit(X[:, :2], y)
+    with pytest.raises(ConfigError, match="loss"):
+        DeepFusion(gate=True, loss="gaussian_nll", columns=H_COLUMNS, epochs=1).fit(X[:, :6], y)
+
+
+def test_cross_fit_members_and_out_of_fold_calibration(data, tmp_path):
+    X, y, Xc, yc = data
+    make = lambda: DeepFusion(clip_estimates=False, columns=H_COLUMNS, epochs=5)  # noqa: E731
+    est, (b_check, v_check) = cross_fit(make, X[:, :6], y, Xc[:, :6], yc)
+    first, second = est.members_
+    np.testing.assert_allclose(b_check, first.predict(Xc[:, :6]))  # out of fold on check
+    assert not np.allclose(first.predict(Xc[:, :6]), second.predict(Xc[:, :6]))
+    beta, var = est.predict(Xc[:, :6], return_var=True)
+    np.testing.assert_allclose(beta, (first.predict(Xc[:, :6]) + second.predict(Xc[:, :6])) / 2)
+    # The calibration hit 90 % on the out-of-fold rows of both halves together.
+    oof_b = np.concatenate([second.predict(X[:, :6]), b_check])
+    oof_v = est.variance_map_(np.concatenate([second._predict_mean_var(X[:, :6])[1],
+                                              first._predict_mean_var(Xc[:, :6])[1]]))
+    cov = np.mean(np.abs(np.concatenate([y, yc]) - oof_b) <= 1.6448536 * np.sqrt(oof_v))
+    assert 0.895 <= cov <= 0.905
+    save_fusion(est, tmp_path / "cf")
+    back = load_fusion(tmp_path / "cf")
+    assert isinstance(back, CrossFitFusion)
+    b2, v2 = back.predict(Xc[:, :6], return_var=True)
+    np.testing.assert_array_equal(b2, beta)
+    np.testing.assert_array_equal(v2, var)
+    r_b, r_v = row_predictor(back).predict(Xc[:5, :6], return_var=True)
+    np.testing.assert_allclose(r_b, beta[:5], rtol=1e-12)
+    np.testing.assert_allclose(r_v, var[:5], rtol=1e-12)
+
+
+def test_ef_chooses_the_better_component_on_check(data):
+    X, y, Xc, yc = data
+    rng = np.random.default_rng(5)
+    # On the check rows the ML estimate is bad while its δ says it is good: EF must
+    # learn there to trust VMM-2.
+    Xc = Xc.copy()
+    Xc[:, 0] += rng.normal(0, 1.5 * DEG, Xc.shape[0])
+    est = ExpertFusion(choose_on_check=True).fit(X, y, X_check=Xc, y_check=yc)
+    assert est.trusted_ == "vm2"
+    assert len(est.selection_scores_) == 30
+    assert min(est.selection_scores_.values()) == pytest.approx(
+        np.mean(np.abs(est.predict(Xc) - yc)) / DEG)
+    paper = ExpertFusion().fit(X, y)
+    assert paper.trusted_ == "ml" and paper.quantile_ == 90.0
+
+
+def test_component_fusion_round_trip(data, tmp_path):
+    X, y, Xc, yc = data
+    est = ComponentFusion("vm2").fit(X[:, [4, 5]], y).recalibrate(Xc[:, [4, 5]], yc)
+    beta, var = est.predict(Xc[:, [4, 5]], return_var=True)
+    np.testing.assert_array_equal(beta, Xc[:, 4])
+    assert 0.89 <= np.mean(np.abs(yc - beta) <= 1.6448536 * np.sqrt(var)) <= 0.91
+    save_fusion(est, tmp_path / "c")
+    np.testing.assert_array_equal(load_fusion(tmp_path / "c").predict(Xc[:, [4, 5]],
+                                                                      return_var=True)[1], var)
+
+
+def test_gf_chooses_its_size_by_check_crps(data):
+    X, y, Xc, yc = data
+    est = GaussianMixtureFusion(candidates=(1, 2), selection="crps", n_init=2,
+                                clip_estimates=False, columns=H_COLUMNS)  # fmt: skip
+    est.fit(X[:1500, :6], y[:1500], X_check=Xc[:800, :6], y_check=yc[:800])
+    scores = est.selection_scores_
+    assert set(scores) == {1, 2} and all(s < 0 for s in scores.values())
+    assert est.n_components_ == max(scores, key=scores.get)
+
+
+def test_choose_output_takes_a_component_when_no_fusion_beats_it():
+    from uahl.sensor.fit import choose_output
+
+    fusions = {"DF": fitted("DF", None), "GDF": fitted("GDF", None),
+               "only-vm2": fitted("only-vm2", None), "DF-ml-vm1": fitted("DF-ml-vm1", None)}
+    row = lambda crps: {"mae_deg": crps, "maxe_deg": 1.0, "crps_deg": crps,  # noqa: E731
+                        "coverage90": 0.9}
+    scores = {"DF": row(0.2), "GDF": row(0.15), "only-vm2": row(0.1), "DF-ml-vm1": row(0.01)}
+    out = choose_output(fusions, scores)
+    assert out["chosen"] == "only-vm2" and out["is_component"]  # an ablation never wins
+    assert set(out["check_scores"]) == {"DF", "GDF", "only-vm2"}
+    scores["GDF"] = row(0.05)
+    out = choose_output(fusions, scores)
+    assert out["chosen"] == "GDF" and not out["is_component"] and out["display"] == "UAHL-GDF"
