@@ -38,8 +38,19 @@ def test_demo_runs_every_stage_and_reports_consistent_tables(tmp_path):
     ):
         assert (tmp_path / artefact).is_file(), artefact
     t1 = result.tables["table1"]
+    chosen = result.tables["sensor_output"]
+    output = f"UAHL (sensor output: {chosen['display']})"
+    assert chosen["chosen"] == result.tables["default_fusion"] and chosen["table1_name"] == output
     assert set(t1) == {"DNN", "ML (Informer*)", "VMM-1", "VMM-2", "UAHL-EF", "UAHL-DF",
-                       "UAHL-GF"}  # fmt: skip
+                       "UAHL-GDF", "UAHL-GF", output}  # fmt: skip
+    assert t1[output] == t1.get(chosen["display"], t1[output])
+    # Per condition, the four uncertainty scores of every estimator with a distribution.
+    by_cond = result.tables["uncertainty_by_condition"][output]
+    assert set(next(iter(by_cond.values()))) == {"nll", "coverage90", "width90_deg", "crps_deg"}
+    rows = result.tables["rows_by_condition"]
+    assert set(rows) == {"fusion_fit", "fusion_check", "test"}
+    assert rows["test"]["rows"] == result.tables["n_windows"]
+    assert result.tables["environment"]["torch_threads"] >= 1
     assert result.tables["n_windows"] > 300
     for row in t1.values():
         assert 0 < row["mae_deg"] <= np.sqrt(row["mse_deg2"]) + 1e-12 <= row["maxe_deg"] + 1e-9

@@ -8,13 +8,13 @@ import pytest
 from uahl.errors import DataError
 from uahl.fusion import (
     EF_COLUMNS,
-    GATED_COLUMNS,
-    H_COLUMNS,
-    ComponentFusion,
-    CrossFitFusion,
     FUSION_CLASSES,
     FUSIONS,
+    GATED_COLUMNS,
+    H_COLUMNS,
     MAIN_FUSIONS,
+    ComponentFusion,
+    CrossFitFusion,
     DeepFusion,
     ExpertFusion,
     FittedFusion,
@@ -83,7 +83,9 @@ def test_registry():
         assert spec.name == name and set(spec.columns) <= {
             *EF_COLUMNS, *GATED_COLUMNS, "delta_vm2_paper", "delta_vm2_adaptive"}  # fmt: skip
         spec.estimator(**spec.params).get_params()  # the declared parameters exist
-    assert FUSIONS["EF"].columns == EF_COLUMNS  # Eq. 11 reads v_s
+    assert FUSIONS["only-vm2"].columns == ("beta_vm2", "delta_vm2", "speed", "abs_lat_acc")
+    assert FUSIONS["EF"].columns[:7] == EF_COLUMNS  # Eq. 11 reads v_s
+    assert FUSIONS["EF"].columns[7:] == ("abs_lat_acc",)  # the conditions' variance scales
     # The paper's six-input DF and GF stay, the estimates unclipped; the shipped DF
     # (every input clipped) is a variant.
     assert FUSIONS["DF"].columns == FUSIONS["GF"].columns == H_COLUMNS
@@ -100,7 +102,7 @@ def test_fitted_record_takes_columns_display_and_kind_from_the_registry():
     from uahl.fusion import H_COLUMNS, fitted
 
     est = ExpertFusion()
-    assert fitted("EF", est) == FittedFusion(est, EF_COLUMNS, "UAHL-EF", "main")
+    assert fitted("EF", est) == FittedFusion(est, (*EF_COLUMNS, "abs_lat_acc"), "UAHL-EF", "main")
     assert fitted("DF-ml-vm1", est).columns == ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1")
     assert fitted("DF-nll", est, H_COLUMNS[:4]).columns == H_COLUMNS[:4]  # as saved
     assert fitted("mine", est, H_COLUMNS) == FittedFusion(est, H_COLUMNS, "mine", "variant")

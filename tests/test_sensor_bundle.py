@@ -28,11 +28,22 @@ def test_folder_holds_only_json_and_safetensors_and_a_complete_manifest(tiny):
     for key in ("versions", "config", "seed", "data_fingerprint", "default_fusion",
                 "uncertainty_key", "training_budget", "fusions"):  # fmt: skip
         assert key in manifest, key
-    assert manifest["default_fusion"] == "DF" and bundle.default_fusion == "DF"
+    # The output was chosen on fusion-check: the lowest check CRPS among the candidates.
+    out = manifest["choices"]["sensor_output"]
+    assert manifest["default_fusion"] == bundle.default_fusion == out["chosen"]
+    scores = out["check_scores"]
+    assert out["chosen"] == min(scores, key=lambda n: scores[n]["crps_deg"])
+    assert {"EF", "DF", "GDF", "GF", "only-ml", "only-vm2"} <= set(scores)
+    assert out["is_component"] == out["chosen"].startswith("only-")
+    rows = manifest["fusion_data"]["fusion_fit_coverage"]
+    assert sum(rows["conditions"].values()) == rows["rows"] == manifest["fusion_data"][
+        "fusion_fit_windows"]
     assert {"EF", "DF", "GF"} <= set(bundle.fusions)
     assert len(manifest["data_fingerprint"]) == 64
-    assert bundle.fusions["DF"].columns == H_COLUMNS and bundle.fusions["EF"].columns == EF_COLUMNS
-    assert manifest["fusions"]["EF"] == {"file": "fusions/EF", "columns": list(EF_COLUMNS)}
+    assert bundle.fusions["DF"].columns == H_COLUMNS
+    assert bundle.fusions["EF"].columns == (*EF_COLUMNS, "abs_lat_acc")
+    assert manifest["fusions"]["EF"] == {"file": "fusions/EF",
+                                         "columns": [*EF_COLUMNS, "abs_lat_acc"]}
     assert bundle.fusions["GF"].display == "UAHL-GF" and bundle.fusions["DF-nll"].kind == "variant"
 
 
@@ -56,7 +67,7 @@ def test_batch_estimate_covers_every_sample_from_L_minus_1(tiny):
         assert np.all(np.isnan(est[key][: L - 1])), key
         assert np.all(np.isfinite(est[key][L - 1 :])), key
     assert np.all(est["variance"][L - 1 :] > 0)
-    np.testing.assert_array_equal(est["beta"], est["beta_DF"])
+    np.testing.assert_array_equal(est["beta"], est[f"beta_{bundle.default_fusion}"])
     np.testing.assert_array_equal(batch_estimate(bundle, rec, fusion="GF")["beta"], est["beta_GF"])
     # δ_ml is the clipped variance (docs/conventions.md: min(ν/(ν−2)σ², 1 deg²)).
     ok = np.isfinite(est["delta_ml"])

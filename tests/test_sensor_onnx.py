@@ -25,6 +25,18 @@ def bundle():
     X = np.column_stack([ref[c] for c in H_COLUMNS])[rows]
     df = DeepFusion(epochs=3, batch_size=256).fit(X, rec.target[rows])
     b.fusions["DF"] = fitted("DF", df)
+    # The gated DF, cross-fitted over two halves (one graph averaging both members).
+    from uahl.fusion import GATED_COLUMNS, cross_fit, fusion_matrix
+
+    ref["lat_acc"], ref["speed"] = rec.inputs[:, 3], rec.inputs[:, 0]
+    Xg = fusion_matrix(ref, GATED_COLUMNS)[rows]
+    half = Xg.shape[0] // 2
+    make = lambda: DeepFusion(epochs=3, batch_size=256, gate=True, loss="l1",  # noqa: E731
+                              correction=0.005, log_uncertainty=True, clip_estimates=False,
+                              columns=GATED_COLUMNS)  # fmt: skip
+    y = rec.target[rows]
+    gdf, _ = cross_fit(make, Xg[:half], y[:half], Xg[half:], y[half:])
+    b.fusions["GDF"] = fitted("GDF", gdf)
     return b
 
 
@@ -43,6 +55,21 @@ def test_exported_df_equals_deep_fusion_inside_and_outside_its_fit_range(bundle,
     rng = np.random.default_rng(0)
     X = df.x_mean_ + df.x_scale_ * rng.normal(0, 3.0, size=(200, len(H_COLUMNS)))  # some clip
     want, got = df.predict(X, return_var=True), onnx_df.predict(X, return_var=True)
+    np.testing.assert_allclose(got[0], want[0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(got[1], want[1], rtol=1e-7)
+
+
+def test_exported_cross_fitted_gated_df_equals_its_predict(bundle, onnx_dir):
+    from uahl.sensor.backends import OnnxBackend
+
+    record = bundle.fusions["GDF"]
+    exported = OnnxBackend(onnx_dir, bundle.window).exported_fusion("GDF", record)
+    member = record.estimator.members_[0]
+    rng = np.random.default_rng(1)
+    X = member.x_mean_ + member.x_scale_ * rng.normal(0, 3.0, size=(200, len(record.columns)))
+    X[:, [1, 3, 5]] = np.abs(X[:, [1, 3, 5]])
+    X[:, 0] *= 5  # estimates beyond the fit range pass unclipped
+    want, got = record.estimator.predict(X, return_var=True), exported.predict(X, return_var=True)
     np.testing.assert_allclose(got[0], want[0], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(got[1], want[1], rtol=1e-7)
 

@@ -17,6 +17,7 @@ from helpers.sensor import assert_estimates_match, sample_dir
 from uahl.cli import main
 from uahl.data.io import read_recording, write_canonical
 from uahl.data.synthetic import synthetic_recording
+from uahl.fusion import fusion_matrix
 from uahl.sensor import batch_estimate
 from uahl.sensor.faults import FAULT_FLAGS
 from uahl.sensor.stream import ROW_COLUMNS, VirtualSensor, estimates_to_arrays
@@ -44,7 +45,8 @@ def onnx_dir(sensor_dir):
     out = sensor_dir.parent / "onnx"
     result = CliRunner().invoke(main, ["export", str(sensor_dir), "--onnx", str(out)])
     assert result.exit_code == 0, result.output
-    assert {p.name for p in out.iterdir()} >= {"ml.onnx", "fusion_DF.onnx", "onnx.json"}
+    assert {p.name for p in out.iterdir()} >= {"ml.onnx", "fusion_DF.onnx", "fusion_GDF.onnx",
+                                               "onnx.json"}
     return out
 
 
@@ -85,13 +87,13 @@ def _stream(sensor, rec):
 
 
 @pytest.mark.parametrize(
-    "fusion", ["DF", "EF", "GF", pytest.param("DF-nll", marks=pytest.mark.slow)]
+    "fusion", ["DF", "GDF", "EF", "GF", "only-vm2", pytest.param("DF-nll", marks=pytest.mark.slow)]
 )  # fmt: skip
 def test_stream_equals_batch_estimate_for_every_fusion(sensor_dir, fusion):
     """DF on a simulated recording and the real sample; the others on a short one."""
     sensor = VirtualSensor.load(sensor_dir, fusion=fusion)
     assert sensor.fusion_name == fusion
-    recs = _recordings() if fusion in ("DF", "DF-nll") else [_recordings()[0]]
+    recs = _recordings() if fusion in ("DF", "GDF", "DF-nll") else [_recordings()[0]]
     for rec in recs:
         _compare(_stream(sensor, rec), batch_estimate(sensor.bundle, rec, fusion=fusion))
 
@@ -103,18 +105,19 @@ def test_stream_ef_follows_the_speedometer_through_v_th(sensor_dir):
     ref = batch_estimate(sensor.bundle, rec, fusion="EF")
     rows = np.isfinite(ref["beta"])
     ef = sensor.bundle.fusions["EF"].estimator
-    cases = ef.cases(np.column_stack([ref[c] for c in sensor.columns])[rows])
+    cases = ef.cases(fusion_matrix(ref, sensor.columns)[rows])
     assert {1, 2} <= set(cases.tolist()), "the recording must cross v_th on the VMM lines"
     _compare(_stream(sensor, rec), ref)
 
 
-def test_onnx_backend_equals_torch(sensor_dir, onnx_dir):
+@pytest.mark.parametrize("fusion", [None, "GDF"])
+def test_onnx_backend_equals_torch(sensor_dir, onnx_dir, fusion):
     for rec in _recordings():
-        a = estimates_to_arrays(VirtualSensor.load(sensor_dir).run(rec.inputs, rec.time))
+        a = estimates_to_arrays(VirtualSensor.load(sensor_dir, fusion=fusion).run(
+            rec.inputs, rec.time))  # fmt: skip
         b = estimates_to_arrays(
-            VirtualSensor.load(sensor_dir, backend="onnx", onnx_dir=onnx_dir).run(
-                rec.inputs, rec.time
-            )
+            VirtualSensor.load(sensor_dir, backend="onnx", onnx_dir=onnx_dir,
+                               fusion=fusion).run(rec.inputs, rec.time)  # fmt: skip
         )
         assert_estimates_match(b, a, KEYS, beta_atol=1e-4 * DEG, rtol=1e-4)
         np.testing.assert_array_equal(a["flags"], b["flags"])

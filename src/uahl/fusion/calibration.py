@@ -19,7 +19,7 @@ Two maps, both fitted on data, never hand-set:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import optimize, stats
@@ -99,31 +99,75 @@ def conformal_quantile(scores: np.ndarray, level: float) -> float:
     return float(s[k - 1])
 
 
+MIN_GROUP_ROWS = 200
+"""Check rows a Table 2 condition needs for a scale of its own (else the pooled scale)."""
+SPEED_TH, LAT_ACC_TH = 20.0 / 3.6, 3.0  # Table 2's condition limits (m/s, m/s²)
+
+
+def condition_groups(X: np.ndarray, columns) -> np.ndarray | None:
+    """Table 2's condition per row (0: v ≤ 20 km/h, |a_y| ≤ 3; 1: slow, |a_y| > 3; 2: fast,
+    calm; 3: fast, |a_y| > 3) from X's ``speed`` and ``abs_lat_acc`` columns; None when
+    the columns lack one of them."""
+    if columns is None:
+        return None
+    names = [str(c) for c in columns]
+    if "speed" not in names or "abs_lat_acc" not in names:
+        return None
+    X = np.asarray(X, float)
+    fast = X[:, names.index("speed")] > SPEED_TH
+    hard = X[:, names.index("abs_lat_acc")] > LAT_ACC_TH
+    return 2 * fast.astype(int) + hard.astype(int)
+
+
+def _scale(variance, error, shape, level: float) -> float:
+    z = stats.norm.ppf(0.5 + level / 2.0)
+    q = conformal_quantile(np.abs(error) / np.sqrt(shape(variance)), level)
+    return float((q / z) ** 2) if q > 0 else 1.0
+
+
 @dataclass
 class Recalibration:
-    """s·v(u): a NLL-fitted :class:`VarianceMap` v and a coverage-matching scale s."""
+    """s·v(u): a NLL-fitted :class:`VarianceMap` v and a coverage-matching scale s; with
+    ``groups`` (Table 2's condition per row, :func:`condition_groups`) one scale per
+    condition that has ``MIN_GROUP_ROWS`` check rows (group-conditional, "Mondrian",
+    conformal: each condition's interval covers ``level`` of its own check errors), the
+    pooled scale for the others."""
 
     shape: VarianceMap | None = None
     scale: float = 1.0
     level: float = 0.9
+    group_scales: dict[int, float] = field(default_factory=dict)
 
-    def fit(self, variance: np.ndarray, error: np.ndarray) -> Recalibration:
+    def fit(self, variance: np.ndarray, error: np.ndarray, groups=None) -> Recalibration:
         variance, error = _check_pairs(variance, error, "Recalibration.fit")
         self.shape = VarianceMap().fit(variance, error)
-        z = stats.norm.ppf(0.5 + self.level / 2.0)
-        q = conformal_quantile(np.abs(error) / np.sqrt(self.shape(variance)), self.level)
-        self.scale = float((q / z) ** 2) if q > 0 else 1.0
+        self.scale = _scale(variance, error, self.shape, self.level)
+        self.group_scales = {}
+        if groups is not None:
+            groups = np.asarray(groups).reshape(-1)
+            for g in np.unique(groups):
+                sel = groups == g
+                if sel.sum() >= MIN_GROUP_ROWS:
+                    self.group_scales[int(g)] = _scale(variance[sel], error[sel], self.shape,
+                                                       self.level)  # fmt: skip
         return self
 
-    def __call__(self, variance: np.ndarray) -> np.ndarray:
-        return self.scale * self.shape(variance)
+    def __call__(self, variance: np.ndarray, groups=None) -> np.ndarray:
+        scale = self.scale
+        if groups is not None and self.group_scales:
+            lookup = np.array([self.group_scales.get(g, self.scale) for g in range(4)])
+            scale = lookup[np.asarray(groups, int)]
+        return scale * self.shape(variance)
 
     def to_dict(self) -> dict:
-        return {"shape": self.shape.to_dict(), "scale": self.scale, "level": self.level}
+        return {"shape": self.shape.to_dict(), "scale": self.scale, "level": self.level,
+                "group_scales": {str(k): v for k, v in self.group_scales.items()}}  # fmt: skip
 
     @classmethod
     def from_dict(cls, d: dict) -> Recalibration:
-        return cls(VarianceMap.from_dict(d["shape"]), float(d["scale"]), float(d["level"]))
+        groups = {int(k): float(v) for k, v in d.get("group_scales", {}).items()}
+        return cls(VarianceMap.from_dict(d["shape"]), float(d["scale"]), float(d["level"]),
+                   groups)  # fmt: skip
 
 
 class VarianceMixin:
@@ -139,7 +183,12 @@ class VarianceMixin:
         if not return_var:
             return beta
         mapping = getattr(self, "variance_map_", None)
-        return beta, (mapping(var) if mapping is not None else var)
+        return beta, (mapping(var, self.groups(X)) if mapping is not None else var)
+
+    def groups(self, X) -> np.ndarray | None:
+        """Table 2's condition per row of X, where the fusion reads v_s and |a_y|."""
+        est = getattr(self, "estimator", self)  # a per-row or exported form: its estimator
+        return condition_groups(X, getattr(est, "columns", None))
 
     def recalibrate(self, X_check, y_check, level: float = 0.9):
         """Fit the documented variance map (:class:`Recalibration`) on fusion_check data."""
@@ -147,7 +196,7 @@ class VarianceMixin:
         y = np.asarray(y_check, float).reshape(-1)
         if y.size != beta.size:
             raise DataError(f"recalibrate: {beta.size} rows in X_check but {y.size} in y_check")
-        self.variance_map_ = Recalibration(level=level).fit(var, y - beta)
+        self.variance_map_ = Recalibration(level=level).fit(var, y - beta, self.groups(X_check))
         return self
 
     def _calibration_state(self) -> dict | None:

@@ -42,6 +42,12 @@ class CrossFitFusion(VarianceMixin, RegressorMixin, BaseEstimator):
     def __init__(self, members: tuple = ()):
         self.members = members
 
+    @property
+    def columns(self):
+        """The members' column names (Table 2's groups of the recalibration read them)."""
+        members = getattr(self, "members_", None)
+        return getattr(members[0], "columns", None) if members else None
+
     def _fitted(self) -> None:
         if not getattr(self, "members_", None):
             raise DataError("CrossFitFusion has no fitted members (build it with cross_fit)")
@@ -111,8 +117,11 @@ def cross_fit(make, X_fit, y_fit, X_check, y_check, level: float = 0.9):
     est.members_ = [first, second]
     est.n_features_in_ = int(np.asarray(X_fit).shape[1])
     errors = np.concatenate([y_fit - b_fit, y_check - b_check])
-    est.variance_map_ = Recalibration(level=level).fit(np.concatenate([v_fit, v_check]), errors)
-    return est, (b_check, est.variance_map_(v_check))
+    g_fit, g_check = est.groups(X_fit), est.groups(X_check)
+    groups = None if g_fit is None else np.concatenate([g_fit, g_check])
+    est.variance_map_ = Recalibration(level=level).fit(
+        np.concatenate([v_fit, v_check]), errors, groups)
+    return est, (b_check, est.variance_map_(v_check, g_check))
 
 
 class _MeanModule(nn.Module):
@@ -143,18 +152,21 @@ class _RowMean(VarianceMixin):
 
 class ComponentFusion(VarianceMixin, RegressorMixin, BaseEstimator):
     """One component as the output: β_c, variance v_c(δ_c) (a :class:`VarianceMap`
-    fitted by Gaussian NLL of the component's error on the fit data). X: (β_c, δ_c)."""
+    fitted by Gaussian NLL of the component's error on the fit data). X: (β_c, δ_c, ...):
+    further columns (v_s, |a_y|) serve the recalibration's conditions only."""
 
     _constraints: ClassVar[Constraints] = {"component": [Options(COMPONENTS)]}
 
-    def __init__(self, component: str = "vm2"):
+    def __init__(self, component: str = "vm2", columns: tuple[str, ...] | None = None):
         self.component = component
+        self.columns = columns
 
     def fit(self, X, y):
         validate_fields(self)
         X, y = validate_data(self, X, y, y_numeric=True, dtype=np.float64)
-        if X.shape[1] != 2:
-            raise DataError(f"ComponentFusion needs the columns (beta, delta), got {X.shape[1]}")
+        if X.shape[1] < 2:
+            raise DataError(f"ComponentFusion needs the columns (beta, delta, ...), got "
+                            f"{X.shape[1]}")  # fmt: skip
         self.map_ = VarianceMap().fit(X[:, 1], y - X[:, 0])
         self.variance_map_ = None
         return self
@@ -166,12 +178,18 @@ class ComponentFusion(VarianceMixin, RegressorMixin, BaseEstimator):
 
     def get_state(self) -> tuple[dict, dict[str, np.ndarray]]:
         check_is_fitted(self, "map_")
-        return {"params": self.get_params(), "n_features_in_": int(self.n_features_in_),
+        params = self.get_params()
+        if params["columns"] is not None:
+            params["columns"] = [str(c) for c in params["columns"]]
+        return {"params": params, "n_features_in_": int(self.n_features_in_),
                 "map_": self.map_.to_dict(), "variance_map_": self._calibration_state()}, {}
 
     @classmethod
     def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> ComponentFusion:
-        est = cls(**meta["params"])
+        params = dict(meta["params"])
+        if params.get("columns") is not None:
+            params["columns"] = tuple(params["columns"])
+        est = cls(**params)
         est.n_features_in_ = int(meta["n_features_in_"])
         est.map_ = VarianceMap.from_dict(meta["map_"])
         est._set_calibration_state(meta["variance_map_"])

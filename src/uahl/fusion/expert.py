@@ -62,6 +62,13 @@ class ExpertFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         Speed threshold (m/s) choosing VMM-1 (v_s ≤ v_th) or VMM-2.
     quantile : float
         Percentile (0–100) of δ_ml that sets δ_th when ``delta_th`` is None (paper: 90).
+    trusted : {"ml", "vm2"}
+        The component Eq. 11 returns below δ_th (paper: ml).
+    choose_on_check : bool
+        Choose ``trusted``, the percentile and v_th on the check data given to ``fit``.
+    columns : tuple of str or None
+        X's column names: ``EF_COLUMNS`` first; ``abs_lat_acc`` after them gives the
+        recalibration one scale per Table 2 condition.
     """
 
     _constraints: ClassVar[Constraints] = {
@@ -73,7 +80,9 @@ class ExpertFusion(VarianceMixin, RegressorMixin, BaseEstimator):
     }
 
     def __init__(self, delta_th: float | None = None, v_th: float = V_TH, quantile: float = 90.0,
-                 trusted: str = "ml", choose_on_check: bool = False):  # fmt: skip
+                 trusted: str = "ml", choose_on_check: bool = False,
+                 columns: tuple[str, ...] | None = None):  # fmt: skip
+        self.columns = columns
         self.delta_th = delta_th
         self.v_th = v_th
         self.quantile = quantile
@@ -83,8 +92,8 @@ class ExpertFusion(VarianceMixin, RegressorMixin, BaseEstimator):
     def fit(self, X, y, X_check=None, y_check=None):
         validate_fields(self)
         X, y = validate_data(self, X, y, y_numeric=True, dtype=np.float64)
-        if X.shape[1] != len(EF_COLUMNS):
-            raise DataError(f"ExpertFusion needs {len(EF_COLUMNS)} columns {EF_COLUMNS}")
+        if X.shape[1] < len(EF_COLUMNS):  # further columns (|a_y|) serve the recalibration
+            raise DataError(f"ExpertFusion needs {len(EF_COLUMNS)} columns {EF_COLUMNS} first")
         self.component_maps_ = {
             c: VarianceMap().fit(X[:, _I[f"delta_{c}"]], y - X[:, _I[f"beta_{c}"]])
             for c in _COMPONENTS
@@ -154,8 +163,11 @@ class ExpertFusion(VarianceMixin, RegressorMixin, BaseEstimator):
     # persistence -----------------------------------------------------------------------
     def get_state(self) -> tuple[dict, dict[str, np.ndarray]]:
         check_is_fitted(self)
+        params = self.get_params()
+        if params["columns"] is not None:
+            params["columns"] = [str(c) for c in params["columns"]]
         meta = {
-            "params": self.get_params(),
+            "params": params,
             "n_features_in_": int(self.n_features_in_),
             "delta_th_": self.delta_th_,
             "rule_": {"trusted": self._trusted(), "quantile": getattr(self, "quantile_", None),
@@ -168,7 +180,10 @@ class ExpertFusion(VarianceMixin, RegressorMixin, BaseEstimator):
 
     @classmethod
     def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> ExpertFusion:
-        est = cls(**meta["params"])
+        params = dict(meta["params"])
+        if params.get("columns") is not None:
+            params["columns"] = tuple(params["columns"])
+        est = cls(**params)
         est.n_features_in_ = int(meta["n_features_in_"])
         est.delta_th_ = float(meta["delta_th_"])
         rule = meta.get("rule_")  # files before the choice on check: the paper's rule

@@ -66,11 +66,15 @@ GATE = {"gate": True, "loss": "l1", "clip_estimates": False, "log_uncertainty": 
 """The gated DF (:func:`uahl.fusion.deep.gate_mean`): L1 loss (the MAE it is judged by),
 clipped-log δ, unclipped β."""
 GF_PARAMS = {"n_components": "auto", "n_init": 3, "selection": "crps", **UNCLIPPED}
+CONDITION_COLUMNS = ("speed", "abs_lat_acc")
+"""Read by the recalibration only: one variance scale per Table 2 condition
+(:func:`uahl.fusion.calibration.condition_groups`)."""
+EF_CONDITIONED = (*EF_COLUMNS, "abs_lat_acc")
 
 FUSION_SPECS: tuple[FusionSpec, ...] = (
-    FusionSpec("EF", "UAHL-EF", ExpertFusion, EF_COLUMNS, params={"choose_on_check": True},
+    FusionSpec("EF", "UAHL-EF", ExpertFusion, EF_CONDITIONED, params={"choose_on_check": True},
                selects_on_check=True),
-    FusionSpec("EF-paper", "UAHL-EF (paper rule)", ExpertFusion, EF_COLUMNS, "variant"),
+    FusionSpec("EF-paper", "UAHL-EF (paper rule)", ExpertFusion, EF_CONDITIONED, "variant"),
     _df("DF", "UAHL-DF", H_COLUMNS, "main", params=UNCLIPPED, cross_fit=True),
     _df("GDF", "UAHL-GDF", GATED_COLUMNS, "main", params=GATE, cross_fit=True),
     _df("DF-paper", "UAHL-DF (paper, inputs clipped)", H_COLUMNS, "variant"),
@@ -86,8 +90,9 @@ FUSION_SPECS: tuple[FusionSpec, ...] = (
         params=UNCLIPPED),
     FusionSpec("GF", "UAHL-GF", GaussianMixtureFusion, H_COLUMNS, params=GF_PARAMS,
                fit_params={"candidates": "gf_components"}, selects_on_check=True),
-    *(FusionSpec(f"only-{c}", f"{name} alone", ComponentFusion, (f"beta_{c}", f"delta_{c}"),
-                 "component", params={"component": c})
+    *(FusionSpec(f"only-{c}", f"{name} alone", ComponentFusion,
+                 (f"beta_{c}", f"delta_{c}", *CONDITION_COLUMNS), "component",
+                 params={"component": c})
       for c, name in (("ml", "ML"), ("vm1", "VMM-1"), ("vm2", "VMM-2"))),
 )  # fmt: skip
 FUSIONS: dict[str, FusionSpec] = {spec.name: spec for spec in FUSION_SPECS}

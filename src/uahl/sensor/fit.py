@@ -308,9 +308,10 @@ def check_scores(beta: np.ndarray, variance: np.ndarray, y: np.ndarray) -> dict[
     err = np.abs(beta - y)
     return {"mae_deg": float(np.mean(err) / DEG), "maxe_deg": float(np.max(err) / DEG),
             "crps_deg": gaussian_crps(beta, variance, y) / DEG,
-            "coverage90": float(np.mean(err <= 1.6448536269514722 * np.sqrt(variance)))}  # fmt: skip
+            "coverage90": float(np.mean(err <= Z90 * np.sqrt(variance)))}  # fmt: skip
 
 
+Z90 = 1.6448536269514722  # the standard normal's 95 % quantile: a central 90 % interval
 OUTPUT_RULE = ("lowest CRPS on fusion_check (a cross-fitted fusion: its out-of-fold rows "
                "there, from the member fitted on fusion_fit), over the main and variant "
                "fusions and each component alone; never scored on test")  # fmt: skip

@@ -370,7 +370,7 @@ class VirtualSensor:
         if not self.window_full:
             flags |= Flag.COLD_START
         comps["speed"] = float(row[signals.I_SPEEDOMETER])
-        comps["lat_acc"] = float(row[signals.IDX["lateral_acceleration"]])  # fusion context
+        comps["lat_acc"] = float(row[signals.I_LAT_ACC])  # fusion context
         ml_ok = (
             ml is not None
             and ml.bad_rows <= self.faults.max_bad_rows
