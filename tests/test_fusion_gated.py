@@ -189,3 +189,33 @@ def test_choose_output_takes_a_component_when_no_fusion_beats_it():
     scores["GDF"] = row(0.05)
     out = choose_output(fusions, scores)
     assert out["chosen"] == "GDF" and not out["is_component"] and out["display"] == "UAHL-GDF"
+
+
+def test_recalibration_scales_each_table2_condition_on_its_own():
+    from uahl.fusion.calibration import Recalibration, condition_groups
+
+    rng = np.random.default_rng(7)
+    n = 8000
+    speed = rng.uniform(0.5, 15.0, n)
+    ay = rng.uniform(0.0, 6.0, n)
+    X = np.column_stack([speed, ay])
+    groups = condition_groups(X, ("speed", "abs_lat_acc"))
+    assert set(np.unique(groups)) == {0, 1, 2, 3}
+    np.testing.assert_array_equal(groups, 2 * (speed > 20 / 3.6) + (ay > 3.0))
+    assert condition_groups(X, ("speed", "beta_ml")) is None
+    var = np.full(n, 1e-4)
+    err = rng.normal(0, 1e-2, n) * np.array([1.0, 3.0, 0.5, 2.0])[groups]  # unequal spreads
+    pooled = Recalibration().fit(var, err)
+    grouped = Recalibration().fit(var, err, groups)
+    assert set(grouped.group_scales) == {0, 1, 2, 3}
+    for g in range(4):
+        sel = groups == g
+        inside = np.abs(err[sel]) <= 1.6448536 * np.sqrt(grouped(var[sel], groups[sel]))
+        assert 0.89 <= inside.mean() <= 0.91
+    worst = min(np.mean(np.abs(err[groups == g]) <= 1.6448536 * np.sqrt(pooled(var[groups == g])))
+                for g in range(4))  # fmt: skip
+    assert worst < 0.8  # one pooled scale misses the widest condition
+    back = Recalibration.from_dict(grouped.to_dict())
+    np.testing.assert_array_equal(back(var, groups), grouped(var, groups))
+    few = Recalibration().fit(var[:300], err[:300], groups[:300])  # < 200 rows each: pooled
+    assert few.group_scales == {}
