@@ -91,8 +91,8 @@ def test_the_protocol_scores_every_estimator_on_the_test_pieces(path):
     test = [p for p in pieces_of(read_split(root / "split.json")) if p.part == "test"]
     assert [(p["recording"], p["first_row"], p["rows"]) for p in protocol["pieces"]] == [
         (p.recording, p.start, p.rows) for p in test]  # fmt: skip
-    names = {"UAHL sensor (streaming, DF)", "ML (Informer*)", "VMM-1", "VMM-2", "UAHL-EF",
-             "UAHL-DF", "UAHL-GF", "DNN"}  # fmt: skip
+    names = {f"UAHL sensor (streaming, {tables['default_fusion']})", "ML (Informer*)", "VMM-1",
+             "VMM-2", "UAHL-EF", "UAHL-DF", "UAHL-GDF", "UAHL-GF", "DNN"}  # fmt: skip
     assert set(protocol["estimators"]) == names
     n = sum(p.rows - 20 for p in test)
     for scores in protocol["estimators"].values():
@@ -110,7 +110,8 @@ def test_prediction_files_give_back_the_published_scores(path):
     """The exported files and the data files alone reproduce the scores of tables.json."""
     root, _, _, tables = path
     protocol = tables["protocol"]
-    for estimator, folder in (("UAHL sensor (streaming, DF)", root / "pred"),
+    sensor = f"UAHL sensor (streaming, {tables['default_fusion']})"
+    for estimator, folder in ((sensor, root / "pred"),
                               ("VMM-2", root / "pred" / "VMM-2")):  # fmt: skip
         errors, speeds = [], []
         for p in protocol["pieces"]:

@@ -42,7 +42,10 @@ def test_fit_then_evaluate_writes_the_report_with_the_agreed_keys(fitted):
     root, _, output = fitted
     assert "Table 1" in output and "UAHL-DF" in output
     tables = json.loads((root / "report" / "tables.json").read_text())
-    assert set(tables["table1"]) == TABLE1_NAMES
+    output_row = tables["sensor_output"]["table1_name"]
+    assert output_row == f"UAHL (sensor output: {tables['sensor_output']['display']})"
+    assert set(tables["table1"]) == TABLE1_NAMES | {"UAHL-GDF", output_row}
+    assert "sensor output: " in output  # uahl fit names the choice and its check scores
     for row in tables["table1"].values():
         assert set(row) == {"mae_deg", "mse_deg2", "maxe_deg"}
         assert 0 < row["mae_deg"] <= np.sqrt(row["mse_deg2"]) + 1e-12 <= row["maxe_deg"] + 1e-9
@@ -93,7 +96,8 @@ def _printed_uncertainty(output: str) -> dict[str, list[float]]:
     for line in lines[start + 1 :]:
         if not line.startswith("  "):
             break
-        rows[line[2:26].strip()] = [float(v) for v in line[26:].split()[:4]]
+        name, *values = line[2:].rsplit(None, 5)  # NLL, cov90, width90, CRPS, Spearman
+        rows[name.strip()] = [float(v) for v in values[:4]]
     return rows
 
 
@@ -117,10 +121,12 @@ def test_evaluator_equals_the_batch_reference_on_the_test_windows(fitted):
     got = {k: np.concatenate(v) for k, v in parts.items()}
     err = np.abs(got["beta"] - got["truth"]) / DEG
     assert tables["n_windows"] == err.size
-    assert tables["table1"]["UAHL-DF"]["mae_deg"] == pytest.approx(err.mean(), rel=1e-6)
-    assert tables["table1"]["UAHL-DF"]["maxe_deg"] == pytest.approx(err.max(), rel=1e-6)
+    chosen = tables["sensor_output"]["display"]  # batch_estimate's beta: the sensor's output
+    for name in (chosen, tables["sensor_output"]["table1_name"]):
+        assert tables["table1"][name]["mae_deg"] == pytest.approx(err.mean(), rel=1e-6)
+        assert tables["table1"][name]["maxe_deg"] == pytest.approx(err.max(), rel=1e-6)
     printed = _printed_uncertainty(output)
-    for name, beta, var in (("UAHL-DF", "beta", "variance"),
+    for name, beta, var in ((chosen, "beta", "variance"),
                             ("VMM-2", "beta_vm2", "delta_vm2_paper")):  # fmt: skip
         want = _uncertainty_row(got[beta], got[var], got["truth"])
         assert tables["uncertainty"][name] == pytest.approx(want, rel=1e-5, abs=1e-9), name
