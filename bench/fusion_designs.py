@@ -61,6 +61,10 @@ DESIGNS = {
                                              "cross"),
     "gated DF, L1 + context, cross-fitted, seed 1": (
         lambda: DeepFusion(**GATE, columns=HC, random_state=1), HC, "cross"),
+    "gated DF, L1 + context, hidden (10,), cross-fitted": (
+        lambda: DeepFusion(**GATE, columns=HC, hidden=(10,)), HC, "cross"),
+    "gated DF, L1 + context, weight decay 1e-4, 50 epochs, cross-fitted": (
+        lambda: DeepFusion(**GATE, columns=HC, weight_decay=1e-4, epochs=50), HC, "cross"),
     "EF paper rule": (lambda: ExpertFusion(), EF_COLUMNS, "fit"),
     "EF rule chosen on check": (lambda: ExpertFusion(choose_on_check=True), EF_COLUMNS,
                                 "check"),
