@@ -10,7 +10,11 @@ from uahl.fusion import (
     EF_COLUMNS,
     FUSION_CLASSES,
     FUSIONS,
+    GATED_COLUMNS,
+    H_COLUMNS,
     MAIN_FUSIONS,
+    ComponentFusion,
+    CrossFitFusion,
     DeepFusion,
     ExpertFusion,
     FittedFusion,
@@ -33,6 +37,11 @@ CASES = {
     "DF-t": lambda: DeepFusion(epochs=3, loss="student_t_nll"),
     "DF-g": lambda: DeepFusion(epochs=3, loss="gaussian_nll"),
     "GF": lambda: GaussianMixtureFusion(candidates=(1, 2)),
+    "GDF": lambda: DeepFusion(epochs=3, gate=True, loss="l1", correction=0.003,
+                              log_uncertainty=True, clip_estimates=False, columns=H_COLUMNS),
+    "GF-log": lambda: GaussianMixtureFusion(candidates=(1, 2), log_uncertainty=True,
+                                            clip_estimates=False, columns=H_COLUMNS),
+    "EF-check": lambda: ExpertFusion(trusted="vm2", quantile=70.0),
 }
 
 
@@ -41,7 +50,7 @@ CASES = {
 def test_round_trip(tmp_path, data, name, recalibrated):
     X, y, Xc, yc = data
     est = CASES[name]()
-    cols = slice(None) if name == "EF" else slice(0, 6)
+    cols = slice(None) if name.startswith("EF") else slice(0, 6)
     est.fit(X[:, cols], y)
     if recalibrated:
         est.recalibrate(Xc[:, cols], yc)
@@ -61,18 +70,31 @@ def test_round_trip(tmp_path, data, name, recalibrated):
 
 
 def test_registry():
-    assert MAIN_FUSIONS == ("EF", "DF", "GF")
+    assert MAIN_FUSIONS == ("EF", "DF", "GDF", "GF")
     assert {n: FUSIONS[n].estimator for n in MAIN_FUSIONS} == {
-        "EF": ExpertFusion, "DF": DeepFusion, "GF": GaussianMixtureFusion}  # fmt: skip
-    assert FUSION_CLASSES == {c.__name__: c for c in (ExpertFusion, DeepFusion,
-                                                      GaussianMixtureFusion)}  # fmt: skip
+        "EF": ExpertFusion, "DF": DeepFusion, "GDF": DeepFusion,
+        "GF": GaussianMixtureFusion}  # fmt: skip
+    assert FUSION_CLASSES == {c.__name__: c for c in (
+        ExpertFusion, DeepFusion, GaussianMixtureFusion, ComponentFusion,
+        CrossFitFusion)}  # fmt: skip
     displays = [spec.display for spec in FUSIONS.values()]
     assert len(set(displays)) == len(displays)
     for name, spec in FUSIONS.items():
-        assert spec.name == name and set(spec.columns) <= {*EF_COLUMNS, "delta_vm2_paper",
-                                                           "delta_vm2_adaptive"}  # fmt: skip
+        assert spec.name == name and set(spec.columns) <= {
+            *EF_COLUMNS, *GATED_COLUMNS, "delta_vm2_paper", "delta_vm2_adaptive"}  # fmt: skip
         spec.estimator(**spec.params).get_params()  # the declared parameters exist
-    assert FUSIONS["EF"].columns == EF_COLUMNS  # Eq. 11 reads v_s
+    assert FUSIONS["only-vm2"].columns == ("beta_vm2", "delta_vm2", "speed", "abs_lat_acc")
+    assert FUSIONS["EF"].columns[:7] == EF_COLUMNS  # Eq. 11 reads v_s
+    assert FUSIONS["EF"].columns[7:] == ("abs_lat_acc",)  # the conditions' variance scales
+    # The paper's six-input DF and GF stay, the estimates unclipped; the shipped DF
+    # (every input clipped) is a variant.
+    assert FUSIONS["DF"].columns == FUSIONS["GF"].columns == H_COLUMNS
+    assert FUSIONS["DF"].params["clip_estimates"] is False and FUSIONS["DF"].cross_fit
+    assert FUSIONS["GF"].params["clip_estimates"] is False
+    assert FUSIONS["DF-paper"].params == {} and FUSIONS["DF-paper"].kind == "variant"
+    assert FUSIONS["GDF"].params["gate"] and FUSIONS["GDF"].columns == GATED_COLUMNS
+    assert [n for n, s in FUSIONS.items() if s.kind == "component"] == [
+        "only-ml", "only-vm1", "only-vm2"]
 
 
 def test_fitted_record_takes_columns_display_and_kind_from_the_registry():
@@ -80,7 +102,7 @@ def test_fitted_record_takes_columns_display_and_kind_from_the_registry():
     from uahl.fusion import H_COLUMNS, fitted
 
     est = ExpertFusion()
-    assert fitted("EF", est) == FittedFusion(est, EF_COLUMNS, "UAHL-EF", "main")
+    assert fitted("EF", est) == FittedFusion(est, (*EF_COLUMNS, "abs_lat_acc"), "UAHL-EF", "main")
     assert fitted("DF-ml-vm1", est).columns == ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1")
     assert fitted("DF-nll", est, H_COLUMNS[:4]).columns == H_COLUMNS[:4]  # as saved
     assert fitted("mine", est, H_COLUMNS) == FittedFusion(est, H_COLUMNS, "mine", "variant")

@@ -46,7 +46,7 @@ import numpy as np
 
 from uahl import signals
 from uahl.errors import ConfigError, DataError
-from uahl.fusion import row_predictor
+from uahl.fusion import column_value, row_predictor
 from uahl.ml.student_t import delta_ml
 from uahl.physics.vmm1 import Vmm1
 from uahl.sensor.adaptation import (
@@ -449,6 +449,7 @@ class VirtualSensor:
         if not self.window_full:
             flags |= _COLD_START
         comps["speed"] = float(row[signals.I_SPEEDOMETER])
+        comps["lat_acc"] = float(row[signals.I_LAT_ACC])  # fusion context
         ml_ok = (
             ml is not None
             and ml.bad_rows <= self.faults.max_bad_rows
@@ -470,7 +471,7 @@ class VirtualSensor:
                 flags |= _FUSION_FALLBACK
             beta, var = self._fallback(comps)
             flags |= _ML_FALLBACK | _RAISED
-        del comps["speed"]
+        del comps["speed"], comps["lat_acc"]
         est = Estimate(t, beta, var, beta_f, var_f, comps, _flag(flags), age, self.fusion_name)
         self._last = est
         return est
@@ -495,7 +496,7 @@ class VirtualSensor:
 
     # ------------------------------------------------------------------ fusion, fallback
     def _fuse(self, comps: dict[str, float]) -> tuple[float, float]:
-        values = [comps[c] for c in self.columns]
+        values = [column_value(comps, c) for c in self.columns]
         for v in values:  # plain floats: cheaper than np.isfinite on one row
             if not math.isfinite(v):
                 return math.nan, math.nan
