@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from uahl.data.synthetic import synthetic_recording
-from uahl.data.windows import Normalizer, WindowDataset
+from helpers.ml_data import tiny_windows
+from uahl.data.windows import Normalizer
 from uahl.ml import checkpoint as ckpt
 from uahl.ml import novelty
 from uahl.ml.registry import build_model, make_config
@@ -34,15 +34,6 @@ TINY = {"d_model": 16, "n_heads": 2, "d_ff": 32, "dropout": 0.0, **WINDOW}
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
-
-def _data(seed: int = 0):
-    rec = synthetic_recording(1500, scenario_length=300, noise=0.01, seed=seed)
-    ids = [s.scenario_id for s in rec.scenarios]
-    norm = Normalizer.fit([rec], ids[:4])
-    kw = {"encoder_length": 20, "context_length": 5, "forecast_length": 5, "normalizer": norm}
-    train_ds = WindowDataset([rec], scenario_ids=ids[:4], stride=4, **kw)
-    val_ds = WindowDataset([rec], scenario_ids=ids[4:], stride=8, **kw)
-    return train_ds, val_ds, norm
 
 
 def _mirror_normalised_reference(z: torch.Tensor, norm: Normalizer) -> torch.Tensor:
@@ -83,7 +74,7 @@ def test_mirror_physical_negates_odd_signals_and_swaps_wheels():
      ("ann_sse", {})],
 )  # fmt: skip
 def test_mirror_wrapper_is_odd_in_beta_and_even_in_delta(name, kw):
-    train_ds, _, norm = _data()
+    train_ds, _, norm = tiny_windows()
     model = _symmetric_model(name, norm, **kw)
     batch = train_ds.get_batch(np.arange(0, 40, 3))
     mirrored = model.mirror_batch(batch)
@@ -104,7 +95,7 @@ def test_mirror_wrapper_is_odd_in_beta_and_even_in_delta(name, kw):
 
 
 def test_mirror_model_round_trips_through_a_checkpoint(tmp_path):
-    train_ds, _, norm = _data()
+    train_ds, _, norm = tiny_windows()
     model = _symmetric_model("informer_star", norm, d_model=16, n_heads=2, d_ff=32)
     ckpt.save_model(tmp_path, model, name="informer_star", normalizer=norm)
     loaded, _, _ = ckpt.load_model(tmp_path)
@@ -142,7 +133,7 @@ def test_choose_gain_widens_where_errors_exceed_the_head_spread():
 
 
 def test_training_calibrates_the_novelty_and_delta_includes_it(tmp_path):
-    train_ds, val_ds, norm = _data()
+    train_ds, val_ds, norm = tiny_windows()
     cfg = make_config("informer_star", "compact", epistemic="mahalanobis", **TINY)
     tc = TrainConfig(epochs=1, batch_size=32, learning_rate=1e-3, progress=False)
     train("informer_star", cfg, train_ds, val_ds, normalizer=norm, out_dir=tmp_path, config=tc)
@@ -167,7 +158,7 @@ def test_training_calibrates_the_novelty_and_delta_includes_it(tmp_path):
 
 
 def test_fresh_sampling_draws_new_windows_each_epoch_and_weights_rare_bins():
-    train_ds, _, _ = _data()
+    train_ds, _, _ = tiny_windows()
     pool = full_window_pool(train_ds)
     assert len(pool) > 3 * len(train_ds)
     # The pool holds the strided windows too (stride 4 keeps every 4th start).
@@ -206,7 +197,7 @@ def test_rare_regime_weights_follow_the_bin_counts():
 
 
 def test_fresh_sampling_and_warm_start_train_and_resume_exactly(tmp_path):
-    train_ds, val_ds, norm = _data()
+    train_ds, val_ds, norm = tiny_windows()
     cfg = make_config("informer_star", "compact", **TINY)
     kw = {"batch_size": 32, "progress": False, "window_sampling": "fresh",
           "rare_weight": 0.5, "point_warmup_epochs": 1}  # fmt: skip
@@ -228,7 +219,7 @@ def test_onnx_and_trace_give_the_same_delta_with_novelty_and_mirror(mirror):
     from uahl.sensor.backends import TorchBackend, example_window, si_module
     from uahl.sensor.onnx_export import _export
 
-    train_ds, _, norm = _data()
+    train_ds, _, norm = tiny_windows()
     torch.manual_seed(1)
     cfg = make_config("informer_star", "compact", mirror=mirror, epistemic="mahalanobis", **TINY)
     model = build_model("informer_star", cfg)

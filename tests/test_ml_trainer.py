@@ -11,8 +11,7 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from uahl.data.synthetic import synthetic_recording
-from uahl.data.windows import Normalizer, WindowDataset
+from helpers.ml_data import tiny_windows
 from uahl.errors import DataError
 from uahl.ml import checkpoint as ckpt
 from uahl.ml.registry import make_config
@@ -25,15 +24,6 @@ TINY = {"d_model": 16, "n_heads": 2, "d_ff": 32, **WINDOW}
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
-def _data(seed: int = 0):
-    rec = synthetic_recording(1500, scenario_length=300, noise=0.01, seed=seed)
-    ids = [s.scenario_id for s in rec.scenarios]
-    norm = Normalizer.fit([rec], ids[:4])
-    kw = {"encoder_length": 20, "context_length": 5, "forecast_length": 5, "normalizer": norm}
-    train_ds = WindowDataset([rec], scenario_ids=ids[:4], stride=4, **kw)
-    val_ds = WindowDataset([rec], scenario_ids=ids[4:], stride=8, **kw)
-    return train_ds, val_ds, norm
-
 
 def _cfg(**kw):
     return TrainConfig(
@@ -42,7 +32,7 @@ def _cfg(**kw):
 
 
 def _run(tmp, name="informer_star", resume=False, model_kw=None, **kw):
-    train_ds, val_ds, norm = _data()
+    train_ds, val_ds, norm = tiny_windows()
     model_cfg = make_config(name, "compact", **(model_kw if model_kw is not None else TINY))
     return train(
         name,
@@ -90,7 +80,7 @@ def test_interrupt_mid_epoch_loses_nothing(tmp_path):
         if step == 3:
             raise KeyboardInterrupt
 
-    train_ds, val_ds, norm = _data()
+    train_ds, val_ds, norm = tiny_windows()
     model_cfg = make_config("rann", "compact", **WINDOW)
     with pytest.raises(KeyboardInterrupt):
         train(
@@ -214,7 +204,7 @@ def _ddp_worker(rank: int, world: int, port: int, out: str) -> None:
     )
     torch.set_num_threads(1)
     info = init_distributed("cpu")
-    train_ds, _, _ = _data()
+    train_ds, _, _ = tiny_windows()
     model_cfg = make_config("informer_star", "compact", **{**TINY, "dropout": 0.0})
     grads = _global_batch_gradients(model_cfg, train_ds.get_batch(torch.arange(64)), info)
     result = _run(Path(out) / "ddp", model_kw={**TINY, "dropout": 0.0}, epochs=2, batch_size=32)
@@ -226,7 +216,7 @@ def _ddp_worker(rank: int, world: int, port: int, out: str) -> None:
 def test_two_process_ddp_matches_single_process(tmp_path):
     from uahl.ml.distributed import DistInfo
 
-    train_ds, _, _ = _data()
+    train_ds, _, _ = tiny_windows()
     model_cfg = make_config("informer_star", "compact", **{**TINY, "dropout": 0.0})
     grads = _global_batch_gradients(model_cfg, train_ds.get_batch(torch.arange(64)), DistInfo())
     single = _run(tmp_path / "single", model_kw={**TINY, "dropout": 0.0}, epochs=2, batch_size=32)
