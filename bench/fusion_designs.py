@@ -25,10 +25,12 @@ from uahl.fusion import (
     CONTEXT_COLUMNS,
     EF_COLUMNS,
     H_COLUMNS,
+    PF_COLUMNS,
     ComponentFusion,
     DeepFusion,
     ExpertFusion,
     GaussianMixtureFusion,
+    PrecisionFusion,
     cross_fit,
     fusion_matrix,
 )
@@ -77,6 +79,11 @@ DESIGNS = {
     "GF, clipped-log δ, 3 EM starts, K by ln p": (
         lambda: GaussianMixtureFusion(candidates=K, **LOGU, columns=H_COLUMNS, n_init=3),
         H_COLUMNS, "check"),
+    "PF: precision-weighted ML, VMM-1, VMM-2, maps per condition": (
+        lambda: PrecisionFusion(columns=PF_COLUMNS), PF_COLUMNS, "fit"),
+    "PF: precision-weighted ML, VMM-2, maps per condition": (
+        lambda: PrecisionFusion(components=("ml", "vm2"), columns=PF_COLUMNS), PF_COLUMNS,
+        "fit"),
     "ML alone (δ_ml mapped, recalibrated)": (lambda: ComponentFusion("ml"),
                                              ("beta_ml", "delta_ml"), "fit"),
     "VMM-2 alone (P_ββ mapped, recalibrated)": (lambda: ComponentFusion("vm2"),

@@ -13,12 +13,14 @@ from uahl.fusion import (
     GATED_COLUMNS,
     H_COLUMNS,
     MAIN_FUSIONS,
+    PF_COLUMNS,
     ComponentFusion,
     CrossFitFusion,
     DeepFusion,
     ExpertFusion,
     FittedFusion,
     GaussianMixtureFusion,
+    PrecisionFusion,
     load_fusion,
     save_fusion,
 )
@@ -70,18 +72,19 @@ def test_round_trip(tmp_path, data, name, recalibrated):
 
 
 def test_registry():
-    assert MAIN_FUSIONS == ("EF", "DF", "GDF", "GF")
+    assert MAIN_FUSIONS == ("EF", "DF", "GDF", "GF", "PF")
     assert {n: FUSIONS[n].estimator for n in MAIN_FUSIONS} == {
         "EF": ExpertFusion, "DF": DeepFusion, "GDF": DeepFusion,
-        "GF": GaussianMixtureFusion}  # fmt: skip
+        "GF": GaussianMixtureFusion, "PF": PrecisionFusion}  # fmt: skip
     assert FUSION_CLASSES == {c.__name__: c for c in (
-        ExpertFusion, DeepFusion, GaussianMixtureFusion, ComponentFusion,
+        ExpertFusion, DeepFusion, GaussianMixtureFusion, PrecisionFusion, ComponentFusion,
         CrossFitFusion)}  # fmt: skip
     displays = [spec.display for spec in FUSIONS.values()]
     assert len(set(displays)) == len(displays)
     for name, spec in FUSIONS.items():
         assert spec.name == name and set(spec.columns) <= {
-            *EF_COLUMNS, *GATED_COLUMNS, "delta_vm2_paper", "delta_vm2_adaptive"}  # fmt: skip
+            *EF_COLUMNS, *GATED_COLUMNS, *PF_COLUMNS, "delta_vm2_paper",
+            "delta_vm2_adaptive"}  # fmt: skip
         spec.estimator(**spec.params).get_params()  # the declared parameters exist
     assert FUSIONS["only-vm2"].columns == ("beta_vm2", "delta_vm2", "speed", "abs_lat_acc")
     assert FUSIONS["EF"].columns[:7] == EF_COLUMNS  # Eq. 11 reads v_s

@@ -87,7 +87,8 @@ def _stream(sensor, rec):
 
 
 @pytest.mark.parametrize(
-    "fusion", ["DF", "GDF", "EF", "GF", "only-vm2", pytest.param("DF-nll", marks=pytest.mark.slow)]
+    "fusion",
+    ["DF", "GDF", "EF", "GF", "PF", "only-vm2", pytest.param("DF-nll", marks=pytest.mark.slow)],
 )  # fmt: skip
 def test_stream_equals_batch_estimate_for_every_fusion(sensor_dir, fusion):
     """DF on a simulated recording and the real sample; the others on a short one."""

@@ -105,6 +105,13 @@ def _simulate(config: DemoConfig, data_dir: Path, echo: Callable[[str], None]):
     return generate_benchmark(bench, out_dir=data_dir, seed=config.seed, workers=config.workers)
 
 
+DEMO_GF_COMPONENTS = (1, 2, 3, 4)
+"""GF's candidate component counts in the demo (``uahl fit`` tries 1, 2, 3, 4, 6, 8). On
+the default benchmark's seed-0 fusion data the check CRPS rises with K from K = 1 on
+(0.17°, 0.23°, 0.23°, 0.24°, 0.24°, 0.25° for K = 1, 2, 3, 4, 6, 8), and the fits with
+K = 6 and 8 take 33 of the search's 48 s."""
+
+
 def run_demo(config: DemoConfig, echo: Callable[[str], None] = print) -> DemoResult:
     """Run every stage; print progress and the tables; return the tables and timings."""
     from uahl.evaluation.report import format_tables
@@ -128,6 +135,7 @@ def run_demo(config: DemoConfig, echo: Callable[[str], None] = print) -> DemoRes
         train_stride=config.train_stride,
         baselines=tuple(config.baselines),
         fusion_stride=config.fusion_stride,
+        gf_components=DEMO_GF_COMPONENTS,
         # The small benchmark's few short scenarios: a larger validation share, so that
         # fusion-fit and fusion-check both get scenarios.
         split_fractions=(0.7, 0.1, 0.2) if config.benchmark == "default" else (0.5, 0.3, 0.2),

@@ -2,7 +2,9 @@
 
 * :class:`ExpertFusion` (EF, Eq. 11) on ``EF_COLUMNS``;
 * :class:`DeepFusion` (DF, Eq. 12) and :class:`GaussianMixtureFusion` (GF, Eq. 13) on any
-  subset of ``H_COLUMNS``.
+  subset of ``H_COLUMNS``;
+* :class:`PrecisionFusion` (PF, beyond the paper): the components' inverse-variance
+  weighted mean, on ``PF_COLUMNS``.
 
 All are scikit-learn regressors: ``predict(X)`` is the paper's β (rad),
 ``predict(X, return_var=True)`` adds a variance (rad²), ``recalibrate(X_check, y_check)``
@@ -27,6 +29,7 @@ from uahl.fusion.deep import DeepFusion, row_predictor
 from uahl.fusion.expert import ExpertFusion
 from uahl.fusion.mixture import GaussianMixtureFusion, mixture_mode, select_components
 from uahl.fusion.persistence import load_fusion, save_fusion
+from uahl.fusion.precision import PF_COLUMNS, PrecisionFusion
 from uahl.fusion.registry import (
     FUSION_CLASSES,
     FUSION_SPECS,
@@ -43,6 +46,7 @@ __all__ = [
     "EF_COLUMNS",
     "GATED_COLUMNS",
     "OUTPUT_KINDS",
+    "PF_COLUMNS",
     "ComponentFusion",
     "CrossFitFusion",
     "column_value",
@@ -58,6 +62,7 @@ __all__ = [
     "FittedFusion",
     "FusionSpec",
     "GaussianMixtureFusion",
+    "PrecisionFusion",
     "Recalibration",
     "VarianceMap",
     "column_indices",

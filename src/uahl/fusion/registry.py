@@ -21,6 +21,7 @@ from uahl.fusion.crossfit import ComponentFusion, CrossFitFusion
 from uahl.fusion.deep import DeepFusion
 from uahl.fusion.expert import ExpertFusion
 from uahl.fusion.mixture import GaussianMixtureFusion
+from uahl.fusion.precision import PF_COLUMNS, PrecisionFusion
 
 KINDS = ("main", "variant", "ablation", "component")
 """``main``: a Table 1 row; ``variant``: beside Table 1; ``ablation``: a Table 3 row;
@@ -90,6 +91,7 @@ FUSION_SPECS: tuple[FusionSpec, ...] = (
         params=UNCLIPPED),
     FusionSpec("GF", "UAHL-GF", GaussianMixtureFusion, H_COLUMNS, params=GF_PARAMS,
                fit_params={"candidates": "gf_components"}, selects_on_check=True),
+    FusionSpec("PF", "UAHL-PF", PrecisionFusion, PF_COLUMNS),
     *(FusionSpec(f"only-{c}", f"{name} alone", ComponentFusion,
                  (f"beta_{c}", f"delta_{c}", *CONDITION_COLUMNS), "component",
                  params={"component": c})
@@ -97,7 +99,7 @@ FUSION_SPECS: tuple[FusionSpec, ...] = (
 )  # fmt: skip
 FUSIONS: dict[str, FusionSpec] = {spec.name: spec for spec in FUSION_SPECS}
 MAIN_FUSIONS = tuple(spec.name for spec in FUSION_SPECS if spec.kind == "main")
-"""The Table 1 fusions (EF, DF, GDF, GF)."""
+"""The Table 1 fusions (EF, DF, GDF, GF, PF)."""
 FUSION_CLASSES = {cls.__name__: cls for cls in dict.fromkeys(
     [*(s.estimator for s in FUSION_SPECS), CrossFitFusion])}  # fmt: skip
 """Estimator classes by class name (the ``class`` of a saved fusion file)."""

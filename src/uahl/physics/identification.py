@@ -153,7 +153,8 @@ class IdentificationResult:
 
 
 # ------------------------------------------------------------------------------ helpers
-def _huber(design: np.ndarray, y: np.ndarray, *, max_iter: int = 100) -> np.ndarray:
+def _huber(design: np.ndarray, y: np.ndarray, *, max_iter: int = 100,
+           start: np.ndarray | None = None) -> np.ndarray:
     """Huber regression coefficients [slopes..., intercept] by IRLS.
 
     Hand-written because it runs hundreds of times inside the bootstrap: this 2-3
@@ -161,22 +162,34 @@ def _huber(design: np.ndarray, y: np.ndarray, *, max_iter: int = 100) -> np.ndar
     sklearn's ``HuberRegressor`` (generic optimisers) and reaches the same minimum (the
     Huber loss is convex). The scale σ = 1.4826·MAD of the current residuals is updated
     every iteration (threshold 1.345σ), so the fit is scale-equivariant: y·k gives
-    coefficients·k.
+    coefficients·k. ``start`` (the full sample's coefficients, for a bootstrap draw)
+    replaces the least-squares start: the same fixed point in fewer iterations.
     """
     a = np.column_stack([design, np.ones(len(y))])
-    coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+    coef = _weighted_lstsq(a, y, None) if start is None else np.asarray(start, float)
     for _ in range(max_iter):
         resid = y - a @ coef
         sigma = 1.4826 * np.median(np.abs(resid - np.median(resid)))
         if not sigma > 0:
             return coef
-        w = np.sqrt(np.minimum(1.0, 1.345 * sigma / np.maximum(np.abs(resid), 1e-300)))
-        new, *_ = np.linalg.lstsq(a * w[:, None], y * w, rcond=None)
+        w = np.minimum(1.0, 1.345 * sigma / np.maximum(np.abs(resid), 1e-300))
+        new = _weighted_lstsq(a, y, w)
         done = np.all(np.abs(new - coef) <= 1e-11 * (np.abs(coef) + 1e-9 * sigma))
         coef = new
         if done:
             break
     return coef
+
+
+def _weighted_lstsq(a: np.ndarray, y: np.ndarray, w: np.ndarray | None) -> np.ndarray:
+    """argmin Σ w·(y − a·c)² by the normal equations (a has 2-3 columns, so the k×k solve
+    costs nothing next to an SVD of the n×k matrix); lstsq if they are singular."""
+    aw = a if w is None else a * w[:, None]
+    try:
+        return np.linalg.solve(aw.T @ a, aw.T @ y)
+    except np.linalg.LinAlgError:
+        root = np.ones(len(y)) if w is None else np.sqrt(w)
+        return np.linalg.lstsq(a * root[:, None], y * root, rcond=None)[0]
 
 
 def _thin(idx: np.ndarray, max_samples: int) -> np.ndarray:
@@ -189,7 +202,8 @@ def _block_bootstrap(
     design: np.ndarray, y: np.ndarray, cfg: IdentificationConfig, transform
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Point estimate and percentile CI of ``transform(coefficients)`` (moving blocks)."""
-    point = np.asarray(transform(_huber(design, y)), dtype=np.float64)
+    coef = _huber(design, y)
+    point = np.asarray(transform(coef), dtype=np.float64)
     n = y.size
     block = max(1, min(n // 5, int(round(cfg.block_s * SAMPLE_RATE_HZ))))
     n_blocks = math.ceil(n / block)
@@ -198,7 +212,7 @@ def _block_bootstrap(
     for b in range(cfg.n_boot):
         starts = rng.integers(0, n - block + 1, size=n_blocks)
         idx = (starts[:, None] + np.arange(block)[None, :]).ravel()[:n]
-        draws[b] = transform(_huber(design[idx], y[idx]))
+        draws[b] = transform(_huber(design[idx], y[idx], start=coef))
     alpha = (1.0 - cfg.ci) / 2.0
     low, high = np.quantile(draws, [alpha, 1.0 - alpha], axis=0)
     return point, low, high
