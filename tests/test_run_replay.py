@@ -148,3 +148,35 @@ def test_a_brake_switch_is_flagged_not_read_as_pressures(sensor_dir, sample, tmp
     assert "brake_pressure_two_valued 999" in result.output.splitlines()[-1]
     inspect = _run("data", "inspect", switch)
     assert "two values" in inspect.output, inspect.output
+
+
+def test_adapt_learns_while_replaying_and_keeps_it_per_car(sensor_dir, sample, tmp_path):
+    """--adapt prints the adapted parameters; --save-adaptation writes them where the next
+    run starts: a second run on the same drive carries the first one's evidence on."""
+    import json
+    import shutil
+
+    from uahl.sensor import VirtualSensor
+
+    sensor = tmp_path / "sensor"
+    shutil.copytree(sensor_dir, sensor)
+    refused = _run("run", sensor, sample, "--out", tmp_path / "x.csv", "--save-adaptation")
+    assert refused.exit_code == 2 and "add --adapt" in refused.output
+    evidence = []
+    for k in range(2):
+        result = _run("run", sensor, sample, "--out", tmp_path / f"a{k}.csv", "--adapt",
+                      "--save-adaptation", "--ml-every", 10)  # the adaptation is VMM-2's
+        assert result.exit_code == 0, result.output
+        line = [s for s in result.output.splitlines() if s.startswith("adaptation of ")]
+        assert len(line) == 1 and all(key in line[0] for key in (
+            "steering_offset", "steering_ratio", "stiffness_factor"))  # fmt: skip
+        saved = json.loads(next((sensor / "adaptation").glob("*.json")).read_text())
+        evidence.append({k: e["evidence_s"] for k, e in saved["estimators"].items()})
+        ratio = re.search(r"steering_ratio ([\d.]+)", line[0]).group(1)
+        assert f"{saved['params']['steering_ratio']:.3f}" == ratio
+    assert evidence[0]["steering_offset"] > 0  # the sample's straight driving
+    for key, seconds in evidence[1].items():  # restored, then accumulated
+        assert seconds > evidence[0][key] if evidence[0][key] > 0 else seconds >= 0, key
+    restored = VirtualSensor.load(sensor, adapt=True).adaptation
+    assert restored.offset.evidence_s == pytest.approx(evidence[1]["steering_offset"])
+    assert VirtualSensor.load(sensor).adaptation is None  # without adapt: the sensor as fitted

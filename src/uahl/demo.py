@@ -150,7 +150,7 @@ def run_demo(config: DemoConfig, echo: Callable[[str], None] = print) -> DemoRes
 
     echo(f"[3/3] evaluating every estimator on the test scenarios into {out / 'report'} ...")
     ev = run_evaluation(out / "sensor", out / "data", out / "report", scenarios="test",
-                        stride=config.eval_stride, echo=echo,
+                        stride=config.eval_stride, echo=echo, progress=config.progress,
                         extra_context={"demo": jsonable(asdict(config)),
                                        "environment": environment()})  # fmt: skip
     for stage, seconds in ev.timings_s.items():

@@ -12,7 +12,7 @@ import click
 from uahl import signals
 from uahl.cli._options import OutPath
 from uahl.cli.vehicle_log_cmds import read_input, vehicle_log_options
-from uahl.errors import DataError
+from uahl.errors import ConfigError, DataError
 
 _BACKEND = click.option(
     "--backend",
@@ -37,13 +37,13 @@ _EVERY = click.option(
 )
 
 
-def _sensor(sensor_dir, backend, fusion, onnx_dir, ml_every=1):
+def _sensor(sensor_dir, backend, fusion, onnx_dir, ml_every=1, adapt=False):
     import torch
 
     from uahl.sensor import VirtualSensor
 
     torch.set_num_threads(1)  # a sensor's latency: one thread (see docs/sensor.md)
-    kwargs = {"ml_every": ml_every}
+    kwargs = {"ml_every": ml_every, "adapt": adapt}
     if onnx_dir is not None:
         kwargs["onnx_dir"] = onnx_dir
     return VirtualSensor.load(sensor_dir, backend=backend, fusion=fusion, **kwargs)
@@ -76,14 +76,27 @@ def _line(row: dict, time_digits: int = 4) -> list[str]:
     is_flag=True,
     help="Refuse a damaged file (gaps, NaN, impossible values) instead of replaying it.",
 )
+@click.option(
+    "--adapt",
+    is_flag=True,
+    help="Learn VMM-2's steering offset, steering ratio and cornering-stiffness factor "
+    "online while replaying, starting from what SENSOR_DIR saved for its car; prints them "
+    "at the end.",
+)
+@click.option(
+    "--save-adaptation",
+    is_flag=True,
+    help="With --adapt: keep what was learnt in SENSOR_DIR/adaptation/CAR.json, where the "
+    "next --adapt run (and VirtualSensor(adapt=True)) starts from it.",
+)
 @_BACKEND
 @_FUSION
 @_ONNX_DIR
 @_EVERY
 @vehicle_log_options
 def run_cmd(
-    sensor_dir, file, out_file, strict, backend, fusion, onnx_dir, ml_every, channel_map, dbc,
-    gaps,
+    sensor_dir, file, out_file, strict, adapt, save_adaptation, backend, fusion, onnx_dir,
+    ml_every, channel_map, dbc, gaps,
 ):  # fmt: skip
     """Replay one recording FILE (CSV or Parquet, ReV-StED or canonical) through the sensor.
 
@@ -107,7 +120,9 @@ def run_cmd(
         rec = read_input(Path(file), channel_map, dbc, gaps, as_logged=True)
         for note in rec.notes:
             click.echo(f"note: {note}", err=True)
-    sensor = _sensor(sensor_dir, backend, fusion, onnx_dir, ml_every)
+    if save_adaptation and not adapt:
+        raise ConfigError("--save-adaptation keeps what --adapt learnt: add --adapt")
+    sensor = _sensor(sensor_dir, backend, fusion, onnx_dir, ml_every, adapt=adapt)
     findings = check_distribution(rec.inputs, sensor.bundle.normalizer)
     for finding in findings:
         click.echo(f"warning: {finding.message}; flagged {finding.label}", err=True)
@@ -128,6 +143,30 @@ def run_cmd(
     click.echo(f"{summary.ticks} ticks → {out_file} (fusion {sensor.fusion_name}, backend "
                f"{backend})")  # fmt: skip
     click.echo(summary.line())
+    if adapt:
+        click.echo(adaptation_line(sensor.vehicle, sensor.adaptation))
+        if save_adaptation:
+            sensor.save_adaptation(sensor_dir)
+            click.echo(f"saved to {Path(sensor_dir) / 'adaptation' / (sensor.vehicle + '.json')}")
+
+
+def adaptation_line(vehicle: str, adaptation) -> str:
+    """One line: each adapted parameter, its prior, and whether it is learnt and valid."""
+    from uahl.signals import DEG
+
+    p, prior = adaptation.params(), adaptation.prior
+    learned, valid = adaptation.learned(), adaptation.valid()
+    cells = [
+        ("steering_offset", f"{p.steering_offset / DEG:.3f}°",
+         f"{prior.steering_offset / DEG:.3f}°"),
+        ("steering_ratio", f"{p.steering_ratio:.3f}", f"{prior.steering_ratio:.3f}"),
+        ("stiffness_factor", f"{adaptation.stiffness_factor:.3f}", "1.000"),
+    ]  # fmt: skip
+    parts = []
+    for key, value, was in cells:
+        state = "learnt" if learned[key] else "too little evidence yet"
+        parts.append(f"{key} {value} (prior {was}; {state}{'' if valid[key] else ', invalid'})")
+    return f"adaptation of {vehicle}: " + ", ".join(parts)
 
 
 def _stdin_columns(header: list[str]):

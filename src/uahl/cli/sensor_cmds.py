@@ -186,8 +186,9 @@ def _transfer(init_dir, chosen, out_dir, car, minutes: float, ml: bool, seed: in
     help="With --protocol: HDF5 prediction files per test recording (beta_deg), the "
     "streaming sensor's in DIR, each estimator's in DIR/NAME (needs uahl[protocol]).",
 )
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
 def evaluate(sensor_dir: Path, data: Path, scenarios: str, report_dir: Path, stride: int,
-             protocol: str | None, export_dir: Path | None) -> None:  # fmt: skip
+             protocol: str | None, export_dir: Path | None, no_progress: bool) -> None:  # fmt: skip
     """Score the sensor, its fusions and baselines: report.md, figures, tables.json."""
     from uahl.errors import ConfigError
     from uahl.evaluation.report import format_tables
@@ -201,12 +202,11 @@ def evaluate(sensor_dir: Path, data: Path, scenarios: str, report_dir: Path, str
     click.echo(f"evaluate {sensor_dir} on {data}: {scenarios} scenarios, every "
                f"{'' if stride == 1 else f'{stride}th '}window (--stride {stride})")  # fmt: skip
     _warn_distribution(sensor_dir, data, click.echo)
-    with Heartbeat(click.echo, "evaluate") as beat:  # a line every 15 s while scoring
-        if protocol is None:
-            ev = run_evaluation(
-                sensor_dir, data, report_dir, scenarios=scenarios, stride=stride, echo=beat.echo
-            )
-        else:
+    if protocol is None:  # a bar over the windows scored (a line every 10 s in a log)
+        ev = run_evaluation(sensor_dir, data, report_dir, scenarios=scenarios, stride=stride,
+                            echo=click.echo, progress=not no_progress)  # fmt: skip
+    else:
+        with Heartbeat(click.echo, "evaluate") as beat:  # a line every 15 s while scoring
             from uahl.evaluation.protocol import evaluate_with_protocol, format_scores
 
             ev, run = evaluate_with_protocol(sensor_dir, data, report_dir, protocol=protocol,

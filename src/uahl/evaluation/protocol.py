@@ -450,7 +450,8 @@ def evaluate_with_protocol(
     split = read_split(split_path) if split_path.is_file() else None
     run = run_protocol(load(sensor_dir), data, sensor_split=split, echo=echo)
     ev = run_evaluation(sensor_dir, data, report_dir, scenarios=scenarios, stride=stride,
-                        echo=echo, extra_context={"protocol": run.to_tables()})  # fmt: skip
+                        echo=echo, extra_context={"protocol": run.to_tables()},
+                        progress=False)  # fmt: skip
     add_to_report(report_dir, markdown(run, str(data)))
     if export_dir is not None:
         files = export_predictions(run, export_dir)

@@ -44,12 +44,14 @@ def run_evaluation(
     stride: int = 1,
     echo: Callable[[str], None] = print,
     extra_context: dict | None = None,
+    progress: bool = True,
 ) -> SensorEvaluation:
     """Load the sensor and the data, score every estimator, write report.md/tables.json.
 
     ``scenarios``: a split name of the sensor's ``split.json`` or ``all``. Data the sensor
     was not fitted on (a real file) has none of its scenarios: it is scored whole
     (zero-shot) when ``scenarios`` is ``test`` and no test scenario is present.
+    ``progress``: a bar over the windows scored.
     """
     from uahl.data.continuous import load_for_split
     from uahl.data.splits import read_split
@@ -71,7 +73,8 @@ def run_evaluation(
         echo("  none of the sensor's scenarios is in the data: scoring it whole (zero-shot)")
         scenarios = "all"
     ev = evaluate_sensor(bundle, recordings, report_dir, scenarios=scenarios,
-                         split_ids=split_ids, stride=stride, echo=echo)  # fmt: skip
+                         split_ids=split_ids, stride=stride, echo=echo,
+                         progress=progress)  # fmt: skip
     ev.timings_s["total"] = round(time.perf_counter() - start, 2)
     m = bundle.manifest
     context = {

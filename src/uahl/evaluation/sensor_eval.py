@@ -26,6 +26,7 @@ from uahl.evaluation.core import Evaluation, evaluate
 from uahl.evaluation.scores import Prediction, uncertainty_scores
 from uahl.fusion.registry import KINDS, by_kind
 from uahl.ml.registry import BASELINE_DISPLAY_NAMES, ml_display_name
+from uahl.progress import progress_bar
 from uahl.sensor.bundle import SensorBundle, batch_estimates
 from uahl.timing import Stopwatch
 
@@ -72,7 +73,8 @@ def select_scenarios(
     return scenarios_of(recordings, ids)
 
 
-def baseline_prediction(base, recordings: Sequence[Recording], ws: WindowSet) -> Prediction:
+def baseline_prediction(base, recordings: Sequence[Recording], ws: WindowSet,
+                        on_batch=None) -> Prediction:  # fmt: skip
     """A baseline model's β at the windows of ``ws`` (same rows, its own normaliser)."""
     from uahl.ml.pipeline import predict_windows
 
@@ -92,7 +94,7 @@ def baseline_prediction(base, recordings: Sequence[Recording], ws: WindowSet) ->
     ):
         raise AssertionError("baseline windows differ from the evaluated windows")
     with torch.inference_mode():
-        pred = predict_windows(base.model, ds)
+        pred = predict_windows(base.model, ds, on_batch=on_batch)
     if "variance" in pred:
         return Prediction(pred["beta"], pred["variance"], pred.get("nu"), pred.get("delta"))
     return Prediction(pred["beta"])
@@ -133,6 +135,12 @@ def _coverage_rows(ws: WindowSet) -> dict:
     return coverage_rows(ws.speed, ws.lat_acc, ws.truth)
 
 
+def _share(bar, windows: int):
+    """An ``on_batch`` that advances ``bar`` by this step's share of ``windows`` (the ML
+    batches count padded and off-target windows too, so they are rescaled)."""
+    return lambda k, n: bar.update(windows * k / n if n else 0)
+
+
 def _figure_eight(recs: Sequence[Recording], ws: WindowSet) -> int:
     """Index of the figure-eight scenario with the largest |β| (else the largest |β|)."""
     best, best_any = None, 0
@@ -155,8 +163,10 @@ def evaluate_sensor(
     split_ids: dict[str, list[str]] | None = None,
     stride: int = 1,
     echo: Callable[[str], None] = print,
+    progress: bool = True,
 ) -> SensorEvaluation:
-    """Score the sensor, its fusions and baselines; write the figures into ``report_dir``."""
+    """Score the sensor, its fusions and baselines; write the figures into ``report_dir``.
+    ``progress``: a bar over the windows scored (the sensor's, then each baseline's)."""
     from uahl.physics.hypothesis import hypothesis1, hypothesis1_figure
 
     report_dir = Path(report_dir)
@@ -166,13 +176,16 @@ def evaluate_sensor(
     w = bundle.window
     ws = window_set(recs, (w.encoder_length, w.context_length, w.forecast_length), stride=stride)
     echo(f"  {len(recs)} scenario(s), {len(ws)} windows at t = L (stride {stride})")
-    per_rec = batch_estimates(bundle, recs, stride=stride)
-    preds, extra = sensor_predictions(bundle, per_rec, ws)
-    clock.lap("sensor_estimates")
-    for display in BASELINE_ORDER:
-        if display in bundle.baselines:
-            preds[display] = baseline_prediction(bundle.baselines[display], recs, ws)
-    clock.lap("baseline_estimates")
+    baselines = [d for d in BASELINE_ORDER if d in bundle.baselines]
+    with progress_bar(total=len(ws) * (1 + len(baselines)), desc="  scoring", unit="windows",
+                      disable=not progress) as bar:  # fmt: skip
+        per_rec = batch_estimates(bundle, recs, stride=stride, on_batch=_share(bar, len(ws)))
+        preds, extra = sensor_predictions(bundle, per_rec, ws)
+        clock.lap("sensor_estimates")
+        for display in baselines:
+            preds[display] = baseline_prediction(bundle.baselines[display], recs, ws,
+                                                 on_batch=_share(bar, len(ws)))  # fmt: skip
+        clock.lap("baseline_estimates")
     order = [n for n in BASELINE_ORDER if n in preds] + [
         n for n in preds if n not in BASELINE_ORDER]  # fmt: skip
     result = evaluate({n: preds[n] for n in order}, ws, spearman_only=extra)

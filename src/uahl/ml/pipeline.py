@@ -189,6 +189,7 @@ def predict_windows(
     batch_size: int = PREDICT_BATCH_SIZE,
     horizon: Horizon = "L",
     num_threads: int | None = None,
+    on_batch: Callable[[int, int], None] | None = None,
 ) -> dict[str, np.ndarray]:
     """SI predictions for every window: beta (rad), variance/delta (rad²), sigma, nu.
 
@@ -199,7 +200,8 @@ def predict_windows(
     training rate (trained or loaded here) refuses recordings at another rate.
     ``num_threads``: torch threads for this call only (restored after; None: unchanged).
     On a machine shared with other jobs one thread used a third of the CPU time per
-    window of two (docs/ml.md, "Measured batch-prediction speed").
+    window of two (docs/ml.md, "Measured batch-prediction speed"). ``on_batch(k, n)``
+    is called after each batch of k of the n windows (a progress bar's update).
     """
     if batch_size < 1:
         raise ConfigError(f"batch_size must be >= 1, got {batch_size}")
@@ -225,6 +227,8 @@ def predict_windows(
                         if key not in out:
                             out[key] = np.empty((n, steps), dtype=np.float64)
                         out[key][start:stop] = value.double().cpu().numpy()
+                if on_batch is not None:
+                    on_batch(stop - start, n)
     finally:
         model.train(was_training)
         torch.set_num_threads(threads)

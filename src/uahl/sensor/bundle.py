@@ -98,9 +98,11 @@ def ml_estimates(
     recordings: Sequence[Recording],
     *,
     stride: int = 1,
+    on_batch=None,
 ) -> list[dict[str, np.ndarray]]:
     """Per recording and sample: the model's outputs for the window ending there (NaN where
-    no window was evaluated: before L−1 and off the stride grid)."""
+    no window was evaluated: before L−1 and off the stride grid). ``on_batch``: see
+    :func:`uahl.ml.pipeline.predict_windows`."""
     from uahl.ml.pipeline import predict_windows
 
     w = model.window
@@ -120,7 +122,7 @@ def ml_estimates(
         skip_nan_target=False,
     )
     with torch.inference_mode():
-        pred = predict_windows(model, ds)
+        pred = predict_windows(model, ds, on_batch=on_batch)
     where = [i for i, ok in enumerate(long_enough) if ok]
     for k, i in enumerate(where):
         sel = ds.recording_index == k
@@ -184,17 +186,20 @@ def batch_estimates(
     fusion: str | None = None,
     stride: int = 1,
     fusions: Sequence[str] | None = None,
+    on_batch=None,
 ) -> list[dict[str, np.ndarray]]:
     """:func:`batch_estimate` for many recordings at once (one ML batch, one VMM-2 batch).
 
     ``stride`` > 1 evaluates only every stride-th window (t = L−1, L−1+stride, …);
-    ``fusions`` restricts which fusions run (default: all).
+    ``fusions`` restricts which fusions run (default: all); ``on_batch`` follows the ML
+    batches (:func:`uahl.ml.pipeline.predict_windows`).
     """
     fusion = fusion or bundle.default_fusion
     if fusion not in bundle.fusions:
         raise DataError(f"no fusion {fusion!r} in the sensor (has {sorted(bundle.fusions)})")
     names = list(bundle.fusions) if fusions is None else list(dict.fromkeys([*fusions, fusion]))
-    ml = ml_estimates(bundle.ml_model, bundle.normalizer, recordings, stride=stride)
+    ml = ml_estimates(bundle.ml_model, bundle.normalizer, recordings, stride=stride,
+                      on_batch=on_batch)  # fmt: skip
     vmm = vmm_estimates(bundle, recordings)
     out = []
     for rec, m, v in zip(recordings, ml, vmm, strict=True):
