@@ -55,6 +55,11 @@ def test_readme_walkthrough_runs_as_written(tmp_path):
     assert len(run) == len(original) and run["beta_deg"].notna().all()
     assert (run["beta_low90_deg"] <= run["beta_deg"]).all()
     assert (run["beta_deg"] <= run["beta_high90_deg"]).all()
+    # --adapt --save-adaptation: the learnt state per car, bounded and valid.
+    (state_file,) = (tmp_path / "sensor" / "adaptation").glob("*.json")
+    state = json.loads(state_file.read_text())
+    assert state_file.stem == "smart_fortwo" and all(state["valid"].values())
+    assert state["estimators"]["steering_offset"]["evidence_s"] > 0
     onnx = pd.read_csv(tmp_path / "run_onnx.csv")
     assert len(onnx) == len(back) == len(run)
     # The same recording (CSV vs its canonical parquet) on onnxruntime: torch's β to 1e-4°.
