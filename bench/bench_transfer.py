@@ -19,7 +19,8 @@ re-identified on the target's onboard data (no β), ML and fusions unchanged; (c
 ceiling: a sensor fitted on the target car itself (``uahl fit DATA --vehicle CAR``).
 
 Prints (and writes as Markdown) MAE, MaxE and 90 % coverage of the ML component, VMM-1,
-VMM-2 and the sensor's output (its default fusion, DF) per step, the load average before
+VMM-2 and the sensor's output (its default fusion, chosen on fusion-check, named) per
+step with the step's ML variance scale (``uahl.sensor.ml_trust``), the load average before
 and after, and the wall time of each stage. Everything is cached under ``--out``: a rerun
 only adds what is missing.
 """
@@ -47,7 +48,9 @@ from uahl.simulate.vehicle_choice import choose_vehicle
 SOURCE = "smart_fortwo"
 TARGETS = ("vw_golf", "mercedes_sprinter")
 COMPONENTS = (("ML", "beta_ml", "variance_ml"), ("VMM-1", "beta_vm1", None),
-              ("VMM-2", "beta_vm2", "delta_vm2"), ("output (DF)", "beta", "variance"))
+              ("VMM-2", "beta_vm2", "delta_vm2"), ("output", "beta", "variance"))
+"""The sensor's output is its default fusion (chosen on its fusion-check data); the
+table names it and the ML variance scale of the step (uahl.sensor.ml_trust)."""
 
 
 def _data(out: Path, car: str, hours: float, seed: int):
@@ -98,6 +101,8 @@ def scores(sensor: Path, test_recs, stride: int) -> dict[str, dict[str, float]]:
             lo, hi = gaussian_interval(beta[ok], v, 0.9)
             row["cov90"] = float(interval_coverage(lo, hi, truth[ok]))
         out[label] = row
+    out["fusion"] = bundle.default_fusion
+    out["ml_variance_scale"] = bundle.ml_variance_scale
     return out
 
 
@@ -134,16 +139,17 @@ def _cell(scores_of_step: dict, label: str, cov: bool = True) -> str:
 def _table(results: dict, minutes) -> str:
     lines = []
     for car, steps in results.items():
-        ceiling = steps["ceiling"]["output (DF)"]["mae"]
+        ceiling = steps["ceiling"]["output"]["mae"]
         lines += [f"\n**{car}** (test scenarios of its own data; output MAE / ceiling in the "
                   "last column)\n",
-                  "| step | ML MAE / MaxE / cov90 | VMM-1 MAE / MaxE | VMM-2 MAE / MaxE / "
-                  "cov90 | output MAE / MaxE / cov90 | output / ceiling |",
-                  "|---|---|---|---|---|---|"]
+                  "| step | ML variance × | ML MAE / MaxE / cov90 | VMM-1 MAE / MaxE | "
+                  "VMM-2 MAE / MaxE / cov90 | output | output MAE / MaxE / cov90 | "
+                  "output / ceiling |",
+                  "|---|---|---|---|---|---|---|---|"]
         for step, s in steps.items():
-            lines.append(f"| {step} | {_cell(s, 'ML')} | {_cell(s, 'VMM-1', False)} | "
-                         f"{_cell(s, 'VMM-2')} | {_cell(s, 'output (DF)')} | "
-                         f"{s['output (DF)']['mae'] / ceiling:.2f} |")
+            lines.append(f"| {step} | {s['ml_variance_scale']:.3g} | {_cell(s, 'ML')} | "
+                         f"{_cell(s, 'VMM-1', False)} | {_cell(s, 'VMM-2')} | {s['fusion']} | "
+                         f"{_cell(s, 'output')} | {s['output']['mae'] / ceiling:.2f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -155,17 +161,17 @@ def _figure(results: dict, minutes, path: Path) -> None:
 
     fig, axes = plt.subplots(1, len(results), figsize=(5.5 * len(results), 3.8), sharey=True)
     for ax, (car, steps) in zip(np.atleast_1d(axes), results.items(), strict=True):
-        ceiling = steps["ceiling"]["output (DF)"]["mae"]
+        ceiling = steps["ceiling"]["output"]["mae"]
         ax.axhline(ceiling, color="k", lw=1, label="target-trained ceiling")
         ax.axhline(1.3 * ceiling, color="k", lw=1, ls=":", label="1.3 × ceiling")
-        ax.axhline(steps["(a) as is"]["output (DF)"]["mae"], color="tab:red", ls="--",
+        ax.axhline(steps["(a) as is"]["output"]["mae"], color="tab:red", ls="--",
                    label="(a) Smart sensor as is")
-        ax.axhline(steps["(b) physics re-identified"]["output (DF)"]["mae"],
+        ax.axhline(steps["(b) physics re-identified"]["output"]["mae"],
                    color="tab:blue", ls="--", label="(b) physics re-identified")
         for tag, color, label in (("c", "tab:green", "(c) + fusion refit"),
                                   ("d", "tab:purple", "(d) + ML fine-tuned")):
             ks = [k for k in minutes if f"({tag}) k = {k:g} min" in steps]
-            ys = [steps[f"({tag}) k = {k:g} min"]["output (DF)"]["mae"] for k in ks]
+            ys = [steps[f"({tag}) k = {k:g} min"]["output"]["mae"] for k in ks]
             ax.plot(ks, ys, "o-", color=color, label=label)
         ax.set_xlim(0, max(minutes) + 2)
         ax.set_title(car)
@@ -207,8 +213,9 @@ def main() -> None:
 
     def score(car, step, path, test):
         results[car][step] = s = scores(path, test, args.score_stride)
-        o = s["output (DF)"]
-        print(f"  {car} {step:<28} output MAE {o['mae']:.4f}° MaxE {o['maxe']:.2f}° "
+        o = s["output"]
+        print(f"  {car} {step:<28} output ({s['fusion']}, ML variance × "
+              f"{s['ml_variance_scale']:.3g}) MAE {o['mae']:.4f}° MaxE {o['maxe']:.2f}° "
               f"cov90 {o['cov90']:.1%}; ML {s['ML']['mae']:.4f}° VMM-2 "
               f"{s['VMM-2']['mae']:.4f}° ({time.perf_counter() - t0:.0f} s)", flush=True)
         (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")

@@ -65,6 +65,10 @@ def test_a_smart_sensor_moved_to_the_golf_step_by_step(tmp_path):
     assert moved.vmm2.noise.q == source.vmm2.noise.q  # VMM-2's noise stays the source's
     assert moved.manifest["vehicle"]["name"] == "vw_golf"
     assert moved.manifest["transfer"]["source_vehicle"] == "smart_fortwo"
+    trust = moved.manifest["transfer"]["ml_trust"]  # the β-free check of the ML model
+    assert trust["scale"] >= 1.0 and moved.ml_variance_scale == trust["scale"]
+    assert trust["source"] == source.manifest["fusion_data"]["ml_vmm2_disagreement"]
+    assert sum(trust["target"]["rows"]) > 0 and "ML variance ×" in b.output
     for name, fusion in source.fusions.items():  # (b) keeps the fusions
         assert moved.fusions[name].columns == fusion.columns
     w0 = next(source.ml_model.parameters()).detach().clone()  # a weight, not a buffer

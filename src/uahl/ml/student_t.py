@@ -84,6 +84,15 @@ def predictive_variance(sigma, nu):
 _DELTA_CLIP_FLOAT32 = float(np.float32(DELTA_CLIP_RAD2))
 
 
+def scaled_delta_ml(variance_rad2, scale: float):
+    """(s·variance, δ_ml of it) for a variance scale s ≠ 1 (:mod:`uahl.sensor.ml_trust`),
+    clipped as the model's float32 clamp clips, so that batch and stream agree."""
+    variance = variance_rad2 * scale
+    if isinstance(variance, float):
+        return variance, min(variance, _DELTA_CLIP_FLOAT32)
+    return variance, np.minimum(variance, _DELTA_CLIP_FLOAT32)
+
+
 def delta_ml(variance_rad2):
     """δ_ml = min(variance, 1 deg²) from a variance in rad², in rad² (tensor, array or float)."""
     if isinstance(variance_rad2, Tensor):

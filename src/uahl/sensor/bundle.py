@@ -38,6 +38,7 @@ from uahl.data.windows import Normalizer, WindowDataset
 from uahl.errors import DataError
 from uahl.fusion import FittedFusion, fitted, fusion_matrix, load_fusion, save_fusion
 from uahl.ml.interface import SideslipModel, WindowSpec
+from uahl.ml.student_t import scaled_delta_ml
 from uahl.physics.params import VehicleParams
 from uahl.physics.vmm2 import Vmm2
 from uahl.signals import IDX
@@ -75,6 +76,9 @@ class SensorBundle:
     """Display name (``DNN``, ``ANN-SSE``, …) → baseline."""
     adaptation: dict[str, dict] = field(default_factory=dict)
     """Vehicle name → its saved online-adaptation state (:mod:`uahl.sensor.adaptation`)."""
+    ml_variance_scale: float = 1.0
+    """s ≥ 1 on the ML variance before every fusion (:mod:`uahl.sensor.ml_trust`: a sensor
+    moved to another car; 1 on the car it was fitted on)."""
 
 
 # ------------------------------------------------------------------ estimates
@@ -142,15 +146,20 @@ def vmm_estimates(bundle: SensorBundle, recordings: Sequence[Recording]) -> list
 
 
 def component_arrays(
-    ml: dict[str, np.ndarray], vmm: dict[str, np.ndarray], rec: Recording, uncertainty_key: str
+    ml: dict[str, np.ndarray], vmm: dict[str, np.ndarray], rec: Recording, uncertainty_key: str,
+    ml_variance_scale: float = 1.0,
 ) -> dict[str, np.ndarray]:
-    """The named per-sample components; ``delta_vm2`` holds the chosen VMM-2 δ."""
+    """The named per-sample components; ``delta_vm2`` holds the chosen VMM-2 δ; the ML
+    variance and δ_ml scaled by ``ml_variance_scale`` (:mod:`uahl.sensor.ml_trust`)."""
     if uncertainty_key not in vmm:
         raise DataError(f"VMM-2 gives no {uncertainty_key!r} (keys: {sorted(vmm)})")
+    variance, delta = ml["variance"], ml["delta"]
+    if ml_variance_scale != 1.0:
+        variance, delta = scaled_delta_ml(variance, ml_variance_scale)
     comp = {
         "beta_ml": ml["beta"],
-        "delta_ml": ml["delta"],
-        "variance_ml": ml["variance"],
+        "delta_ml": delta,
+        "variance_ml": variance,
         "sigma_ml": ml["sigma"],
         "nu_ml": ml["nu"],
         "beta_vm1": vmm["beta_vm1"],
@@ -206,7 +215,7 @@ def batch_estimates(
         if not m:
             nan = np.full(len(rec), np.nan)
             m = {k: nan for k in ("beta", "delta", "variance", "sigma", "nu")}
-        comp = component_arrays(m, v, rec, bundle.uncertainty_key)
+        comp = component_arrays(m, v, rec, bundle.uncertainty_key, bundle.ml_variance_scale)
         _apply_fusions(bundle, comp, names)
         comp["beta"], comp["variance"] = comp[f"beta_{fusion}"], comp[f"variance_{fusion}"]
         out.append(comp)
@@ -268,7 +277,9 @@ def save(bundle: SensorBundle, directory: str | os.PathLike) -> Path:
         **bundle.manifest,
         "format": BUNDLE_FORMAT,
         "versions": bundle.manifest.get("versions", _versions()),
-        "ml": {"model": bundle.ml_name, "dir": "ml"},
+        "ml": {"model": bundle.ml_name, "dir": "ml",
+               **({"variance_scale": bundle.ml_variance_scale}
+                  if bundle.ml_variance_scale != 1.0 else {})},  # fmt: skip
         "window": {
             "encoder_length": bundle.window.encoder_length,
             "context_length": bundle.window.context_length,
@@ -323,4 +334,13 @@ def load(directory: str | os.PathLike, *, baselines: bool = True) -> SensorBundl
         baselines=base,
         adaptation={p.stem: read_json(p, what="adaptation state")
                     for p in sorted((directory / "adaptation").glob("*.json"))},
+        ml_variance_scale=_variance_scale(manifest, path),
     )
+
+
+def _variance_scale(manifest: dict, path: Path) -> float:
+    value = manifest["ml"].get("variance_scale", 1.0)
+    if not isinstance(value, (int, float)) or not value >= 1.0 or not np.isfinite(value):
+        raise DataError(f"ml.variance_scale must be a finite number >= 1, got {value!r}",
+                        file=str(path))  # fmt: skip
+    return float(value)

@@ -54,6 +54,7 @@ from uahl.sensor.bundle import (
     save,
     vmm_estimates,
 )
+from uahl.sensor.ml_trust import disagreement_by_condition, pooled
 from uahl.timing import Stopwatch
 
 
@@ -211,7 +212,7 @@ def components(bundle: SensorBundle, recordings: Sequence[Recording], *, stride:
     ml = ml_estimates(bundle.ml_model, bundle.normalizer, recordings, stride=stride)
     vmm = vmm_estimates(bundle, recordings)
     return [
-        component_arrays(m, v, rec, bundle.uncertainty_key)
+        component_arrays(m, v, rec, bundle.uncertainty_key, bundle.ml_variance_scale)
         for rec, m, v in zip(recordings, ml, vmm, strict=True)
     ]
 
@@ -470,6 +471,9 @@ def _fit_bundle_fusions(bundle, recordings, split, config: FitConfig, report, ec
     for name, d in (("fusion_fit", d_fit), ("fusion_check", d_check)):
         report.fusion_data[f"{name}_coverage"] = coverage_rows(
             d.columns["speed"], d.columns["lat_acc"], d.y)
+    # The reference a sensor moved to another car compares its ML/VMM-2 gap with.
+    report.fusion_data["ml_vmm2_disagreement"] = pooled(
+        [disagreement_by_condition(d.columns) for d in (d_fit, d_check)])
     stopwatch.lap("fusion_data")
 
     echo(f"  fitting the fusions on {len(d_fit)} windows, checking on {len(d_check)} "

@@ -47,7 +47,7 @@ import numpy as np
 from uahl import signals
 from uahl.errors import ConfigError, DataError
 from uahl.fusion import column_value, row_predictor
-from uahl.ml.student_t import delta_ml
+from uahl.ml.student_t import delta_ml, scaled_delta_ml
 from uahl.physics.vmm1 import Vmm1
 from uahl.sensor.adaptation import (
     AdaptationConfig,
@@ -233,6 +233,7 @@ class VirtualSensor:
         self._std = np.asarray(bundle.normalizer.input_std, dtype=np.float64)
         self._mean_list, self._std_list = self._mean.tolist(), self._std.tolist()
         self._vmm1 = Vmm1(bundle.params)
+        self._ml_scale = float(getattr(bundle, "ml_variance_scale", 1.0))
         self.reset()
 
     @classmethod
@@ -438,8 +439,12 @@ class VirtualSensor:
         if ml is not None:
             comps["beta_ml"] = beta_ml = float(ml.beta[age])
             if ml.variance is not None:
-                comps["variance_ml"] = variance = float(ml.variance[age])
-                comps["delta_ml"] = delta_ml(variance)
+                variance = float(ml.variance[age])
+                if self._ml_scale != 1.0:  # a sensor moved to another car (ml_trust)
+                    comps["variance_ml"], comps["delta_ml"] = scaled_delta_ml(variance,
+                                                                              self._ml_scale)
+                else:
+                    comps["variance_ml"], comps["delta_ml"] = variance, delta_ml(variance)
             else:
                 comps["delta_ml"] = comps["variance_ml"] = math.nan
             if age > 0:

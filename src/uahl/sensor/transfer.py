@@ -7,7 +7,10 @@ The paper leaves the transfer to other vehicles open; the steps here are the one
     and offset from ``identify`` on DATA's training and validation scenarios, with the
     target car's wheelbase, mass and the rest from ``--vehicle`` (a preset, or a file and
     the generic prior); VMM-1 / VMM-2 run on these parameters with the source sensor's
-    noise; the ML model and the fusions stay as they are;
+    noise; the ML model and the fusions stay as they are, but the ML variance is scaled
+    by how much more the ML model disagrees with the re-identified VMM-2 on the target's
+    onboard data than it did on the source's (:mod:`uahl.sensor.ml_trust`; no β needed),
+    so that the fusions lean on the physics where the ML model does not transfer;
 (c) ``finetune_minutes = k`` > 0: the fusions (EF, DF, GF) refitted on k minutes of the
     target car **with β** (whole scenarios of the training and validation part, in a
     seeded order, alternately to fusion-fit and fusion-check);
@@ -104,6 +107,30 @@ def reidentify(bundle: SensorBundle, recordings: Sequence[Recording], vehicle,
     return {e.name: [e.value, e.low, e.high] for e in ident.estimates.values()}
 
 
+def ml_trust_check(bundle: SensorBundle, recordings: Sequence[Recording], source: dict | None,
+                   echo: Callable[[str], None], stride: int = 4) -> dict:  # fmt: skip
+    """Scale the ML variance by how much more the ML model and the re-identified VMM-2
+    disagree on the target's onboard data than on the source's D_f
+    (:mod:`uahl.sensor.ml_trust`); every ``stride``-th window. Returns the record."""
+    from uahl.sensor.fit import components
+    from uahl.sensor.ml_trust import disagreement_by_condition, pooled, variance_scale
+
+    if source is None:
+        echo("  the source sensor has no ML/VMM-2 disagreement reference (fitted by an "
+             "earlier version): the ML variance is left unscaled")  # fmt: skip
+        bundle.ml_variance_scale = 1.0
+        return {"scale": 1.0, "reason": "no reference in the source sensor"}
+    bundle.ml_variance_scale = 1.0  # measure the model as it is
+    target = pooled([disagreement_by_condition(c)
+                     for c in components(bundle, onboard_only(recordings), stride=stride)])
+    out = variance_scale(source, target)
+    bundle.ml_variance_scale = out["scale"]
+    ratio = "–" if out["ratio"] is None else f"{out['ratio']:.2f}"
+    echo(f"  ML vs VMM-2 on the target car: mean square gap {ratio} × the source's in "
+         f"conditions {out['conditions']}; ML variance × {out['scale']:.3g}")  # fmt: skip
+    return {**out, "target": target, "source": source, "stride": stride}
+
+
 def finetune_ml(bundle: SensorBundle, recordings: Sequence[Recording], config: TransferConfig,
                 echo: Callable[[str], None]) -> dict:  # fmt: skip
     """(d): a few epochs of the model's own loss on the k minutes (source normaliser)."""
@@ -183,6 +210,13 @@ def transfer_sensor(init_dir: str | Path, recordings: Sequence[Recording],
         if config.finetune_ml:
             record["ml_finetune"] = finetune_ml(bundle, scenarios_of(recordings, used),
                                                 config, echo)
+    # Measured after any fine-tuning, on the onboard data the fine-tuning did not see
+    # (all of the pool when it used it all).
+    unseen = [s for s in [*split.train, *split.validation] if s not in set(used)]
+    reference = (bundle.manifest.get("fusion_data") or {}).get("ml_vmm2_disagreement")
+    record["ml_trust"] = ml_trust_check(
+        bundle, scenarios_of(recordings, unseen) if unseen else pool, reference, echo)
+    if config.finetune_minutes > 0:
         record["fusions"] = refit_fusions(bundle, recordings, used, config, echo)
     bundle.manifest = {**bundle.manifest, "vehicle": vehicle.to_dict(), "transfer": record}
     bundle.adaptation = {}
