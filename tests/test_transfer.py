@@ -11,7 +11,7 @@ import torch
 from uahl.data.splits import SplitManifest
 from uahl.data.synthetic import synthetic_recording
 from uahl.errors import ConfigError
-from uahl.sensor.transfer import TransferConfig, first_minutes, onboard_only
+from uahl.sensor.transfer import ML_FREE_SCALE, TransferConfig, first_minutes, onboard_only
 
 
 def test_the_finetuning_minutes_are_whole_training_and_validation_scenarios():
@@ -69,6 +69,11 @@ def test_a_smart_sensor_moved_to_the_golf_step_by_step(tmp_path):
     assert trust["scale"] >= 1.0 and moved.ml_variance_scale == trust["scale"]
     assert trust["source"] == source.manifest["fusion_data"]["ml_vmm2_disagreement"]
     assert sum(trust["target"]["rows"]) > 0 and "ML variance ×" in b.output
+    if trust["scale"] >= ML_FREE_SCALE:  # the output then reads no ML column
+        assert moved.manifest["transfer"]["output"]["chosen"] == moved.default_fusion
+        assert not {"beta_ml", "delta_ml"} & set(moved.fusions[moved.default_fusion].columns)
+    else:
+        assert moved.default_fusion == source.default_fusion
     for name, fusion in source.fusions.items():  # (b) keeps the fusions
         assert moved.fusions[name].columns == fusion.columns
     w0 = next(source.ml_model.parameters()).detach().clone()  # a weight, not a buffer
@@ -83,6 +88,7 @@ def test_a_smart_sensor_moved_to_the_golf_step_by_step(tmp_path):
     assert record["ml_finetune"]["epochs"] == 3
     assert not torch.equal(next(tuned.ml_model.parameters()).detach(), w0)
     assert record["fusions"]["fusion_fit_windows"] > 0
+    assert tuned.default_fusion == record["fusions"]["sensor_output"]["chosen"]  # on the Golf
     bad = runner.invoke(main, ["fit", str(tmp_path / "golf"), "--finetune-minutes", "1",
                                "--out", str(tmp_path / "x")])
     assert bad.exit_code != 0 and "--init" in bad.output

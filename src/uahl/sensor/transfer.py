@@ -10,10 +10,14 @@ The paper leaves the transfer to other vehicles open; the steps here are the one
     noise; the ML model and the fusions stay as they are, but the ML variance is scaled
     by how much more the ML model disagrees with the re-identified VMM-2 on the target's
     onboard data than it did on the source's (:mod:`uahl.sensor.ml_trust`; no β needed),
-    so that the fusions lean on the physics where the ML model does not transfer;
+    so that the fusions lean on the physics where the ML model does not transfer; at a
+    scale of ``ML_FREE_SCALE`` or more the output becomes the best ML-free fusion on the
+    source's fusion-check (an EF that trusts VMM-2 blends the ML model in by VMM-2's δ,
+    which no ML scale reaches);
 (c) ``finetune_minutes = k`` > 0: the fusions (EF, DF, GF) refitted on k minutes of the
     target car **with β** (whole scenarios of the training and validation part, in a
-    seeded order, alternately to fusion-fit and fusion-check);
+    seeded order, alternately to fusion-fit and fusion-check), and the output chosen
+    again on the target's fusion-check minutes;
 (d) ``finetune_ml``: before (c), the ML model fine-tuned on the same k minutes (the
     source normaliser kept, a few epochs at a small learning rate).
 
@@ -131,6 +135,34 @@ def ml_trust_check(bundle: SensorBundle, recordings: Sequence[Recording], source
     return {**out, "target": target, "source": source, "stride": stride}
 
 
+ML_FREE_SCALE = 10.0
+"""An ML variance scale at which (b) takes the ML model out of the output: the ML/VMM-2
+gap an order of magnitude beyond the source's. The Smart's model on the Golf and the
+Sprinter: × 275 (docs/transfer.md)."""
+
+
+def ml_free_output(bundle: SensorBundle, echo: Callable[[str], None]) -> dict:
+    """(b) with an ML model that does not transfer: the output becomes the fusion that
+    reads no ML column with the lowest CRPS on the source's fusion-check (the choice the
+    source's fit recorded; its single VMMs are among them). Returns the record."""
+    scores = ((bundle.manifest.get("choices") or {}).get("sensor_output") or {}).get(
+        "check_scores", {})
+    ml_columns = {"beta_ml", "delta_ml", "variance_ml", "beta_gap"}
+    free = [n for n, f in bundle.fusions.items()
+            if n in scores and not ml_columns & set(f.columns)]  # fmt: skip
+    if not free:
+        echo("  no ML-free fusion with a check score in the source sensor: the output stays "
+             f"{bundle.default_fusion}")  # fmt: skip
+        return {"chosen": bundle.default_fusion, "reason": "no ML-free candidate"}
+    chosen = min(free, key=lambda n: (scores[n]["crps_deg"], scores[n]["mae_deg"]))
+    was, bundle.default_fusion = bundle.default_fusion, chosen
+    echo(f"  the ML model does not transfer (variance × ≥ {ML_FREE_SCALE:g}): the output is "
+         f"{bundle.fusions[chosen].display} instead of {bundle.fusions[was].display}")
+    return {"chosen": chosen, "was": was, "candidates": free,
+            "rule": f"ML variance scale >= {ML_FREE_SCALE:g}: the ML-free fusion with the "
+                    "lowest source fusion-check CRPS"}  # fmt: skip
+
+
 def finetune_ml(bundle: SensorBundle, recordings: Sequence[Recording], config: TransferConfig,
                 echo: Callable[[str], None]) -> dict:  # fmt: skip
     """(d): a few epochs of the model's own loss on the k minutes (source normaliser)."""
@@ -182,6 +214,12 @@ def refit_fusions(bundle: SensorBundle, recordings: Sequence[Recording], ids: li
                                    other_delta=other)
     echo(f"  refitted {', '.join(fusions)} on {len(d_fit)} windows, checked on {len(d_check)}")
     bundle.fusions = {**bundle.fusions, **fusions}
+    # The output chosen again, on the target's own fusion-check minutes.
+    bundle.default_fusion = choices["sensor_output"]["chosen"]
+    bundle.manifest = {**bundle.manifest, "choices": {
+        **(bundle.manifest.get("choices") or {}), "sensor_output": choices["sensor_output"]}}
+    echo("  output: " + choices["sensor_output"]["display"] + " (lowest check CRPS on the "
+         "target car)")  # fmt: skip
     return {"fusion_fit_windows": len(d_fit), "fusion_check_windows": len(d_check), **choices}
 
 
@@ -218,6 +256,8 @@ def transfer_sensor(init_dir: str | Path, recordings: Sequence[Recording],
         bundle, scenarios_of(recordings, unseen) if unseen else pool, reference, echo)
     if config.finetune_minutes > 0:
         record["fusions"] = refit_fusions(bundle, recordings, used, config, echo)
+    elif bundle.ml_variance_scale >= ML_FREE_SCALE:
+        record["output"] = ml_free_output(bundle, echo)
     bundle.manifest = {**bundle.manifest, "vehicle": vehicle.to_dict(), "transfer": record}
     bundle.adaptation = {}
     save(bundle, out_dir)
