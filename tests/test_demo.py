@@ -42,7 +42,7 @@ def test_demo_runs_every_stage_and_reports_consistent_tables(tmp_path):
     output = f"UAHL (sensor output: {chosen['display']})"
     assert chosen["chosen"] == result.tables["default_fusion"] and chosen["table1_name"] == output
     assert set(t1) == {"DNN", "ML (Informer*)", "VMM-1", "VMM-2", "UAHL-EF", "UAHL-DF",
-                       "UAHL-GDF", "UAHL-GF", output}  # fmt: skip
+                       "UAHL-GDF", "UAHL-GF", "UAHL-PF", output}  # fmt: skip
     assert t1[output] == t1.get(chosen["display"], t1[output])
     # Per condition, the four uncertainty scores of every estimator with a distribution.
     by_cond = result.tables["uncertainty_by_condition"][output]

@@ -92,7 +92,7 @@ def test_the_protocol_scores_every_estimator_on_the_test_pieces(path):
     assert [(p["recording"], p["first_row"], p["rows"]) for p in protocol["pieces"]] == [
         (p.recording, p.start, p.rows) for p in test]  # fmt: skip
     names = {f"UAHL sensor (streaming, {tables['default_fusion']})", "ML (Informer*)", "VMM-1",
-             "VMM-2", "UAHL-EF", "UAHL-DF", "UAHL-GDF", "UAHL-GF", "DNN"}  # fmt: skip
+             "VMM-2", "UAHL-EF", "UAHL-DF", "UAHL-GDF", "UAHL-GF", "UAHL-PF", "DNN"}  # fmt: skip
     assert set(protocol["estimators"]) == names
     n = sum(p.rows - 20 for p in test)
     for scores in protocol["estimators"].values():

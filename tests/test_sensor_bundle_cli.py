@@ -46,7 +46,7 @@ def test_fit_then_evaluate_writes_the_report_with_the_agreed_keys(fitted):
     tables = json.loads((root / "report" / "tables.json").read_text())
     output_row = tables["sensor_output"]["table1_name"]
     assert output_row == f"UAHL (sensor output: {tables['sensor_output']['display']})"
-    assert set(tables["table1"]) == TABLE1_NAMES | {"UAHL-GDF", output_row}
+    assert set(tables["table1"]) == TABLE1_NAMES | {"UAHL-GDF", "UAHL-PF", output_row}
     assert "sensor output: " in output  # uahl fit names the choice and its check scores
     for row in tables["table1"].values():
         assert set(row) == {"mae_deg", "mse_deg2", "maxe_deg"}
