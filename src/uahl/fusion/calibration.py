@@ -170,6 +170,20 @@ class Recalibration:
                    groups)  # fmt: skip
 
 
+def prediction_matrix(est, X) -> np.ndarray:
+    """X for a fitted estimator's prediction: a finite float64 (n, n_features_in_) array
+    passes as it is; anything else goes through scikit-learn's ``validate_data`` (which
+    converts it or raises its error). Why: ``validate_data`` costs about 0.2 ms a call,
+    and the streaming sensor predicts one row per 20 ms tick, with its inputs already
+    checked (measured: EF's per-tick fusion 448 → 60 µs)."""
+    from sklearn.utils.validation import validate_data
+
+    if (isinstance(X, np.ndarray) and X.dtype == np.float64 and X.ndim == 2
+            and X.shape[1] == getattr(est, "n_features_in_", -1) and np.isfinite(X).all()):
+        return X
+    return validate_data(est, X, reset=False, dtype=np.float64)
+
+
 class VarianceMixin:
     """``predict(X, return_var=)`` and ``recalibrate`` on top of ``_predict_mean_var``.
 

@@ -38,7 +38,7 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 from uahl.config import Constraints, Interval, Options, positive, validate_fields
 from uahl.errors import DataError
-from uahl.fusion.calibration import VarianceMap, VarianceMixin
+from uahl.fusion.calibration import VarianceMap, VarianceMixin, prediction_matrix
 from uahl.fusion.columns import EF_COLUMNS
 from uahl.signals import DEG
 
@@ -130,7 +130,7 @@ class ExpertFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         """Which line of Eq. 11 applies per row: 1 (VMM-1 blend), 2 (the other blend at
         speed), 3 (the trusted component alone)."""
         check_is_fitted(self)
-        X = validate_data(self, X, reset=False, dtype=np.float64)
+        X = prediction_matrix(self, X)
         # ≥, not >: δ_ml is clipped at 1 deg² (docs/conventions.md), so when over 10 % of
         # the fit rows sit at the clip, the 90th percentile is the clip itself and a strict
         # > never fires; at the tie the clipped (most uncertain) rows go to the VMM lines.
@@ -146,7 +146,7 @@ class ExpertFusion(VarianceMixin, RegressorMixin, BaseEstimator):
 
     def _predict_mean_var(self, X):
         check_is_fitted(self)
-        X = validate_data(self, X, reset=False, dtype=np.float64)
+        X = prediction_matrix(self, X)
         case = self.cases(X)
         t = self._trusted()
         partner = _HIGH_SPEED_PARTNER[t]

@@ -42,7 +42,12 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 from uahl.config import Constraints, Interval, Options, Predicate, validate_fields
 from uahl.errors import DataError
-from uahl.fusion.calibration import Recalibration, VarianceMixin, gaussian_crps
+from uahl.fusion.calibration import (
+    Recalibration,
+    VarianceMixin,
+    gaussian_crps,
+    prediction_matrix,
+)
 from uahl.fusion.scaling import ScalingMixin
 
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -300,7 +305,7 @@ class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEst
         """p(y | h) per row, in rad: ``map`` (Eq. 13), ``mean``, ``variance`` of the mixture,
         and its ``weights``, ``means`` (N, K) and ``variances`` (K,)."""
         check_is_fitted(self)
-        X = validate_data(self, X, reset=False, dtype=np.float64)
+        X = prediction_matrix(self, X)
         H = self._standardise(X)
         c = self._cond
         parts = {"map": [], "mean": [], "variance": [], "weights": [], "means": []}
@@ -329,7 +334,7 @@ class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEst
     def conditional_log_likelihood(self, X, y) -> np.ndarray:
         """ln p(y | h) per row (y in rad; the density is per rad)."""
         check_is_fitted(self)
-        X = validate_data(self, X, reset=False, dtype=np.float64)
+        X = prediction_matrix(self, X)
         y = np.asarray(y, float).reshape(-1)
         if y.size != X.shape[0]:
             raise DataError(f"{X.shape[0]} rows in X but {y.size} in y")

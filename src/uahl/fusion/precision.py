@@ -37,6 +37,7 @@ from uahl.fusion.calibration import (
     VarianceMap,
     VarianceMixin,
     condition_groups,
+    prediction_matrix,
 )
 from uahl.fusion.columns import H_COLUMNS
 
@@ -95,15 +96,15 @@ class PrecisionFusion(VarianceMixin, RegressorMixin, BaseEstimator):
     def component_variances(self, X) -> dict[str, np.ndarray]:
         """v_c,g(δ_c) per component (rad²), each row's condition g."""
         check_is_fitted(self, "maps_")
-        X = validate_data(self, X, reset=False, dtype=np.float64)
+        X = prediction_matrix(self, X)
         groups = self._conditions(X)
         out = {}
         for c in self.components:
             u = X[:, _I[f"delta_{c}"]]
             v = np.empty(u.size)
-            for g, vmap in enumerate(self.maps_[c]):
+            for g in np.unique(groups):  # the conditions present (one for a tick's row)
                 sel = groups == g
-                v[sel] = vmap(u[sel])
+                v[sel] = self.maps_[c][g](u[sel])
             out[c] = v
         return out
 
