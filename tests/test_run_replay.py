@@ -11,7 +11,6 @@ import re
 import numpy as np
 import pandas as pd
 import pytest
-import torch
 from click.testing import CliRunner
 
 from helpers.sensor import sample_dir
@@ -30,12 +29,9 @@ SPIKE = 800  # steering wheel +200 deg for one row
 
 @pytest.fixture(scope="module")
 def sensor_dir(tmp_path_factory):
-    from helpers.sensor import tiny_bundle
+    from helpers.sensor import tiny_sensor_dir
 
-    torch.set_num_threads(1)
-    tmp = tmp_path_factory.mktemp("replay")
-    tiny_bundle(tmp)
-    return tmp / "sensor"
+    return tiny_sensor_dir(tmp_path_factory, "replay")
 
 
 @pytest.fixture(scope="module")

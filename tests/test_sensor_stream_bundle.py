@@ -10,7 +10,6 @@ import io
 
 import numpy as np
 import pytest
-import torch
 from click.testing import CliRunner
 
 from helpers.sensor import assert_estimates_match, sample_dir
@@ -32,12 +31,9 @@ pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 @pytest.fixture(scope="module")
 def sensor_dir(tmp_path_factory):
-    from helpers.sensor import tiny_bundle
+    from helpers.sensor import tiny_sensor_dir
 
-    torch.set_num_threads(1)
-    tmp = tmp_path_factory.mktemp("stream")
-    tiny_bundle(tmp)
-    return tmp / "sensor"
+    return tiny_sensor_dir(tmp_path_factory, "stream")
 
 
 @pytest.fixture(scope="module")

@@ -154,6 +154,17 @@ def tiny_data(directory: str | Path, seed: int = 0, hours: float = 0.05):
     return generate_benchmark(config, out_dir=directory, seed=seed, workers=1)
 
 
+def tiny_sensor_dir(tmp_path_factory, name: str) -> Path:
+    """A module fixture's tiny sensor: fitted on one thread into a fresh ``name`` folder;
+    returns its ``sensor`` folder."""
+    import torch
+
+    torch.set_num_threads(1)
+    tmp = tmp_path_factory.mktemp(name)
+    tiny_bundle(tmp)
+    return tmp / "sensor"
+
+
 def tiny_bundle(tmp_path: str | Path, seed: int = 0) -> SensorBundle:
     """Fit and save a tiny sensor under ``tmp_path/sensor``; return it loaded back."""
     from uahl.data.splits import split_scenarios

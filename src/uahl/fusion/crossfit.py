@@ -32,6 +32,7 @@ from torch import nn
 from uahl.config import Constraints, Options, validate_fields
 from uahl.errors import DataError
 from uahl.fusion.calibration import Recalibration, VarianceMap, VarianceMixin
+from uahl.fusion.persistence import params_from_state, params_to_state
 
 COMPONENTS = ("ml", "vm1", "vm2")
 
@@ -178,17 +179,13 @@ class ComponentFusion(VarianceMixin, RegressorMixin, BaseEstimator):
 
     def get_state(self) -> tuple[dict, dict[str, np.ndarray]]:
         check_is_fitted(self, "map_")
-        params = self.get_params()
-        if params["columns"] is not None:
-            params["columns"] = [str(c) for c in params["columns"]]
+        params = params_to_state(self.get_params())
         return {"params": params, "n_features_in_": int(self.n_features_in_),
                 "map_": self.map_.to_dict(), "variance_map_": self._calibration_state()}, {}
 
     @classmethod
     def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> ComponentFusion:
-        params = dict(meta["params"])
-        if params.get("columns") is not None:
-            params["columns"] = tuple(params["columns"])
+        params = params_from_state(meta["params"])
         est = cls(**params)
         est.n_features_in_ = int(meta["n_features_in_"])
         est.map_ = VarianceMap.from_dict(meta["map_"])

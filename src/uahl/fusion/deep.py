@@ -46,6 +46,7 @@ from torch import nn
 from uahl.config import Constraints, Interval, Options, Predicate, positive, validate_fields
 from uahl.errors import ConfigError
 from uahl.fusion.calibration import VarianceMixin
+from uahl.fusion.persistence import params_from_state, params_to_state
 from uahl.fusion.scaling import ScalingMixin
 from uahl.ml.student_t import predictive_variance, student_t_nll, student_t_params
 
@@ -361,10 +362,7 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
     # persistence -----------------------------------------------------------------------
     def get_state(self) -> tuple[dict, dict[str, np.ndarray]]:
         check_is_fitted(self)
-        params = self.get_params()
-        params["hidden"] = [int(h) for h in params["hidden"]]
-        if params["columns"] is not None:
-            params["columns"] = [str(c) for c in params["columns"]]
+        params = params_to_state(self.get_params())
         meta = {
             "params": params,
             "n_features_in_": int(self.n_features_in_),
@@ -381,10 +379,7 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
 
     @classmethod
     def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> DeepFusion:
-        params = dict(meta["params"])
-        params["hidden"] = tuple(params["hidden"])
-        if params.get("columns") is not None:
-            params["columns"] = tuple(params["columns"])
+        params = params_from_state(meta["params"])
         est = cls(**params)
         est.n_features_in_ = int(meta["n_features_in_"])
         est._set_scaling_state(meta, arrays)

@@ -40,6 +40,7 @@ from uahl.config import Constraints, Interval, Options, positive, validate_field
 from uahl.errors import DataError
 from uahl.fusion.calibration import VarianceMap, VarianceMixin, prediction_matrix
 from uahl.fusion.columns import EF_COLUMNS
+from uahl.fusion.persistence import params_from_state, params_to_state
 from uahl.signals import DEG
 
 V_TH = 20.0 / 3.6  # 20 km/h in m/s (paper; docs/conventions.md)
@@ -163,9 +164,7 @@ class ExpertFusion(VarianceMixin, RegressorMixin, BaseEstimator):
     # persistence -----------------------------------------------------------------------
     def get_state(self) -> tuple[dict, dict[str, np.ndarray]]:
         check_is_fitted(self)
-        params = self.get_params()
-        if params["columns"] is not None:
-            params["columns"] = [str(c) for c in params["columns"]]
+        params = params_to_state(self.get_params())
         meta = {
             "params": params,
             "n_features_in_": int(self.n_features_in_),
@@ -180,9 +179,7 @@ class ExpertFusion(VarianceMixin, RegressorMixin, BaseEstimator):
 
     @classmethod
     def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> ExpertFusion:
-        params = dict(meta["params"])
-        if params.get("columns") is not None:
-            params["columns"] = tuple(params["columns"])
+        params = params_from_state(meta["params"])
         est = cls(**params)
         est.n_features_in_ = int(meta["n_features_in_"])
         est.delta_th_ = float(meta["delta_th_"])

@@ -48,6 +48,7 @@ from uahl.fusion.calibration import (
     gaussian_crps,
     prediction_matrix,
 )
+from uahl.fusion.persistence import params_from_state, params_to_state
 from uahl.fusion.scaling import ScalingMixin
 
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -356,10 +357,7 @@ class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEst
     # persistence -----------------------------------------------------------------------
     def get_state(self) -> tuple[dict, dict[str, np.ndarray]]:
         check_is_fitted(self)
-        params = self.get_params()
-        params["candidates"] = [int(k) for k in params["candidates"]]
-        if params["columns"] is not None:
-            params["columns"] = [str(c) for c in params["columns"]]
+        params = params_to_state(self.get_params())
         meta = {
             "params": params,
             "n_features_in_": int(self.n_features_in_),
@@ -380,10 +378,7 @@ class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEst
 
     @classmethod
     def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> GaussianMixtureFusion:
-        params = dict(meta["params"])
-        params["candidates"] = tuple(params["candidates"])
-        if params.get("columns") is not None:
-            params["columns"] = tuple(params["columns"])
+        params = params_from_state(meta["params"])
         est = cls(**params)
         est.n_features_in_ = int(meta["n_features_in_"])
         est.n_components_ = int(meta["n_components_"])

@@ -40,6 +40,7 @@ from uahl.fusion.calibration import (
     prediction_matrix,
 )
 from uahl.fusion.columns import H_COLUMNS
+from uahl.fusion.persistence import params_from_state, params_to_state
 
 PF_COLUMNS = (*H_COLUMNS, "speed", "abs_lat_acc")
 """H, then v_s (m/s) and |a_y| (m/s²): the condition of each row."""
@@ -124,20 +125,14 @@ class PrecisionFusion(VarianceMixin, RegressorMixin, BaseEstimator):
     # persistence -----------------------------------------------------------------------
     def get_state(self) -> tuple[dict, dict[str, np.ndarray]]:
         check_is_fitted(self, "maps_")
-        params = self.get_params()
-        params["components"] = [str(c) for c in params["components"]]
-        if params["columns"] is not None:
-            params["columns"] = [str(c) for c in params["columns"]]
+        params = params_to_state(self.get_params())
         return {"params": params, "n_features_in_": int(self.n_features_in_),
                 "maps_": {c: [m.to_dict() for m in maps] for c, maps in self.maps_.items()},
                 "variance_map_": self._calibration_state()}, {}  # fmt: skip
 
     @classmethod
     def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> PrecisionFusion:
-        params = dict(meta["params"])
-        params["components"] = tuple(params["components"])
-        if params.get("columns") is not None:
-            params["columns"] = tuple(params["columns"])
+        params = params_from_state(meta["params"])
         est = cls(**params)
         est._check_components()
         est.n_features_in_ = int(meta["n_features_in_"])
