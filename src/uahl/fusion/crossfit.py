@@ -32,7 +32,7 @@ from torch import nn
 from uahl.config import Constraints, Options, validate_fields
 from uahl.errors import DataError
 from uahl.fusion.calibration import Recalibration, VarianceMap, VarianceMixin
-from uahl.fusion.persistence import params_from_state, params_to_state
+from uahl.fusion.state import params_from_state, params_to_state
 
 COMPONENTS = ("ml", "vm1", "vm2")
 

@@ -46,8 +46,8 @@ from torch import nn
 from uahl.config import Constraints, Interval, Options, Predicate, positive, validate_fields
 from uahl.errors import ConfigError
 from uahl.fusion.calibration import VarianceMixin
-from uahl.fusion.persistence import params_from_state, params_to_state
 from uahl.fusion.scaling import ScalingMixin
+from uahl.fusion.state import params_from_state, params_to_state
 from uahl.ml.student_t import predictive_variance, student_t_nll, student_t_params
 
 LOSSES = {"l2": 1, "l1": 1, "gaussian_nll": 2, "student_t_nll": 3}  # loss → outputs of the net

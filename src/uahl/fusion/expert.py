@@ -40,7 +40,7 @@ from uahl.config import Constraints, Interval, Options, positive, validate_field
 from uahl.errors import DataError
 from uahl.fusion.calibration import VarianceMap, VarianceMixin, prediction_matrix
 from uahl.fusion.columns import EF_COLUMNS
-from uahl.fusion.persistence import params_from_state, params_to_state
+from uahl.fusion.state import params_from_state, params_to_state
 from uahl.signals import DEG
 
 V_TH = 20.0 / 3.6  # 20 km/h in m/s (paper; docs/conventions.md)

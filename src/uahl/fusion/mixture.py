@@ -48,8 +48,8 @@ from uahl.fusion.calibration import (
     gaussian_crps,
     prediction_matrix,
 )
-from uahl.fusion.persistence import params_from_state, params_to_state
 from uahl.fusion.scaling import ScalingMixin
+from uahl.fusion.state import params_from_state, params_to_state
 
 _LOG_2PI = math.log(2.0 * math.pi)
 _CHUNK = 8192

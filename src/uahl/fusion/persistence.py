@@ -30,21 +30,6 @@ def _classes() -> dict:
     return FUSION_CLASSES
 
 
-def params_to_state(params: dict) -> dict:
-    """An estimator's ``get_params()`` as JSON: its tuples (columns, hidden, candidates,
-    components) as lists of plain Python values."""
-    def plain(x):
-        return x.item() if isinstance(x, np.generic) else x
-
-    return {k: [plain(x) for x in v] if isinstance(v, tuple) else plain(v)
-            for k, v in params.items()}  # fmt: skip
-
-
-def params_from_state(params: dict) -> dict:
-    """:func:`params_to_state` undone: the JSON lists back to the tuples estimators take."""
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}
-
-
 def save_fusion(est, path_stem: str | os.PathLike) -> tuple[Path, Path]:
     """Write ``path_stem.json`` and ``path_stem.safetensors``; returns both paths."""
     name = type(est).__name__

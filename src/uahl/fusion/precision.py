@@ -40,7 +40,7 @@ from uahl.fusion.calibration import (
     prediction_matrix,
 )
 from uahl.fusion.columns import H_COLUMNS
-from uahl.fusion.persistence import params_from_state, params_to_state
+from uahl.fusion.state import params_from_state, params_to_state
 
 PF_COLUMNS = (*H_COLUMNS, "speed", "abs_lat_acc")
 """H, then v_s (m/s) and |a_y| (m/s²): the condition of each row."""
