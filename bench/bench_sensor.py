@@ -7,7 +7,10 @@ Prints, as tables:
   backends and the compact and paper Informer* presets;
 * the ML forward pass alone per preset and backend, beside its FLOP floor (the forward
   pass's multiply-adds, counted by torch's FLOP counter, at the measured sgemm peak):
-  p50 / floor and p99 / p50;
+  p50 / floor and p99 / p50; and beside the same pass's matrix products and convolutions
+  replayed alone, in order, in the backend's own library (MKL for torch, MLAS for
+  onnxruntime): the cost of those shapes with every other operator free, a bound that
+  the FLOP floor, taken on one 1024³ product, does not see;
 * the cost per tick of everything except the ML model (input checks + VMMs + fusion),
   of the input checks alone (``InputGuard.check``) and of VMMs + fusion alone, with
   their ratio;
@@ -28,6 +31,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import platform
 import tempfile
@@ -101,6 +105,107 @@ def forward_flops(bundle) -> float:
     with torch.no_grad(), FlopCounterMode(display=False) as counter:
         si_module(bundle.ml_model)(x_enc, x_dec)
     return float(counter.get_total_flops())
+
+
+PRODUCT_OPS = ("addmm", "mm", "bmm", "convolution")
+"""The aten operators that carry the forward pass's multiply-adds."""
+
+
+def matrix_products(bundle) -> list[tuple]:
+    """The forward pass's matrix products in order: ``(op, args, kwargs, constant)`` with
+    ``constant[i]`` True where argument i is (a view of) a weight or buffer."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    from uahl.sensor.backends import example_window, si_module
+
+    module = si_module(bundle.ml_model)
+    weights = {t.untyped_storage().data_ptr()
+               for t in [*module.parameters(), *module.buffers()]}  # fmt: skip
+    ops = []
+
+    class Record(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            out = func(*args, **(kwargs or {}))
+            if func.overloadpacket.__name__ in PRODUCT_OPS:
+                held = tuple(a.detach().clone() if isinstance(a, torch.Tensor) else a
+                             for a in args)  # fmt: skip
+                const = tuple(isinstance(a, torch.Tensor)
+                              and a.untyped_storage().data_ptr() in weights for a in args)
+                ops.append((func, held, dict(kwargs or {}), const))
+            return out
+
+    x_enc, x_dec = example_window(bundle.window)
+    g = torch.Generator().manual_seed(0)
+    x_enc, x_dec = torch.randn(x_enc.shape, generator=g), torch.randn(x_dec.shape, generator=g)
+    with torch.no_grad(), Record():
+        module(x_enc, x_dec)
+    return ops
+
+
+def products_torch(ops, ticks: int, warmup: int = 20) -> list[float]:
+    """The recorded products alone, replayed in order in torch (MKL), one thread: what the
+    forward pass costs with every other operator free."""
+    out = []
+    for i in range(warmup + ticks):
+        t = time.perf_counter()
+        for func, args, kwargs, _ in ops:
+            func(*args, **kwargs)
+        if i >= warmup:
+            out.append(time.perf_counter() - t)
+    return out
+
+
+class _Products(torch.nn.Module):
+    """The recorded products as one graph for onnxruntime: weights as constants, every
+    other operand a graph input (so no product waits on another)."""
+
+    def __init__(self, ops) -> None:
+        super().__init__()
+        self.ops = ops
+        for i, (_, args, _, const) in enumerate(ops):
+            for j, (a, c) in enumerate(zip(args, const, strict=True)):
+                if c:
+                    self.register_buffer(f"w{i}_{j}", a.contiguous())
+
+    def inputs(self) -> tuple:
+        return tuple(a for _, args, _, const in self.ops
+                     for a, c in zip(args, const, strict=True)
+                     if isinstance(a, torch.Tensor) and not c)  # fmt: skip
+
+    def forward(self, *xs):
+        feed, outs = iter(xs), []
+        for i, (func, args, kwargs, const) in enumerate(self.ops):
+            call = [getattr(self, f"w{i}_{j}") if c else
+                    (next(feed) if isinstance(a, torch.Tensor) else a)
+                    for j, (a, c) in enumerate(zip(args, const, strict=True))]  # fmt: skip
+            outs.append(func(*call, **kwargs))
+        return tuple(outs)
+
+
+def products_onnx(ops, folder: Path, ticks: int, warmup: int = 20) -> list[float] | None:
+    """The recorded products alone in onnxruntime (MLAS), one thread; None without it."""
+    try:
+        import onnxruntime as ort
+    except ImportError:
+        return None
+    module = _Products(ops).eval()
+    xs = module.inputs()
+    path = folder / "products.onnx"
+    with torch.no_grad():
+        torch.onnx.export(module, xs, str(path), dynamo=False, opset_version=17)
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    session = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    names = [i.name for i in session.get_inputs()]
+    feed = {n: x.numpy() for n, x in zip(names, xs, strict=True)}
+    out = []
+    for i in range(warmup + ticks):
+        t = time.perf_counter()
+        session.run(None, feed)
+        if i >= warmup:
+            out.append(time.perf_counter() - t)
+    return out
 
 
 def forward_latencies(backend, bundle, rec, ticks: int, warmup: int = 20) -> list[float]:
@@ -235,13 +340,19 @@ def main() -> None:
         onnx_dir = Path(tmp.name) / f"onnx-{preset}"
         flops = forward_flops(bundle)
         floor_ms = flops / (peak * 1e9) * 1e3
+        ops = matrix_products(bundle)
+        n = args.ticks if preset == "compact" else args.paper_ticks
+        alone = {"torch": products_torch(ops, n),
+                 "onnx": products_onnx(ops, Path(tmp.name), n)}  # fmt: skip
         for backend in args.backends.split(","):
             kw = {"onnx_dir": export_onnx(bundle, onnx_dir)} if backend == "onnx" else {}
             sensor = VirtualSensor(bundle, backend=backend, **kw)
-            n = args.ticks if preset == "compact" else args.paper_ticks
             f = percentiles(forward_latencies(sensor.backend, bundle, rec, n))
             f.update(gflop=flops / 1e9, floor_ms=floor_ms, p50_over_floor=f["p50"] / floor_ms,
                      p99_over_p50=f["p99"] / f["p50"])  # fmt: skip
+            if alone.get(backend) is not None:
+                products = percentiles(alone[backend])["p50"]
+                f.update(products_p50=products, products_over_floor=products / floor_ms)
             results["forward"][f"{preset}/{backend}"] = f
             forward_rows.append((f"{preset}, {backend}", f))
             p = percentiles(tick_latencies(sensor, rec, n, warm + bundle.window.encoder_length))
@@ -291,14 +402,19 @@ def main() -> None:
     for name, value in results["checks_ratio"].items():
         print(f"- {name}: {value:.3f}" if "/" in name else f"- {name}: {value:.4f} ms")
     print("\nML forward pass alone, against its FLOP floor at the measured sgemm peak\n")
-    print("| preset, backend | GFLOP | floor ms | p50 ms | p99 ms | p50 / floor | p99 / p50 |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    print("| preset, backend | GFLOP | floor ms | p50 ms | p99 ms | p50 / floor | p99 / p50 "
+          "| products alone p50 ms | products alone / floor |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, f in forward_rows:
         cells = (f["gflop"], f["floor_ms"], f["p50"], f["p99"], f["p50_over_floor"],
-                 f["p99_over_p50"])  # fmt: skip
+                 f["p99_over_p50"], f.get("products_p50", math.nan),
+                 f.get("products_over_floor", math.nan))  # fmt: skip
         print(f"| {name} | " + " | ".join(f"{c:.3f}" for c in cells) + " |")
     print("targets: p50 / floor <= 1.2, p99 / p50 <= 1.5; "
           "(no ML − VMMs − fusion) / (VMMs + fusion) < 1")
+    print("products alone: the forward pass's own matrix products and convolutions (same "
+          "shapes, same weights), replayed in order with nothing else, in the backend's "
+          "library: no forward pass of these shapes on this machine's BLAS can be faster")
     print("\nReplay throughput (compact preset, extrapolated to one hour)\n")
     print("| backend | data s | wall s | × real time | one hour takes (s) |")
     print("|---|---:|---:|---:|---:|")

@@ -39,6 +39,8 @@ def test_readme_walkthrough_runs_as_written(tmp_path):
         assert "Traceback" not in done.stderr, command
     # The outputs are what the README says they are.
     assert (tmp_path / "sim" / "manifest.json").is_file()
+    nominal = json.loads((tmp_path / "nominal" / "manifest.json").read_text())
+    assert nominal["simulator"]["config"]["variation"]["stiffness_session_range"] == 0.0
     back = pd.read_csv(tmp_path / "rec0.csv")
     original = pd.read_csv(tmp_path / "sim" / "sim_000_driver_1_calm_dry.csv")
     pd.testing.assert_series_equal(back["Yawrate_obd"], original["Yawrate_obd"], rtol=1e-9)

@@ -93,3 +93,29 @@ def test_simulate_unwritable_output_fails_fast_in_one_line(tmp_path):
     assert result.exit_code == 2
     assert "cannot create the output folder" in result.output
     assert "Traceback" not in result.output and "simulate 1" not in result.output
+
+
+def test_simulate_nominal_variation_drives_the_same_plan_on_the_nominal_car(tmp_path):
+    from uahl.data.io import load_dataset
+    from uahl.simulate.config import VariationParams
+
+    runs = {}
+    for variation in ("sessions", "nominal"):
+        out = tmp_path / variation
+        result = CliRunner().invoke(
+            main, ["simulate", "--preset", "small", "--hours", "0.004", "--seed", "3",
+                   "--variation", variation, "--out", str(out), "--workers", "1"])
+        assert result.exit_code == 0, result.output
+        manifest = json.loads((out / "manifest.json").read_text())
+        runs[variation] = (manifest["simulator"]["config"]["variation"], load_dataset(out))
+    nominal, sessions = runs["nominal"][0], runs["sessions"][0]
+    assert nominal == json.loads(json.dumps(VariationParams.nominal().to_dict()))
+    assert sessions == json.loads(json.dumps(VariationParams().to_dict()))
+    ids = {v: [sc.scenario_id for r in recs for sc in r.scenarios] for v, (_, recs) in runs.items()}
+    assert ids["nominal"] == ids["sessions"]  # the same maneuvers and drivers ...
+    beta = {v: np.concatenate([r.target for r in recs]) for v, (_, recs) in runs.items()}
+    assert beta["nominal"].shape == beta["sessions"].shape
+    assert not np.allclose(beta["nominal"], beta["sessions"])  # ... on another car and road
+    bad = CliRunner().invoke(main, ["simulate", "--layout", "revsted", "--variation", "nominal",
+                                    "--out", str(tmp_path / "r")])
+    assert bad.exit_code != 0 and "--variation" in bad.output

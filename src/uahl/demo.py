@@ -140,6 +140,7 @@ def run_demo(config: DemoConfig, echo: Callable[[str], None] = print) -> DemoRes
         # fusion-fit and fusion-check both get scenarios.
         split_fractions=(0.7, 0.1, 0.2) if config.benchmark == "default" else (0.5, 0.3, 0.2),
         progress=config.progress,
+        workers=config.workers,
     )
     echo(f"[2/3] fitting the sensor and {len(config.baselines)} baselines into {out / 'sensor'}")
     _, fit_report = fit_sensor(recordings, out / "sensor", fit_config, work_dir=out / "training",

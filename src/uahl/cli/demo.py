@@ -28,7 +28,8 @@ COMMANDS: list[click.Command] = []
 @click.option("--hours", type=float, default=None, help="Override the benchmark duration.")
 @click.option("--seed", type=int, default=0, show_default=True, help="One seed for everything.")
 @click.option(
-    "--workers", type=click.IntRange(1), default=2, show_default=True, help="Simulator processes."
+    "--workers", type=click.IntRange(1), default=2, show_default=True,
+    help="Processes for the simulator and the fusion fits.",
 )
 @click.option(
     "--epochs",

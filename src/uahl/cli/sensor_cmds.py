@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import click
@@ -74,6 +75,9 @@ COMMANDS: list[click.Command] = []
     "--finetune-ml", is_flag=True,
     help="With --init and --finetune-minutes: fine-tune the ML model on the same minutes.",
 )
+@click.option("--workers", type=click.IntRange(min=1), default=min(2, os.cpu_count() or 1),
+              show_default=True,
+              help="Processes for the fusion fits (the fitted fusions do not depend on it).")
 @click.option("--resume", is_flag=True, help="Continue interrupted trainings.")
 @click.option("--no-progress", is_flag=True)
 def fit(
@@ -91,6 +95,7 @@ def fit(
     init_dir: Path | None,
     finetune_minutes: float,
     finetune_ml: bool,
+    workers: int,
     resume: bool,
     no_progress: bool,
 ) -> None:
@@ -118,6 +123,7 @@ def fit(
         baselines=names,
         fusion_stride=fusion_stride,
         progress=not no_progress,
+        workers=workers,
     )
     car = choose_vehicle(vehicle, data)
     chosen = prepare_split(data, split_file, load_scenario_data=load_data)

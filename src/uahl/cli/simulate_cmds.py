@@ -42,8 +42,14 @@ from uahl.simulate.vehicles import VEHICLES
               "its lengths (--hours scales them), names, units and quirks; no manifest.")
 @click.option("--steering-offset", "steering_offset_deg", type=float, default=10.9,
               show_default=True, help="--layout revsted: the steering wheel's zero offset, deg.")
+@click.option("--variation", type=click.Choice(["sessions", "nominal"]), default="sessions",
+              show_default=True,
+              help="sessions: each test session draws its tyre stiffness, payload, rear "
+              "alignment and road slope (the real car's spread); nominal: every scenario "
+              "drives the nominal car on a flat road (a controlled experiment: one set of "
+              "correct parameters).")
 def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_truth, vehicle,
-             workers, layout, steering_offset_deg):
+             workers, layout, steering_offset_deg, variation):
     """Simulate the benchmark: the paper's maneuvers and a test-track day's low-speed driving,
     5 drivers, dry and wet; prints its Table 2 condition shares and its envelope
     (steering, β, a_y, yaw rate, speed) next to ReV-StED's, and every scenario the
@@ -55,8 +61,9 @@ def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_tru
         if vehicle not in VEHICLES:
             raise UahlError("--layout revsted simulates a preset car: --vehicle "
                             + "|".join(VEHICLES))  # fmt: skip
-        if raw_streams or preset != "default":
-            raise UahlError("--raw-streams and --preset do not apply to --layout revsted")
+        if raw_streams or preset != "default" or variation != "sessions":
+            raise UahlError("--raw-streams, --preset and --variation do not apply to "
+                            "--layout revsted")
         return _simulate_revsted(hours, seed, out_dir, file_format, include_truth, vehicle,
                                  workers, steering_offset_deg)  # fmt: skip
 
@@ -68,6 +75,12 @@ def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_tru
     if hours is not None:
         overrides["hours"] = hours
     config = _vehicle_config(preset, vehicle, overrides)
+    if variation == "nominal":
+        from dataclasses import replace
+
+        from uahl.simulate.config import VariationParams
+
+        config = replace(config, variation=VariationParams.nominal())
     # Fail before minutes of simulation, not after, when the folder cannot be written.
     try:
         Path(out_dir).mkdir(parents=True, exist_ok=True)

@@ -92,9 +92,13 @@ class FitConfig(Config):
     """Config overrides of the sensor's ML model (e.g. a tiny Informer* for tests)."""
     progress: bool = True
     device: str | None = None
+    workers: int = 1
+    """Processes for the fusion fits (each fit seeds itself and runs on one thread, so the
+    fitted fusions do not depend on the count)."""
 
     _constraints: ClassVar[Constraints] = {
         "preset": [Options(("compact", "paper"))],
+        "workers": [Interval(int, 1, None)],
         "seed": [Interval(int, 0, None)],
         "epochs": [None, Interval(int, 1, None)],
         "train_stride": [None, Interval(int, 1, None)],
@@ -344,6 +348,25 @@ def _fit_one(spec: FusionSpec, fit: FusionData, check: FusionData, config: FitCo
     return est, est.predict(Xc, return_var=True)
 
 
+def _fit_all(specs: list[FusionSpec], fit: FusionData, check: FusionData, config: FitConfig):
+    """:func:`_fit_one` of every spec, in order; with ``config.workers`` > 1 in that many
+    processes (the fits are independent and seeded, the slowest dispatched first)."""
+    if config.workers == 1 or len(specs) < 2:
+        return [_fit_one(spec, fit, check, config) for spec in specs]
+    from joblib import Parallel, delayed
+
+    # Cross-fitted and component-count searches take longest: start them first so that
+    # the short fits fill the gaps.
+    order = sorted(range(len(specs)), key=lambda i: not (specs[i].cross_fit
+                                                         or specs[i].selects_on_check))
+    jobs = Parallel(n_jobs=min(config.workers, len(specs)), backend="loky")(
+        delayed(_fit_one)(specs[i], fit, check, config) for i in order)
+    out: list = [None] * len(specs)
+    for i, result in zip(order, jobs, strict=True):
+        out[i] = result
+    return out
+
+
 def fit_fusions(
     fit: FusionData, check: FusionData, config: FitConfig, *, other_delta: str | None
 ) -> tuple[dict[str, FittedFusion], dict[str, Any]]:
@@ -352,10 +375,9 @@ def fit_fusions(
     fusion-check or cross-fitted over both halves; then the sensor's output chosen on
     fusion-check (``choices["sensor_output"]``). (name → fitted fusion, choices)."""
     fusions, choices, scores = {}, {}, {}
-    for spec in FUSION_SPECS:
-        if not _fitted_here(spec, config, other_delta):
-            continue
-        est, (beta, var) = _fit_one(spec, fit, check, config)
+    specs = [spec for spec in FUSION_SPECS if _fitted_here(spec, config, other_delta)]
+    for spec, (est, (beta, var)) in zip(specs, _fit_all(specs, fit, check, config),
+                                        strict=True):
         fusions[spec.name] = fitted(spec.name, est)
         scores[spec.name] = check_scores(beta, var, check.y)
         member = getattr(est, "members_", [est])[0]

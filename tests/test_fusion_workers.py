@@ -1,0 +1,34 @@
+"""The fusion fits in several processes give the very fusions that one process fits."""
+
+import numpy as np
+
+from uahl.fusion.columns import EF_COLUMNS
+from uahl.fusion.synthetic import synthetic_fusion_data
+from uahl.sensor.fit import FUSION_SPECS, FitConfig, FusionData, _fit_all, _fitted_here
+
+
+def fusion_data(n: int, seed: int) -> FusionData:
+    """The synthetic components (known noise, uahl.fusion.synthetic) as D_f."""
+    X, y, _ = synthetic_fusion_data(n, seed)
+    cols = {c: X[:, i] for i, c in enumerate(EF_COLUMNS)}
+    cols["lat_acc"] = np.random.default_rng(seed + 100).uniform(-6.0, 6.0, n)
+    cols["delta_vm2_paper"] = cols["delta_vm2"]
+    cols["delta_vm2_adaptive"] = 1.5 * cols["delta_vm2"]
+    return FusionData(cols, y)
+
+
+def test_fusion_fits_in_two_processes_equal_one_process_bit_for_bit():
+    fit, check = fusion_data(900, 0), fusion_data(700, 1)
+    results = {}
+    for workers in (1, 2):
+        config = FitConfig(seed=0, workers=workers, gf_components=(1, 2), ablations=False)
+        specs = [s for s in FUSION_SPECS if _fitted_here(s, config, "delta_vm2_adaptive")]
+        results[workers] = (specs, _fit_all(specs, fit, check, config))
+    (specs, one), (_, two) = results[1], results[2]
+    assert {"EF", "DF", "GDF", "GF", "PF"} <= {s.name for s in specs}
+    for spec, (est1, (b1, v1)), (est2, (b2, v2)) in zip(specs, one, two, strict=True):
+        np.testing.assert_array_equal(b1, b2, err_msg=spec.name)  # the check rows' estimates
+        np.testing.assert_array_equal(v1, v2, err_msg=spec.name)
+        X = check.X(spec.columns)
+        np.testing.assert_array_equal(est1.predict(X), est2.predict(X), err_msg=spec.name)
+        assert np.isfinite(b1).all() and (v1 > 0).all(), spec.name
