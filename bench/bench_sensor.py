@@ -191,8 +191,11 @@ def products_onnx(ops, folder: Path, ticks: int, warmup: int = 20) -> list[float
     module = _Products(ops).eval()
     xs = module.inputs()
     path = folder / "products.onnx"
-    with torch.no_grad():
-        torch.onnx.export(module, xs, str(path), dynamo=False, opset_version=17)
+    import warnings
+
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # the TorchScript exporter, as
+        torch.onnx.export(module, xs, str(path), dynamo=False, opset_version=17)  # the sensor's
     so = ort.SessionOptions()
     so.intra_op_num_threads = so.inter_op_num_threads = 1
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
