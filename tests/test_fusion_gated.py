@@ -219,3 +219,56 @@ def test_recalibration_scales_each_table2_condition_on_its_own():
     np.testing.assert_array_equal(back(var, groups), grouped(var, groups))
     few = Recalibration().fit(var[:300], err[:300], groups[:300])  # < 200 rows each: pooled
     assert few.group_scales == {}
+
+
+def test_output_rule_takes_the_simplest_fusion_within_one_standard_error():
+    from uahl.sensor.fit import choose_output
+
+    rng = np.random.default_rng(3)
+    groups = np.repeat(np.arange(12), 40)  # 12 check scenarios of 40 windows
+    scenario_noise = rng.normal(0.0, 0.02, 12)[groups]  # scenario-level luck of DF
+    base = rng.uniform(0.1, 0.2, groups.size)
+    rows = {"EF": base, "DF": base - 0.004 + scenario_noise, "only-vm2": base + 0.05}
+    fusions = {n: fitted(n, None) for n in rows}
+
+    def scores():
+        return {n: {"mae_deg": float(np.mean(r)), "maxe_deg": 1.0, "crps_deg": float(np.mean(r)),
+                    "coverage90": 0.9} for n, r in rows.items()}  # fmt: skip
+
+    if np.mean(rows["DF"]) >= np.mean(rows["EF"]):  # the draw must make DF the lowest
+        rows["DF"] = rows["DF"] - (np.mean(rows["DF"]) - np.mean(rows["EF"])) - 1e-4
+    plain = choose_output(fusions, scores())
+    assert plain["chosen"] == "DF"  # without rows and groups: the lowest CRPS alone
+    out = choose_output(fusions, scores(), rows, groups, seed=0)
+    se = out["crps_difference_se_deg"]
+    assert out["lowest_crps"] == "DF" and se["DF"] == 0.0
+    gap = np.mean(rows["EF"]) - np.mean(rows["DF"])
+    assert 0 < gap <= se["EF"]  # DF's lead is inside the noise ...
+    assert out["chosen"] == "EF" and not out["is_component"]  # ... so the simpler EF
+    # A lead far outside the noise keeps the lowest.
+    rows["DF"] = base - 0.05
+    assert choose_output(fusions, scores(), rows, groups, seed=0)["chosen"] == "DF"
+    # A component that scores lowest is the output, as before.
+    rows["only-vm2"] = base - 0.1
+    out = choose_output(fusions, scores(), rows, groups, seed=0)
+    assert out["chosen"] == "only-vm2" and out["is_component"]
+
+
+def test_crps_standard_errors_resample_whole_scenarios():
+    from uahl.sensor.fit import crps_standard_errors
+
+    rng = np.random.default_rng(5)
+    n_groups, size = 20, 30
+    groups = np.repeat(np.arange(n_groups), size)
+    per_scenario = rng.normal(0.0, 0.01, n_groups)
+    best = rng.uniform(0.1, 0.2, groups.size)
+    rows = {"best": best, "shifted": best + 0.003,
+            "noisy": best + per_scenario[groups] + rng.normal(0, 1e-4, groups.size)}
+    se = crps_standard_errors(rows, groups, "best", seed=1)
+    assert se["best"] == 0.0 and se["shifted"] < 1e-12  # a constant difference has none
+    # Equal scenario sizes: the bootstrap SE of the mean difference is the spread of the
+    # scenario means over √G (ddof 0), to resampling noise.
+    means = np.array([np.mean((rows["noisy"] - best)[groups == g]) for g in range(n_groups)])
+    assert se["noisy"] == pytest.approx(np.std(means) / np.sqrt(n_groups), rel=0.1)
+    # Rows resampled one by one would claim far less: the windows of a scenario move together.
+    assert se["noisy"] > 3 * np.std(rows["noisy"] - best) / np.sqrt(groups.size)

@@ -110,9 +110,13 @@ def gaussian_interval(mean: np.ndarray, variance: np.ndarray, level: float = 0.9
     return mean - half, mean + half
 
 
-def gaussian_crps(mean: np.ndarray, variance: np.ndarray, truth: np.ndarray) -> float:
-    """Mean CRPS of N(mean, variance) (closed form, Gneiting & Raftery 2007), SI units."""
+def gaussian_crps_rows(mean: np.ndarray, variance: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """CRPS of N(mean, variance) per row (closed form, Gneiting & Raftery 2007), SI units."""
     sd = np.sqrt(np.asarray(variance, float))
-    z = (np.asarray(truth) - mean) / sd
-    crps = sd * (z * (2 * stats.norm.cdf(z) - 1) + 2 * stats.norm.pdf(z) - 1 / math.sqrt(math.pi))
-    return float(np.mean(crps))
+    z = (np.asarray(truth, float) - np.asarray(mean, float)) / sd
+    return sd * (z * (2 * stats.norm.cdf(z) - 1) + 2 * stats.norm.pdf(z) - 1 / math.sqrt(math.pi))
+
+
+def gaussian_crps(mean: np.ndarray, variance: np.ndarray, truth: np.ndarray) -> float:
+    """Mean CRPS of N(mean, variance) (:func:`gaussian_crps_rows`), SI units."""
+    return float(np.mean(gaussian_crps_rows(mean, variance, truth)))

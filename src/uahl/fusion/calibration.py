@@ -84,14 +84,6 @@ class VarianceMap:
         return cls(a=float(d["a"]), b=float(d["b"]), p=float(d["p"]), u_ref=float(d["u_ref"]))
 
 
-def gaussian_crps(beta: np.ndarray, variance: np.ndarray, y: np.ndarray) -> float:
-    """Mean CRPS of Gaussian predictions (units of β; Gneiting & Raftery 2007)."""
-    sd = np.sqrt(np.asarray(variance, float))
-    z = (np.asarray(y, float) - np.asarray(beta, float)) / sd
-    return float(np.mean(sd * (z * (2 * stats.norm.cdf(z) - 1) + 2 * stats.norm.pdf(z)
-                               - 1 / math.sqrt(math.pi))))  # fmt: skip
-
-
 def conformal_quantile(scores: np.ndarray, level: float) -> float:
     """The ⌈(n+1)·level⌉-th smallest score (split-conformal), the largest if that exceeds n."""
     s = np.sort(np.asarray(scores, float))

@@ -42,14 +42,10 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 from uahl.config import Constraints, Interval, Options, Predicate, validate_fields
 from uahl.errors import DataError
-from uahl.fusion.calibration import (
-    Recalibration,
-    VarianceMixin,
-    gaussian_crps,
-    prediction_matrix,
-)
+from uahl.fusion.calibration import Recalibration, VarianceMixin, prediction_matrix
 from uahl.fusion.scaling import ScalingMixin
 from uahl.fusion.state import params_from_state, params_to_state
+from uahl.metrics import gaussian_crps
 
 _LOG_2PI = math.log(2.0 * math.pi)
 _CHUNK = 8192

@@ -98,6 +98,12 @@ FUSION_SPECS: tuple[FusionSpec, ...] = (
       for c, name in (("ml", "ML"), ("vm1", "VMM-1"), ("vm2", "VMM-2"))),
 )  # fmt: skip
 FUSIONS: dict[str, FusionSpec] = {spec.name: spec for spec in FUSION_SPECS}
+COMPLEXITY: dict[type, int] = {ComponentFusion: 0, ExpertFusion: 1, PrecisionFusion: 2,
+                               GaussianMixtureFusion: 3, DeepFusion: 4}
+"""How much a fusion fits, as a rank: one component's variance map < EF's rule (a trusted
+component and two thresholds) < PF's variance maps per component and condition < GF's
+Gaussian mixture < an MLP. The output rule prefers the lower rank among fusions whose
+check scores cannot be told apart (:func:`uahl.sensor.fit.choose_output`)."""
 MAIN_FUSIONS = tuple(spec.name for spec in FUSION_SPECS if spec.kind == "main")
 """The Table 1 fusions (EF, DF, GDF, GF, PF)."""
 FUSION_CLASSES = {cls.__name__: cls for cls in dict.fromkeys(

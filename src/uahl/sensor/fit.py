@@ -44,7 +44,8 @@ from uahl.fusion import (
     fitted,
     fusion_matrix,
 )
-from uahl.fusion.calibration import gaussian_crps
+from uahl.fusion.registry import COMPLEXITY
+from uahl.metrics import gaussian_crps, gaussian_crps_rows, table2_masks
 from uahl.ml.registry import MODEL_NAMES, MODELS, ml_display_name
 from uahl.sensor.bundle import (
     Baseline,
@@ -55,6 +56,7 @@ from uahl.sensor.bundle import (
     vmm_estimates,
 )
 from uahl.sensor.ml_trust import disagreement_by_condition, pooled
+from uahl.signals import DEG
 from uahl.timing import Stopwatch
 
 
@@ -227,6 +229,8 @@ class FusionData:
 
     columns: dict[str, np.ndarray]
     y: np.ndarray
+    groups: np.ndarray | None = None
+    """The scenario (recording index) of each row: what the output rule resamples."""
 
     def X(self, names: Sequence[str]) -> np.ndarray:
         return fusion_matrix(self.columns, names)
@@ -247,7 +251,7 @@ def fusion_data(
     keys = comp[0].keys()
     columns = {k: ws.at([c[k] for c in comp]) for k in keys}
     columns["lat_acc"] = ws.lat_acc
-    return FusionData(columns, ws.truth)
+    return FusionData(columns, ws.truth, ws.recording_index)
 
 
 BETA_BINS_DEG = (0.0, 1.0, 2.0, 4.0, 7.5, 12.0, float("inf"))
@@ -256,9 +260,6 @@ BETA_BINS_DEG = (0.0, 1.0, 2.0, 4.0, 7.5, 12.0, float("inf"))
 
 def coverage_rows(speed: np.ndarray, lat_acc: np.ndarray, truth: np.ndarray) -> dict:
     """Rows per Table 2 condition and per |β| bin (:data:`BETA_BINS_DEG`)."""
-    from uahl.metrics import table2_masks
-    from uahl.signals import DEG
-
     edges = np.asarray(BETA_BINS_DEG)
     counts, _ = np.histogram(np.abs(truth) / DEG, bins=edges)
     labels = [f"{a:g}-{b:g}" for a, b in zip(edges[:-1], edges[1:], strict=True)]
@@ -308,8 +309,6 @@ def _choices(name: str, est) -> dict[str, Any]:
 
 def check_scores(beta: np.ndarray, variance: np.ndarray, y: np.ndarray) -> dict[str, float]:
     """MAE, MaxE, CRPS (deg) and 90 % coverage of recalibrated predictions on check rows."""
-    from uahl.signals import DEG
-
     err = np.abs(beta - y)
     return {"mae_deg": float(np.mean(err) / DEG), "maxe_deg": float(np.max(err) / DEG),
             "crps_deg": gaussian_crps(beta, variance, y) / DEG,
@@ -318,19 +317,58 @@ def check_scores(beta: np.ndarray, variance: np.ndarray, y: np.ndarray) -> dict[
 
 Z90 = 1.6448536269514722  # the standard normal's 95 % quantile: a central 90 % interval
 OUTPUT_RULE = ("lowest CRPS on fusion_check (a cross-fitted fusion: its out-of-fold rows "
-               "there, from the member fitted on fusion_fit), over the main and variant "
-               "fusions and each component alone; never scored on test")  # fmt: skip
+               "there, from the member fitted on fusion_fit) over the main and variant "
+               "fusions and each component alone; a component if one scores lowest, else "
+               "the simplest fusion (component map < EF < PF < GF < MLP) whose CRPS exceeds "
+               "the lowest by at most one standard error of the difference (bootstrap over "
+               "fusion_check's scenarios); never scored on test")  # fmt: skip
+BOOTSTRAP = 1000
+"""Resamples of fusion_check's scenarios behind the output rule's standard errors."""
 
 
-def choose_output(fusions: dict[str, FittedFusion], scores: dict[str, dict]) -> dict[str, Any]:
-    """The sensor's output by :data:`OUTPUT_RULE`; says whether a component won."""
+def crps_standard_errors(crps_rows: dict[str, np.ndarray], groups: np.ndarray, best: str,
+                         seed: int) -> dict[str, float]:
+    """Per candidate: the bootstrap standard error of its mean check CRPS minus ``best``'s,
+    resampling whole scenarios (a scenario's windows are strongly correlated, so rows
+    would understate it). Hand-written: the paired, grouped resampling of a ratio of
+    sums is a few lines of numpy, and scipy.stats.bootstrap resamples rows."""
+    ids, inverse = np.unique(groups, return_inverse=True)
+    count = np.bincount(inverse).astype(float)
+    draws = np.random.default_rng(seed).integers(0, ids.size, (BOOTSTRAP, ids.size))
+    out = {}
+    for name, rows in crps_rows.items():
+        diff = np.bincount(inverse, rows - crps_rows[best])  # per scenario: sum of differences
+        out[name] = float(np.std(diff[draws].sum(1) / count[draws].sum(1)))
+    return out
+
+
+def choose_output(fusions: dict[str, FittedFusion], scores: dict[str, dict],
+                  crps_rows: dict[str, np.ndarray] | None = None,
+                  groups: np.ndarray | None = None, seed: int = 0) -> dict[str, Any]:
+    """The sensor's output by :data:`OUTPUT_RULE`; says whether a component won. Without
+    per-row CRPS and scenario groups the rule is the lowest check CRPS alone.
+
+    Why one standard error: twelve candidates are scored on a few check scenarios, and
+    the lowest score is partly luck; among the fusions that cannot be told apart from
+    the best at that noise, the one that fits least is the least likely to have won by
+    fitting the check set's accidents (the one-standard-error rule of model selection,
+    Breiman et al. 1984; Hastie, Tibshirani and Friedman, 2009, §7.10)."""
     candidates = [n for n, f in fusions.items() if f.kind in OUTPUT_KINDS and n in scores]
-    chosen = min(candidates, key=lambda n: (scores[n]["crps_deg"], scores[n]["mae_deg"]))
+    rank = {n: (scores[n]["crps_deg"], scores[n]["mae_deg"]) for n in candidates}
+    best = min(candidates, key=rank.get)
     parts = [n for n in candidates if fusions[n].kind == "component"]
     best_part = min(parts, key=lambda n: scores[n]["crps_deg"]) if parts else None
+    chosen, se = best, {}
+    if fusions[best].kind != "component" and crps_rows is not None and groups is not None:
+        fused = [n for n in candidates if fusions[n].kind != "component" and n in crps_rows]
+        se = crps_standard_errors({n: crps_rows[n] for n in fused}, groups, best, seed)
+        lowest = float(np.mean(crps_rows[best]))
+        close = [n for n in fused if float(np.mean(crps_rows[n])) - lowest <= se[n]]
+        chosen = min(close, key=lambda n: (COMPLEXITY[FUSIONS[n].estimator], *rank[n]))
     return {"chosen": chosen, "display": fusions[chosen].display, "rule": OUTPUT_RULE,
             "is_component": fusions[chosen].kind == "component",
-            "best_component": best_part,
+            "best_component": best_part, "lowest_crps": best,
+            "crps_difference_se_deg": {n: v / DEG for n, v in se.items()},
             "check_scores": {n: scores[n] for n in candidates}}  # fmt: skip
 
 
@@ -374,16 +412,18 @@ def fit_fusions(
     the variants, Table 3's ablations, each component alone), each recalibrated on
     fusion-check or cross-fitted over both halves; then the sensor's output chosen on
     fusion-check (``choices["sensor_output"]``). (name → fitted fusion, choices)."""
-    fusions, choices, scores = {}, {}, {}
+    fusions, choices, scores, crps_rows = {}, {}, {}, {}
     specs = [spec for spec in FUSION_SPECS if _fitted_here(spec, config, other_delta)]
     for spec, (est, (beta, var)) in zip(specs, _fit_all(specs, fit, check, config),
                                         strict=True):
         fusions[spec.name] = fitted(spec.name, est)
         scores[spec.name] = check_scores(beta, var, check.y)
+        crps_rows[spec.name] = gaussian_crps_rows(beta, var, check.y)
         member = getattr(est, "members_", [est])[0]
         choices.update(_choices(spec.name, member))
     if config.default_fusion == "auto":
-        choices["sensor_output"] = choose_output(fusions, scores)
+        choices["sensor_output"] = choose_output(fusions, scores, crps_rows, check.groups,
+                                                 config.seed)
     else:
         choices["sensor_output"] = {
             "chosen": config.default_fusion, "display": fusions[config.default_fusion].display,
