@@ -18,17 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from uahl.fusion import fitted, fusion_matrix
-from uahl.metrics import gaussian_crps_rows
-from uahl.sensor.fit import (
-    FUSION_SPECS,
-    FitConfig,
-    FusionData,
-    _fit_all,
-    _fitted_here,
-    check_scores,
-    choose_output,
-)
+from uahl.fusion import fusion_matrix
+from uahl.sensor.fit import FitConfig, FusionData, choose_output, fit_fusions
 from uahl.signals import DEG
 
 
@@ -42,25 +33,20 @@ def main() -> None:
         start = time.perf_counter()
         fit, check, test = (load_set(cache, n) for n in ("fusion_fit", "fusion_check", "test"))
         config = FitConfig(seed=0, workers=2, gf_components=(1, 2, 3, 4))
-        specs = [s for s in FUSION_SPECS if _fitted_here(s, config, "delta_vm2_adaptive")]
-        fusions, scores, rows, test_mae = {}, {}, {}, {}
-        for spec, (est, (beta, var)) in zip(specs, _fit_all(specs, fit, check, config),
-                                            strict=True):
-            fusions[spec.name] = fitted(spec.name, est)
-            scores[spec.name] = check_scores(beta, var, check.y)
-            rows[spec.name] = gaussian_crps_rows(beta, var, check.y)
-            pred = est.predict(fusion_matrix(test.columns, spec.columns))
-            test_mae[spec.name] = float(np.mean(np.abs(pred - test.y)) / DEG)
-        plain = choose_output(fusions, scores)["chosen"]
-        rule = choose_output(fusions, scores, rows, check.groups, config.seed)
+        fusions, choices = fit_fusions(fit, check, config, other_delta="delta_vm2_adaptive")
+        rule = choices["sensor_output"]
+        plain = choose_output(fusions, rule["check_scores"])["chosen"]  # lowest CRPS alone
+        test_mae = {n: float(np.mean(np.abs(
+            fusions[n].estimator.predict(fusion_matrix(test.columns, fusions[n].columns))
+            - test.y)) / DEG) for n in rule["check_scores"]}  # fmt: skip
+        scores = rule["check_scores"]
         lead = scores[rule["chosen"]]["crps_deg"] - scores[plain]["crps_deg"]
         se = rule["crps_difference_se_deg"].get(rule["chosen"], 0.0)
         print(f"{cache}: {len(np.unique(check.groups))} check scenarios; lowest check CRPS "
               f"{plain} (test MAE {test_mae[plain]:.3f}°), one-SE rule {rule['chosen']} "
               f"(test MAE {test_mae[rule['chosen']]:.3f}°; check CRPS {lead:+.4f}° from the "
               f"lowest, standard error {se:.4f}°); {time.perf_counter() - start:.0f} s")
-        cands = [n for n in rule["check_scores"]]
-        print("  test MAE: " + ", ".join(f"{n} {test_mae[n]:.3f}" for n in cands))
+        print("  test MAE: " + ", ".join(f"{n} {v:.3f}" for n, v in test_mae.items()))
 
 
 if __name__ == "__main__":
