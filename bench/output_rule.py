@@ -1,11 +1,14 @@
-"""The sensor's output rule on cached fusion data: lowest check CRPS vs one standard error.
+"""The sensor's output rule on cached fusion data: each candidate's check CRPS, its
+stressed CRPS and the choice, next to test and (when cached) the real recording.
 
 For each cache (``bench/fusion_cache.py`` of a fitted sensor), every fusion the sensor
 fits is fitted again exactly as ``uahl fit`` does (``FitConfig`` of the demo: GF at
-K = 1–4; two processes), and the output is chosen on fusion_check twice: by the lowest
-CRPS alone and by :func:`uahl.sensor.fit.choose_output` (the one-standard-error rule over
-fusion_check's scenarios). Prints each choice, its check lead and standard error, and
-the test MAE of every candidate (test is never used to choose)::
+K = 1–4; two processes), and the output is chosen on fusion_check by
+:func:`uahl.sensor.fit.choose_output`: bounded fusions and components only, one standard
+error over fusion_check's scenarios, then the lowest worst CRPS with one component's
+error doubled. Prints per candidate its check CRPS, its standard error against the
+lowest, its stressed CRPS per component, and MAE / MaxE / 90 % coverage on test and on
+the real recording (neither is used to choose)::
 
     python bench/output_rule.py CACHE [CACHE ...]
 """
@@ -19,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from uahl.fusion import fusion_matrix
-from uahl.sensor.fit import FitConfig, FusionData, choose_output, fit_fusions
+from uahl.sensor.fit import Z90, FitConfig, FusionData, fit_fusions
 from uahl.signals import DEG
 
 
@@ -28,25 +31,38 @@ def load_set(cache: Path, name: str) -> FusionData:
     return FusionData(d, d["truth"], d["scenario"])
 
 
+def scores(fusion, data: FusionData) -> str:
+    beta, var = fusion.estimator.predict(fusion_matrix(data.columns, fusion.columns),
+                                         return_var=True)  # fmt: skip
+    err = np.abs(beta - data.y)
+    return (f"{np.mean(err) / DEG:.3f} / {np.max(err) / DEG:.2f} / "
+            f"{np.mean(err <= Z90 * np.sqrt(var)):.3f}")
+
+
 def main() -> None:
     for cache in map(Path, sys.argv[1:]):
         start = time.perf_counter()
         fit, check, test = (load_set(cache, n) for n in ("fusion_fit", "fusion_check", "test"))
+        real = load_set(cache, "real") if (cache / "real.npz").exists() else None
         config = FitConfig(seed=0, workers=2, gf_components=(1, 2, 3, 4))
         fusions, choices = fit_fusions(fit, check, config, other_delta="delta_vm2_adaptive")
         rule = choices["sensor_output"]
-        plain = choose_output(fusions, rule["check_scores"])["chosen"]  # lowest CRPS alone
-        test_mae = {n: float(np.mean(np.abs(
-            fusions[n].estimator.predict(fusion_matrix(test.columns, fusions[n].columns))
-            - test.y)) / DEG) for n in rule["check_scores"]}  # fmt: skip
-        scores = rule["check_scores"]
-        lead = scores[rule["chosen"]]["crps_deg"] - scores[plain]["crps_deg"]
-        se = rule["crps_difference_se_deg"].get(rule["chosen"], 0.0)
-        print(f"{cache}: {len(np.unique(check.groups))} check scenarios; lowest check CRPS "
-              f"{plain} (test MAE {test_mae[plain]:.3f}°), one-SE rule {rule['chosen']} "
-              f"(test MAE {test_mae[rule['chosen']]:.3f}°; check CRPS {lead:+.4f}° from the "
-              f"lowest, standard error {se:.4f}°); {time.perf_counter() - start:.0f} s")
-        print("  test MAE: " + ", ".join(f"{n} {v:.3f}" for n, v in test_mae.items()))
+        se = rule["crps_difference_se_deg"]
+        print(f"{cache}: {len(np.unique(check.groups))} check scenarios; lowest bounded check "
+              f"CRPS {rule['lowest_crps']}; output {rule['chosen']}; "
+              f"{time.perf_counter() - start:.0f} s")
+        print(f"  {'candidate':12s} {'CRPS':>7s} {'SE':>7s} {'×2 ml':>7s} {'×2 vm1':>7s} "
+              f"{'×2 vm2':>7s} | test MAE / MaxE / cov | real MAE / MaxE / cov")
+        for name, s in rule["check_scores"].items():
+            st = s.get("stressed_crps_deg", {})
+            cells = " ".join(f"{st[c]:7.4f}" if c in st else f"{'–':>7s}"
+                             for c in ("ml", "vm1", "vm2"))  # fmt: skip
+            mark = "*" if name == rule["chosen"] else (" " if s["eligible"] else "-")
+            se_cell = f"{se[name]:7.4f}" if name in se else f"{'–':>7s}"
+            print(f"{mark} {name:12s} {s['crps_deg']:7.4f} {se_cell} {cells} | "
+                  f"{scores(fusions[name], test)} | "
+                  f"{scores(fusions[name], real) if real is not None else '–'}")
+        print("  (* the output; - not eligible: unbounded)")
 
 
 if __name__ == "__main__":

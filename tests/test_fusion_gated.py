@@ -221,37 +221,40 @@ def test_recalibration_scales_each_table2_condition_on_its_own():
     assert few.group_scales == {}
 
 
-def test_output_rule_takes_the_simplest_fusion_within_one_standard_error():
+def test_output_rule_takes_the_bounded_candidate_of_least_worst_case_crps():
     from uahl.sensor.fit import choose_output
 
     rng = np.random.default_rng(3)
     groups = np.repeat(np.arange(12), 40)  # 12 check scenarios of 40 windows
-    scenario_noise = rng.normal(0.0, 0.02, 12)[groups]  # scenario-level luck of DF
     base = rng.uniform(0.1, 0.2, groups.size)
-    rows = {"EF": base, "DF": base - 0.004 + scenario_noise, "only-vm2": base + 0.05}
+    rows = {"EF": base, "PF": base + 0.004 + rng.normal(0.0, 0.02, 12)[groups],
+            "DF": base - 0.05, "only-vm2": base + 0.05}
+    worst = {"EF": 0.5, "PF": 0.3, "DF": 0.1, "only-vm2": 0.4}
     fusions = {n: fitted(n, None) for n in rows}
 
-    def scores():
+    def scores(stress=True):
         return {n: {"mae_deg": float(np.mean(r)), "maxe_deg": 1.0, "crps_deg": float(np.mean(r)),
-                    "coverage90": 0.9} for n, r in rows.items()}  # fmt: skip
+                    "coverage90": 0.9, **({"worst_crps_deg": worst[n]} if stress else {})}
+                for n, r in rows.items()}  # fmt: skip
 
-    if np.mean(rows["DF"]) >= np.mean(rows["EF"]):  # the draw must make DF the lowest
-        rows["DF"] = rows["DF"] - (np.mean(rows["DF"]) - np.mean(rows["EF"])) - 1e-4
-    plain = choose_output(fusions, scores())
-    assert plain["chosen"] == "DF"  # without rows and groups: the lowest CRPS alone
     out = choose_output(fusions, scores(), rows, groups, seed=0)
+    # DF (unbounded) scores lowest as it is and under stress, and is never the output.
+    assert out["check_scores"]["DF"]["eligible"] is False
+    assert "DF" not in out["crps_difference_se_deg"]
+    assert out["lowest_crps"] == "EF"  # the lowest as-is CRPS of the bounded ...
+    assert out["chosen"] == "PF" and not out["is_component"]  # ... not the least worst case
     se = out["crps_difference_se_deg"]
-    assert out["lowest_crps"] == "DF" and se["DF"] == 0.0
-    gap = np.mean(rows["EF"]) - np.mean(rows["DF"])
-    assert 0 < gap <= se["EF"]  # DF's lead is inside the noise ...
-    assert out["chosen"] == "EF" and not out["is_component"]  # ... so the simpler EF
-    # A lead far outside the noise keeps the lowest.
-    rows["DF"] = base - 0.05
-    assert choose_output(fusions, scores(), rows, groups, seed=0)["chosen"] == "DF"
-    # A component that scores lowest is the output, as before.
-    rows["only-vm2"] = base - 0.1
+    assert se["EF"] == 0.0 and se["PF"] > 0.0  # the standard errors, reported beside it
+    # Without stress scores the rule is the lowest CRPS of the bounded candidates.
+    assert choose_output(fusions, scores(stress=False))["chosen"] == "EF"
+    # A component whose worst case is lowest is the output and says so.
+    worst["only-vm2"] = 0.2
     out = choose_output(fusions, scores(), rows, groups, seed=0)
     assert out["chosen"] == "only-vm2" and out["is_component"]
+    assert out["best_component"] == "only-vm2"
+    # Nothing bounded to choose from: refused, not guessed.
+    with pytest.raises(ConfigError, match="no bounded fusion"):
+        choose_output({"DF": fusions["DF"]}, scores())
 
 
 def test_crps_standard_errors_resample_whole_scenarios():

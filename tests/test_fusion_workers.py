@@ -26,9 +26,11 @@ def test_fusion_fits_in_two_processes_equal_one_process_bit_for_bit():
         results[workers] = (specs, _fit_all(specs, fit, check, config))
     (specs, one), (_, two) = results[1], results[2]
     assert {"EF", "DF", "GDF", "GF", "PF"} <= {s.name for s in specs}
-    for spec, (est1, (b1, v1)), (est2, (b2, v2)) in zip(specs, one, two, strict=True):
+    for spec, (est1, (b1, v1), s1), (est2, (b2, v2), s2) in zip(specs, one, two, strict=True):
         np.testing.assert_array_equal(b1, b2, err_msg=spec.name)  # the check rows' estimates
         np.testing.assert_array_equal(v1, v2, err_msg=spec.name)
+        assert s1 == s2, spec.name  # the output rule's stress scores
+        assert bool(s1) == spec.bounded, spec.name
         X = check.X(spec.columns)
         np.testing.assert_array_equal(est1.predict(X), est2.predict(X), err_msg=spec.name)
         assert np.isfinite(b1).all() and (v1 > 0).all(), spec.name

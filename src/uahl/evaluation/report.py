@@ -148,13 +148,19 @@ def _output_section(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:
     if not chosen or not ev.output:
         return []
     rows = [[n, _num(v["mae_deg"]), _num(v["maxe_deg"]), _num(v["crps_deg"]),
-             _num(v["coverage90"])] for n, v in chosen["check_scores"].items()]  # fmt: skip
+             _num(v.get("worst_crps_deg", math.nan)), _num(v["coverage90"]),
+             "yes" if v.get("eligible", True) else "no (unbounded)"]
+            for n, v in chosen["check_scores"].items()]  # fmt: skip
     what = ("a single component (no fusion beat it on fusion-check)"
             if chosen.get("is_component") else "a fusion")  # fmt: skip
+    factor = chosen.get("stress_factor")
     return ["", "## The sensor's output", "",
             f"**{ev.output}** ({chosen['chosen']}, {what}); rule: {chosen['rule']}. "
-            "Scores on fusion-check:", "",
-            _table(["candidate", "MAE", "MaxE", "CRPS", "coverage 90 %"], rows)]  # fmt: skip
+            "Scores on fusion-check"
+            + (f" (stressed: the worst CRPS with one component's error × {factor:g})"
+               if factor else "") + ":", "",
+            _table(["candidate", "MAE", "MaxE", "CRPS", "stressed CRPS", "coverage 90 %",
+                    "eligible"], rows)]  # fmt: skip
 
 
 def _rows_table(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:

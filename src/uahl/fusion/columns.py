@@ -15,6 +15,9 @@ from uahl.errors import DataError
 
 H_COLUMNS = ("beta_ml", "delta_ml", "beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2")
 EF_COLUMNS = H_COLUMNS + ("speed",)
+ESTIMATE_COLUMNS = ("beta_ml", "beta_vm1", "beta_vm2")
+"""The component estimates (rad): what the gated DF combines and what passes unclipped.
+Not every ``beta_`` column is one: ``beta_gap`` is context."""
 CONTEXT_COLUMNS = ("speed", "abs_lat_acc", "beta_gap")
 """Context for the fusion variants: v_s (m/s), |a_y| (m/s²), |β_ml − β_vm2| (rad)."""
 GATED_COLUMNS = H_COLUMNS + CONTEXT_COLUMNS

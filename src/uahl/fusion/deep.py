@@ -44,9 +44,10 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 from torch import nn
 
 from uahl.config import Constraints, Interval, Options, Predicate, positive, validate_fields
-from uahl.errors import ConfigError
+from uahl.errors import ConfigError, DataError
 from uahl.fusion.calibration import VarianceMixin
-from uahl.fusion.scaling import ScalingMixin
+from uahl.fusion.columns import ESTIMATE_COLUMNS
+from uahl.fusion.scaling import ScalingMixin, is_estimate
 from uahl.fusion.state import params_from_state, params_to_state
 from uahl.ml.student_t import predictive_variance, student_t_nll, student_t_params
 
@@ -270,9 +271,10 @@ class DeepFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEstimator):
         """Positions of the β columns the gated DF combines."""
         if self.columns is None:
             raise ConfigError("DeepFusion(gate=True) needs the column names (columns=...)")
-        idx = [j for j, c in enumerate(self.columns) if str(c).startswith("beta_")]
+        idx = [j for j, c in enumerate(self.columns) if is_estimate(str(c))]
         if len(idx) < 2:
-            raise ConfigError(f"DeepFusion(gate=True) needs two or more beta_ columns, got "
+            raise ConfigError(f"DeepFusion(gate=True) needs two or more component estimates "
+                              f"{ESTIMATE_COLUMNS}, got "
                               f"{list(self.columns)}")  # fmt: skip
         return idx
 
@@ -410,7 +412,13 @@ def _load_net(arrays, prefix, n_in, hidden, n_out) -> nn.Sequential:
         for k, v in arrays.items()
         if k.startswith(prefix + ".")
     }
-    net.load_state_dict(state)
+    try:
+        net.load_state_dict(state)
+    except RuntimeError as exc:  # a saved net of another shape
+        raise DataError(f"DeepFusion: the saved {prefix.rstrip('_')} does not have the "
+                        f"{n_in} inputs and {n_out} outputs this version builds (a sensor "
+                        "fitted by an earlier version, whose gated DF also combined "
+                        "beta_gap: fit it again)") from exc
     net.eval()
     return net
 

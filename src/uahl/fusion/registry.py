@@ -51,6 +51,11 @@ class FusionSpec:
     DF fed the other δ)."""
     cross_fit: bool = False
     """Cross-fitted over fusion_fit and fusion_check (:mod:`uahl.fusion.crossfit`)."""
+    bounded: bool = False
+    """The estimate stays between its components' (a convex combination: EF's blend, PF's
+    precision weights, the gated DF's softmax, one component), however far its inputs
+    lie outside the fit data. Only such fusions can be the sensor's output
+    (:func:`uahl.sensor.fit.choose_output`)."""
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -74,10 +79,11 @@ EF_CONDITIONED = (*EF_COLUMNS, "abs_lat_acc")
 
 FUSION_SPECS: tuple[FusionSpec, ...] = (
     FusionSpec("EF", "UAHL-EF", ExpertFusion, EF_CONDITIONED, params={"choose_on_check": True},
-               selects_on_check=True),
-    FusionSpec("EF-paper", "UAHL-EF (paper rule)", ExpertFusion, EF_CONDITIONED, "variant"),
+               selects_on_check=True, bounded=True),
+    FusionSpec("EF-paper", "UAHL-EF (paper rule)", ExpertFusion, EF_CONDITIONED, "variant",
+               bounded=True),
     _df("DF", "UAHL-DF", H_COLUMNS, "main", params=UNCLIPPED, cross_fit=True),
-    _df("GDF", "UAHL-GDF", GATED_COLUMNS, "main", params=GATE, cross_fit=True),
+    _df("GDF", "UAHL-GDF", GATED_COLUMNS, "main", params=GATE, cross_fit=True, bounded=True),
     _df("DF-paper", "UAHL-DF (paper, inputs clipped)", H_COLUMNS, "variant"),
     _df("DF-nll", "UAHL-DF (Gaussian NLL)", H_COLUMNS, "variant",
         params={"loss": "gaussian_nll", **UNCLIPPED}),
@@ -91,19 +97,13 @@ FUSION_SPECS: tuple[FusionSpec, ...] = (
         params=UNCLIPPED),
     FusionSpec("GF", "UAHL-GF", GaussianMixtureFusion, H_COLUMNS, params=GF_PARAMS,
                fit_params={"candidates": "gf_components"}, selects_on_check=True),
-    FusionSpec("PF", "UAHL-PF", PrecisionFusion, PF_COLUMNS),
+    FusionSpec("PF", "UAHL-PF", PrecisionFusion, PF_COLUMNS, bounded=True),
     *(FusionSpec(f"only-{c}", f"{name} alone", ComponentFusion,
                  (f"beta_{c}", f"delta_{c}", *CONDITION_COLUMNS), "component",
-                 params={"component": c})
+                 params={"component": c}, bounded=True)
       for c, name in (("ml", "ML"), ("vm1", "VMM-1"), ("vm2", "VMM-2"))),
 )  # fmt: skip
 FUSIONS: dict[str, FusionSpec] = {spec.name: spec for spec in FUSION_SPECS}
-COMPLEXITY: dict[type, int] = {ComponentFusion: 0, ExpertFusion: 1, PrecisionFusion: 2,
-                               GaussianMixtureFusion: 3, DeepFusion: 4}
-"""How much a fusion fits, as a rank: one component's variance map < EF's rule (a trusted
-component and two thresholds) < PF's variance maps per component and condition < GF's
-Gaussian mixture < an MLP. The output rule prefers the lower rank among fusions whose
-check scores cannot be told apart (:func:`uahl.sensor.fit.choose_output`)."""
 MAIN_FUSIONS = tuple(spec.name for spec in FUSION_SPECS if spec.kind == "main")
 """The Table 1 fusions (EF, DF, GDF, GF, PF)."""
 FUSION_CLASSES = {cls.__name__: cls for cls in dict.fromkeys(

@@ -27,13 +27,13 @@ from collections.abc import Sequence
 import numpy as np
 
 from uahl.errors import ConfigError
+from uahl.fusion.columns import ESTIMATE_COLUMNS
 
 _X = ("x_mean_", "x_scale_", "x_min_", "x_max_")
 _LOG = ("x_log_floor_",)
 LOG_FLOOR_SHARE = 0.01
 """u₀ as a share of the fit data's median positive uncertainty."""
 UNCERTAINTY_PREFIXES = ("delta_", "variance_")
-ESTIMATE_PREFIX = "beta_"
 
 
 def is_uncertainty(column: str) -> bool:
@@ -41,7 +41,9 @@ def is_uncertainty(column: str) -> bool:
 
 
 def is_estimate(column: str) -> bool:
-    return column.startswith(ESTIMATE_PREFIX)
+    """A component estimate (:data:`uahl.fusion.columns.ESTIMATE_COLUMNS`), not context
+    such as ``beta_gap``."""
+    return column in ESTIMATE_COLUMNS
 
 
 class ScalingMixin:

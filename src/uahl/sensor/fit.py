@@ -44,7 +44,6 @@ from uahl.fusion import (
     fitted,
     fusion_matrix,
 )
-from uahl.fusion.registry import COMPLEXITY
 from uahl.metrics import gaussian_crps, gaussian_crps_rows, table2_masks
 from uahl.ml.registry import MODEL_NAMES, MODELS, ml_display_name
 from uahl.sensor.bundle import (
@@ -316,14 +315,51 @@ def check_scores(beta: np.ndarray, variance: np.ndarray, y: np.ndarray) -> dict[
 
 
 Z90 = 1.6448536269514722  # the standard normal's 95 % quantile: a central 90 % interval
-OUTPUT_RULE = ("lowest CRPS on fusion_check (a cross-fitted fusion: its out-of-fold rows "
-               "there, from the member fitted on fusion_fit) over the main and variant "
-               "fusions and each component alone; a component if one scores lowest, else "
-               "the simplest fusion (component map < EF < PF < GF < MLP) whose CRPS exceeds "
-               "the lowest by at most one standard error of the difference (bootstrap over "
-               "fusion_check's scenarios); never scored on test")  # fmt: skip
+OUTPUT_RULE = ("the lowest worst-case CRPS on fusion_check (a cross-fitted fusion: its "
+               "out-of-fold rows there, from the member fitted on fusion_fit) over the "
+               "bounded main and variant fusions (EF, PF, the gated DF: an estimate "
+               "between its components') and each component alone, the worst case taken "
+               "over the check data as they are and with each component's error doubled "
+               "in turn, its uncertainty unchanged; never scored on test")  # fmt: skip
+STRESS_FACTOR = 2.0
+"""How much a component's error grows in the output rule's stress test: the ML model's
+error on the real ReV-StED sample is about twice its error on the simulated benchmark,
+while δ_ml stays as small (docs/fusion.md, "The sensor's output")."""
+STRESS_COMPONENTS = ("ml", "vm1", "vm2")
+
+
+def stressed(data: FusionData, component: str, factor: float = STRESS_FACTOR) -> FusionData:
+    """``data`` with ``component``'s error × ``factor`` and everything else as it is:
+    β_c ← y + factor·(β_c − y) (the component failing silently: its δ unchanged)."""
+    columns = dict(data.columns)
+    key = f"beta_{component}"
+    columns[key] = data.y + factor * (np.asarray(data.columns[key], float) - data.y)
+    return FusionData(columns, data.y, data.groups)
+
+
+def check_prediction(est, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(β, recalibrated variance) of a fitted fusion on check rows as the output rule scores
+    them: a cross-fitted fusion by its member fitted on fusion_fit alone (out of fold),
+    any other by its own prediction."""
+    members = getattr(est, "members_", None)
+    if members:
+        beta, var = members[0]._predict_mean_var(X)
+        return beta, est.variance_map_(var, est.groups(X))
+    return est.predict(X, return_var=True)
+
+
+def stress_scores(est, spec: FusionSpec, check: FusionData) -> dict[str, float]:
+    """Check CRPS (deg) with each component's error × :data:`STRESS_FACTOR` in turn."""
+    out = {}
+    for component in STRESS_COMPONENTS:
+        rows = stressed(check, component)
+        beta, var = check_prediction(est, rows.X(spec.columns))
+        out[component] = gaussian_crps(beta, var, check.y) / DEG
+    return out
+
+
 BOOTSTRAP = 1000
-"""Resamples of fusion_check's scenarios behind the output rule's standard errors."""
+"""Resamples of fusion_check's scenarios behind the standard errors beside the output."""
 
 
 def crps_standard_errors(crps_rows: dict[str, np.ndarray], groups: np.ndarray, best: str,
@@ -342,48 +378,72 @@ def crps_standard_errors(crps_rows: dict[str, np.ndarray], groups: np.ndarray, b
     return out
 
 
+def eligible(name: str) -> bool:
+    """Whether a fusion may be the sensor's output: a bounded one (``FusionSpec.bounded``)."""
+    spec = FUSIONS.get(name)
+    return spec is not None and spec.bounded
+
+
 def choose_output(fusions: dict[str, FittedFusion], scores: dict[str, dict],
                   crps_rows: dict[str, np.ndarray] | None = None,
                   groups: np.ndarray | None = None, seed: int = 0) -> dict[str, Any]:
     """The sensor's output by :data:`OUTPUT_RULE`; says whether a component won. Without
-    per-row CRPS and scenario groups the rule is the lowest check CRPS alone.
+    stress scores (``worst_crps_deg``) the rule is the lowest check CRPS. With per-row
+    CRPS and scenario groups, the standard error of each fusion's CRPS difference to the
+    lowest (bootstrap over fusion_check's scenarios) is reported beside the choice.
 
-    Why one standard error: twelve candidates are scored on a few check scenarios, and
-    the lowest score is partly luck; among the fusions that cannot be told apart from
-    the best at that noise, the one that fits least is the least likely to have won by
-    fitting the check set's accidents (the one-standard-error rule of model selection,
-    Breiman et al. 1984; Hastie, Tibshirani and Friedman, 2009, §7.10)."""
-    candidates = [n for n, f in fusions.items() if f.kind in OUTPUT_KINDS and n in scores]
-    rank = {n: (scores[n]["crps_deg"], scores[n]["mae_deg"]) for n in candidates}
-    best = min(candidates, key=rank.get)
+    Why bounded fusions only: a learned map (the MLP of DF, GF's mixture) puts its
+    estimate anywhere where its inputs are new, and on the real ReV-StED sample they are
+    (docs/fusion.md): an estimate between its components' cannot be further off than the
+    worst of them. Why the worst case: the check data come from the same simulator as
+    the training data, so a fusion that scores best there by trusting one component most
+    fails with it where that component fails silently, as the ML model does out of
+    distribution (its error doubles on the real sample while δ_ml stays). Scoring each
+    candidate also with each component's error doubled and its δ unchanged, and keeping
+    the candidate whose worst score is lowest, is the minimax choice over those four
+    cases; the as-is score is one of them, so the choice never ignores the check data."""
+    offered = [n for n, f in fusions.items() if f.kind in OUTPUT_KINDS and n in scores]
+    candidates = [n for n in offered if eligible(n)]
+    if not candidates:
+        raise ConfigError("no bounded fusion or component to choose the sensor's output from")
+
+    def worst(n: str) -> tuple[float, float, float]:
+        s = scores[n]
+        return (s.get("worst_crps_deg", s["crps_deg"]), s["crps_deg"], s["mae_deg"])
+
+    chosen = min(candidates, key=worst)
+    lowest = min(candidates, key=lambda n: (scores[n]["crps_deg"], scores[n]["mae_deg"]))
     parts = [n for n in candidates if fusions[n].kind == "component"]
-    best_part = min(parts, key=lambda n: scores[n]["crps_deg"]) if parts else None
-    chosen, se = best, {}
-    if fusions[best].kind != "component" and crps_rows is not None and groups is not None:
-        fused = [n for n in candidates if fusions[n].kind != "component" and n in crps_rows]
-        se = crps_standard_errors({n: crps_rows[n] for n in fused}, groups, best, seed)
-        lowest = float(np.mean(crps_rows[best]))
-        close = [n for n in fused if float(np.mean(crps_rows[n])) - lowest <= se[n]]
-        chosen = min(close, key=lambda n: (COMPLEXITY[FUSIONS[n].estimator], *rank[n]))
+    best_part = min(parts, key=worst) if parts else None
+    se = {}
+    if crps_rows is not None and groups is not None and lowest in crps_rows:
+        se = crps_standard_errors({n: crps_rows[n] for n in candidates if n in crps_rows},
+                                  groups, lowest, seed)  # fmt: skip
     return {"chosen": chosen, "display": fusions[chosen].display, "rule": OUTPUT_RULE,
             "is_component": fusions[chosen].kind == "component",
-            "best_component": best_part, "lowest_crps": best,
+            "best_component": best_part, "lowest_crps": lowest,
             "crps_difference_se_deg": {n: v / DEG for n, v in se.items()},
-            "check_scores": {n: scores[n] for n in candidates}}  # fmt: skip
+            "stress_factor": STRESS_FACTOR,
+            "check_scores": {n: {**scores[n], "eligible": eligible(n)}
+                             for n in offered}}  # fmt: skip
 
 
 def _fit_one(spec: FusionSpec, fit: FusionData, check: FusionData, config: FitConfig):
-    """(fitted estimator, its recalibrated (β, variance) on the check rows)."""
+    """(fitted estimator, its recalibrated (β, variance) on the check rows, its stress
+    scores there: :func:`stress_scores`, for the fusions the output can be)."""
     Xf, Xc = fit.X(spec.columns), check.X(spec.columns)
     if spec.cross_fit:
-        return cross_fit(lambda: _estimator(spec, config), Xf, fit.y, Xc, check.y)
-    est = _estimator(spec, config)
-    if spec.selects_on_check:
-        est.fit(Xf, fit.y, X_check=Xc, y_check=check.y)
+        est, on_check = cross_fit(lambda: _estimator(spec, config), Xf, fit.y, Xc, check.y)
     else:
-        est.fit(Xf, fit.y)
-    est.recalibrate(Xc, check.y)
-    return est, est.predict(Xc, return_var=True)
+        est = _estimator(spec, config)
+        if spec.selects_on_check:
+            est.fit(Xf, fit.y, X_check=Xc, y_check=check.y)
+        else:
+            est.fit(Xf, fit.y)
+        est.recalibrate(Xc, check.y)
+        on_check = est.predict(Xc, return_var=True)
+    stress = stress_scores(est, spec, check) if spec.bounded else {}
+    return est, on_check, stress
 
 
 def _fit_all(specs: list[FusionSpec], fit: FusionData, check: FusionData, config: FitConfig):
@@ -414,10 +474,14 @@ def fit_fusions(
     fusion-check (``choices["sensor_output"]``). (name → fitted fusion, choices)."""
     fusions, choices, scores, crps_rows = {}, {}, {}, {}
     specs = [spec for spec in FUSION_SPECS if _fitted_here(spec, config, other_delta)]
-    for spec, (est, (beta, var)) in zip(specs, _fit_all(specs, fit, check, config),
-                                        strict=True):
+    for spec, (est, (beta, var), stress) in zip(specs, _fit_all(specs, fit, check, config),
+                                                strict=True):
         fusions[spec.name] = fitted(spec.name, est)
         scores[spec.name] = check_scores(beta, var, check.y)
+        if stress:
+            scores[spec.name]["stressed_crps_deg"] = stress
+            scores[spec.name]["worst_crps_deg"] = max(scores[spec.name]["crps_deg"],
+                                                      *stress.values())
         crps_rows[spec.name] = gaussian_crps_rows(beta, var, check.y)
         member = getattr(est, "members_", [est])[0]
         choices.update(_choices(spec.name, member))
@@ -557,8 +621,10 @@ def output_summary(out: dict[str, Any]) -> str:
     what = ("a single component: no fusion beat it on fusion_check" if out.get("is_component")
             else "chosen on fusion_check")  # fmt: skip
     return (f"sensor output: {out['display']} ({out['chosen']}; {what}); check MAE "
-            f"{s['mae_deg']:.3f}°, MaxE {s['maxe_deg']:.2f}°, CRPS {s['crps_deg']:.3f}°, "
-            f"90 % coverage {s['coverage90']:.3f}")
+            f"{s['mae_deg']:.3f}°, MaxE {s['maxe_deg']:.2f}°, CRPS {s['crps_deg']:.3f}°"
+            + (f" (worst with one component's error × {out['stress_factor']:g}: "
+               f"{s['worst_crps_deg']:.3f}°)" if "worst_crps_deg" in s else "")
+            + f", 90 % coverage {s['coverage90']:.3f}")
 
 
 def _manifest(bundle: SensorBundle, recordings, config: FitConfig, report: FitReport) -> dict:

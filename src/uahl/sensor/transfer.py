@@ -149,7 +149,8 @@ def ml_free_output(bundle: SensorBundle, echo: Callable[[str], None]) -> dict:
         "check_scores", {})
     ml_columns = {"beta_ml", "delta_ml", "variance_ml", "beta_gap"}
     free = [n for n, f in bundle.fusions.items()
-            if n in scores and not ml_columns & set(f.columns)]  # fmt: skip
+            if n in scores and scores[n].get("eligible", True)
+            and not ml_columns & set(f.columns)]  # fmt: skip
     if not free:
         echo("  no ML-free fusion with a check score in the source sensor: the output stays "
              f"{bundle.default_fusion}")  # fmt: skip
