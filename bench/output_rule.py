@@ -22,8 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from uahl.fusion import fusion_matrix
-from uahl.sensor.fit import Z90, FitConfig, FusionData, fit_fusions
-from uahl.signals import DEG
+from uahl.sensor.fit import FitConfig, FusionData, check_scores, fit_fusions
 
 
 def load_set(cache: Path, name: str) -> FusionData:
@@ -34,9 +33,8 @@ def load_set(cache: Path, name: str) -> FusionData:
 def scores(fusion, data: FusionData) -> str:
     beta, var = fusion.estimator.predict(fusion_matrix(data.columns, fusion.columns),
                                          return_var=True)  # fmt: skip
-    err = np.abs(beta - data.y)
-    return (f"{np.mean(err) / DEG:.3f} / {np.max(err) / DEG:.2f} / "
-            f"{np.mean(err <= Z90 * np.sqrt(var)):.3f}")
+    s = check_scores(beta, var, data.y)  # the fit's own MAE / MaxE / coverage
+    return f"{s['mae_deg']:.3f} / {s['maxe_deg']:.2f} / {s['coverage90']:.3f}"
 
 
 def main() -> None:

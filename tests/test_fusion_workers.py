@@ -2,19 +2,8 @@
 
 import numpy as np
 
-from uahl.fusion.columns import EF_COLUMNS
-from uahl.fusion.synthetic import synthetic_fusion_data
-from uahl.sensor.fit import FUSION_SPECS, FitConfig, FusionData, _fit_all, _fitted_here
-
-
-def fusion_data(n: int, seed: int) -> FusionData:
-    """The synthetic components (known noise, uahl.fusion.synthetic) as D_f."""
-    X, y, _ = synthetic_fusion_data(n, seed)
-    cols = {c: X[:, i] for i, c in enumerate(EF_COLUMNS)}
-    cols["lat_acc"] = np.random.default_rng(seed + 100).uniform(-6.0, 6.0, n)
-    cols["delta_vm2_paper"] = cols["delta_vm2"]
-    cols["delta_vm2_adaptive"] = 1.5 * cols["delta_vm2"]
-    return FusionData(cols, y)
+from helpers.fusion_data import synthetic_d_f as fusion_data
+from uahl.sensor.fit import FUSION_SPECS, FitConfig, _fit_all, _fitted_here
 
 
 def test_fusion_fits_in_two_processes_equal_one_process_bit_for_bit():

@@ -8,13 +8,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uahl.fusion.columns import EF_COLUMNS
-from uahl.fusion.synthetic import synthetic_fusion_data
+from helpers.fusion_data import synthetic_d_f as fusion_data
 from uahl.metrics import gaussian_crps
 from uahl.sensor.fit import (
     FUSION_SPECS,
     FitConfig,
-    FusionData,
     _fit_all,
     _fitted_here,
     check_prediction,
@@ -24,19 +22,6 @@ from uahl.sensor.fit import (
 from uahl.signals import DEG
 
 CONFIG = FitConfig(seed=0, workers=1, gf_components=(1, 2), ablations=False)
-
-
-def fusion_data(n: int, seed: int, scale: float = 1.0) -> FusionData:
-    """The synthetic components (uahl.fusion.synthetic) as D_f; ``scale`` multiplies every
-    β (truth and estimates): 5 puts them far outside a fit at 1."""
-    X, y, _ = synthetic_fusion_data(n, seed)
-    cols = {c: X[:, i] for i, c in enumerate(EF_COLUMNS)}
-    for c in ("beta_ml", "beta_vm1", "beta_vm2"):
-        cols[c] = scale * cols[c]
-    cols["lat_acc"] = np.random.default_rng(seed + 100).uniform(-6.0, 6.0, n)
-    cols["delta_vm2_paper"] = cols["delta_vm2"]
-    cols["delta_vm2_adaptive"] = 1.5 * cols["delta_vm2"]
-    return FusionData(cols, scale * y)
 
 
 @pytest.fixture(scope="module")
