@@ -6,7 +6,7 @@ from scipy import stats
 
 from uahl.errors import DataError
 from uahl.fusion import H_COLUMNS, Recalibration, VarianceMap, fusion_matrix
-from uahl.fusion.calibration import conformal_quantile
+from uahl.fusion.calibration import conformal_quantile, min_units
 
 
 def test_variance_map_recovers_a_known_map():
@@ -64,3 +64,70 @@ def test_fusion_matrix_orders_columns():
     comp["beta_ml"] = np.zeros(4)
     with pytest.raises(DataError, match="length"):
         fusion_matrix(comp)
+
+
+def test_min_units_is_the_smallest_count_with_a_finite_conformal_quantile():
+    for level in (0.5, 0.8, 0.9, 0.95):
+        n = min_units(level)
+        assert np.ceil((n + 1) * level - 1e-9) <= n < np.ceil(n * level - 1e-9) + 1
+    assert min_units(0.9) == 9 and min_units(0.95) == 19
+
+
+def _grouped_errors(rng, n_per, scale_by_group):
+    """Unit-variance raw variances; group g's errors have sd scale_by_group[g]."""
+    groups = np.repeat(np.arange(len(scale_by_group)), n_per)
+    raw = np.ones(groups.size)
+    e = rng.standard_normal(groups.size) * np.asarray(scale_by_group)[groups]
+    return raw, e, groups
+
+
+def test_a_condition_in_few_scenarios_may_widen_its_interval_but_never_narrow_it():
+    rng = np.random.default_rng(2)
+    # group 0 calm (sd 1), group 1 narrow (sd 0.3), group 2 wide (sd 2)
+    raw, e, groups = _grouped_errors(rng, 4000, (1.0, 0.3, 2.0))
+    rows_only = Recalibration().fit(raw, e, groups)
+    many = np.arange(groups.size) % 40  # every group in 40 scenarios
+    few = np.where(groups == 0, many, np.arange(groups.size) % 3)  # groups 1, 2 in 3
+    with_many = Recalibration().fit(raw, e, groups, units=many)
+    with_few = Recalibration().fit(raw, e, groups, units=few)
+    assert with_many.group_scales == rows_only.group_scales
+    assert rows_only.group_scales[1] < 0.2 * rows_only.scale  # would narrow it
+    assert with_few.group_scales[1] == with_few.scale  # too few scenarios: the pooled
+    assert with_few.group_scales[2] == rows_only.group_scales[2] > with_few.scale  # widens
+    assert with_few.group_scales[0] == rows_only.group_scales[0]
+    # exactly min_units scenarios are enough
+    edge = np.where(groups == 1, np.arange(groups.size) % min_units(0.9), many)
+    assert Recalibration().fit(raw, e, groups, units=edge).group_scales[1] == \
+        rows_only.group_scales[1]
+    with pytest.raises(DataError, match="units"):
+        Recalibration().fit(raw, e, groups, units=few[:-1])
+
+
+def test_cross_fit_counts_the_two_halves_scenarios_apart():
+    """Both halves label their scenarios 0–4: ten scenarios in all, enough for a scale
+    of its own; counted by label they would be five."""
+    from uahl.fusion.crossfit import ComponentFusion, cross_fit
+
+    rng = np.random.default_rng(3)
+    n = 6000
+
+    def half():
+        speed = np.where(rng.random(n) < 0.5, 3.0, 15.0)  # conditions 0 and 2 (calm)
+        beta = rng.normal(0, 0.02, n)
+        e = rng.normal(0, 1e-3, n) * np.where(speed > 10, 0.2, 1.0)  # fast: narrower
+        X = np.column_stack([beta + e, np.full(n, 1e-6), speed, np.zeros(n)])
+        return X, beta, np.arange(n) % 5
+
+    (Xf, yf, uf), (Xc, yc, uc) = half(), half()
+    cols = ("beta_vm2", "delta_vm2", "speed", "abs_lat_acc")
+
+    def make():
+        return ComponentFusion("vm2", columns=cols)
+
+    apart, _ = cross_fit(make, Xf, yf, Xc, yc, units=(uf, uc))
+    plain, _ = cross_fit(make, Xf, yf, Xc, yc)
+    assert apart.variance_map_.group_scales == plain.variance_map_.group_scales
+    assert apart.variance_map_.group_scales[2] < 0.2 * apart.variance_map_.scale
+    one_each = (np.zeros(n, int), np.zeros(n, int))  # one scenario per half: two in all
+    thin, _ = cross_fit(make, Xf, yf, Xc, yc, units=one_each)
+    assert thin.variance_map_.group_scales[2] == thin.variance_map_.scale

@@ -2,6 +2,7 @@
 reference estimate that uses no future sample."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -104,7 +105,16 @@ def test_many_recordings_at_once_equal_one_by_one_and_stride_picks_a_grid(tiny):
     L = bundle.window.encoder_length
     done = np.flatnonzero(np.isfinite(strided["beta_ml"]))
     assert np.array_equal(done, np.arange(L - 1, len(recordings[0]), 7))
-    np.testing.assert_allclose(strided["beta"][done], both[0]["beta"][done], rtol=1e-6,
+    # The online ML trust sums every 7th sample, each for 7 samples' time: an estimate of
+    # the every-sample s_t, not equal to it; without it the grid's values are the same.
+    assert bundle.ml_trust is not None
+    s1, s7 = both[0]["ml_trust"][done], strided["ml_trust"][done]
+    assert s1.max() > 1.0 and not np.array_equal(s7, s1)
+    np.testing.assert_allclose(s7, s1, rtol=0.05)
+    untrusting = replace(bundle, ml_trust=None)
+    every = batch_estimates(untrusting, recordings[:1])[0]
+    strided = batch_estimates(untrusting, recordings[:1], stride=7)[0]
+    np.testing.assert_allclose(strided["beta"][done], every["beta"][done], rtol=1e-6,
                                atol=1e-9)  # fmt: skip
 
 

@@ -108,6 +108,7 @@ def tables(ev: SensorEvaluation, context: dict[str, Any]) -> dict[str, Any]:
         "hypothesis1": ev.hypothesis1,
         "quality_targets": quality_targets(ev),
         "figures": {k: p.name for k, p in ev.figures.items()},
+        "ml_trust": ev.ml_trust,
         "timings_s": ev.timings_s,
         **context,
     }
@@ -160,7 +161,18 @@ def _output_section(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:
             + (f" (stressed: the worst CRPS with one component's error × {factor:g})"
                if factor else "") + ":", "",
             _table(["candidate", "MAE", "MaxE", "CRPS", "stressed CRPS", "coverage 90 %",
-                    "eligible"], rows)]  # fmt: skip
+                    "eligible"], rows), *_trust_lines(ev)]  # fmt: skip
+
+
+def _trust_lines(ev: SensorEvaluation) -> list[str]:
+    t = ev.ml_trust
+    if not t:
+        return []
+    w, end = t["windows"], t["recording_end"]
+    return ["", f"Online ML trust (prior {t['prior_s']:g} s): the ML variance before every "
+            f"fusion was scaled by s_t, median {w['median']:.2f}, 90th percentile "
+            f"{w['p90']:.2f}, max {w['max']:.2f} over the scored windows; at the end of the "
+            f"{end['n']} recording(s) median {end['median']:.2f}, max {end['max']:.2f}."]
 
 
 def _rows_table(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:

@@ -52,6 +52,9 @@ class SensorEvaluation:
     """Table 1's name of the sensor's output (:func:`output_name`)."""
     coverage_rows: dict = field(default_factory=dict)
     """The evaluated windows per Table 2 condition and |β| bin (beside D_f's)."""
+    ml_trust: dict | None = None
+    """The online ML trust's s_t (:mod:`uahl.sensor.ml_trust`) over the scored windows and
+    at each recording's end; None for a sensor without it."""
 
 
 def select_scenarios(
@@ -108,9 +111,10 @@ def output_name(bundle: SensorBundle) -> str:
 def sensor_predictions(bundle: SensorBundle, per_rec: list[dict], ws: WindowSet):
     """(name → Prediction, extra Spearman signals) of the sensor's components and fusions."""
     at = lambda key: ws.at([e[key] for e in per_rec])  # noqa: E731
+    own = "_model" if "variance_ml_model" in per_rec[0] else ""  # not the online trust's
     preds = {
         ml_display_name(bundle.ml_name): Prediction(
-            at("beta_ml"), at("variance_ml"), at("nu_ml"), delta=at("delta_ml")
+            at("beta_ml"), at(f"variance_ml{own}"), at("nu_ml"), delta=at(f"delta_ml{own}")
         ),
         "VMM-1": Prediction(at("beta_vm1"), delta=at("delta_vm1")),
         "VMM-2": Prediction(at("beta_vm2"), at("delta_vm2_paper")),
@@ -127,6 +131,20 @@ def sensor_predictions(bundle: SensorBundle, per_rec: list[dict], ws: WindowSet)
     if "delta_vm2_adaptive" in per_rec[0]:
         extra["VMM-2 (adaptive δ)"] = at("delta_vm2_adaptive")
     return preds, extra
+
+
+def trust_summary(bundle: SensorBundle, per_rec: list[dict], ws: WindowSet) -> dict | None:
+    """s_t of the online ML trust: quantiles over the scored windows, and at the end of
+    each recording (its last scored window)."""
+    if bundle.ml_trust is None or "ml_trust" not in per_rec[0]:
+        return None
+    s = ws.at([e["ml_trust"] for e in per_rec])
+    ends = [float(e["ml_trust"][np.isfinite(e["beta_ml"])][-1]) for e in per_rec
+            if np.isfinite(e["beta_ml"]).any()]  # fmt: skip
+    q = lambda v, p: round(float(np.percentile(v, p)), 3)  # noqa: E731
+    return {"prior_s": bundle.ml_trust.prior_s,
+            "windows": {"median": q(s, 50), "p90": q(s, 90), "max": q(s, 100)},
+            "recording_end": {"median": q(ends, 50), "max": q(ends, 100), "n": len(ends)}}
 
 
 def _coverage_rows(ws: WindowSet) -> dict:
@@ -204,6 +222,7 @@ def evaluate_sensor(
     out = SensorEvaluation(result, ws, table1_names, table3, variants, fusions=main,
                            scenarios=scenarios, output=output)  # fmt: skip
     out.coverage_rows = _coverage_rows(ws)
+    out.ml_trust = trust_summary(bundle, per_rec, ws)
     clock.lap("scores")
 
     # Figures.
@@ -222,7 +241,7 @@ def evaluate_sensor(
     k = _figure_eight(recs, ws)
     one = batch_estimates(bundle, [recs[k]])[0]
     ok = np.isfinite(one["beta_ml"])
-    series = {ml_name: (one["beta_ml"][ok], one["variance_ml"][ok]),
+    series = {ml_name: (one["beta_ml"][ok], one.get("variance_ml_model", one["variance_ml"])[ok]),
               "VMM-1": (one["beta_vm1"][ok], None),
               "VMM-2": (one["beta_vm2"][ok], one["delta_vm2_paper"][ok])}  # fmt: skip
     for key, name in main.items():

@@ -14,6 +14,15 @@ Two maps, both fitted on data, never hand-set:
   s = (q / z_{(1+level)/2})², q the ⌈(n+1)·level⌉-th smallest |e|/√v. The interval
   β ± z·√(s·v) then covers ``level`` of the check errors (and of any held-out errors
   exchangeable with them). The variance returned is s·v(u).
+
+Per Table 2 condition the scale is group-conditional (below). What is exchangeable there
+is a scenario, not a row: a scenario's rows share its manoeuvre and its errors. With
+``units`` (the scenario of each check row), a condition seen in fewer scenarios than a
+split-conformal quantile at ``level`` needs (⌈(n+1)·level⌉ ≤ n: 9 at 90 %,
+:func:`min_units`) may widen its interval beyond the pooled one but never narrow it:
+s_g = max(s_g, s). Measured on the default benchmark's three seeds (docs/fusion.md): a
+condition held in one to three check scenarios had scales of 0.18–0.43, and its test
+interval covered 0.62–0.68 of the errors; with the rule every condition covers ≥ 0.86.
 """
 
 from __future__ import annotations
@@ -111,6 +120,15 @@ def condition_groups(X: np.ndarray, columns) -> np.ndarray | None:
     return 2 * fast.astype(int) + hard.astype(int)
 
 
+def min_units(level: float) -> int:
+    """The fewest exchangeable units n whose split-conformal quantile at ``level`` is a
+    finite one: ⌈(n+1)·level⌉ ≤ n (9 at 0.9)."""
+    n = 1
+    while math.ceil((n + 1) * level - 1e-9) > n:  # 1e-9: (n+1)·0.9 in binary floats
+        n += 1
+    return n
+
+
 def _scale(variance, error, shape, level: float) -> float:
     z = stats.norm.ppf(0.5 + level / 2.0)
     q = conformal_quantile(np.abs(error) / np.sqrt(shape(variance)), level)
@@ -123,25 +141,35 @@ class Recalibration:
     ``groups`` (Table 2's condition per row, :func:`condition_groups`) one scale per
     condition that has ``MIN_GROUP_ROWS`` check rows (group-conditional, "Mondrian",
     conformal: each condition's interval covers ``level`` of its own check errors), the
-    pooled scale for the others."""
+    pooled scale for the others; with ``units`` (the scenario per row) a condition in
+    fewer than :func:`min_units` scenarios keeps at least the pooled scale."""
 
     shape: VarianceMap | None = None
     scale: float = 1.0
     level: float = 0.9
     group_scales: dict[int, float] = field(default_factory=dict)
 
-    def fit(self, variance: np.ndarray, error: np.ndarray, groups=None) -> Recalibration:
+    def fit(self, variance: np.ndarray, error: np.ndarray, groups=None,
+            units=None) -> Recalibration:  # fmt: skip
         variance, error = _check_pairs(variance, error, "Recalibration.fit")
         self.shape = VarianceMap().fit(variance, error)
         self.scale = _scale(variance, error, self.shape, self.level)
         self.group_scales = {}
-        if groups is not None:
-            groups = np.asarray(groups).reshape(-1)
-            for g in np.unique(groups):
-                sel = groups == g
-                if sel.sum() >= MIN_GROUP_ROWS:
-                    self.group_scales[int(g)] = _scale(variance[sel], error[sel], self.shape,
-                                                       self.level)  # fmt: skip
+        if groups is None:
+            return self
+        groups = np.asarray(groups).reshape(-1)
+        if units is not None:
+            units = np.asarray(units).reshape(-1)
+            if units.size != groups.size:
+                raise DataError(f"Recalibration.fit: {groups.size} rows but {units.size} units")
+        for g in np.unique(groups):
+            sel = groups == g
+            if sel.sum() < MIN_GROUP_ROWS:
+                continue
+            own = _scale(variance[sel], error[sel], self.shape, self.level)
+            if units is not None and np.unique(units[sel]).size < min_units(self.level):
+                own = max(own, self.scale)  # too few scenarios to narrow the interval
+            self.group_scales[int(g)] = own
         return self
 
     def __call__(self, variance: np.ndarray, groups=None) -> np.ndarray:
@@ -196,13 +224,15 @@ class VarianceMixin:
         est = getattr(self, "estimator", self)  # a per-row or exported form: its estimator
         return condition_groups(X, getattr(est, "columns", None))
 
-    def recalibrate(self, X_check, y_check, level: float = 0.9):
-        """Fit the documented variance map (:class:`Recalibration`) on fusion_check data."""
+    def recalibrate(self, X_check, y_check, level: float = 0.9, units=None):
+        """Fit the documented variance map (:class:`Recalibration`) on fusion_check data;
+        ``units``: the scenario of each check row (optional)."""
         beta, var = self._predict_mean_var(X_check)
         y = np.asarray(y_check, float).reshape(-1)
         if y.size != beta.size:
             raise DataError(f"recalibrate: {beta.size} rows in X_check but {y.size} in y_check")
-        self.variance_map_ = Recalibration(level=level).fit(var, y - beta, self.groups(X_check))
+        self.variance_map_ = Recalibration(level=level).fit(var, y - beta, self.groups(X_check),
+                                                            units)  # fmt: skip
         return self
 
     def _calibration_state(self) -> dict | None:

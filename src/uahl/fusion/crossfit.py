@@ -86,9 +86,10 @@ class CrossFitFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         from uahl.fusion.deep import DeepFusion
         from uahl.fusion.expert import ExpertFusion
         from uahl.fusion.mixture import GaussianMixtureFusion
+        from uahl.fusion.precision import PrecisionFusion
 
         classes = {c.__name__: c for c in (DeepFusion, ExpertFusion, GaussianMixtureFusion,
-                                           ComponentFusion)}  # fmt: skip
+                                           PrecisionFusion, ComponentFusion)}  # fmt: skip
         members = []
         for k, entry in enumerate(meta["members"]):
             prefix = f"m{k}."
@@ -104,11 +105,13 @@ class CrossFitFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         return est
 
 
-def cross_fit(make, X_fit, y_fit, X_check, y_check, level: float = 0.9):
+def cross_fit(make, X_fit, y_fit, X_check, y_check, level: float = 0.9, units=None):
     """(the cross-fitted fusion, its out-of-fold (β, variance) on the check rows).
 
     ``make()`` builds one unfitted member; member one is fitted on the fit rows, member
     two on the check rows; the recalibration is fitted on both halves' out-of-fold rows.
+    ``units``: (fit, check) arrays of each row's scenario, for the recalibration's
+    per-condition rule (:class:`~uahl.fusion.calibration.Recalibration`).
     """
     first = make().fit(X_fit, y_fit)
     second = make().fit(X_check, y_check)
@@ -120,8 +123,11 @@ def cross_fit(make, X_fit, y_fit, X_check, y_check, level: float = 0.9):
     errors = np.concatenate([y_fit - b_fit, y_check - b_check])
     g_fit, g_check = est.groups(X_fit), est.groups(X_check)
     groups = None if g_fit is None else np.concatenate([g_fit, g_check])
+    if units is not None:  # the two halves' scenarios apart, whatever their labels
+        units = np.concatenate([np.char.add("fit:", np.asarray(units[0]).astype(str)),
+                                np.char.add("check:", np.asarray(units[1]).astype(str))])
     est.variance_map_ = Recalibration(level=level).fit(
-        np.concatenate([v_fit, v_check]), errors, groups)
+        np.concatenate([v_fit, v_check]), errors, groups, units)
     return est, (b_check, est.variance_map_(v_check, g_check))
 
 

@@ -9,8 +9,12 @@ is the inverse-variance weighted mean:
 
     β_PF = Σ_c β_c / v_c,g(δ_c)  /  Σ_c 1 / v_c,g(δ_c),     v_PF = 1 / Σ_c 1 / v_c,g(δ_c),
 
-and v_PF goes through the same per-condition recalibration on fusion_check as every
-fusion (:class:`~uahl.fusion.calibration.Recalibration`).
+and v_PF goes through the same per-condition recalibration as every fusion
+(:class:`~uahl.fusion.calibration.Recalibration`). The sensor's PF is cross-fitted
+(:mod:`uahl.fusion.crossfit`): one set of maps per half of D_f, the recalibration on
+both halves' out-of-fold rows, so that it sees twice the scenarios per condition
+(measured on the default benchmark's three seeds: the test 90 % coverage of the thinnest
+condition 0.86–0.90 cross-fitted, 0.66–0.95 on fusion_fit alone; docs/fusion.md).
 
 Why it is there, beside the learned fusions: nothing in it is clipped or learned past
 the maps, so it extrapolates the way the uncertainties do. A δ that grows beyond the

@@ -97,7 +97,7 @@ FUSION_SPECS: tuple[FusionSpec, ...] = (
         params=UNCLIPPED),
     FusionSpec("GF", "UAHL-GF", GaussianMixtureFusion, H_COLUMNS, params=GF_PARAMS,
                fit_params={"candidates": "gf_components"}, selects_on_check=True),
-    FusionSpec("PF", "UAHL-PF", PrecisionFusion, PF_COLUMNS, bounded=True),
+    FusionSpec("PF", "UAHL-PF", PrecisionFusion, PF_COLUMNS, bounded=True, cross_fit=True),
     *(FusionSpec(f"only-{c}", f"{name} alone", ComponentFusion,
                  (f"beta_{c}", f"delta_{c}", *CONDITION_COLUMNS), "component",
                  params={"component": c}, bounded=True)

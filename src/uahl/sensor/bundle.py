@@ -24,6 +24,7 @@ must reproduce.
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -41,6 +42,7 @@ from uahl.ml.interface import SideslipModel, WindowSpec
 from uahl.ml.student_t import scaled_delta_ml
 from uahl.physics.params import VehicleParams
 from uahl.physics.vmm2 import Vmm2
+from uahl.sensor.ml_trust import N_CONDITIONS, OnlineReference, causal_scale
 from uahl.signals import IDX
 
 BUNDLE_FORMAT = "uahl-sensor/1"
@@ -79,6 +81,10 @@ class SensorBundle:
     ml_variance_scale: float = 1.0
     """s ≥ 1 on the ML variance before every fusion (:mod:`uahl.sensor.ml_trust`: a sensor
     moved to another car; 1 on the car it was fitted on)."""
+    ml_trust: OnlineReference | None = None
+    """The online ML trust's reference (:class:`uahl.sensor.ml_trust.OnlineReference`):
+    per drive, the ML variance before every fusion is scaled by max(ml_variance_scale,
+    s_t). None: off (a sensor saved without it)."""
 
 
 # ------------------------------------------------------------------ estimates
@@ -147,15 +153,34 @@ def vmm_estimates(bundle: SensorBundle, recordings: Sequence[Recording]) -> list
 
 def component_arrays(
     ml: dict[str, np.ndarray], vmm: dict[str, np.ndarray], rec: Recording, uncertainty_key: str,
-    ml_variance_scale: float = 1.0,
+    ml_variance_scale: float = 1.0, trust: OnlineReference | None = None, stride: int = 1,
 ) -> dict[str, np.ndarray]:
     """The named per-sample components; ``delta_vm2`` holds the chosen VMM-2 δ; the ML
-    variance and δ_ml scaled by ``ml_variance_scale`` (:mod:`uahl.sensor.ml_trust`)."""
+    variance and δ_ml scaled by ``ml_variance_scale`` (:mod:`uahl.sensor.ml_trust`).
+
+    With ``trust``, the fusion inputs ``variance_ml`` / ``delta_ml`` are scaled by
+    max(ml_variance_scale, s_t) (the online ML trust over the recording, ``stride``: every
+    how many samples the ML estimates were evaluated); ``ml_trust`` holds s_t and
+    ``variance_ml_model`` / ``delta_ml_model`` the model's own (what Table 1 scores)."""
     if uncertainty_key not in vmm:
         raise DataError(f"VMM-2 gives no {uncertainty_key!r} (keys: {sorted(vmm)})")
     variance, delta = ml["variance"], ml["delta"]
     if ml_variance_scale != 1.0:
         variance, delta = scaled_delta_ml(variance, ml_variance_scale)
+    speed = rec.inputs[:, IDX["speedometer"]]
+    lat_acc = rec.inputs[:, IDX["lateral_acceleration"]]
+    extra = {}
+    if trust is not None:
+        s_t = causal_scale(trust, ml["beta"], vmm["beta_vm2"], speed, lat_acc,
+                           stride / rec.sample_rate)  # fmt: skip
+        extra = {"ml_trust": s_t, "variance_ml_model": variance, "delta_ml_model": delta}
+        scale = np.maximum(ml_variance_scale, s_t)
+        # Rows at the static scale keep its values (scaled from the raw variance once, as
+        # the streaming sensor computes them).
+        raised_var, raised_delta = scaled_delta_ml(ml["variance"], scale)
+        raised = scale > ml_variance_scale
+        variance = np.where(raised, raised_var, variance)
+        delta = np.where(raised, raised_delta, delta)
     comp = {
         "beta_ml": ml["beta"],
         "delta_ml": delta,
@@ -167,8 +192,9 @@ def component_arrays(
         "beta_vm2": vmm["beta_vm2"],
         "delta_vm2": vmm[uncertainty_key],
         "delta_vm2_paper": vmm["delta_vm2"],
-        "speed": rec.inputs[:, IDX["speedometer"]],
-        "lat_acc": rec.inputs[:, IDX["lateral_acceleration"]],
+        "speed": speed,
+        "lat_acc": lat_acc,
+        **extra,
     }
     if "delta_vm2_adaptive" in vmm:
         comp["delta_vm2_adaptive"] = vmm["delta_vm2_adaptive"]
@@ -215,7 +241,8 @@ def batch_estimates(
         if not m:
             nan = np.full(len(rec), np.nan)
             m = {k: nan for k in ("beta", "delta", "variance", "sigma", "nu")}
-        comp = component_arrays(m, v, rec, bundle.uncertainty_key, bundle.ml_variance_scale)
+        comp = component_arrays(m, v, rec, bundle.uncertainty_key, bundle.ml_variance_scale,
+                                bundle.ml_trust, stride)  # fmt: skip
         _apply_fusions(bundle, comp, names)
         comp["beta"], comp["variance"] = comp[f"beta_{fusion}"], comp[f"variance_{fusion}"]
         out.append(comp)
@@ -290,6 +317,12 @@ def save(bundle: SensorBundle, directory: str | os.PathLike) -> Path:
         "uncertainty_key": bundle.uncertainty_key,
         "baselines": baselines,
     }
+    manifest.pop("ml_trust", None)
+    if bundle.ml_trust is not None:
+        manifest["ml_trust"] = {"prior_s": bundle.ml_trust.prior_s,
+                                "mean_square_rad2": [None if math.isnan(m) else m
+                                                     for m in bundle.ml_trust.mean_square],
+                                "overall_rad2": bundle.ml_trust.overall}  # fmt: skip
     bundle.manifest = manifest
     write_text_atomic(directory / MANIFEST_FILE, json.dumps(manifest, indent=2) + "\n")
     return directory
@@ -335,7 +368,26 @@ def load(directory: str | os.PathLike, *, baselines: bool = True) -> SensorBundl
         adaptation={p.stem: read_json(p, what="adaptation state")
                     for p in sorted((directory / "adaptation").glob("*.json"))},
         ml_variance_scale=_variance_scale(manifest, path),
+        ml_trust=_trust_reference(manifest, path),
     )
+
+
+def _trust_reference(manifest: dict, path: Path) -> OnlineReference | None:
+    entry = manifest.get("ml_trust")
+    if entry is None:
+        return None
+    try:
+        ms = tuple(math.nan if m is None else float(m) for m in entry["mean_square_rad2"])
+        ref = OnlineReference(ms, float(entry["overall_rad2"]), float(entry["prior_s"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"ml_trust: needs prior_s, mean_square_rad2 and overall_rad2 ({exc})",
+                        file=str(path)) from None  # fmt: skip
+    if (len(ms) != N_CONDITIONS or not all(math.isnan(m) or m > 0 for m in ms)
+            or not ref.overall > 0 or not ref.prior_s > 0
+            or not math.isfinite(ref.overall * ref.prior_s)):  # fmt: skip
+        raise DataError(f"ml_trust: {N_CONDITIONS} positive (or null) mean squares, a positive "
+                        f"overall_rad2 and prior_s expected, got {entry!r}", file=str(path))
+    return ref
 
 
 def _variance_scale(manifest: dict, path: Path) -> float:

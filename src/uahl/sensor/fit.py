@@ -54,7 +54,7 @@ from uahl.sensor.bundle import (
     save,
     vmm_estimates,
 )
-from uahl.sensor.ml_trust import disagreement_by_condition, pooled
+from uahl.sensor.ml_trust import PRIOR_S, OnlineReference, disagreement_by_condition, pooled
 from uahl.signals import DEG
 from uahl.timing import Stopwatch
 
@@ -88,6 +88,10 @@ class FitConfig(Config):
     """The sensor's output: ``auto`` (chosen on fusion_check, :func:`choose_output`) or a
     fusion key of :data:`uahl.fusion.FUSIONS`."""
     gf_components: tuple[int, ...] = (1, 2, 3, 4, 6, 8)
+    ml_trust_prior_s: float | None = PRIOR_S
+    """The online ML trust (:mod:`uahl.sensor.ml_trust`): its prior T₀ in seconds, or None
+    for a sensor without it. Beyond the paper: on the real ReV-StED sample it moves every
+    seed's output MAE below VMM-2's and its 90 % coverage above 0.80 (docs/fusion.md)."""
     ablations: bool = True
     model_overrides: dict | None = None
     """Config overrides of the sensor's ML model (e.g. a tiny Informer* for tests)."""
@@ -105,6 +109,7 @@ class FitConfig(Config):
         "train_stride": [None, Interval(int, 1, None)],
         "patience": [None, Interval(int, 1, None)],
         "fusion_stride": [Interval(int, 1, None)],
+        "ml_trust_prior_s": [None, Interval(float, 0, None, closed="neither")],
         "uncertainty_key": [Options(("auto", "delta_vm2", "delta_vm2_adaptive"))],
         "default_fusion": [Options(("auto", *FUSIONS))],
     }
@@ -432,15 +437,17 @@ def _fit_one(spec: FusionSpec, fit: FusionData, check: FusionData, config: FitCo
     """(fitted estimator, its recalibrated (β, variance) on the check rows, its stress
     scores there: :func:`stress_scores`, for the fusions the output can be)."""
     Xf, Xc = fit.X(spec.columns), check.X(spec.columns)
+    units = None if fit.groups is None or check.groups is None else (fit.groups, check.groups)
     if spec.cross_fit:
-        est, on_check = cross_fit(lambda: _estimator(spec, config), Xf, fit.y, Xc, check.y)
+        est, on_check = cross_fit(lambda: _estimator(spec, config), Xf, fit.y, Xc, check.y,
+                                  units=units)  # fmt: skip
     else:
         est = _estimator(spec, config)
         if spec.selects_on_check:
             est.fit(Xf, fit.y, X_check=Xc, y_check=check.y)
         else:
             est.fit(Xf, fit.y)
-        est.recalibrate(Xc, check.y)
+        est.recalibrate(Xc, check.y, units=None if units is None else units[1])
         on_check = est.predict(Xc, return_var=True)
     stress = stress_scores(est, spec, check) if spec.bounded else {}
     return est, on_check, stress
@@ -600,6 +607,9 @@ def _fit_bundle_fusions(bundle, recordings, split, config: FitConfig, report, ec
     # The reference a sensor moved to another car compares its ML/VMM-2 gap with.
     report.fusion_data["ml_vmm2_disagreement"] = pooled(
         [disagreement_by_condition(d.columns) for d in (d_fit, d_check)])
+    # ... and the online ML trust on every drive (D_f itself is built without it).
+    bundle.ml_trust = (None if config.ml_trust_prior_s is None else OnlineReference.from_stats(
+        report.fusion_data["ml_vmm2_disagreement"], config.ml_trust_prior_s))  # fmt: skip
     stopwatch.lap("fusion_data")
 
     echo(f"  fitting the fusions on {len(d_fit)} windows, checking on {len(d_check)} "

@@ -66,12 +66,13 @@ from uahl.sensor.faults import (
     flag_names,
     motion_bits,
 )
+from uahl.sensor.ml_trust import OnlineTrust
 from uahl.signals import DEG, INPUT_KEYS, N_INPUTS, SAMPLE_RATE_HZ
 
 Z90 = 1.6448536269514722  # standard normal 95 % quantile: a central 90 % interval
 COMPONENT_KEYS = (
     "beta_ml", "delta_ml", "variance_ml", "beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2",
-    "delta_vm2_paper", "delta_vm2_adaptive",
+    "delta_vm2_paper", "delta_vm2_adaptive", "ml_trust",
 )  # fmt: skip
 
 
@@ -148,6 +149,9 @@ _RESTART, _MISSING_TICK, _GAP_FILLED, _ML_FORECAST, _COLD_START, _RAISED, _FUSIO
                      Flag.COLD_START, Flag.RAISED_UNCERTAINTY, Flag.FUSION_FALLBACK))  # fmt: skip
 _ML_FALLBACK, _REVERSING = int(Flag.ML_FALLBACK), int(Flag.REVERSING)
 _NOT_MOVING, _FAULT_BITS = int(Flag.STANDSTILL | Flag.REVERSING), int(FAULT_FLAGS)
+# Ticks the online ML trust does not count: an input or timing fault (the batch path has
+# none on a clean recording; standstill is its own speed rule in uahl.sensor.ml_trust).
+_TRUST_SKIP = _FAULT_BITS & ~(_NOT_MOVING | int(Flag.COLD_START))
 
 _FLAGS: dict[int, Flag] = {}
 
@@ -234,6 +238,8 @@ class VirtualSensor:
         self._mean_list, self._std_list = self._mean.tolist(), self._std.tolist()
         self._vmm1 = Vmm1(bundle.params)
         self._ml_scale = float(getattr(bundle, "ml_variance_scale", 1.0))
+        reference = getattr(bundle, "ml_trust", None)
+        self._trust = None if reference is None else OnlineTrust(reference)
         self.reset()
 
     @classmethod
@@ -255,6 +261,8 @@ class VirtualSensor:
     def reset(self) -> None:
         """Forget everything: empty window, fresh filters, no pushed updates (a cold start)."""
         self._restart()
+        if self._trust is not None:  # a new drive (a long gap keeps what it measured)
+            self._trust.reset()
         self._channels: dict[str, _Channel] = {}
         self._push_flags = Flag.OK
         self._last_tick_time = -math.inf
@@ -440,9 +448,17 @@ class VirtualSensor:
             comps["beta_ml"] = beta_ml = float(ml.beta[age])
             if ml.variance is not None:
                 variance = float(ml.variance[age])
-                if self._ml_scale != 1.0:  # a sensor moved to another car (ml_trust)
-                    comps["variance_ml"], comps["delta_ml"] = scaled_delta_ml(variance,
-                                                                              self._ml_scale)
+                scale = self._ml_scale  # > 1: a sensor moved to another car (ml_trust)
+                if self._trust is not None:  # the online ML trust of this drive
+                    clean = not (flags & _TRUST_SKIP or ml.bad_rows or self._n_bad)
+                    s_t = (self._trust.update(beta_ml, comps["beta_vm2"],
+                                              row[signals.I_SPEEDOMETER],
+                                              row[signals.I_LAT_ACC], self.dt)
+                           if clean else self._trust.scale)  # fmt: skip
+                    comps["ml_trust"] = s_t
+                    scale = max(scale, s_t)
+                if scale != 1.0:
+                    comps["variance_ml"], comps["delta_ml"] = scaled_delta_ml(variance, scale)
                 else:
                     comps["variance_ml"], comps["delta_ml"] = variance, delta_ml(variance)
             else:
