@@ -8,7 +8,9 @@ K = 1–4; two processes), and the output is chosen on fusion_check by
 error over fusion_check's scenarios, then the lowest worst CRPS with one component's
 error doubled. Prints per candidate its check CRPS, its standard error against the
 lowest, its stressed CRPS per component, and MAE / MaxE / 90 % coverage on test and on
-the real recording (neither is used to choose)::
+the real recording (neither is used to choose), both with the sensor's online ML trust
+(:mod:`uahl.sensor.ml_trust`, per cached scenario in row order; the test rows at every
+``TEST_STRIDE``-th window as the demo scores them, the real ones at every window)::
 
     python bench/output_rule.py CACHE [CACHE ...]
 """
@@ -22,7 +24,18 @@ from pathlib import Path
 import numpy as np
 
 from uahl.fusion import fusion_matrix
+from uahl.ml.student_t import scaled_delta_ml
 from uahl.sensor.fit import FitConfig, FusionData, check_scores, fit_fusions
+from uahl.sensor.ml_trust import (
+    PRIOR_S,
+    OnlineReference,
+    causal_scale,
+    disagreement_by_condition,
+    pooled,
+)
+from uahl.signals import SAMPLE_RATE_HZ
+
+TEST_STRIDE = 5  # the demo's evaluation stride
 
 
 def load_set(cache: Path, name: str) -> FusionData:
@@ -30,10 +43,22 @@ def load_set(cache: Path, name: str) -> FusionData:
     return FusionData(d, d["truth"], d["scenario"])
 
 
+def trusted(data: FusionData, reference: OnlineReference, stride: int) -> FusionData:
+    """``data`` with δ_ml and the ML variance as the online ML trust scales them."""
+    c = dict(data.columns)
+    s = np.ones(len(data))
+    for key in np.unique(data.groups):
+        rows = np.flatnonzero(data.groups == key)
+        s[rows] = causal_scale(reference, c["beta_ml"][rows], c["beta_vm2"][rows],
+                               c["speed"][rows], c["lat_acc"][rows], stride / SAMPLE_RATE_HZ)
+    c["variance_ml"], c["delta_ml"] = scaled_delta_ml(c["variance_ml"], s)
+    return FusionData(c, data.y, data.groups)
+
+
 def scores(fusion, data: FusionData) -> str:
     beta, var = fusion.estimator.predict(fusion_matrix(data.columns, fusion.columns),
                                          return_var=True)  # fmt: skip
-    s = check_scores(beta, var, data.y)  # the fit's own MAE / MaxE / coverage
+    s = check_scores(beta, var, data.y, fusion.estimator.predictive_nu())  # the fit's own
     return f"{s['mae_deg']:.3f} / {s['maxe_deg']:.2f} / {s['coverage90']:.3f}"
 
 
@@ -42,6 +67,10 @@ def main() -> None:
         start = time.perf_counter()
         fit, check, test = (load_set(cache, n) for n in ("fusion_fit", "fusion_check", "test"))
         real = load_set(cache, "real") if (cache / "real.npz").exists() else None
+        reference = OnlineReference.from_stats(pooled(
+            [disagreement_by_condition(d.columns) for d in (fit, check)]), PRIOR_S)
+        test = trusted(test, reference, TEST_STRIDE)
+        real = None if real is None else trusted(real, reference, 1)
         config = FitConfig(seed=0, workers=2, gf_components=(1, 2, 3, 4))
         fusions, choices = fit_fusions(fit, check, config, other_delta="delta_vm2_adaptive")
         rule = choices["sensor_output"]

@@ -6,7 +6,7 @@ from scipy import stats
 
 from uahl.errors import DataError
 from uahl.fusion import H_COLUMNS, Recalibration, VarianceMap, fusion_matrix
-from uahl.fusion.calibration import conformal_quantile, min_units
+from uahl.fusion.calibration import conformal_quantile, fit_tail, min_units
 
 
 def test_variance_map_recovers_a_known_map():
@@ -131,3 +131,62 @@ def test_cross_fit_counts_the_two_halves_scenarios_apart():
     one_each = (np.zeros(n, int), np.zeros(n, int))  # one scenario per half: two in all
     thin, _ = cross_fit(make, Xf, yf, Xc, yc, units=one_each)
     assert thin.variance_map_.group_scales[2] == thin.variance_map_.scale
+
+
+@pytest.mark.parametrize("nu", [3.0, 5.0, 12.0])
+def test_fit_tail_recovers_nu_and_a_gaussian_is_gaussian(nu):
+    rng = np.random.default_rng(int(nu))
+    assert fit_tail(rng.standard_t(nu, 60000) * 0.3) == pytest.approx(nu, rel=0.12)
+    assert fit_tail(rng.standard_normal(60000) * 3.0) == np.inf
+
+
+def test_heavy_tails_keep_the_interval_and_lower_the_nll():
+    """Student-t errors (ν = 4) around an honest raw variance: the recalibration with
+    tails finds ν, covers 90 % of held-out errors with the same interval as the Gaussian
+    one (the same conformal quantile), and scores a lower NLL and CRPS."""
+    from uahl.evaluation.scores import Prediction, coverage, crps_deg, nll
+    from uahl.metrics import unit_quantile
+
+    rng = np.random.default_rng(5)
+
+    def draw(n):
+        raw = rng.lognormal(0, 0.7, n) * 1e-5
+        return raw, rng.standard_t(4, n) * np.sqrt(raw / 2.0)  # Var of t_4 = 2
+
+    raw_c, e_c = draw(20000)
+    raw_t, e_t = draw(100000)
+    tails, gauss = Recalibration().fit(raw_c, e_c), Recalibration(tails=False).fit(raw_c, e_c)
+    assert tails.nu == pytest.approx(4.0, rel=0.2) and gauss.nu == np.inf
+    half_t = unit_quantile(0.95, tails.nu) * np.sqrt(tails(raw_t))
+    half_g = unit_quantile(0.95) * np.sqrt(gauss(raw_t))
+    np.testing.assert_allclose(half_t, half_g, rtol=1e-9)
+    p_t = Prediction(np.zeros(raw_t.size), tails(raw_t), tails.nu)
+    p_g = Prediction(np.zeros(raw_t.size), gauss(raw_t))
+    assert coverage(p_t, e_t) == pytest.approx(0.9, abs=0.01) == coverage(p_g, e_t)
+    assert nll(p_t, e_t) < nll(p_g, e_t) - 0.05
+    assert crps_deg(p_t, e_t) < crps_deg(p_g, e_t)
+    back = Recalibration.from_dict(tails.to_dict())
+    assert back.nu == tails.nu and back.to_dict() == tails.to_dict()
+    assert Recalibration.from_dict(gauss.to_dict()).nu == np.inf
+    old = {k: v for k, v in tails.to_dict().items() if k != "nu"}  # saved before the tails
+    assert Recalibration.from_dict(old).nu == np.inf
+    with pytest.raises(DataError, match="nu"):
+        Recalibration.from_dict({**tails.to_dict(), "nu": 1.5})
+
+
+def test_predictive_crps_is_the_evaluations_and_gaussian_at_infinite_nu():
+    from uahl.evaluation.scores import Prediction, crps_deg
+    from uahl.metrics import gaussian_crps_rows, predictive_crps_rows
+    from uahl.signals import DEG
+
+    rng = np.random.default_rng(6)
+    mean, var = rng.normal(0, 0.01, 500), rng.uniform(1e-6, 1e-4, 500)
+    y = mean + rng.standard_t(5, 500) * np.sqrt(var * 3 / 5)
+    rows = predictive_crps_rows(mean, var, y, 5.0)
+    evaluated = crps_deg(Prediction(mean, var, 5.0), y)
+    assert np.mean(rows) / DEG == pytest.approx(evaluated, rel=1e-12)
+    gaussian = gaussian_crps_rows(mean, var, y)
+    np.testing.assert_array_equal(predictive_crps_rows(mean, var, y), gaussian)
+    # ν → ∞ approaches the Gaussian
+    np.testing.assert_allclose(predictive_crps_rows(mean, var, y, 1e6),
+                               gaussian_crps_rows(mean, var, y), rtol=1e-4)

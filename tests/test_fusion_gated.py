@@ -193,6 +193,7 @@ def test_choose_output_takes_a_component_when_no_fusion_beats_it():
 
 def test_recalibration_scales_each_table2_condition_on_its_own():
     from uahl.fusion.calibration import Recalibration, condition_groups
+    from uahl.metrics import unit_quantile
 
     rng = np.random.default_rng(7)
     n = 8000
@@ -208,11 +209,15 @@ def test_recalibration_scales_each_table2_condition_on_its_own():
     pooled = Recalibration().fit(var, err)
     grouped = Recalibration().fit(var, err, groups)
     assert set(grouped.group_scales) == {0, 1, 2, 3}
+    # the pooled errors mix four spreads: heavy tails, a Student-t ν (the interval's factor)
+    assert 3 <= grouped.nu < 100
+    z = unit_quantile(0.95, grouped.nu)
     for g in range(4):
         sel = groups == g
-        inside = np.abs(err[sel]) <= 1.6448536 * np.sqrt(grouped(var[sel], groups[sel]))
+        inside = np.abs(err[sel]) <= z * np.sqrt(grouped(var[sel], groups[sel]))
         assert 0.89 <= inside.mean() <= 0.91
-    worst = min(np.mean(np.abs(err[groups == g]) <= 1.6448536 * np.sqrt(pooled(var[groups == g])))
+    z = unit_quantile(0.95, pooled.nu)
+    worst = min(np.mean(np.abs(err[groups == g]) <= z * np.sqrt(pooled(var[groups == g])))
                 for g in range(4))  # fmt: skip
     assert worst < 0.8  # one pooled scale misses the widest condition
     back = Recalibration.from_dict(grouped.to_dict())

@@ -260,3 +260,29 @@ def test_faulty_ticks_do_not_count_in_the_stream(scaled_dir):
     faulty = (out["flags"][300:350] != 0)
     assert faulty.all()
     np.testing.assert_array_equal(out["ml_trust"][300:350], out["ml_trust"][299])
+
+
+def test_the_prior_is_a_declared_positive_number_of_seconds_or_none(tmp_path):
+    from click.testing import CliRunner
+
+    from uahl.cli import main
+    from uahl.errors import ConfigError
+    from uahl.sensor.fit import FitConfig
+
+    assert FitConfig().ml_trust_prior_s == 2.0 and FitConfig(ml_trust_prior_s=None)
+    for bad in (0.0, -1.0, float("inf")):
+        with pytest.raises(ConfigError, match="ml_trust_prior_s"):
+            FitConfig(ml_trust_prior_s=bad)
+    out = CliRunner().invoke(main, ["fit", str(tmp_path), "--out", str(tmp_path / "s"),
+                                    "--ml-trust-prior", "0"])  # fmt: skip
+    assert out.exit_code == 2 and "--ml-trust-prior" in out.output
+
+
+def test_the_fit_help_states_the_prior_it_uses():
+    from click.testing import CliRunner
+
+    from uahl.cli import main
+    from uahl.sensor.ml_trust import PRIOR_S
+
+    out = CliRunner().invoke(main, ["fit", "--help"])
+    assert out.exit_code == 0 and f"{PRIOR_S:g} s" in out.output

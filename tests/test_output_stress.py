@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from helpers.fusion_data import synthetic_d_f as fusion_data
-from uahl.metrics import gaussian_crps
+from uahl.metrics import predictive_crps_rows
 from uahl.sensor.fit import (
     FUSION_SPECS,
     FitConfig,
@@ -73,7 +73,8 @@ def test_stress_scores_move_only_with_the_components_a_fusion_reads(fitted_specs
     by_name = {s.name: (s, r) for s, r in zip(specs, results, strict=True)}
     for c in ("ml", "vm1", "vm2"):
         spec, (est, (beta, var), stress) = by_name[f"only-{c}"]
-        as_is = gaussian_crps(beta, var, check.y) / DEG
+        as_is = float(np.mean(predictive_crps_rows(beta, var, check.y,
+                                                   est.predictive_nu()))) / DEG
         for other in ("ml", "vm1", "vm2"):
             if other != c:  # a component alone ignores the others' stress
                 assert stress[other] == pytest.approx(as_is, rel=1e-12)

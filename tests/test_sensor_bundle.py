@@ -29,11 +29,13 @@ def test_folder_holds_only_json_and_safetensors_and_a_complete_manifest(tiny):
     for key in ("versions", "config", "seed", "data_fingerprint", "default_fusion",
                 "uncertainty_key", "training_budget", "fusions"):  # fmt: skip
         assert key in manifest, key
-    # The output was chosen on fusion-check: the lowest check CRPS among the candidates.
+    # The output was chosen on fusion-check: the least worst-case CRPS among the bounded.
     out = manifest["choices"]["sensor_output"]
     assert manifest["default_fusion"] == bundle.default_fusion == out["chosen"]
     scores = out["check_scores"]
-    assert out["chosen"] == min(scores, key=lambda n: scores[n]["crps_deg"])
+    eligible = [n for n in scores if scores[n]["eligible"]]
+    assert out["chosen"] == min(eligible, key=lambda n: (scores[n]["worst_crps_deg"],
+                                                         scores[n]["crps_deg"]))
     assert {"EF", "DF", "GDF", "GF", "only-ml", "only-vm2"} <= set(scores)
     assert out["is_component"] == out["chosen"].startswith("only-")
     rows = manifest["fusion_data"]["fusion_fit_coverage"]

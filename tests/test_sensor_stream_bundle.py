@@ -17,6 +17,7 @@ from uahl.cli import main
 from uahl.data.io import read_recording, write_canonical
 from uahl.data.synthetic import synthetic_recording
 from uahl.fusion import fusion_matrix
+from uahl.metrics import unit_quantile
 from uahl.sensor import batch_estimate
 from uahl.sensor.faults import FAULT_FLAGS
 from uahl.sensor.stream import ROW_COLUMNS, VirtualSensor, estimates_to_arrays
@@ -143,14 +144,26 @@ def test_uahl_run_on_a_real_file_and_a_canonical_parquet(sensor_dir, tmp_path):
             "status",
             "flags",
             "beta_true_deg",
+            "nu",
+            "ml_trust",
         ):
             assert col in rows[0]  # fmt: skip
+        trust = np.array([float(r["ml_trust"]) for r in rows])
+        assert np.nanmin(trust) >= 1.0  # s_t, a ratio (not in deg²)
         col = {k: np.array([float(r[k]) for r in rows]) for k in
-               ("beta_deg", "beta_low90_deg", "beta_high90_deg", "variance_deg2")}  # fmt: skip
+               ("beta_deg", "beta_low90_deg", "beta_high90_deg", "variance_deg2", "nu")}
         beta = col["beta_deg"]
         assert np.all(np.isfinite(beta))
-        # The central 90 % interval is β ± z_0.95 σ (values printed to 7 digits).
-        half = 1.6448536269514722 * np.sqrt(col["variance_deg2"])
+        # The central 90 % interval is β ± q σ (values printed to 7 digits): q the 95 %
+        # quantile of the tick's unit-variance predictive, Student-t with the fusion's ν
+        # (∞, Gaussian, on fallback ticks).
+        nu = VirtualSensor.load(sensor_dir).bundle.fusions[
+            VirtualSensor.load(sensor_dir).fusion_name].estimator.predictive_nu()
+        finite = col["nu"][np.isfinite(col["nu"])]
+        np.testing.assert_allclose(finite, nu, rtol=1e-6)  # printed to 7 digits
+        assert finite.size if np.isfinite(nu) else not finite.size
+        q = np.array([unit_quantile(0.95, v) for v in col["nu"]])
+        half = q * np.sqrt(col["variance_deg2"])
         digits = 1e-6 * (1 + np.abs(beta).max())
         for end, sign in (("beta_low90_deg", -1), ("beta_high90_deg", 1)):
             np.testing.assert_allclose(col[end], beta + sign * half, rtol=0, atol=digits,

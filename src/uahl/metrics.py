@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+from scipy import special, stats
 
 RAD2DEG = 180.0 / math.pi
 
@@ -54,6 +54,18 @@ def point_metrics(estimate: np.ndarray, truth: np.ndarray) -> PointMetrics:
         maxe_deg=float(np.max(np.abs(err))),
         n=int(err.size),
     )
+
+
+def table2_condition(speedometer, abs_lateral_acceleration):
+    """Table 2's condition index per sample (0: v ≤ 20 km/h, |a_y| ≤ 3; 1: slow, |a_y| > 3;
+    2: fast, calm; 3: fast, |a_y| > 3): an int for floats, an int array for arrays (the
+    order of :func:`table2_masks`)."""
+    if isinstance(speedometer, float) and isinstance(abs_lateral_acceleration, float):
+        return 2 * int(speedometer > SPEED_THRESHOLD) + int(
+            abs_lateral_acceleration > LAT_ACC_THRESHOLD)  # fmt: skip
+    fast = np.asarray(speedometer, float) > SPEED_THRESHOLD
+    hard = np.asarray(abs_lateral_acceleration, float) > LAT_ACC_THRESHOLD
+    return 2 * fast.astype(int) + hard.astype(int)
 
 
 def table2_masks(
@@ -115,6 +127,38 @@ def gaussian_crps_rows(mean: np.ndarray, variance: np.ndarray, truth: np.ndarray
     sd = np.sqrt(np.asarray(variance, float))
     z = (np.asarray(truth, float) - np.asarray(mean, float)) / sd
     return sd * (z * (2 * stats.norm.cdf(z) - 1) + 2 * stats.norm.pdf(z) - 1 / math.sqrt(math.pi))
+
+
+def t_crps_standard(z: np.ndarray, nu) -> np.ndarray:
+    """CRPS of the standard Student-t (scale 1) at z (closed form; Jordan, Krüger &
+    Lerch 2019, Eq. 13)."""
+    cdf, pdf = stats.t.cdf(z, df=nu), stats.t.pdf(z, df=nu)
+    log_b = special.betaln(0.5, nu - 0.5) - 2.0 * special.betaln(0.5, nu / 2.0)
+    return (
+        z * (2.0 * cdf - 1.0)
+        + 2.0 * pdf * (nu + z**2) / (nu - 1.0)
+        - 2.0 * np.sqrt(nu) / (nu - 1.0) * np.exp(log_b)
+    )
+
+
+def predictive_crps_rows(mean: np.ndarray, variance: np.ndarray, truth: np.ndarray,
+                         nu: float = math.inf) -> np.ndarray:  # fmt: skip
+    """CRPS per row of the predictive with this mean and variance: Gaussian for ν = ∞,
+    else Student-t with ν (> 2) degrees of freedom (scale √(variance·(ν−2)/ν)). SI."""
+    if not math.isfinite(nu):
+        return gaussian_crps_rows(mean, variance, truth)
+    scale = np.sqrt(np.asarray(variance, float) * (nu - 2.0) / nu)
+    z = (np.asarray(truth, float) - np.asarray(mean, float)) / scale
+    return scale * t_crps_standard(z, nu)
+
+
+def unit_quantile(q: float, nu: float = math.inf) -> float:
+    """The q-quantile of a zero-mean, unit-variance predictive: Gaussian for ν = ∞, else
+    Student-t with ν degrees of freedom (its quantile × √((ν−2)/ν)). The central
+    ``level`` interval is mean ± unit_quantile(0.5 + level/2, ν)·√variance."""
+    if not math.isfinite(nu):
+        return float(stats.norm.ppf(q))
+    return float(stats.t.ppf(q, nu) * math.sqrt((nu - 2.0) / nu))
 
 
 def gaussian_crps(mean: np.ndarray, variance: np.ndarray, truth: np.ndarray) -> float:

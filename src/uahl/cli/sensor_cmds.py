@@ -15,6 +15,12 @@ from uahl.ml.registry import BASELINES, MODEL_NAMES
 COMMANDS: list[click.Command] = []
 
 
+def _trust_prior() -> float:
+    from uahl.sensor.ml_trust import PRIOR_S  # lazily: uahl.sensor imports torch
+
+    return PRIOR_S
+
+
 @click.command("fit")
 @click.argument("data", type=click.Path(exists=True, path_type=Path))
 @click.option(
@@ -75,6 +81,13 @@ COMMANDS: list[click.Command] = []
     "--finetune-ml", is_flag=True,
     help="With --init and --finetune-minutes: fine-tune the ML model on the same minutes.",
 )
+@click.option(
+    "--ml-trust-prior", type=click.FloatRange(min=0.0, min_open=True), default=_trust_prior,
+    show_default="uahl.sensor.ml_trust.PRIOR_S, 2 s",
+    help="Seconds of prior of the online ML trust (the drive's ML/VMM-2 disagreement "
+    "against D_f's scales the ML variance before every fusion).",
+)
+@click.option("--no-ml-trust", is_flag=True, help="A sensor without the online ML trust.")
 @click.option("--workers", type=click.IntRange(min=1), default=min(2, os.cpu_count() or 1),
               show_default=True,
               help="Processes for the fusion fits (the fitted fusions do not depend on it).")
@@ -95,6 +108,8 @@ def fit(
     init_dir: Path | None,
     finetune_minutes: float,
     finetune_ml: bool,
+    ml_trust_prior: float,
+    no_ml_trust: bool,
     workers: int,
     resume: bool,
     no_progress: bool,
@@ -122,6 +137,7 @@ def fit(
         train_stride=train_stride,
         baselines=names,
         fusion_stride=fusion_stride,
+        ml_trust_prior_s=None if no_ml_trust else ml_trust_prior,
         progress=not no_progress,
         workers=workers,
     )

@@ -12,8 +12,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import special, stats
+from scipy import stats
 
+from uahl.metrics import t_crps_standard
 from uahl.signals import DEG
 
 #: Nominal central-interval levels of the reliability diagram.
@@ -103,17 +104,6 @@ def mean_width_deg(pred: Prediction, level: float = 0.9) -> float:
     return float(np.mean(2.0 * interval_half_width_deg(pred, level)))
 
 
-def _t_crps_standard(z: np.ndarray, nu: np.ndarray) -> np.ndarray:
-    """CRPS of the standard Student-t at z (closed form; Jordan, Krüger & Lerch 2019, Eq. 13)."""
-    cdf, pdf = stats.t.cdf(z, df=nu), stats.t.pdf(z, df=nu)
-    log_b = special.betaln(0.5, nu - 0.5) - 2.0 * special.betaln(0.5, nu / 2.0)
-    return (
-        z * (2.0 * cdf - 1.0)
-        + 2.0 * pdf * (nu + z**2) / (nu - 1.0)
-        - 2.0 * np.sqrt(nu) / (nu - 1.0) * np.exp(log_b)
-    )
-
-
 def crps_deg(pred: Prediction, truth: np.ndarray) -> float:
     """Mean continuous ranked probability score in degrees (closed forms)."""
     z, scale = _standard(pred, truth)
@@ -122,7 +112,7 @@ def crps_deg(pred: Prediction, truth: np.ndarray) -> float:
         std = z * (2.0 * stats.norm.cdf(z) - 1.0) + 2.0 * stats.norm.pdf(z)
         std = std - 1.0 / math.sqrt(math.pi)
     else:
-        std = _t_crps_standard(z, pred.nu)
+        std = t_crps_standard(z, pred.nu)
     return float(np.mean(scale * std))
 
 

@@ -9,6 +9,7 @@ predicted on the same windows with its own normaliser.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -108,6 +109,12 @@ def output_name(bundle: SensorBundle) -> str:
     return f"UAHL (sensor output: {bundle.fusions[bundle.default_fusion].display})"
 
 
+def fusion_nu(fusion) -> float | None:
+    """The fusion's predictive ν (Student-t tails of its recalibration), None: Gaussian."""
+    nu = getattr(fusion.estimator, "predictive_nu", lambda: math.inf)()
+    return None if math.isinf(nu) else nu
+
+
 def sensor_predictions(bundle: SensorBundle, per_rec: list[dict], ws: WindowSet):
     """(name → Prediction, extra Spearman signals) of the sensor's components and fusions."""
     at = lambda key: ws.at([e[key] for e in per_rec])  # noqa: E731
@@ -123,7 +130,8 @@ def sensor_predictions(bundle: SensorBundle, per_rec: list[dict], ws: WindowSet)
         for key, fusion in by_kind(bundle.fusions, kind).items():
             if kind == "component" and key != bundle.default_fusion:
                 continue
-            preds[fusion.display] = Prediction(at(f"beta_{key}"), at(f"variance_{key}"))
+            preds[fusion.display] = Prediction(at(f"beta_{key}"), at(f"variance_{key}"),
+                                               fusion_nu(fusion))  # fmt: skip
     out = bundle.fusions.get(bundle.default_fusion)
     if out is not None:  # the sensor's output under its own name (Table 1)
         preds[output_name(bundle)] = preds[out.display]

@@ -15,6 +15,15 @@ Two maps, both fitted on data, never hand-set:
   β ± z·√(s·v) then covers ``level`` of the check errors (and of any held-out errors
   exchangeable with them). The variance returned is s·v(u).
 
+  **Tails.** Between the shape and the scale, ν of a Student-t is fitted by maximum
+  likelihood to the standardised check errors e/√v(u) (:func:`fit_tail`; ν ∈ [3, 100],
+  100 or more: Gaussian, ν = ∞); z above is then the 95 % quantile of a unit-variance
+  Student-t with ν (:func:`uahl.metrics.unit_quantile`), so the interval is the same
+  conformal one and the variance the Student-t's. The fused errors are heavy-tailed
+  where one component fails: on the seed-study caches 1 % of PF's test rows lie 3–33
+  standard deviations out and carry 0.37 nats of its Gaussian NLL; as a Student-t its NLL
+  drops below the ML head's (docs/fusion.md).
+
 Per Table 2 condition the scale is group-conditional (below). What is exchangeable there
 is a scenario, not a row: a scenario's rows share its manoeuvre and its errors. With
 ``units`` (the scenario of each check row), a condition seen in fewer scenarios than a
@@ -31,9 +40,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import optimize, stats
+from scipy import optimize, special
 
 from uahl.errors import DataError
+from uahl.metrics import table2_condition, unit_quantile
 
 P_MIN, P_MAX = 0.1, 4.0
 
@@ -102,7 +112,6 @@ def conformal_quantile(scores: np.ndarray, level: float) -> float:
 
 MIN_GROUP_ROWS = 200
 """Check rows a Table 2 condition needs for a scale of its own (else the pooled scale)."""
-SPEED_TH, LAT_ACC_TH = 20.0 / 3.6, 3.0  # Table 2's condition limits (m/s, m/s²)
 
 
 def condition_groups(X: np.ndarray, columns) -> np.ndarray | None:
@@ -115,9 +124,34 @@ def condition_groups(X: np.ndarray, columns) -> np.ndarray | None:
     if "speed" not in names or "abs_lat_acc" not in names:
         return None
     X = np.asarray(X, float)
-    fast = X[:, names.index("speed")] > SPEED_TH
-    hard = X[:, names.index("abs_lat_acc")] > LAT_ACC_TH
-    return 2 * fast.astype(int) + hard.astype(int)
+    return table2_condition(X[:, names.index("speed")], X[:, names.index("abs_lat_acc")])
+
+
+NU_MIN, NU_MAX = 3.0, 100.0
+"""ν of the fitted tails: at least 3 (a finite variance with room, as the ML head's), and
+∞ (Gaussian) from 100 on, where a Student-t no longer differs from it."""
+
+
+def fit_tail(z: np.ndarray) -> float:
+    """ν of a zero-mean Student-t (with a free scale) fitted by maximum likelihood to z;
+    ``math.inf`` where the fit reaches ``NU_MAX``. Hand-written: ``scipy.stats.t.fit``
+    cannot bound ν, and a two-parameter L-BFGS-B on (ln ν, ln c) is a few lines."""
+    z = np.asarray(z, float).reshape(-1)
+    z2 = z**2
+
+    def nll(theta: np.ndarray) -> float:
+        nu, c = math.exp(theta[0]), math.exp(theta[1])
+        # ln of the Student-t density of z/c over c (scipy's logpdf costs ~3× this)
+        log_norm = (special.gammaln((nu + 1) / 2) - special.gammaln(nu / 2)
+                    - 0.5 * math.log(nu * math.pi) - math.log(c))  # fmt: skip
+        return -float(log_norm - (nu + 1) / 2 * np.mean(np.log1p(z2 / (nu * c * c))))
+
+    c0 = max(float(np.sqrt(np.mean(z2))), 1e-12)
+    start = np.array([math.log(10.0), math.log(c0)])
+    bounds = [(math.log(NU_MIN), math.log(NU_MAX)), (math.log(c0) - 10, math.log(c0) + 10)]
+    res = optimize.minimize(nll, start, method="L-BFGS-B", bounds=bounds)
+    nu = math.exp(res.x[0]) if res.fun <= nll(start) else 10.0
+    return math.inf if nu >= NU_MAX * (1 - 1e-6) else float(nu)
 
 
 def min_units(level: float) -> int:
@@ -129,8 +163,8 @@ def min_units(level: float) -> int:
     return n
 
 
-def _scale(variance, error, shape, level: float) -> float:
-    z = stats.norm.ppf(0.5 + level / 2.0)
+def _scale(variance, error, shape, level: float, nu: float = math.inf) -> float:
+    z = unit_quantile(0.5 + level / 2.0, nu)
     q = conformal_quantile(np.abs(error) / np.sqrt(shape(variance)), level)
     return float((q / z) ** 2) if q > 0 else 1.0
 
@@ -148,12 +182,17 @@ class Recalibration:
     scale: float = 1.0
     level: float = 0.9
     group_scales: dict[int, float] = field(default_factory=dict)
+    nu: float = math.inf
+    """The predictive's tails: Student-t ν, or ∞ (Gaussian)."""
+    tails: bool = True
+    """Fit ν (the module docstring); False: Gaussian."""
 
     def fit(self, variance: np.ndarray, error: np.ndarray, groups=None,
             units=None) -> Recalibration:  # fmt: skip
         variance, error = _check_pairs(variance, error, "Recalibration.fit")
         self.shape = VarianceMap().fit(variance, error)
-        self.scale = _scale(variance, error, self.shape, self.level)
+        self.nu = fit_tail(error / np.sqrt(self.shape(variance))) if self.tails else math.inf
+        self.scale = _scale(variance, error, self.shape, self.level, self.nu)
         self.group_scales = {}
         if groups is None:
             return self
@@ -166,7 +205,7 @@ class Recalibration:
             sel = groups == g
             if sel.sum() < MIN_GROUP_ROWS:
                 continue
-            own = _scale(variance[sel], error[sel], self.shape, self.level)
+            own = _scale(variance[sel], error[sel], self.shape, self.level, self.nu)
             if units is not None and np.unique(units[sel]).size < min_units(self.level):
                 own = max(own, self.scale)  # too few scenarios to narrow the interval
             self.group_scales[int(g)] = own
@@ -181,13 +220,19 @@ class Recalibration:
 
     def to_dict(self) -> dict:
         return {"shape": self.shape.to_dict(), "scale": self.scale, "level": self.level,
-                "group_scales": {str(k): v for k, v in self.group_scales.items()}}  # fmt: skip
+                "group_scales": {str(k): v for k, v in self.group_scales.items()},
+                "nu": None if math.isinf(self.nu) else self.nu}  # fmt: skip
 
     @classmethod
     def from_dict(cls, d: dict) -> Recalibration:
+        """From :meth:`to_dict`; a map saved without ``nu`` is Gaussian."""
         groups = {int(k): float(v) for k, v in d.get("group_scales", {}).items()}
+        nu = d.get("nu")
+        nu = math.inf if nu is None else float(nu)
+        if not nu > 2:
+            raise DataError(f"Recalibration: nu must exceed 2 (or be null), got {nu!r}")
         return cls(VarianceMap.from_dict(d["shape"]), float(d["scale"]), float(d["level"]),
-                   groups)  # fmt: skip
+                   groups, nu)  # fmt: skip
 
 
 def prediction_matrix(est, X) -> np.ndarray:
@@ -218,6 +263,11 @@ class VarianceMixin:
             return beta
         mapping = getattr(self, "variance_map_", None)
         return beta, (mapping(var, self.groups(X)) if mapping is not None else var)
+
+    def predictive_nu(self) -> float:
+        """ν of the predictive (Student-t), ``math.inf`` for a Gaussian one."""
+        mapping = getattr(self, "variance_map_", None)
+        return math.inf if mapping is None else mapping.nu
 
     def groups(self, X) -> np.ndarray | None:
         """Table 2's condition per row of X, where the fusion reads v_s and |a_y|."""

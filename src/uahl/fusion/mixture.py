@@ -286,7 +286,7 @@ class GaussianMixtureFusion(ScalingMixin, VarianceMixin, RegressorMixin, BaseEst
         """CRPS (rad) on the check rows of the estimate with its variance recalibrated there."""
         beta, var = self._predict_mean_var(X_check)
         y = np.asarray(y_check, float).reshape(-1)
-        return gaussian_crps(beta, Recalibration().fit(var, y - beta)(var), y)
+        return gaussian_crps(beta, Recalibration(tails=False).fit(var, y - beta)(var), y)
 
     def _mixture_from_params(self) -> GaussianMixture:
         gm = self._mixture(len(self.weights_))

@@ -21,6 +21,7 @@ Steps (docs/conventions.md, "Splits", "Fusion"):
 from __future__ import annotations
 
 import hashlib
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -44,7 +45,7 @@ from uahl.fusion import (
     fitted,
     fusion_matrix,
 )
-from uahl.metrics import gaussian_crps, gaussian_crps_rows, table2_masks
+from uahl.metrics import predictive_crps_rows, table2_masks, unit_quantile
 from uahl.ml.registry import MODEL_NAMES, MODELS, ml_display_name
 from uahl.sensor.bundle import (
     Baseline,
@@ -311,15 +312,17 @@ def _choices(name: str, est) -> dict[str, Any]:
     }}  # fmt: skip
 
 
-def check_scores(beta: np.ndarray, variance: np.ndarray, y: np.ndarray) -> dict[str, float]:
-    """MAE, MaxE, CRPS (deg) and 90 % coverage of recalibrated predictions on check rows."""
+def check_scores(beta: np.ndarray, variance: np.ndarray, y: np.ndarray,
+                 nu: float = math.inf) -> dict[str, float]:  # fmt: skip
+    """MAE, MaxE, CRPS (deg) and 90 % coverage of recalibrated predictions on check rows
+    (the predictive Gaussian, or Student-t with ``nu``)."""
     err = np.abs(beta - y)
+    half = unit_quantile(0.95, nu) * np.sqrt(variance)
     return {"mae_deg": float(np.mean(err) / DEG), "maxe_deg": float(np.max(err) / DEG),
-            "crps_deg": gaussian_crps(beta, variance, y) / DEG,
-            "coverage90": float(np.mean(err <= Z90 * np.sqrt(variance)))}  # fmt: skip
+            "crps_deg": float(np.mean(predictive_crps_rows(beta, variance, y, nu))) / DEG,
+            "coverage90": float(np.mean(err <= half))}  # fmt: skip
 
 
-Z90 = 1.6448536269514722  # the standard normal's 95 % quantile: a central 90 % interval
 OUTPUT_RULE = ("the lowest worst-case CRPS on fusion_check (a cross-fitted fusion: its "
                "out-of-fold rows there, from the member fitted on fusion_fit) over the "
                "bounded main and variant fusions (EF, PF, the gated DF: an estimate "
@@ -359,7 +362,8 @@ def stress_scores(est, spec: FusionSpec, check: FusionData) -> dict[str, float]:
     for component in STRESS_COMPONENTS:
         rows = stressed(check, component)
         beta, var = check_prediction(est, rows.X(spec.columns))
-        out[component] = gaussian_crps(beta, var, check.y) / DEG
+        out[component] = float(np.mean(predictive_crps_rows(beta, var, check.y,
+                                                            est.predictive_nu()))) / DEG
     return out
 
 
@@ -484,12 +488,13 @@ def fit_fusions(
     for spec, (est, (beta, var), stress) in zip(specs, _fit_all(specs, fit, check, config),
                                                 strict=True):
         fusions[spec.name] = fitted(spec.name, est)
-        scores[spec.name] = check_scores(beta, var, check.y)
+        nu = est.predictive_nu()
+        scores[spec.name] = check_scores(beta, var, check.y, nu)
         if stress:
             scores[spec.name]["stressed_crps_deg"] = stress
             scores[spec.name]["worst_crps_deg"] = max(scores[spec.name]["crps_deg"],
                                                       *stress.values())
-        crps_rows[spec.name] = gaussian_crps_rows(beta, var, check.y)
+        crps_rows[spec.name] = predictive_crps_rows(beta, var, check.y, nu)
         member = getattr(est, "members_", [est])[0]
         choices.update(_choices(spec.name, member))
     if config.default_fusion == "auto":

@@ -50,7 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from uahl.errors import DataError
-from uahl.fusion.calibration import LAT_ACC_TH, SPEED_TH, condition_groups
+from uahl.metrics import table2_condition
 
 MIN_ROWS = 200
 """Rows of a condition the source must have for it to enter the ratio."""
@@ -71,7 +71,7 @@ def disagreement_by_condition(columns: Mapping[str, np.ndarray]) -> dict[str, li
     X = np.column_stack([np.asarray(columns["speed"], float).reshape(-1),
                          np.abs(np.asarray(columns["lat_acc"], float).reshape(-1))])  # fmt: skip
     ok = np.isfinite(beta_ml) & np.isfinite(beta_vm2) & np.all(np.isfinite(X), axis=1)
-    groups = condition_groups(X[ok], ("speed", "abs_lat_acc"))
+    groups = table2_condition(X[ok, 0], X[ok, 1])
     d2 = (beta_ml[ok] - beta_vm2[ok]) ** 2
     rows = [int(np.sum(groups == g)) for g in range(N_CONDITIONS)]
     ms = [float(np.mean(d2[groups == g])) if rows[g] else None for g in range(N_CONDITIONS)]
@@ -140,11 +140,6 @@ class OnlineReference:
         return self.prior_s * self.overall
 
 
-def _condition(speed: float, abs_lat_acc: float) -> int:
-    """Table 2's condition of one sample (as :func:`condition_groups` per row)."""
-    return 2 * int(speed > SPEED_TH) + int(abs_lat_acc > LAT_ACC_TH)
-
-
 class OnlineTrust:
     """s_t of the module docstring, one sample at a time (the streaming sensor)."""
 
@@ -164,7 +159,7 @@ class OnlineTrust:
         if not (math.isfinite(beta_ml) and math.isfinite(beta_vm2) and speed >= MIN_SPEED
                 and math.isfinite(lat_acc)):  # fmt: skip
             return self.scale
-        ref = self.reference.mean_square[_condition(speed, abs(lat_acc))]
+        ref = self.reference.mean_square[table2_condition(float(speed), float(abs(lat_acc)))]
         if math.isnan(ref):
             return self.scale
         # Sequential sums in float64, as np.cumsum adds: batch and stream agree to the bit.
@@ -188,8 +183,7 @@ def causal_scale(reference: OnlineReference, beta_ml: np.ndarray, beta_vm2: np.n
                   & np.isfinite(lat_acc))  # fmt: skip
     ref = np.full(beta_ml.shape, math.nan)
     if counts.any():
-        X = np.column_stack([speed[counts], np.abs(lat_acc[counts])])
-        groups = condition_groups(X, ("speed", "abs_lat_acc"))
+        groups = table2_condition(speed[counts], np.abs(lat_acc[counts]))
         ref[counts] = np.asarray(reference.mean_square)[groups]
     counts &= np.isfinite(ref)
     gap = beta_ml - beta_vm2

@@ -35,6 +35,7 @@ closest-preceding rule of :mod:`uahl.data.sync` (the last update with ``t <= t_t
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 import os
 from collections import deque
@@ -47,6 +48,7 @@ import numpy as np
 from uahl import signals
 from uahl.errors import ConfigError, DataError
 from uahl.fusion import column_value, row_predictor
+from uahl.metrics import unit_quantile
 from uahl.ml.student_t import delta_ml, scaled_delta_ml
 from uahl.physics.vmm1 import Vmm1
 from uahl.sensor.adaptation import (
@@ -76,6 +78,12 @@ COMPONENT_KEYS = (
 )  # fmt: skip
 
 
+@functools.lru_cache(maxsize=64)
+def _z90(nu: float) -> float:
+    """Half width of the central 90 % interval per unit standard deviation."""
+    return Z90 if math.isinf(nu) else unit_quantile(0.95, nu)
+
+
 @dataclass
 class Estimate:
     """The sensor's output for one tick, SI (rad, rad²).
@@ -98,6 +106,9 @@ class Estimate:
     fusion: str = ""
     faults: tuple[str, ...] = ()
     """The input faults of this tick by channel (``"yaw_rate_nan"``; :mod:`uahl.sensor.faults`)."""
+    nu: float = math.inf
+    """The predictive's tails: Student-t ν of the fusion's recalibration, ∞ (Gaussian) for
+    the fallback (:mod:`uahl.fusion.calibration`); ``variance`` is its variance."""
 
     @property
     def std(self) -> float:
@@ -105,12 +116,12 @@ class Estimate:
 
     @property
     def beta_low90(self) -> float:
-        """Lower end of the central 90 % interval (Gaussian), rad."""
-        return self.beta - Z90 * self.std
+        """Lower end of the central 90 % interval (Gaussian, or Student-t with ``nu``), rad."""
+        return self.beta - _z90(self.nu) * self.std
 
     @property
     def beta_high90(self) -> float:
-        return self.beta + Z90 * self.std
+        return self.beta + _z90(self.nu) * self.std
 
     @property
     def ok(self) -> bool:
@@ -126,6 +137,7 @@ class Estimate:
             "beta_low90_deg": self.beta_low90 / DEG,
             "beta_high90_deg": self.beta_high90 / DEG,
             "variance_deg2": self.variance / DEG**2,
+            "nu": self.nu,
             "beta_fused_deg": self.beta_fused / DEG,
             "variance_fused_deg2": self.variance_fused / DEG**2,
         }
@@ -135,6 +147,8 @@ class Estimate:
                 out[f"{key}_deg"] = value / DEG
             elif key == "delta_vm1":
                 out["delta_vm1_deg_s"] = value / DEG
+            elif key == "ml_trust":  # s_t of the online ML trust: a ratio
+                out["ml_trust"] = value
             else:
                 out[f"{key}_deg2"] = value / DEG**2
         out["ml_age"] = self.ml_age
@@ -225,6 +239,8 @@ class VirtualSensor:
             )
         record = bundle.fusions[self.fusion_name]
         self.columns = record.columns
+        self._nu = record.estimator.predictive_nu() if hasattr(
+            record.estimator, "predictive_nu") else math.inf  # fmt: skip
         self._fusion_row = np.zeros((1, len(self.columns)), dtype=np.float64)
         self.uncertainty_key = bundle.uncertainty_key
         self.backend = make_backend(bundle, backend, onnx_dir)
@@ -493,7 +509,8 @@ class VirtualSensor:
             beta, var = self._fallback(comps)
             flags |= _ML_FALLBACK | _RAISED
         del comps["speed"], comps["lat_acc"]
-        est = Estimate(t, beta, var, beta_f, var_f, comps, _flag(flags), age, self.fusion_name)
+        est = Estimate(t, beta, var, beta_f, var_f, comps, _flag(flags), age, self.fusion_name,
+                       nu=math.inf if flags & _ML_FALLBACK else self._nu)  # fmt: skip
         self._last = est
         return est
 
