@@ -89,3 +89,30 @@ def test_pf_round_trips_and_refuses_bad_input(tmp_path, fitted):
         PrecisionFusion().fit(X[:, :7], np.zeros(500))
     with pytest.raises(DataError, match="subset of"):
         PrecisionFusion(components=("vm3",)).fit(X, np.zeros(500))
+
+
+def test_pf_per_row_form_is_the_array_form_row_by_row(fitted):
+    """The streaming sensor's one-row PF (plain floats) equals the batch prediction in
+    every condition, the recalibrated variance included; more rows fall back to it."""
+    from uahl.fusion import row_predictor
+    from uahl.fusion.crossfit import cross_fit
+    from uahl.fusion.precision import RowPrecisionFusion
+
+    X, y, _ = _pf_matrix(400, 4)
+    X[:5, 1] = 0.0  # δ_ml at 0: the maps' floor a
+    row = row_predictor(fitted)
+    assert isinstance(row, RowPrecisionFusion)
+    beta, var = fitted.predict(X, return_var=True)
+    for i in range(len(X)):
+        b, v = row.predict(X[i : i + 1], return_var=True)
+        np.testing.assert_allclose(b, beta[i : i + 1], rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(v, var[i : i + 1], rtol=1e-13)
+    np.testing.assert_array_equal(row.predict(X), fitted.predict(X))  # many rows: the same
+    Xc, yc, _ = _pf_matrix(3000, 5)
+    cf, _ = cross_fit(lambda: PrecisionFusion(columns=PF_COLUMNS), X[:300], y[:300], Xc, yc)
+    cf_row = row_predictor(cf)
+    b, v = cf.predict(X[300:], return_var=True)
+    for i in range(300, 310):
+        rb, rv = cf_row.predict(X[i : i + 1], return_var=True)
+        np.testing.assert_allclose(rb, b[i - 300 : i - 299], rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(rv, v[i - 300 : i - 299], rtol=1e-13)

@@ -21,9 +21,9 @@ the maps, so it extrapolates the way the uncertainties do. A δ that grows beyon
 fit range (an ML model out of its depth, VMM-2's P_ββ after a fault) lowers that
 component's weight without bound, where a net fed a clipped uncertainty cannot react.
 The per-condition maps let the ML model's weight fall at low speed, where on the
-default benchmark it is the weaker component. Measured on the default benchmark's
-seed-0 components (docs/fusion.md): test 0.171° MAE against EF's 0.171°; on the real
-sample 0.174° against EF's 0.264° and VMM-2's 0.173°.
+default benchmark it is the weaker component. Measured in the seed-0 demo (cross-fitted,
+with the online ML trust; docs/fusion.md): test 0.170° MAE against EF's 0.170°; on the
+real sample 0.162° against EF's 0.267° and VMM-2's 0.173°.
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ from uahl.fusion.calibration import (
 )
 from uahl.fusion.columns import H_COLUMNS
 from uahl.fusion.state import params_from_state, params_to_state
+from uahl.metrics import table2_condition
 
 PF_COLUMNS = (*H_COLUMNS, "speed", "abs_lat_acc")
 """H, then v_s (m/s) and |a_y| (m/s²): the condition of each row."""
@@ -126,6 +127,10 @@ class PrecisionFusion(VarianceMixin, RegressorMixin, BaseEstimator):
         beta = sum(X[:, _I[f"beta_{c}"]] * p for c, p in precision.items()) / total
         return beta, 1.0 / total
 
+    def row_form(self) -> RowPrecisionFusion:
+        """The per-row form (the streaming sensor's tick): :class:`RowPrecisionFusion`."""
+        return RowPrecisionFusion(self)
+
     # persistence -----------------------------------------------------------------------
     def get_state(self) -> tuple[dict, dict[str, np.ndarray]]:
         check_is_fitted(self, "maps_")
@@ -148,3 +153,35 @@ class PrecisionFusion(VarianceMixin, RegressorMixin, BaseEstimator):
                             f"the components {est.components}")  # fmt: skip
         est._set_calibration_state(meta["variance_map_"])
         return est
+
+
+class RowPrecisionFusion(VarianceMixin):
+    """One row of :meth:`PrecisionFusion.predict` in plain floats: the same maps, the same
+    sums in the same order. Why: on one row numpy's per-call overhead is the whole cost
+    (the cross-fitted PF took 0.18 ms per tick through the array path)."""
+
+    def __init__(self, est: PrecisionFusion) -> None:
+        check_is_fitted(est, "maps_")
+        self.estimator = est
+        self._parts = [(_I[f"beta_{c}"], _I[f"delta_{c}"],
+                        [(m.a, m.b, m.p, m.u_ref) for m in est.maps_[c]])
+                       for c in est.components]  # fmt: skip
+        self._speed, self._lat = _I["speed"], _I["abs_lat_acc"]
+
+    @property
+    def variance_map_(self):
+        return self.estimator.variance_map_
+
+    def _predict_mean_var(self, X):
+        row = np.asarray(X, dtype=np.float64)
+        if row.shape[0] != 1:
+            return self.estimator._predict_mean_var(row)
+        x = row[0].tolist()
+        g = table2_condition(x[self._speed], x[self._lat])
+        weighted, total = 0, 0  # int zeros, as builtin sum starts (the same floats after)
+        for ib, iu, maps in self._parts:
+            a, b, p, u_ref = maps[g]
+            precision = 1.0 / (a + b * (max(x[iu], 0.0) / u_ref) ** p)  # v_c,g(δ_c)
+            weighted += x[ib] * precision
+            total += precision
+        return np.array([weighted / total]), np.array([1.0 / total])
