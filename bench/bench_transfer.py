@@ -37,7 +37,7 @@ import numpy as np
 
 from uahl.data.io import load_dataset
 from uahl.data.splits import scenarios_of, split_scenarios
-from uahl.metrics import gaussian_interval, interval_coverage
+from uahl.metrics import gaussian_interval, interval_coverage, unit_quantile
 from uahl.sensor.bundle import batch_estimates, load
 from uahl.sensor.fit import FitConfig, fit_sensor
 from uahl.sensor.transfer import TransferConfig, transfer_sensor
@@ -97,8 +97,15 @@ def scores(sensor: Path, test_recs, stride: int) -> dict[str, dict[str, float]]:
         err = np.abs(beta[ok] - truth[ok]) / DEG
         row = {"mae": float(err.mean()), "maxe": float(err.max()), "cov90": float("nan")}
         if var is not None:
+            if var == "variance_ml" and "variance_ml_model" in est[0]:
+                var = "variance_ml_model"  # the model's own, not the online ML trust's
             v = np.concatenate([e[var] for e in est])[ok]
-            lo, hi = gaussian_interval(beta[ok], v, 0.9)
+            if key == "beta":  # the output: its Student-t interval (the fusion's ν)
+                nu = bundle.fusions[bundle.default_fusion].estimator.predictive_nu()
+                half = unit_quantile(0.95, nu) * np.sqrt(v)
+                lo, hi = beta[ok] - half, beta[ok] + half
+            else:
+                lo, hi = gaussian_interval(beta[ok], v, 0.9)
             row["cov90"] = float(interval_coverage(lo, hi, truth[ok]))
         out[label] = row
     out["fusion"] = bundle.default_fusion
