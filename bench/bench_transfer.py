@@ -101,7 +101,7 @@ def scores(sensor: Path, test_recs, stride: int) -> dict[str, dict[str, float]]:
                 var = "variance_ml_model"  # the model's own, not the online ML trust's
             v = np.concatenate([e[var] for e in est])[ok]
             if key == "beta":  # the output: its Student-t interval (the fusion's ν)
-                nu = bundle.fusions[bundle.default_fusion].estimator.predictive_nu()
+                nu = bundle.fusions[bundle.default_fusion].nu
                 half = unit_quantile(0.95, nu) * np.sqrt(v)
                 lo, hi = beta[ok] - half, beta[ok] + half
             else:

@@ -58,7 +58,7 @@ def trusted(data: FusionData, reference: OnlineReference, stride: int) -> Fusion
 def scores(fusion, data: FusionData) -> str:
     beta, var = fusion.estimator.predict(fusion_matrix(data.columns, fusion.columns),
                                          return_var=True)  # fmt: skip
-    s = check_scores(beta, var, data.y, fusion.estimator.predictive_nu())  # the fit's own
+    s = check_scores(beta, var, data.y, fusion.nu)  # the fit's own
     return f"{s['mae_deg']:.3f} / {s['maxe_deg']:.2f} / {s['coverage90']:.3f}"
 
 

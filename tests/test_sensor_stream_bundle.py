@@ -157,8 +157,8 @@ def test_uahl_run_on_a_real_file_and_a_canonical_parquet(sensor_dir, tmp_path):
         # The central 90 % interval is β ± q σ (values printed to 7 digits): q the 95 %
         # quantile of the tick's unit-variance predictive, Student-t with the fusion's ν
         # (∞, Gaussian, on fallback ticks).
-        nu = VirtualSensor.load(sensor_dir).bundle.fusions[
-            VirtualSensor.load(sensor_dir).fusion_name].estimator.predictive_nu()
+        sensor = VirtualSensor.load(sensor_dir)
+        nu = sensor.bundle.fusions[sensor.fusion_name].nu
         finite = col["nu"][np.isfinite(col["nu"])]
         np.testing.assert_allclose(finite, nu, rtol=1e-6)  # printed to 7 digits
         assert finite.size if np.isfinite(nu) else not finite.size
@@ -168,7 +168,7 @@ def test_uahl_run_on_a_real_file_and_a_canonical_parquet(sensor_dir, tmp_path):
         for end, sign in (("beta_low90_deg", -1), ("beta_high90_deg", 1)):
             np.testing.assert_allclose(col[end], beta + sign * half, rtol=0, atol=digits,
                                        err_msg=end)  # fmt: skip
-        ref = batch_estimate(VirtualSensor.load(sensor_dir).bundle, source)
+        ref = batch_estimate(sensor.bundle, source)
         has = np.isfinite(ref["beta"])
         np.testing.assert_allclose(beta[has], ref["beta"][has] / DEG, rtol=1e-6, atol=1e-5 / DEG)
         np.testing.assert_allclose(col["variance_deg2"][has], ref["variance"][has] / DEG**2,

@@ -111,8 +111,7 @@ def output_name(bundle: SensorBundle) -> str:
 
 def fusion_nu(fusion) -> float | None:
     """The fusion's predictive ν (Student-t tails of its recalibration), None: Gaussian."""
-    nu = getattr(fusion.estimator, "predictive_nu", lambda: math.inf)()
-    return None if math.isinf(nu) else nu
+    return None if math.isinf(fusion.nu) else fusion.nu
 
 
 def sensor_predictions(bundle: SensorBundle, per_rec: list[dict], ws: WindowSet):

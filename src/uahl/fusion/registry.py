@@ -10,6 +10,7 @@ from :data:`FUSIONS`. Adding a fusion is one entry here.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -120,6 +121,12 @@ class FittedFusion:
     columns: tuple[str, ...]
     display: str
     kind: str = "variant"
+
+    @property
+    def nu(self) -> float:
+        """ν of the predictive (Student-t tails of its recalibration); ``math.inf``
+        (Gaussian) for an estimator without them."""
+        return getattr(self.estimator, "predictive_nu", lambda: math.inf)()
 
 
 def fitted(name: str, estimator: Any, columns=None) -> FittedFusion:

@@ -239,8 +239,7 @@ class VirtualSensor:
             )
         record = bundle.fusions[self.fusion_name]
         self.columns = record.columns
-        self._nu = record.estimator.predictive_nu() if hasattr(
-            record.estimator, "predictive_nu") else math.inf  # fmt: skip
+        self._nu = record.nu
         self._fusion_row = np.zeros((1, len(self.columns)), dtype=np.float64)
         self.uncertainty_key = bundle.uncertainty_key
         self.backend = make_backend(bundle, backend, onnx_dir)
