@@ -47,6 +47,17 @@ VARIANTS: dict[str, dict] = {
     "fresh_rare": {"window_sampling": "fresh", "rare_weight": 0.5},
     "fresh_warm": {"window_sampling": "fresh", "point_warmup_epochs": 1},
     "fresh_rare_warm": {"window_sampling": "fresh", "rare_weight": 0.5, "point_warmup_epochs": 1},
+    "cosine": {"window_sampling": "fixed", "lr_schedule": "cosine"},
+    "cosine_warm": {"window_sampling": "fixed", "lr_schedule": "cosine", "point_warmup_epochs": 1},
+    "fresh_cosine": {"window_sampling": "fresh", "lr_schedule": "cosine"},
+    "fresh_cosine_warm": {"window_sampling": "fresh", "lr_schedule": "cosine",
+                          "point_warmup_epochs": 1},
+    "fresh_rare_cosine_warm": {"window_sampling": "fresh", "rare_weight": 0.5,
+                               "lr_schedule": "cosine", "point_warmup_epochs": 1},
+    "fresh_rare1_cosine_warm": {"window_sampling": "fresh", "rare_weight": 1.0,
+                                "lr_schedule": "cosine", "point_warmup_epochs": 1},
+    "fresh_rare2_cosine_warm": {"window_sampling": "fresh", "rare_weight": 2.0,
+                                "lr_schedule": "cosine", "point_warmup_epochs": 1},
 }
 
 

@@ -11,11 +11,19 @@ import torch
 
 from helpers.ml_data import tiny_windows
 from uahl.data.windows import Normalizer
+from uahl.errors import ConfigError
 from uahl.ml import checkpoint as ckpt
 from uahl.ml import novelty
 from uahl.ml.registry import build_model, make_config
 from uahl.ml.symmetry import MirrorSymmetric, mirror_physical
-from uahl.ml.trainer import TrainConfig, epoch_order, full_window_pool, regime_weights, train
+from uahl.ml.trainer import (
+    TrainConfig,
+    epoch_order,
+    full_window_pool,
+    regime_weights,
+    scheduled_lr,
+    train,
+)
 from uahl.signals import (
     I_BRAKE,
     I_LAT_ACC,
@@ -211,6 +219,72 @@ def test_fresh_sampling_and_warm_start_train_and_resume_exactly(tmp_path):
     assert straight.history[0]["steps"] == -(-len(train_ds) // 32)
     for key, value in straight.final_state.items():
         torch.testing.assert_close(resumed.final_state[key], value, rtol=0, atol=0)
+
+
+def test_cosine_schedule_values_and_constant_default():
+    cos = TrainConfig(learning_rate=1e-3, lr_schedule="cosine")
+    assert scheduled_lr(cos, 0, 100) == pytest.approx(1e-3)
+    assert scheduled_lr(cos, 50, 100) == pytest.approx(5e-4)  # half-way: half the rate
+    assert scheduled_lr(cos, 25, 100) == pytest.approx(1e-3 * (1 + np.sqrt(0.5)) / 2)
+    assert 0.0 < scheduled_lr(cos, 99, 100) < 1e-3 * 3e-4  # the last step is tiny
+    assert scheduled_lr(cos, 100, 100) == 0.0  # never negative past the plan
+    rates = [scheduled_lr(cos, g, 40) for g in range(40)]
+    assert all(a > b for a, b in zip(rates, rates[1:], strict=False))  # strictly falling
+    constant = TrainConfig(learning_rate=1e-3)
+    assert constant.lr_schedule == "constant"
+    assert {scheduled_lr(constant, g, 40) for g in range(45)} == {1e-3}
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        TrainConfig(lr_schedule="linear")
+
+
+def test_compact_preset_decays_and_warm_starts_the_paper_preset_does_not():
+    cfg = make_config("informer_star", "compact", **TINY)
+    compact = TrainConfig.preset("compact", cfg, epochs=3)
+    assert (compact.lr_schedule, compact.point_warmup_epochs) == ("cosine", 1)
+    assert (compact.window_sampling, compact.rare_weight) == ("fresh", 1.0)
+    # One epoch alone must train the Student-t NLL, or σ and ν would never learn.
+    assert TrainConfig.preset("compact", cfg, epochs=1).point_warmup_epochs == 0
+    explicit = TrainConfig.preset("compact", cfg, epochs=3, point_warmup_epochs=0)
+    assert explicit.point_warmup_epochs == 0
+    paper = TrainConfig.preset("paper", make_config("informer_star", "paper"))
+    assert (paper.lr_schedule, paper.point_warmup_epochs) == ("constant", 0)
+    assert (paper.window_sampling, paper.rare_weight) == ("fixed", 0.0)
+    assert paper.learning_rate == 1e-4
+
+
+def test_cosine_schedule_reaches_the_optimiser_and_resumes_exactly(tmp_path):
+    train_ds, val_ds, norm = tiny_windows()
+    cfg = make_config("informer_star", "compact", **TINY)
+    kw = {"batch_size": 32, "progress": False, "lr_schedule": "cosine", "learning_rate": 1e-3,
+          "epochs": 2}  # fmt: skip
+
+    def run(out, on_step=None, resume=False, **over):
+        return train("informer_star", cfg, train_ds, val_ds, normalizer=norm, out_dir=out,
+                     config=TrainConfig(**{**kw, **over}), on_step=on_step,
+                     resume=resume)  # fmt: skip
+
+    def interrupt(step):
+        if step == 12:  # inside the second epoch: the rate is mid-decay
+            raise KeyboardInterrupt
+
+    straight = run(tmp_path / "a")
+    steps = straight.history[0]["steps"]
+    assert steps < 12 < 2 * steps
+    with pytest.raises(KeyboardInterrupt):
+        run(tmp_path / "b", on_step=interrupt)
+    resumed = run(tmp_path / "b", resume=True)
+    for key, value in straight.final_state.items():
+        torch.testing.assert_close(resumed.final_state[key], value, rtol=0, atol=0)
+    # The optimiser's last rate is the schedule's last step (2 epochs of n steps each).
+    saved = json.loads((tmp_path / "a" / "last" / "state.json").read_text())
+    last = scheduled_lr(TrainConfig(**kw), 2 * steps - 1, 2 * steps)
+    assert [g["lr"] for g in saved["optimizer"]["param_groups"]] == [pytest.approx(last)]
+    # The weights differ from a constant-rate run: the schedule is applied, not ignored.
+    constant = run(tmp_path / "c", lr_schedule="constant")
+    assert any(not torch.equal(constant.final_state[k], v) for k, v in straight.final_state.items())
+    # Resuming a cosine run with another budget would restart its decay: refused.
+    with pytest.raises(ConfigError, match="learning-rate schedule"):
+        run(tmp_path / "a", resume=True, epochs=3)
 
 
 @pytest.mark.parametrize("mirror", [False, True])

@@ -74,6 +74,10 @@ class BatchSource(Protocol):
 
 COMPACT_MIN_LR = 1e-3
 """The compact preset's smallest learning rate (see TrainConfig.preset)."""
+COMPACT_POINT_WARMUP = 1
+"""Epochs of the compact preset that train μ by the squared error first (with ≥ 2 epochs)."""
+COMPACT_RARE_WEIGHT = 1.0
+"""The compact preset's rare-regime exponent: 0.5 and 2.0 did worse (docs/ml.md)."""
 
 
 @dataclass(frozen=True)
@@ -104,11 +108,17 @@ class TrainConfig(Config):
     rare regimes (low speed, large |β|) without extra steps."""
     point_warmup_epochs: int = 0
     """Epochs trained on the squared error of μ before the Student-t NLL (warm start)."""
+    lr_schedule: str = "constant"
+    """``constant``: ``learning_rate`` for every step (the paper's). ``cosine``: from
+    ``learning_rate`` down to 0 along half a cosine over the planned steps (epochs × steps
+    per epoch), so that a short budget ends on small steps instead of a noisy one
+    (docs/ml.md, "Training strategies")."""
 
     _constraints: ClassVar[Constraints] = {
         "window_sampling": [Options(("fixed", "fresh"))],
         "rare_weight": [Interval(float, 0.0, 2.0)],
         "point_warmup_epochs": [Interval(int, 0, None)],
+        "lr_schedule": [Options(("constant", "cosine"))],
         "epochs": [Interval(int, 1, None)],
         "batch_size": [Interval(int, 1, None)],
         "learning_rate": [positive()],
@@ -127,9 +137,13 @@ class TrainConfig(Config):
         every 50th training window (20th validation window), at most 5 epochs, patience 2,
         lr at least 1e-3 — a few minutes per model on one CPU core for the 5 h default
         benchmark. The paper's lr 1e-4 is for its 20 epochs on every window; within a CPU
-        budget it barely moves Informer* (docs/ml.md, "Training budget and loss"). Fresh
-        window draws per epoch did not help at the demo budget (docs/ml.md, "Training
-        strategies"), so the compact preset keeps the fixed windows."""
+        budget it barely moves Informer* (docs/ml.md, "Training budget and loss"). At the
+        same number of steps the compact preset also draws fresh windows each epoch with
+        the rare regimes weighted up (exponent 1: every speed × |β| bin alike), decays the
+        rate along a cosine and, with two or more epochs, trains μ by the squared error in
+        the first: together the demo's Informer* went from 0.196 / 6.50° to 0.164 / 1.98°
+        test MAE / MaxE (docs/ml.md, "Training strategies"). Point models train by the
+        squared error throughout, so the warm start changes nothing for them."""
         base = {
             "learning_rate": getattr(model_config, "learning_rate", 1e-4),
             "batch_size": getattr(model_config, "batch_size", 128),
@@ -144,7 +158,12 @@ class TrainConfig(Config):
                 "patience": 2,
                 "train_stride": 50,
                 "val_stride": 20,
+                "lr_schedule": "cosine",
+                "window_sampling": "fresh",
+                "rare_weight": COMPACT_RARE_WEIGHT,
             }
+            epochs = overrides.get("epochs", extra["epochs"])
+            extra["point_warmup_epochs"] = COMPACT_POINT_WARMUP if epochs > 1 else 0
         else:
             raise ConfigError(f"unknown preset {name!r}; known: paper, compact")
         return cls(**{**base, **extra, **overrides})
@@ -375,6 +394,7 @@ def _restore(run: _Run) -> None:
         raise DataError(
             f"resume state is for model {saved.get('model')!r}, not {run.name!r}", file=str(found)
         )
+    _check_same_lr_plan(saved.get("train_config", {}), run.config, found)
     run.model.load_state_dict(weights)
     ckpt.optimizer_from_tensors(run.optimizer, opt_tensors, saved.pop("optimizer"))
     run.key_gen.set_state(rng["key_sampling"])
@@ -384,6 +404,21 @@ def _restore(run: _Run) -> None:
     if f"cuda.rank{info.rank}" in rng:
         torch.cuda.set_rng_state(rng[f"cuda.rank{info.rank}"], info.device)
     run.state = TrainState.from_saved(saved)
+
+
+def _check_same_lr_plan(saved: dict[str, Any], config: TrainConfig, where: Path) -> None:
+    """A cosine schedule is planned over ``epochs``: resuming it with another budget (or
+    schedule) would restart the rate mid-decay, so it is refused rather than changed."""
+    keys = ("lr_schedule", "epochs", "learning_rate")
+    if saved.get("lr_schedule", "constant") == "constant" and config.lr_schedule == "constant":
+        return
+    theirs = {k: saved.get(k, "constant" if k == "lr_schedule" else None) for k in keys}
+    ours = {k: getattr(config, k) for k in keys}
+    if theirs != ours:
+        raise ConfigError(
+            f"{where}: the run was planned with {theirs}; resuming it with {ours} would "
+            "change its learning-rate schedule (start a new run, or resume with the same)"
+        )
 
 
 RARE_SPEED_EDGES_MS = (2.0, 5.0, 10.0, 20.0, 30.0)
@@ -463,6 +498,23 @@ def _gradients_finite(model: SideslipModel) -> bool:
     return not norms or bool(torch.isfinite(torch.stack(norms)).all())
 
 
+def scheduled_lr(config: TrainConfig, global_step: int, total_steps: int) -> float:
+    """The learning rate of 0-based step ``global_step`` of ``total_steps`` planned ones.
+
+    A pure function of the step, so a resumed run takes the same steps as a straight one.
+    ``cosine``: lr · (1 + cos(π g / G)) / 2 (SGDR's annealing without restarts)."""
+    if config.lr_schedule == "constant":
+        return config.learning_rate
+    progress = min(global_step / max(total_steps, 1), 1.0)
+    return config.learning_rate * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def _set_lr(run: _Run, steps_per_epoch: int) -> None:
+    lr = scheduled_lr(run.config, run.state.global_step, run.config.epochs * steps_per_epoch)
+    for group in run.optimizer.param_groups:
+        group["lr"] = lr
+
+
 def _training_step(run: _Run, train_data: BatchSource, global_idx: Tensor) -> None:
     """One optimiser step on a global batch; stops at a non-finite loss or gradient."""
     info, state = run.info, run.state
@@ -507,6 +559,7 @@ def _train_epoch(
         leave=False,
     )
     for step in range(state.step, len(batches)):
+        _set_lr(run, len(batches))
         _training_step(run, train_data, batches[step])
         bar.update(1)
         bar.set_postfix(loss=f"{state.loss_sum / state.loss_count:.4f}")

@@ -208,6 +208,10 @@ def train_model(
         "patience": tc.patience,
         "batch_size": tc.batch_size,
         "learning_rate": tc.learning_rate,
+        "lr_schedule": tc.lr_schedule,
+        "window_sampling": tc.window_sampling,
+        "rare_weight": tc.rare_weight,
+        "point_warmup_epochs": tc.point_warmup_epochs,
         "best_epoch": result.best_epoch,
         "stopped_early": result.stopped_early,
         "seconds": round(result.train_seconds, 1),
@@ -711,7 +715,8 @@ def fit_sensor(
 
     report.budget = {k: v for k, v in info.items() if k in (
         "train_windows", "validation_windows", "train_stride", "epochs_max", "patience",
-        "batch_size")}  # fmt: skip
+        "batch_size", "lr_schedule", "window_sampling", "rare_weight",
+        "point_warmup_epochs")}  # fmt: skip
     bundle.manifest = _manifest(bundle, recordings, config, report)
     save(bundle, out_dir)
     write_split(out_dir / "split.json", split)
