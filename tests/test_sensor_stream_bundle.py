@@ -55,12 +55,13 @@ def _recordings():
     return recs
 
 
-def _through_v_th(rec):
-    """The recording slowed smoothly to 0.4× over its second half (ψ̇ ∝ v, a_y ∝ v²):
-    the speedometer crosses EF's v_th = 20 km/h, so both VMM lines of Eq. 11 occur."""
+def _through_v_th(rec, low=0.4):
+    """The recording slowed smoothly to ``low``× over its second half (ψ̇ ∝ v, a_y ∝ v²):
+    the speedometer crosses EF's v_th (the paper's 20 km/h), so both VMM lines of Eq. 11
+    occur."""
     n = len(rec)
     s = np.ones(n)
-    s[n // 2 :] = 1.0 - 0.6 * (0.5 - 0.5 * np.cos(np.linspace(0, np.pi, n - n // 2)))
+    s[n // 2 :] = 1.0 - (1.0 - low) * (0.5 - 0.5 * np.cos(np.linspace(0, np.pi, n - n // 2)))
     x = rec.inputs.copy()
     for key in ("speedometer", "wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl",
                 "wheel_speed_rr", "yaw_rate"):  # fmt: skip
@@ -97,9 +98,18 @@ def test_stream_equals_batch_estimate_for_every_fusion(sensor_dir, fusion):
 
 
 def test_stream_ef_follows_the_speedometer_through_v_th(sensor_dir):
-    """EF's line of Eq. 11 depends on v_s: both the VMM-1 and the VMM-2 blend are taken."""
-    sensor = VirtualSensor.load(sensor_dir, fusion="EF")
-    rec = _through_v_th(synthetic_recording(400, seed=5, noise=0.002))
+    """EF's line of Eq. 11 depends on v_s: both the VMM-1 and the VMM-2 blend are taken.
+    The trusted component's δ is raised above δ_th everywhere (a static ML variance scale,
+    or VMM-2's δ as it is), so that the speedometer alone picks the line."""
+    from uahl.sensor.bundle import load
+
+    bundle = load(sensor_dir)
+    assert bundle.fusions["EF"].estimator.trusted_ == "ml"
+    bundle.ml_variance_scale = 1e6  # δ_ml = min(10⁶·variance, 1 deg²) = the clip ≥ δ_th
+    sensor = VirtualSensor(bundle, fusion="EF")
+    rec = synthetic_recording(400, seed=5, noise=0.002)
+    v_th = bundle.fusions["EF"].estimator.v_th_  # chosen on fusion_check
+    rec = _through_v_th(rec, low=min(0.4, 0.5 * v_th / rec.inputs[:, IDX["speedometer"]].min()))
     ref = batch_estimate(sensor.bundle, rec, fusion="EF")
     rows = np.isfinite(ref["beta"])
     ef = sensor.bundle.fusions["EF"].estimator

@@ -615,7 +615,7 @@ def _fit_bundle_fusions(bundle, recordings, split, config: FitConfig, report, ec
             d.columns["speed"], d.columns["lat_acc"], d.y)
     # The reference a sensor moved to another car compares its ML/VMM-2 gap with.
     report.fusion_data["ml_vmm2_disagreement"] = pooled(
-        [disagreement_by_condition(d.columns) for d in (d_fit, d_check)])
+        [disagreement_by_condition(d.columns, d.y) for d in (d_fit, d_check)])
     # ... and the online ML trust on every drive (D_f itself is built without it).
     bundle.ml_trust = (None if config.ml_trust_prior_s is None else OnlineReference.from_stats(
         report.fusion_data["ml_vmm2_disagreement"], config.ml_trust_prior_s))  # fmt: skip
