@@ -391,7 +391,9 @@ def _trust_reference(manifest: dict, path: Path) -> OnlineReference | None:
         raise DataError(f"ml_trust: needs prior_s and mean_square_rad2 ({exc})",
                         file=str(path)) from None  # fmt: skip
     shape_ok = len(ms) == len(ml) == N_CONDITIONS
-    if (not shape_ok or not all(math.isnan(a) == math.isnan(b) for a, b in zip(ms, ml))
+    same_nulls = shape_ok and all(math.isnan(a) == math.isnan(b)
+                                  for a, b in zip(ms, ml, strict=True))  # fmt: skip
+    if (not same_nulls
             or not all(math.isnan(m) or m > 0 for m in (*ms, *ml))
             or all(math.isnan(m) for m in ms)
             or not (prior_s > 0 and math.isfinite(prior_s))):  # fmt: skip
