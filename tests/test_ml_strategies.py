@@ -237,7 +237,7 @@ def test_cosine_schedule_values_and_constant_default():
         TrainConfig(lr_schedule="linear")
 
 
-def test_compact_preset_decays_and_warm_starts_the_paper_preset_does_not():
+def test_compact_preset_recipe_for_the_student_t_head_the_paper_preset_as_published():
     cfg = make_config("informer_star", "compact", **TINY)
     compact = TrainConfig.preset("compact", cfg, epochs=3)
     assert (compact.lr_schedule, compact.point_warmup_epochs) == ("cosine", 1)
@@ -246,6 +246,12 @@ def test_compact_preset_decays_and_warm_starts_the_paper_preset_does_not():
     assert TrainConfig.preset("compact", cfg, epochs=1).point_warmup_epochs == 0
     explicit = TrainConfig.preset("compact", cfg, epochs=3, point_warmup_epochs=0)
     assert explicit.point_warmup_epochs == 0
+    # A point head keeps the fixed windows and the constant rate.
+    point = TrainConfig.preset("compact", make_config("ann_sse", "compact"), epochs=3)
+    assert (point.window_sampling, point.rare_weight, point.lr_schedule,
+            point.point_warmup_epochs) == ("fixed", 0.0, "constant", 0)  # fmt: skip
+    st = TrainConfig.preset("compact", make_config("ann_sse", "compact", output="student_t"))
+    assert (st.window_sampling, st.lr_schedule) == ("fresh", "cosine")
     paper = TrainConfig.preset("paper", make_config("informer_star", "paper"))
     assert (paper.lr_schedule, paper.point_warmup_epochs) == ("constant", 0)
     assert (paper.window_sampling, paper.rare_weight) == ("fixed", 0.0)

@@ -137,13 +137,16 @@ class TrainConfig(Config):
         every 50th training window (20th validation window), at most 5 epochs, patience 2,
         lr at least 1e-3 — a few minutes per model on one CPU core for the 5 h default
         benchmark. The paper's lr 1e-4 is for its 20 epochs on every window; within a CPU
-        budget it barely moves Informer* (docs/ml.md, "Training budget and loss"). At the
-        same number of steps the compact preset also draws fresh windows each epoch with
-        the rare regimes weighted up (exponent 1: every speed × |β| bin alike), decays the
-        rate along a cosine and, with two or more epochs, trains μ by the squared error in
-        the first: together the demo's Informer* went from 0.196 / 6.50° to 0.164 / 1.98°
-        test MAE / MaxE (docs/ml.md, "Training strategies"). Point models train by the
-        squared error throughout, so the warm start changes nothing for them."""
+        budget it barely moves Informer* (docs/ml.md, "Training budget and loss").
+
+        A model with the Student-t head (``output="student_t"``) also, at the same number
+        of steps, draws fresh windows each epoch with the rare regimes weighted up
+        (exponent 1: every speed × |β| bin alike), decays the rate along a cosine and, with
+        two or more epochs, trains μ by the squared error in the first: together the demo's
+        Informer* went from 0.196 / 6.50° to 0.164 / 1.98° test MAE / MaxE (docs/ml.md,
+        "Training strategies"). A point model keeps the fixed windows and the constant
+        rate: the NLL's 1/σ² weighting is what the rare draws counteract, and the same
+        draws made the MSE-trained DNN and RANN worse (0.190 → 0.213°, 0.176 → 0.201°)."""
         base = {
             "learning_rate": getattr(model_config, "learning_rate", 1e-4),
             "batch_size": getattr(model_config, "batch_size", 128),
@@ -158,12 +161,12 @@ class TrainConfig(Config):
                 "patience": 2,
                 "train_stride": 50,
                 "val_stride": 20,
-                "lr_schedule": "cosine",
-                "window_sampling": "fresh",
-                "rare_weight": COMPACT_RARE_WEIGHT,
             }
-            epochs = overrides.get("epochs", extra["epochs"])
-            extra["point_warmup_epochs"] = COMPACT_POINT_WARMUP if epochs > 1 else 0
+            if getattr(model_config, "output", None) == "student_t":
+                epochs = overrides.get("epochs", extra["epochs"])
+                extra.update(lr_schedule="cosine", window_sampling="fresh",
+                             rare_weight=COMPACT_RARE_WEIGHT,
+                             point_warmup_epochs=COMPACT_POINT_WARMUP if epochs > 1 else 0)
         else:
             raise ConfigError(f"unknown preset {name!r}; known: paper, compact")
         return cls(**{**base, **extra, **overrides})
