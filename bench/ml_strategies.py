@@ -12,10 +12,13 @@ variant per call (one training at a time on a shared machine); rows are appended
     python bench/ml_strategies.py DATA --split SPLIT.json --variant fresh --out rows.json
     python bench/ml_strategies.py DATA --split SPLIT.json --checkpoint FOLDER --out rows.json
 
-Variants (TrainConfig overrides): ``fixed`` (the same every-25th windows each epoch),
-``fresh`` (new seeded draws each epoch), ``fresh_rare`` (plus rare-regime weights),
-``fresh_warm`` (plus one point-loss warm-start epoch), ``fresh_rare_warm`` and
-``mirror`` options via ``--model-override mirror=true``.
+Variants (TrainConfig overrides, :data:`VARIANTS`): ``fixed`` (the same every-25th
+windows each epoch, constant rate: the compact preset), ``fresh`` (new seeded draws each
+epoch), ``*_rare*`` (rare-regime weights, exponent 0.5, 1 or 2), ``*_warm`` (one
+point-loss warm-start epoch), ``*cosine*`` (the cosine decay);
+``fresh_rare1_cosine_warm`` is :data:`uahl.ml.trainer.STUDENT_T_RECIPE`. Model options
+via ``--model-override`` (e.g. ``mirror=true``). The table in docs/ml.md, "Training
+strategies", comes from this script.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from uahl.ml.checkpoint import load_model
 from uahl.ml.pipeline import predict_windows, prepare_data
 from uahl.ml.registry import make_config
 from uahl.ml.student_t import central_interval
-from uahl.ml.trainer import TrainConfig, train
+from uahl.ml.trainer import STUDENT_T_RECIPE, TrainConfig, train
 from uahl.physics.quality import condition_masks
 from uahl.signals import DEG, I_LAT_ACC, I_SPEEDOMETER
 
@@ -54,8 +57,7 @@ VARIANTS: dict[str, dict] = {
                           "point_warmup_epochs": 1},
     "fresh_rare_cosine_warm": {"window_sampling": "fresh", "rare_weight": 0.5,
                                "lr_schedule": "cosine", "point_warmup_epochs": 1},
-    "fresh_rare1_cosine_warm": {"window_sampling": "fresh", "rare_weight": 1.0,
-                                "lr_schedule": "cosine", "point_warmup_epochs": 1},
+    "fresh_rare1_cosine_warm": dict(STUDENT_T_RECIPE),
     "fresh_rare2_cosine_warm": {"window_sampling": "fresh", "rare_weight": 2.0,
                                 "lr_schedule": "cosine", "point_warmup_epochs": 1},
 }

@@ -68,7 +68,7 @@ def main() -> None:
         fit, check, test = (load_set(cache, n) for n in ("fusion_fit", "fusion_check", "test"))
         real = load_set(cache, "real") if (cache / "real.npz").exists() else None
         reference = OnlineReference.from_stats(pooled(
-            [disagreement_by_condition(d.columns, d.y) for d in (fit, check)]), PRIOR_S)
+            [disagreement_by_condition(d.columns) for d in (fit, check)]), PRIOR_S)
         test = trusted(test, reference, TEST_STRIDE)
         real = None if real is None else trusted(real, reference, 1)
         config = FitConfig(seed=0, workers=2, gf_components=(1, 2, 3, 4))

@@ -17,6 +17,7 @@ from uahl.ml import novelty
 from uahl.ml.registry import build_model, make_config
 from uahl.ml.symmetry import MirrorSymmetric, mirror_physical
 from uahl.ml.trainer import (
+    STUDENT_T_RECIPE,
     TrainConfig,
     epoch_order,
     full_window_pool,
@@ -237,25 +238,41 @@ def test_cosine_schedule_values_and_constant_default():
         TrainConfig(lr_schedule="linear")
 
 
-def test_compact_preset_recipe_for_the_student_t_head_the_paper_preset_as_published():
+def test_compact_preset_keeps_fixed_windows_and_the_recipe_is_opt_in():
     cfg = make_config("informer_star", "compact", **TINY)
     compact = TrainConfig.preset("compact", cfg, epochs=3)
-    assert (compact.lr_schedule, compact.point_warmup_epochs) == ("cosine", 1)
-    assert (compact.window_sampling, compact.rare_weight) == ("fresh", 1.0)
-    # One epoch alone must train the Student-t NLL, or σ and ν would never learn.
-    assert TrainConfig.preset("compact", cfg, epochs=1).point_warmup_epochs == 0
-    explicit = TrainConfig.preset("compact", cfg, epochs=3, point_warmup_epochs=0)
-    assert explicit.point_warmup_epochs == 0
-    # A point head keeps the fixed windows and the constant rate.
-    point = TrainConfig.preset("compact", make_config("ann_sse", "compact"), epochs=3)
-    assert (point.window_sampling, point.rare_weight, point.lr_schedule,
-            point.point_warmup_epochs) == ("fixed", 0.0, "constant", 0)  # fmt: skip
-    st = TrainConfig.preset("compact", make_config("ann_sse", "compact", output="student_t"))
-    assert (st.window_sampling, st.lr_schedule) == ("fresh", "cosine")
+    assert (compact.window_sampling, compact.rare_weight, compact.lr_schedule,
+            compact.point_warmup_epochs) == ("fixed", 0.0, "constant", 0)  # fmt: skip
+    recipe = TrainConfig.preset("compact", cfg, epochs=3, **STUDENT_T_RECIPE)
+    assert (recipe.window_sampling, recipe.rare_weight, recipe.lr_schedule,
+            recipe.point_warmup_epochs) == ("fresh", 1.0, "cosine", 1)  # fmt: skip
+    assert recipe.learning_rate == compact.learning_rate and recipe.epochs == 3
     paper = TrainConfig.preset("paper", make_config("informer_star", "paper"))
-    assert (paper.lr_schedule, paper.point_warmup_epochs) == ("constant", 0)
-    assert (paper.window_sampling, paper.rare_weight) == ("fixed", 0.0)
-    assert paper.learning_rate == 1e-4
+    assert (paper.lr_schedule, paper.window_sampling, paper.learning_rate) == (
+        "constant", "fixed", 1e-4)  # fmt: skip
+
+
+def test_the_fit_gives_the_ml_train_overrides_to_the_ml_model_alone(tmp_path):
+    from helpers.sensor import TINY_INFORMER, tiny_data
+    from uahl.data.splits import split_scenarios
+    from uahl.sensor.fit import FitConfig, train_model
+
+    recordings = tiny_data(tmp_path / "data", seed=0)
+    split = split_scenarios(recordings, fractions=(0.5, 0.3, 0.2), seed=0)
+    config = FitConfig(preset="compact", epochs=2, train_stride=10, progress=False,
+                       model_overrides=dict(TINY_INFORMER),
+                       ml_train_overrides=STUDENT_T_RECIPE)  # fmt: skip
+    _, _, ml = train_model("informer_star", recordings, split, tmp_path / "w", config)
+    _, _, dnn = train_model("dnn", recordings, split, tmp_path / "w", config)
+    recipe = ("fresh", 1.0, "cosine", 1)
+    keys = ("window_sampling", "rare_weight", "lr_schedule", "point_warmup_epochs")
+    assert tuple(ml[k] for k in keys) == recipe
+    assert tuple(dnn[k] for k in keys) == ("fixed", 0.0, "constant", 0)
+    assert ml["epochs_run"] == dnn["epochs_run"] == 2
+    with pytest.raises(ConfigError, match="ml_train_overrides.*lr_schedule"):
+        FitConfig(ml_train_overrides={"lr_schedule": "linear"})
+    with pytest.raises(ConfigError, match="ml_train_overrides"):
+        FitConfig(ml_train_overrides={"no_such_setting": 1})
 
 
 def test_cosine_schedule_reaches_the_optimiser_and_resumes_exactly(tmp_path):

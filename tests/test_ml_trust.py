@@ -41,20 +41,12 @@ def test_the_statistic_is_the_mean_square_gap_per_condition():
     cols = _columns(40000, 0.5 * DEG, 0)
     cols["beta_ml"][:7] = np.nan  # rows without an ML estimate are left out
     stats = disagreement_by_condition(cols)
-    assert sum(stats["rows"]) == 40000 - 7 and "ml_mean_square_rad2" not in stats
+    assert sum(stats["rows"]) == 40000 - 7
     for ms in stats["mean_square_rad2"]:
         assert ms == pytest.approx((0.5 * DEG) ** 2, rel=0.05)
     both = pooled([stats, stats])
     assert both["rows"] == [2 * r for r in stats["rows"]]
     np.testing.assert_allclose(both["mean_square_rad2"], stats["mean_square_rad2"])
-    # With the truth: the ML model's own mean square error, over the same rows.
-    truth = cols["beta_vm2"] + 0.5 * (cols["beta_ml"] - cols["beta_vm2"])  # half-way
-    with_truth = disagreement_by_condition(cols, truth)
-    np.testing.assert_allclose(with_truth["ml_mean_square_rad2"],
-                               np.array(stats["mean_square_rad2"]) / 4, rtol=1e-12)  # fmt: skip
-    assert "ml_mean_square_rad2" not in pooled([with_truth, stats])  # not in every set
-    mixed = pooled([with_truth, disagreement_by_condition(_columns(10000, DEG, 9), truth[:10000])])
-    assert len(mixed["ml_mean_square_rad2"]) == 4
 
 
 def test_the_scale_is_the_targets_excess_gap_and_never_raises_trust():
@@ -123,8 +115,7 @@ def test_a_scaled_sensor_scales_delta_ml_in_batch_and_stream_alike(scaled_dir, f
 
 # ------------------------------------------------------------------ online, per drive
 REF = OnlineReference.from_stats(
-    {"mean_square_rad2": [1e-6, 4e-6, 2e-6, None], "rows": [5000, 3000, 4000, 10],
-     "ml_mean_square_rad2": [5e-7, 1e-6, 4e-7, None]}, 2.0)  # fmt: skip
+    {"mean_square_rad2": [1e-6, 4e-6, 2e-6, None], "rows": [5000, 3000, 4000, 10]}, 2.0)
 
 
 def _drive(n, gap, speed=4.0, lat_acc=1.0):
@@ -132,55 +123,28 @@ def _drive(n, gap, speed=4.0, lat_acc=1.0):
     return beta_vm2 + gap, beta_vm2, np.full(n, speed), np.full(n, lat_acc)
 
 
-def test_the_reference_leaves_out_thin_conditions():
-    assert np.isnan(REF.mean_square[3]) and np.isnan(REF.ml_mean_square[3])  # 10 < MIN_ROWS
-    assert REF.used == (0, 1, 2) and REF.ml_mean_square[:3] == (5e-7, 1e-6, 4e-7)
-    # Without the ML model's own error (an older sensor): M_g = D_g, a ratio per condition.
-    legacy = OnlineReference.from_stats({"mean_square_rad2": [1e-6, 4e-6, 2e-6, None],
-                                         "rows": [5000, 3000, 4000, 10]}, 2.0)  # fmt: skip
-    assert legacy.ml_mean_square == legacy.mean_square == REF.mean_square
+def test_the_reference_leaves_out_thin_conditions_and_weights_the_rest_by_rows():
+    assert np.isnan(REF.mean_square[3])  # 10 rows < MIN_ROWS
+    assert REF.overall == pytest.approx((5000 * 1e-6 + 3000 * 4e-6 + 4000 * 2e-6) / 12000)
+    assert REF.prior == pytest.approx(2.0 * REF.overall)
     with pytest.raises(DataError, match="no condition has"):
         OnlineReference.from_stats({"mean_square_rad2": [1e-6] * 4, "rows": [MIN_ROWS - 1] * 4})
-    with pytest.raises(DataError, match="no condition has"):  # M_g must be positive too
-        OnlineReference.from_stats({"mean_square_rad2": [1e-6] * 4, "rows": [500] * 4,
-                                    "ml_mean_square_rad2": [0.0] * 4})  # fmt: skip
     with pytest.raises(DataError, match="prior_s"):
         OnlineReference.from_stats({"mean_square_rad2": [1e-6] * 4, "rows": [500] * 4}, 0.0)
 
 
-def test_the_online_scale_is_the_excess_gap_over_the_models_own_error():
-    """A constant gap whose square is r times the condition's D: after t seconds
-    s = 1 + (r − 1)·D·t / (M·(t + T₀)) exactly; s = 1 while the gap is at the reference."""
-    D, M, dt, r = REF.mean_square[0], REF.ml_mean_square[0], 0.02, 9.0
-    # condition 1 (v ≤ 20 km/h, |a_y| ≤ 3): D = 1e-6 rad², M = 5e-7 rad²
-    beta_ml, beta_vm2, speed, lat = _drive(1000, 3.0 * np.sqrt(D))
-    s = causal_scale(REF, beta_ml, beta_vm2, speed, lat, dt)
+def test_the_online_scale_follows_the_prior_then_the_drives_own_ratio():
+    """A constant gap whose square is r times the condition's reference: after t seconds
+    s = (r·D·t + T₀·D̄) / (D·t + T₀·D̄) exactly; s = 1 while the gap is at the reference."""
+    D, dt, r = REF.mean_square[0], 0.02, 9.0
+    # condition 1 (v ≤ 20 km/h, |a_y| ≤ 3): the reference 1e-6 rad²
+    s = causal_scale(REF, *_drive(1000, 3.0 * np.sqrt(D)), dt)
     t = dt * np.arange(1, 1001)
-    gap2 = (beta_ml - beta_vm2) ** 2  # 9·D up to round-off of the subtraction
-    np.testing.assert_allclose(s, 1 + np.cumsum((gap2 - D) * dt) / (M * (t + 2.0)), rtol=1e-12)
-    np.testing.assert_allclose(s, 1 + (r - 1) * D * t / (M * (t + 2.0)), rtol=1e-6)
-    assert s[-1] == pytest.approx(1 + 8 * 2 * 20 / 22, rel=1e-6)  # M = D/2: twice the ratio's
-    np.testing.assert_allclose(causal_scale(REF, *_drive(1000, np.sqrt(D)), dt), 1.0, rtol=1e-9)
+    np.testing.assert_allclose(s, (r * D * t + REF.prior) / (D * t + REF.prior), rtol=1e-12)
+    assert s[99] == pytest.approx((r * 2.0 * D + REF.prior) / (2.0 * D + REF.prior))
+    np.testing.assert_allclose(causal_scale(REF, *_drive(1000, np.sqrt(D)), dt), 1.0, rtol=1e-12)
     # less disagreement than the source's never raises the trust above it
     assert np.all(causal_scale(REF, *_drive(1000, 0.1 * np.sqrt(D)), dt) == 1.0)
-
-
-def test_the_online_scale_is_kept_per_condition():
-    """An excess gap while fast (condition 3) raises the scale there, not the slow rows'
-    (condition 1); a sample in a condition the reference lacks takes the largest."""
-    n = 600
-    beta_vm2 = np.zeros(n)
-    speed = np.where(np.arange(n) % 2 == 0, 4.0, 25.0)  # alternate slow / fast, |a_y| 1
-    lat = np.full(n, 1.0)
-    gap = np.where(speed > 10, 3.0 * np.sqrt(REF.mean_square[2]), np.sqrt(REF.mean_square[0]))
-    s = causal_scale(REF, beta_vm2 + gap, beta_vm2, speed, lat, 0.02)
-    slow, fast = speed < 10, speed > 10
-    np.testing.assert_allclose(s[slow], 1.0, rtol=1e-9)
-    assert s[fast][-1] > 10.0  # 1 + 8·D₃/M₃ · 6/8 = 31 after 6 s there
-    lat4 = lat.copy()
-    lat4[-1], speed4 = 5.0, speed.copy()  # the last sample: fast, |a_y| 5 (condition 4)
-    s4 = causal_scale(REF, beta_vm2 + gap, beta_vm2, speed4, lat4, 0.02)
-    assert s4[-1] == pytest.approx(s[fast][-2]) and s4[-1] == s4[:-1].max()
 
 
 def test_the_online_scale_is_causal_and_skips_what_does_not_count():
@@ -229,10 +193,9 @@ def test_the_stream_counter_equals_the_batch_scale_to_the_bit():
     stream = [trust.update(*map(float, row), 0.02)
               for row in zip(beta_ml, beta_vm2, speed, lat, strict=True)]  # fmt: skip
     np.testing.assert_array_equal(stream, batch)
-    assert batch.max() > 2.0 and (batch == 1.0).any()
+    assert batch[-1] > 2.0
     trust.reset()
-    assert trust.scale == 1.0 and trust.scales == [1.0] * 4
-    assert trust.excess == trust.seconds == [0.0] * 4
+    assert trust.scale == 1.0 and trust.disagreement == trust.expected == 0.0
 
 
 def test_the_fitted_sensor_carries_its_online_trust_through_save_and_load(scaled_dir, tmp_path):
@@ -243,21 +206,11 @@ def test_the_fitted_sensor_carries_its_online_trust_through_save_and_load(scaled
     assert ref is not None and ref.prior_s == 2.0
     stats = online.manifest["fusion_data"]["ml_vmm2_disagreement"]
     assert ref == OnlineReference.from_stats(stats, 2.0)
-    assert "ml_mean_square_rad2" in stats  # the fit measured the ML model's own error
-    assert ref.ml_mean_square != ref.mean_square
-    import shutil
-
     manifest = json.loads((scaled_dir / "sensor" / "manifest.json").read_text())
-    # A manifest from before M_g was kept loads with M_g = D_g (the ratio per condition).
-    legacy = json.loads(json.dumps(manifest))
-    del legacy["ml_trust"]["ml_mean_square_rad2"]
-    legacy["ml_trust"]["overall_rad2"] = 1e-6
-    old = tmp_path / "legacy"
-    shutil.copytree(scaled_dir / "sensor", old)
-    (old / "manifest.json").write_text(json.dumps(legacy))
-    assert load(old).ml_trust.ml_mean_square == ref.mean_square
     manifest["ml_trust"]["prior_s"] = -1
     broken = tmp_path / "broken"
+    import shutil
+
     shutil.copytree(scaled_dir / "sensor", broken)
     (broken / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(DataError, match=r"manifest.json.*ml_trust|ml_trust.*manifest.json"):

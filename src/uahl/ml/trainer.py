@@ -74,10 +74,16 @@ class BatchSource(Protocol):
 
 COMPACT_MIN_LR = 1e-3
 """The compact preset's smallest learning rate (see TrainConfig.preset)."""
-COMPACT_POINT_WARMUP = 1
-"""Epochs of the compact preset that train μ by the squared error first (with ≥ 2 epochs)."""
-COMPACT_RARE_WEIGHT = 1.0
-"""The compact preset's rare-regime exponent: 0.5 and 2.0 did worse (docs/ml.md)."""
+STUDENT_T_RECIPE: dict[str, Any] = {
+    "window_sampling": "fresh", "rare_weight": 1.0, "lr_schedule": "cosine",
+    "point_warmup_epochs": 1,
+}
+"""Opt-in TrainConfig overrides for a Student-t model at a short budget (with ≥ 2 epochs):
+fresh draws weighted to every speed × |β| bin alike, a cosine decay, one epoch of squared
+error first. For the demo's Informer*: test MAE / MaxE 0.196 / 6.50° → 0.164 / 1.98°
+(docs/ml.md, "Training strategies"). Not the compact default: the fused output of a sensor
+built on it did not improve on the simulated test scenarios and got worse on the real
+ReV-StED sample (docs/ml.md, "The recipe in the sensor")."""
 
 
 @dataclass(frozen=True)
@@ -137,16 +143,9 @@ class TrainConfig(Config):
         every 50th training window (20th validation window), at most 5 epochs, patience 2,
         lr at least 1e-3 — a few minutes per model on one CPU core for the 5 h default
         benchmark. The paper's lr 1e-4 is for its 20 epochs on every window; within a CPU
-        budget it barely moves Informer* (docs/ml.md, "Training budget and loss").
-
-        A model with the Student-t head (``output="student_t"``) also, at the same number
-        of steps, draws fresh windows each epoch with the rare regimes weighted up
-        (exponent 1: every speed × |β| bin alike), decays the rate along a cosine and, with
-        two or more epochs, trains μ by the squared error in the first: together the demo's
-        Informer* went from 0.196 / 6.50° to 0.164 / 1.98° test MAE / MaxE (docs/ml.md,
-        "Training strategies"). A point model keeps the fixed windows and the constant
-        rate: the NLL's 1/σ² weighting is what the rare draws counteract, and the same
-        draws made the MSE-trained DNN and RANN worse (0.190 → 0.213°, 0.176 → 0.201°)."""
+        budget it barely moves Informer* (docs/ml.md, "Training budget and loss"). The
+        fixed windows and the constant rate stay the compact default;
+        :data:`STUDENT_T_RECIPE` is the measured alternative for a Student-t model."""
         base = {
             "learning_rate": getattr(model_config, "learning_rate", 1e-4),
             "batch_size": getattr(model_config, "batch_size", 128),
@@ -162,11 +161,6 @@ class TrainConfig(Config):
                 "train_stride": 50,
                 "val_stride": 20,
             }
-            if getattr(model_config, "output", None) == "student_t":
-                epochs = overrides.get("epochs", extra["epochs"])
-                extra.update(lr_schedule="cosine", window_sampling="fresh",
-                             rare_weight=COMPACT_RARE_WEIGHT,
-                             point_warmup_epochs=COMPACT_POINT_WARMUP if epochs > 1 else 0)
         else:
             raise ConfigError(f"unknown preset {name!r}; known: paper, compact")
         return cls(**{**base, **extra, **overrides})

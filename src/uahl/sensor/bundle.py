@@ -319,10 +319,10 @@ def save(bundle: SensorBundle, directory: str | os.PathLike) -> Path:
     }
     manifest.pop("ml_trust", None)
     if bundle.ml_trust is not None:
-        ref = bundle.ml_trust
-        manifest["ml_trust"] = {"prior_s": ref.prior_s,
-                                "mean_square_rad2": _nulls(ref.mean_square),
-                                "ml_mean_square_rad2": _nulls(ref.ml_mean_square)}  # fmt: skip
+        manifest["ml_trust"] = {"prior_s": bundle.ml_trust.prior_s,
+                                "mean_square_rad2": [None if math.isnan(m) else m
+                                                     for m in bundle.ml_trust.mean_square],
+                                "overall_rad2": bundle.ml_trust.overall}  # fmt: skip
     bundle.manifest = manifest
     write_text_atomic(directory / MANIFEST_FILE, json.dumps(manifest, indent=2) + "\n")
     return directory
@@ -372,39 +372,22 @@ def load(directory: str | os.PathLike, *, baselines: bool = True) -> SensorBundl
     )
 
 
-def _nulls(values: tuple[float, ...]) -> list[float | None]:
-    return [None if math.isnan(v) else v for v in values]
-
-
 def _trust_reference(manifest: dict, path: Path) -> OnlineReference | None:
-    """The online ML trust's reference; a manifest from before the ML model's own mean
-    square error was kept (no ``ml_mean_square_rad2``) uses the gap's (module
-    :mod:`uahl.sensor.ml_trust`)."""
     entry = manifest.get("ml_trust")
     if entry is None:
         return None
     try:
-        ms = _floats(entry["mean_square_rad2"])
-        ml = _floats(entry.get("ml_mean_square_rad2", entry["mean_square_rad2"]))
-        prior_s = float(entry["prior_s"])
+        ms = tuple(math.nan if m is None else float(m) for m in entry["mean_square_rad2"])
+        ref = OnlineReference(ms, float(entry["overall_rad2"]), float(entry["prior_s"]))
     except (KeyError, TypeError, ValueError) as exc:
-        raise DataError(f"ml_trust: needs prior_s and mean_square_rad2 ({exc})",
+        raise DataError(f"ml_trust: needs prior_s, mean_square_rad2 and overall_rad2 ({exc})",
                         file=str(path)) from None  # fmt: skip
-    shape_ok = len(ms) == len(ml) == N_CONDITIONS
-    same_nulls = shape_ok and all(math.isnan(a) == math.isnan(b)
-                                  for a, b in zip(ms, ml, strict=True))  # fmt: skip
-    if (not same_nulls
-            or not all(math.isnan(m) or m > 0 for m in (*ms, *ml))
-            or all(math.isnan(m) for m in ms)
-            or not (prior_s > 0 and math.isfinite(prior_s))):  # fmt: skip
-        raise DataError(f"ml_trust: {N_CONDITIONS} positive (or null, in the same conditions) "
-                        "mean_square_rad2 and ml_mean_square_rad2 and a positive prior_s "
-                        f"expected, got {entry!r}", file=str(path))
-    return OnlineReference(ms, ml, prior_s)
-
-
-def _floats(values: list) -> tuple[float, ...]:
-    return tuple(math.nan if m is None else float(m) for m in values)
+    if (len(ms) != N_CONDITIONS or not all(math.isnan(m) or m > 0 for m in ms)
+            or not ref.overall > 0 or not ref.prior_s > 0
+            or not math.isfinite(ref.overall * ref.prior_s)):  # fmt: skip
+        raise DataError(f"ml_trust: {N_CONDITIONS} positive (or null) mean squares, a positive "
+                        f"overall_rad2 and prior_s expected, got {entry!r}", file=str(path))
+    return ref
 
 
 def _variance_scale(manifest: dict, path: Path) -> float:

@@ -96,6 +96,9 @@ class FitConfig(Config):
     ablations: bool = True
     model_overrides: dict | None = None
     """Config overrides of the sensor's ML model (e.g. a tiny Informer* for tests)."""
+    ml_train_overrides: dict | None = None
+    """TrainConfig overrides for the sensor's ML model alone (the baselines keep the
+    preset), e.g. :data:`uahl.ml.trainer.STUDENT_T_RECIPE`."""
     progress: bool = True
     device: str | None = None
     workers: int = 1
@@ -121,6 +124,13 @@ class FitConfig(Config):
             raise ConfigError(f"FitConfig: unknown model(s) {unknown}; known: {MODEL_NAMES}")
         if not self.gf_components or min(self.gf_components) < 1:
             raise ConfigError("FitConfig.gf_components needs positive component counts")
+        if self.ml_train_overrides:
+            from uahl.ml.trainer import TrainConfig
+
+            try:  # TrainConfig's own validation: unknown keys and bad values are refused
+                TrainConfig.from_dict(dict(self.ml_train_overrides))
+            except ConfigError as exc:
+                raise ConfigError(f"FitConfig.ml_train_overrides: {exc}") from None
 
     def train_overrides(self) -> dict[str, Any]:
         out: dict[str, Any] = {"seed": self.seed, "progress": self.progress}
@@ -174,7 +184,10 @@ def train_model(
     if name == config.ml_model:
         kw.update(config.model_overrides or {})
     model_config = make_config(name, config.preset, **kw)
-    tc = TrainConfig.preset(config.preset, model_config, **config.train_overrides())
+    overrides = config.train_overrides()
+    if name == config.ml_model:
+        overrides.update(config.ml_train_overrides or {})
+    tc = TrainConfig.preset(config.preset, model_config, **overrides)
     data = prepare_data(
         list(recordings),
         model_config,
@@ -615,7 +628,7 @@ def _fit_bundle_fusions(bundle, recordings, split, config: FitConfig, report, ec
             d.columns["speed"], d.columns["lat_acc"], d.y)
     # The reference a sensor moved to another car compares its ML/VMM-2 gap with.
     report.fusion_data["ml_vmm2_disagreement"] = pooled(
-        [disagreement_by_condition(d.columns, d.y) for d in (d_fit, d_check)])
+        [disagreement_by_condition(d.columns) for d in (d_fit, d_check)])
     # ... and the online ML trust on every drive (D_f itself is built without it).
     bundle.ml_trust = (None if config.ml_trust_prior_s is None else OnlineReference.from_stats(
         report.fusion_data["ml_vmm2_disagreement"], config.ml_trust_prior_s))  # fmt: skip
