@@ -55,11 +55,9 @@ VARIANTS: dict[str, dict] = {
     "fresh_cosine": {"window_sampling": "fresh", "lr_schedule": "cosine"},
     "fresh_cosine_warm": {"window_sampling": "fresh", "lr_schedule": "cosine",
                           "point_warmup_epochs": 1},
-    "fresh_rare_cosine_warm": {"window_sampling": "fresh", "rare_weight": 0.5,
-                               "lr_schedule": "cosine", "point_warmup_epochs": 1},
+    "fresh_rare_cosine_warm": {**STUDENT_T_RECIPE, "rare_weight": 0.5},
     "fresh_rare1_cosine_warm": dict(STUDENT_T_RECIPE),
-    "fresh_rare2_cosine_warm": {"window_sampling": "fresh", "rare_weight": 2.0,
-                                "lr_schedule": "cosine", "point_warmup_epochs": 1},
+    "fresh_rare2_cosine_warm": {**STUDENT_T_RECIPE, "rare_weight": 2.0},
 }
 
 

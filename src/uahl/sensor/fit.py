@@ -164,6 +164,10 @@ def fingerprint(recordings: Sequence[Recording]) -> str:
 # ------------------------------------------------------------------ ML training
 
 
+RECIPE_KEYS = ("lr_schedule", "window_sampling", "rare_weight", "point_warmup_epochs")
+"""The TrainConfig settings of the training recipe, recorded with every trained model."""
+
+
 def train_model(
     name: str,
     recordings: Sequence[Recording],
@@ -221,10 +225,7 @@ def train_model(
         "patience": tc.patience,
         "batch_size": tc.batch_size,
         "learning_rate": tc.learning_rate,
-        "lr_schedule": tc.lr_schedule,
-        "window_sampling": tc.window_sampling,
-        "rare_weight": tc.rare_weight,
-        "point_warmup_epochs": tc.point_warmup_epochs,
+        **{key: getattr(tc, key) for key in RECIPE_KEYS},
         "best_epoch": result.best_epoch,
         "stopped_early": result.stopped_early,
         "seconds": round(result.train_seconds, 1),
@@ -728,8 +729,7 @@ def fit_sensor(
 
     report.budget = {k: v for k, v in info.items() if k in (
         "train_windows", "validation_windows", "train_stride", "epochs_max", "patience",
-        "batch_size", "lr_schedule", "window_sampling", "rare_weight",
-        "point_warmup_epochs")}  # fmt: skip
+        "batch_size", *RECIPE_KEYS)}  # fmt: skip
     bundle.manifest = _manifest(bundle, recordings, config, report)
     save(bundle, out_dir)
     write_split(out_dir / "split.json", split)
