@@ -16,7 +16,10 @@ Variants (TrainConfig overrides, :data:`VARIANTS`): ``fixed`` (the same every-25
 windows each epoch, constant rate: the compact preset), ``fresh`` (new seeded draws each
 epoch), ``*_rare*`` (rare-regime weights, exponent 0.5, 1 or 2), ``*_warm`` (one
 point-loss warm-start epoch), ``*cosine*`` (the cosine decay);
-``fresh_rare1_cosine_warm`` is :data:`uahl.ml.trainer.STUDENT_T_RECIPE`. Model options
+``fresh_rare1_cosine_warm`` is :data:`uahl.ml.trainer.STUDENT_T_RECIPE`; ``beta_nll``,
+``beta_nll1`` (β-NLL with exponent 0.5, 1) and ``recipe_beta_nll`` (the recipe with β-NLL
+0.5). Where the data hold the simulator's exact β (``uahl simulate --exact-beta``), the
+row also has the MAE against it (``exact_mae_deg``, per condition). Model options
 via ``--model-override`` (e.g. ``mirror=true``). The table in docs/ml.md, "Training
 strategies", comes from this script.
 """
@@ -35,6 +38,7 @@ import torch
 
 from uahl.data.io import load_dataset
 from uahl.data.splits import read_split
+from uahl.data.window_rows import window_set
 from uahl.data.windows import WindowDataset
 from uahl.ml.checkpoint import load_model
 from uahl.ml.pipeline import predict_windows, prepare_data
@@ -58,6 +62,9 @@ VARIANTS: dict[str, dict] = {
     "fresh_rare_cosine_warm": {**STUDENT_T_RECIPE, "rare_weight": 0.5},
     "fresh_rare1_cosine_warm": dict(STUDENT_T_RECIPE),
     "fresh_rare2_cosine_warm": {**STUDENT_T_RECIPE, "rare_weight": 2.0},
+    "beta_nll": {"window_sampling": "fixed", "nll_beta": 0.5},
+    "beta_nll1": {"window_sampling": "fixed", "nll_beta": 1.0},
+    "recipe_beta_nll": {**STUDENT_T_RECIPE, "nll_beta": 0.5},
 }
 
 
@@ -73,8 +80,17 @@ def test_windows(recordings, split, normalizer, cfg, stride: int) -> WindowDatas
     )
 
 
-def score(model, test: WindowDataset) -> dict:
-    """Point and interval scores at t = L on ``test`` (deg), with the predict seconds."""
+def exact_at(recordings, split, cfg, stride: int) -> np.ndarray | None:
+    """The exact β at the test windows' t = L (the windows :func:`test_windows` cuts), or
+    None when the data do not hold it."""
+    ws = window_set(recordings, (cfg.encoder_length, cfg.context_length, cfg.forecast_length),
+                    scenario_ids=split.test, stride=stride)  # fmt: skip
+    return ws.exact
+
+
+def score(model, test: WindowDataset, exact: np.ndarray | None = None) -> dict:
+    """Point and interval scores at t = L on ``test`` (deg), with the predict seconds;
+    with ``exact`` (the exact β at the same windows) also the MAE against it."""
     start = time.perf_counter()
     pred = predict_windows(model, test)
     seconds = time.perf_counter() - start
@@ -91,6 +107,14 @@ def score(model, test: WindowDataset) -> dict:
         "mae_by_condition": {c: float(err[m].mean()) for c, m in masks.items() if m.any()},
         "predict_seconds": round(seconds, 1),
     }
+    if exact is not None:
+        if exact.shape != y.shape:
+            raise ValueError("the exact β is not at the test windows")
+        ex = np.abs(pred["beta"] - exact) / DEG
+        row["exact_mae_deg"] = float(ex.mean())
+        row["exact_mae_by_condition"] = {c: float(ex[m].mean()) for c, m in masks.items()
+                                         if m.any()}  # fmt: skip
+        row["reference_mae_deg"] = float(np.mean(np.abs(y - exact)) / DEG)
     if "sigma" in pred:
         lo, hi = central_interval(pred["beta"], pred["sigma"], pred["nu"], 0.9)
         row["coverage90"] = float(np.mean((y >= lo) & (y <= hi)))
@@ -139,7 +163,7 @@ def main() -> None:
         model, normalizer, _ = load_model(args.checkpoint)
         row = {"variant": f"checkpoint:{args.checkpoint}"}
         test = test_windows(recordings, split, normalizer, cfg, args.test_stride)
-        row.update(score(model, test))
+        row.update(score(model, test, exact_at(recordings, split, cfg, args.test_stride)))
     else:
         config = TrainConfig.preset(
             "compact",
@@ -177,7 +201,7 @@ def main() -> None:
             "train_wall_seconds": round(wall, 1),
             "train_seconds_in_trainer": round(result.train_seconds, 1),
         }
-        row.update(score(model, test))
+        row.update(score(model, test, exact_at(recordings, split, cfg, args.test_stride)))
     row["load_average_before"] = [round(v, 2) for v in load_before]
     row["load_average_after"] = [round(v, 2) for v in os.getloadavg()]
     row["threads"] = args.threads

@@ -15,7 +15,7 @@ from uahl.data.io import (
     write_revsted,
 )
 from uahl.data.manifest import DatasetManifest, RecordingEntry, write_manifest
-from uahl.data.recording import Scenario
+from uahl.data.recording import EXACT_BETA, Scenario
 from uahl.data.synthetic import synthetic_recording
 from uahl.errors import DataError
 
@@ -262,3 +262,17 @@ def test_real_sample_physics_ratios_are_normal():
     # Steering ratio ~20.5 x wheelbase 1.873 m = 38 m (README: ratio about 21).
     assert stats.steering_ratio_x_wheelbase_m == pytest.approx(38.4, rel=0.15)
     assert stats.steering_same_sign > 0.95
+
+
+def test_write_revsted_with_named_extra_channels_keeps_the_exact_beta_on_reading(tmp_path):
+    rec = synthetic_recording(300)
+    rec.extra[EXACT_BETA] = rec.target + 0.001
+    rec.extra["vy_true"] = np.full(len(rec), 0.25)
+    path = write_revsted(rec, tmp_path / "a.csv", include_extra=(EXACT_BETA,))
+    assert EXACT_BETA in pd.read_csv(path) and "vy_true" not in pd.read_csv(path)
+    back = read_recording(path)  # of a ReV-StED file's extra columns, the exact β is kept
+    assert list(back.extra) == [EXACT_BETA]
+    np.testing.assert_allclose(back.extra[EXACT_BETA], rec.extra[EXACT_BETA])
+    with pytest.raises(DataError, match="no extra channel 'sim_vx'"):
+        write_revsted(rec, tmp_path / "b.csv", include_extra=("sim_vx",))
+    assert not (tmp_path / "b.csv").exists()

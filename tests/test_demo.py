@@ -51,6 +51,14 @@ def test_demo_runs_every_stage_and_reports_consistent_tables(tmp_path):
     assert set(rows) == {"fusion_fit", "fusion_check", "test"}
     assert rows["test"]["rows"] == result.tables["n_windows"]
     assert result.tables["environment"]["torch_threads"] >= 1
+    # The demo's data hold the exact β: every Table 1 row is also scored against it, and
+    # no row beats the reference's own error against the reference.
+    exact = result.tables["exact_beta"]
+    floor = exact["reference_error"]["mae_deg"]
+    assert set(exact["table1"]) == set(t1) and 0.01 < floor < 0.5
+    assert all(row["mae_deg"] > floor for row in t1.values())
+    assert result.tables["quality_targets"]["output_mae_vs_best"]["reference_floor"] == floor
+    assert "## The reference's own error" in (tmp_path / "report" / "report.md").read_text()
     assert result.tables["n_windows"] > 300
     for row in t1.values():
         assert 0 < row["mae_deg"] <= np.sqrt(row["mse_deg2"]) + 1e-12 <= row["maxe_deg"] + 1e-9

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import integrate, stats
 
-from uahl.data.recording import Recording, Scenario
+from uahl.data.recording import EXACT_BETA, Recording, Scenario
 from uahl.data.windows import Normalizer, WindowDataset
 from uahl.evaluation import Prediction, evaluate, mae_by_beta_bin, scores, window_set
 from uahl.signals import DEG, IDX, N_INPUTS
@@ -154,3 +154,65 @@ def test_mae_by_beta_bin_by_hand():
     assert mae[k(0.2)] == pytest.approx(0.2)
     assert mae[k(0.26)] == pytest.approx(0.0)
     assert np.isnan(mae[k(-0.2)]) and np.isnan(mae[k(-0.05)])
+
+
+def _with_exact(truth, exact, speed, lat_acc):
+    ws_rec = Recording("x", np.arange(truth.size) / 50.0, np.zeros((truth.size, N_INPUTS)),
+                       truth, extra={EXACT_BETA: exact})  # fmt: skip
+    ws_rec.inputs[:, IDX["speedometer"]] = speed
+    ws_rec.inputs[:, IDX["lateral_acceleration"]] = lat_acc
+    return window_set([ws_rec], (1, 0, 0))
+
+
+def test_exact_beta_scores_by_hand():
+    exact = np.radians([0.0, 1.0, -2.0, 0.5])
+    noise = np.radians([0.1, -0.2, 0.3, -0.4])
+    ws = _with_exact(exact + noise, exact, speed=np.array([1.0, 1.0, 10.0, 10.0]),
+                     lat_acc=np.array([0.0, 4.0, 0.0, -4.0]))  # fmt: skip
+    np.testing.assert_allclose(ws.exact, exact)
+    ev = evaluate({"exact": Prediction(exact), "ref": Prediction(exact + noise),
+                   "off": Prediction(exact + np.radians(1.0))}, ws)  # fmt: skip
+    x = ev.exact_beta
+    assert x["reference_error"]["mae_deg"] == pytest.approx(0.25)
+    assert x["reference_error"]["maxe_deg"] == pytest.approx(0.4)
+    assert list(x["reference_error"]["by_condition"].values()) == pytest.approx(
+        [0.1, 0.2, 0.3, 0.4])
+    assert x["table1"]["exact"]["mae_deg"] == pytest.approx(0.0, abs=1e-12)
+    assert x["table1"]["ref"]["mae_deg"] == pytest.approx(0.25)
+    assert x["table1"]["off"]["mae_deg"] == pytest.approx(1.0)
+    assert list(x["table2"]["off"].values()) == pytest.approx([1.0] * 4)
+    # Against the reference (Table 1) the exact β scores the reference's own error.
+    assert ev.table1["exact"]["mae_deg"] == pytest.approx(0.25)
+    assert ev.to_tables()["exact_beta"] is x
+
+
+def test_exact_beta_is_absent_unless_every_recording_holds_it():
+    truth = np.radians(np.linspace(-1, 1, 50))
+    ws = _windows(truth, speed=np.full(50, 5.0), lat_acc=np.zeros(50))
+    assert ws.exact is None and evaluate({"A": Prediction(truth)}, ws).exact_beta is None
+    with_exact = Recording("x", np.arange(50) / 50.0, np.zeros((50, N_INPUTS)), truth,
+                           extra={EXACT_BETA: truth})  # fmt: skip
+    without = Recording("y", np.arange(50) / 50.0, np.zeros((50, N_INPUTS)), truth)
+    assert window_set([with_exact, without], (1, 0, 0)).exact is None
+
+
+def test_the_reference_error_is_the_floor_of_every_estimators_mae():
+    """Symmetric reference noise whose scale depends on the speed (as a Correvit's): no
+    estimate of the inputs, however it is biased or blended with the noisy reference of
+    other rows, scores a lower MAE against the reference than the exact β does."""
+    rng = np.random.default_rng(3)
+    n = 40_000
+    speed = rng.uniform(1.0, 25.0, n)
+    exact = rng.normal(scale=np.radians(2.0), size=n)
+    ref = exact + rng.normal(size=n) * 0.01 / speed  # 0.01 m/s on v_y
+    ws = _with_exact(ref, exact, speed=speed, lat_acc=np.zeros(n))
+    floor = evaluate({"e": Prediction(exact)}, ws).exact_beta["reference_error"]["mae_deg"]
+    # The neighbours' references (not the row's own): their noise, averaged, is independent.
+    smooth = np.convolve(ref, np.array([1, 1, 0, 1, 1]) / 4, mode="same")
+    candidates = {"shrunk": 0.9 * exact, "biased": exact + np.radians(0.02),
+                  "smoothed": smooth, "noisy": exact + rng.normal(size=n) * np.radians(0.05)}
+    ev = evaluate({k: Prediction(v) for k, v in candidates.items()}, ws)
+    for name in candidates:
+        assert ev.table1[name]["mae_deg"] > floor, name
+        # Its Table 1 MAE exceeds the floor by less than its own error against the exact β.
+        assert ev.table1[name]["mae_deg"] - floor <= ev.exact_beta["table1"][name]["mae_deg"]

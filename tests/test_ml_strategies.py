@@ -310,6 +310,60 @@ def test_cosine_schedule_reaches_the_optimiser_and_resumes_exactly(tmp_path):
         run(tmp_path / "a", resume=True, epochs=3)
 
 
+def test_beta_nll_scales_each_steps_mu_gradient_by_its_variance_held_constant():
+    """β-NLL: the loss of each step is the NLL × Var^β with Var not differentiated, so
+    ∂loss/∂μ is the NLL's ∂/∂μ times Var^β (checked by autograd against that product),
+    and β = 0 is the plain NLL."""
+    from uahl.ml.student_t import predictive_variance, student_t_nll
+
+    cfg = make_config("informer_star", "compact", **TINY)
+    model = build_model("informer_star", cfg)
+    torch.manual_seed(0)
+    n, k = 6, cfg.forecast_length + 1
+    y = torch.randn(n, k, dtype=torch.float64) * 0.02
+    mu = torch.randn(n, k, dtype=torch.float64, requires_grad=True)
+    sigma = (torch.rand(n, k, dtype=torch.float64) + 0.1).requires_grad_()
+    nu = torch.full((n, k), 5.0, dtype=torch.float64)
+    out = {"mu": mu, "sigma": sigma, "nu": nu}
+    plain = model.sample_losses(out, y)
+    torch.testing.assert_close(model.sample_losses(out, y, nll_beta=0.0), plain)
+    weighted = model.sample_losses(out, y, nll_beta=0.5)
+    (g_w,) = torch.autograd.grad(weighted.sum(), mu)
+    y_norm = model.normalise_target(y)
+    nll = student_t_nll(y_norm, mu, sigma, nu)
+    (g_p,) = torch.autograd.grad(nll.sum(), mu)
+    var = predictive_variance(sigma, nu).detach()
+    torch.testing.assert_close(g_w, g_p * var**0.5)
+    torch.testing.assert_close(weighted, (nll * var**0.5).sum(dim=-1))
+    # σ's gradient carries the weight too, but none flows through the weight itself.
+    (g_s,) = torch.autograd.grad(model.sample_losses(out, y, nll_beta=0.5).sum(), sigma)
+    (g_sp,) = torch.autograd.grad(student_t_nll(y_norm, mu, sigma, nu).sum(), sigma)
+    torch.testing.assert_close(g_s, g_sp * var**0.5)
+    with pytest.raises(ConfigError, match="nll_beta"):
+        TrainConfig(nll_beta=1.5)
+
+
+def test_beta_nll_reaches_training_and_the_validation_loss_stays_the_nll(tmp_path):
+    train_ds, val_ds, norm = tiny_windows()
+    cfg = make_config("informer_star", "compact", **TINY)
+    kw = {"batch_size": 32, "progress": False, "epochs": 1}
+
+    def run(out, **over):
+        return train("informer_star", cfg, train_ds, val_ds, normalizer=norm, out_dir=out,
+                     config=TrainConfig(**{**kw, **over}))  # fmt: skip
+
+    plain, beta = run(tmp_path / "a"), run(tmp_path / "b", nll_beta=0.5)
+    assert any(not torch.equal(plain.final_state[k], v) for k, v in beta.final_state.items())
+    # Validation is scored by the plain NLL of the saved model, whatever the training loss.
+    from uahl.ml.checkpoint import load_model
+    from uahl.ml.distributed import DistInfo
+    from uahl.ml.trainer import evaluate_loss
+
+    model, _, _ = load_model(tmp_path / "b")
+    val_loss, _ = evaluate_loss(model, val_ds, batch_size=256, info=DistInfo())
+    assert beta.history[-1]["val_loss"] == pytest.approx(val_loss, rel=1e-5)
+
+
 @pytest.mark.parametrize("mirror", [False, True])
 def test_onnx_and_trace_give_the_same_delta_with_novelty_and_mirror(mirror):
     ort = pytest.importorskip("onnxruntime")

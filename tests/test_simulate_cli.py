@@ -119,3 +119,24 @@ def test_simulate_nominal_variation_drives_the_same_plan_on_the_nominal_car(tmp_
     bad = CliRunner().invoke(main, ["simulate", "--layout", "revsted", "--variation", "nominal",
                                     "--out", str(tmp_path / "r")])
     assert bad.exit_code != 0 and "--variation" in bad.output
+
+
+def test_simulate_exact_beta_writes_only_the_exact_beta_and_loading_keeps_it(tmp_path):
+    from uahl.data.io import load_dataset
+    from uahl.data.recording import EXACT_BETA
+    from uahl.signals import DEG
+
+    out = tmp_path / "bench"
+    result = CliRunner().invoke(
+        main, ["simulate", "--preset", "small", "--hours", "0.006", "--seed", "11",
+               "--out", str(out), "--workers", "1", "--exact-beta"])
+    assert result.exit_code == 0, result.output
+    header = (out / json.loads((out / "manifest.json").read_text())["recordings"][0]["file"]
+              ).read_text().splitlines()[0].split(",")
+    assert EXACT_BETA in header and not any(
+        c.startswith("sim_") and c != EXACT_BETA for c in header)
+    recs = load_dataset(out)
+    assert all(list(r.extra) == [EXACT_BETA] for r in recs)
+    # The reference is the exact β seen through a Correvit: close, not equal.
+    err = np.concatenate([r.target - r.extra[EXACT_BETA] for r in recs]) / DEG
+    assert 0.005 < np.mean(np.abs(err)) < 0.5 and np.max(np.abs(err)) < 3.0

@@ -95,6 +95,7 @@ def environment() -> dict[str, Any]:
 
 def _simulate(config: DemoConfig, data_dir: Path, echo: Callable[[str], None]):
     from uahl.data.io import load_dataset
+    from uahl.data.recording import EXACT_BETA
     from uahl.simulate import BenchmarkConfig, generate_benchmark
 
     if config.resume and (data_dir / "manifest.json").is_file():
@@ -102,7 +103,10 @@ def _simulate(config: DemoConfig, data_dir: Path, echo: Callable[[str], None]):
         return load_dataset(data_dir)
     overrides = {} if config.hours is None else {"hours": config.hours}
     bench = BenchmarkConfig.preset(config.benchmark, **overrides)
-    return generate_benchmark(bench, out_dir=data_dir, seed=config.seed, workers=config.workers)
+    # The exact β goes into the files, so that the report scores against it too and shows
+    # the reference's own error, also when a rerun reads the files back.
+    return generate_benchmark(bench, out_dir=data_dir, seed=config.seed, workers=config.workers,
+                              include_truth=(EXACT_BETA,))
 
 
 DEMO_GF_COMPONENTS = (1, 2, 3, 4)

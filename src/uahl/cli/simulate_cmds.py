@@ -27,6 +27,9 @@ from uahl.simulate.vehicles import VEHICLES
               show_default=True)
 @click.option("--include-truth", is_flag=True,
               help="Append the exact simulator states (sim_*) to every file.")
+@click.option("--exact-beta", is_flag=True,
+              help="Append only the exact β (sim_beta, rad) to every file: `uahl evaluate` "
+              "then also scores against it and reports the reference's own error.")
 @click.option("--vehicle", default=next(iter(VEHICLES)), show_default=True,
               metavar="PRESET|FILE",
               help="The simulated car: " + "; ".join(f"{k}: {p.description}"
@@ -48,15 +51,18 @@ from uahl.simulate.vehicles import VEHICLES
               "alignment and road slope (the real car's spread); nominal: every scenario "
               "drives the nominal car on a flat road (a controlled experiment: one set of "
               "correct parameters).")
-def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_truth, vehicle,
-             workers, layout, steering_offset_deg, variation):
+def simulate(hours, seed, out_dir, preset, raw_streams, file_format, include_truth, exact_beta,
+             vehicle, workers, layout, steering_offset_deg, variation):
     """Simulate the benchmark: the paper's maneuvers and a test-track day's low-speed driving,
     5 drivers, dry and wet; prints its Table 2 condition shares and its envelope
     (steering, β, a_y, yaw rate, speed) next to ReV-StED's, and every scenario the
     loss-of-control guard re-drew or dropped.
     With --layout revsted: seven recordings shaped like the full ReV-StED."""
+    from uahl.data.recording import EXACT_BETA
     from uahl.progress import progress_bar
 
+    if exact_beta and not include_truth:
+        include_truth = (EXACT_BETA,)
     if layout == "revsted":
         if vehicle not in VEHICLES:
             raise UahlError("--layout revsted simulates a preset car: --vehicle "

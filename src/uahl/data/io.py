@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -37,7 +37,7 @@ import pyarrow.csv as pacsv
 from uahl import signals
 from uahl.atomic import atomic_path
 from uahl.data import timebase, validate
-from uahl.data.recording import Recording, Scenario
+from uahl.data.recording import EXACT_BETA, Recording, Scenario
 from uahl.data.tables import CSV_SUFFIXES, PARQUET_SUFFIXES, file_kind, read_table
 from uahl.errors import DataError, DataWarning
 
@@ -212,14 +212,16 @@ def _checked_channels(
 
 
 def _extra_columns(table: _Table) -> dict[str, np.ndarray]:
-    """A canonical file's further numeric or boolean columns (e.g. simulator truth)."""
-    if table.schema != "canonical":
-        return {}
+    """A canonical file's further numeric or boolean columns (e.g. simulator truth); of a
+    ReV-StED file's, only the simulator's exact β (:data:`EXACT_BETA`): the full dataset's
+    files carry 78 columns, most of which the package does not read."""
     used = {c for c in table.mapping.values() if c is not None}
     frame = table.frame
+    names = frame.columns if table.schema == "canonical" else [
+        c for c in frame.columns if c == EXACT_BETA]  # fmt: skip
     return {
         str(c): frame[c].to_numpy()
-        for c in frame.columns
+        for c in names
         if c not in used
         and (pd.api.types.is_numeric_dtype(frame[c]) or pd.api.types.is_bool_dtype(frame[c]))
     }
@@ -485,15 +487,24 @@ def _write_frame(frame: pd.DataFrame, path: Path) -> Path:
     return path
 
 
-def revsted_frame(recording: Recording, *, include_extra: bool = False) -> pd.DataFrame:
-    """The recording in the ReV-StED schema: full-dataset names, file units, dataset sign."""
+def revsted_frame(
+    recording: Recording, *, include_extra: bool | Collection[str] = False
+) -> pd.DataFrame:
+    """The recording in the ReV-StED schema: full-dataset names, file units, dataset sign.
+    ``include_extra``: True appends every ``extra`` channel, a collection of names those."""
     data: dict[str, np.ndarray] = {}
     for ch in REVSTED_WRITE_ORDER:
         if ch is signals.TARGET and recording.target is None:
             continue
         data[ch.file_name] = ch.si_to_file(recording.channel(ch.key))
     if include_extra:
-        for key, values in recording.extra.items():
+        wanted = recording.extra if include_extra is True else include_extra
+        missing = [k for k in wanted if k not in recording.extra]
+        if missing:
+            raise DataError(f"no extra channel {missing[0]!r} to write",
+                            file=recording.source or recording.name)
+        for key in wanted:
+            values = recording.extra[key]
             if key in data:
                 raise DataError(f"extra channel {key!r} clashes with a ReV-StED column")
             data[key] = values
@@ -501,12 +512,13 @@ def revsted_frame(recording: Recording, *, include_extra: bool = False) -> pd.Da
 
 
 def write_revsted(
-    recording: Recording, path: str | os.PathLike, *, include_extra: bool = False
+    recording: Recording, path: str | os.PathLike, *,
+    include_extra: bool | Collection[str] = False,
 ) -> Path:
     """Write the ReV-StED schema (CSV or Parquet by suffix), atomically.
 
-    ``include_extra`` appends ``recording.extra`` channels under their own names, in SI
-    (readers of the schema ignore them).
+    ``include_extra`` appends ``recording.extra`` channels (True: all; or those named)
+    under their own names, in SI (readers of the schema keep them in ``extra``).
     """
     path = Path(path)
     frame = revsted_frame(recording, include_extra=include_extra)

@@ -27,6 +27,15 @@ moves the median period by far less. The windows, resampling, the ML models' rat
 VMM-2's fit and ``uahl data inspect`` all decide "same rate" by it."""
 
 
+EXACT_BETA = "sim_beta"
+"""The ``extra`` channel holding the exact β at the CoG (rad) where the data come from the
+simulator (``uahl simulate --exact-beta`` or ``--include-truth``, and the demo's data).
+The reference β (the target) is what a Correvit measures, with its noise; where a
+recording holds both, the evaluation also scores every estimator against the exact β
+and reports the reference's own error (docs/evaluation.md, "The reference's own
+error")."""
+
+
 def same_rate(rate: float, reference: float) -> bool:
     """Whether ``rate`` is ``reference`` within :data:`RATE_TOLERANCE` (rates or periods)."""
     return abs(rate / reference - 1.0) <= RATE_TOLERANCE

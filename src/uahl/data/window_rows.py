@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from uahl.data.recording import Recording
+from uahl.data.recording import EXACT_BETA, Recording
 from uahl.errors import DataError
 from uahl.signals import IDX
 
@@ -120,6 +120,9 @@ class WindowSet:
     window: tuple[int, int, int]
     """(L, B, F)."""
     stride: int = 1
+    exact: np.ndarray | None = None
+    """The simulator's exact β at t = L (rad) when every recording holds it
+    (``extra[EXACT_BETA]``), else None."""
 
     def __len__(self) -> int:
         return int(self.row.size)
@@ -167,4 +170,6 @@ def window_set(
     ws.truth = ws.at([r.target for r in recordings])
     ws.speed = ws.at([r.inputs[:, IDX["speedometer"]] for r in recordings])
     ws.lat_acc = ws.at([r.inputs[:, IDX["lateral_acceleration"]] for r in recordings])
+    if all(EXACT_BETA in r.extra for r in recordings):
+        ws.exact = ws.at([r.extra[EXACT_BETA] for r in recordings])
     return ws

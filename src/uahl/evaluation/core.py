@@ -9,7 +9,10 @@ t = L: truth, speedometer, lateral acceleration, recording, row, maneuver.
 :func:`evaluate` scores a mapping name → :class:`Prediction` (or a callable producing one
 from the window set) with the point metrics of Table 1, Table 2 by condition and, for every
 estimator with a predictive distribution, NLL, 90 % coverage and width, CRPS, Spearman(δ,
-|e|) and the reliability curve.
+|e|) and the reliability curve. Where the windows hold the simulator's exact β
+(:attr:`WindowSet.exact`), it also scores every estimator against it and the reference
+itself against it (:func:`exact_beta_scores`): the reference's own error is the floor
+below which no estimator's MAE against the reference can fall.
 """
 
 from __future__ import annotations
@@ -47,6 +50,8 @@ class Evaluation:
     """Estimator → Table 2 condition → NLL, 90 % coverage and width, CRPS."""
     spearman: dict[str, float] = field(default_factory=dict)
     reliability: dict[str, list[float]] = field(default_factory=dict)
+    exact_beta: dict | None = None
+    """:func:`exact_beta_scores`, or None when the windows hold no exact β."""
     predictions: dict[str, Prediction] = field(default_factory=dict, repr=False)
 
     def to_tables(self) -> dict:
@@ -62,6 +67,7 @@ class Evaluation:
                 "levels": list(scores.RELIABILITY_LEVELS),
                 "observed": self.reliability,
             },
+            "exact_beta": self.exact_beta,
         }
 
 
@@ -113,7 +119,35 @@ def evaluate(
         if owner is not None:
             err = np.abs(result.predictions[owner].beta - truth)
             result.spearman[label] = scores.spearman(delta, err)
+    if windows.exact is not None:
+        result.exact_beta = exact_beta_scores(
+            {n: p.beta for n, p in result.predictions.items()}, windows, masks)
     return result
+
+
+def exact_beta_scores(
+    estimates: Mapping[str, np.ndarray], windows: WindowSet, masks: Mapping[str, np.ndarray]
+) -> dict:
+    """Scores against the simulator's exact β: the reference's own error and every
+    estimator's, overall (MAE, MSE, MaxE) and per Table 2 condition (MAE), in degrees.
+
+    Why it is a floor: given the onboard signals and β, the reference's noise n = y − β
+    is symmetric, and c ↦ E|c − n| is convex and even, so it is least at c = 0: every
+    estimate β̂ of the signals has E|β̂ − y| ≥ E|y − β|. The reference's MAE here bounds
+    every Table 1 MAE from below (up to the sampling error of the windows); an
+    estimator's MAE against the exact β is its own error without the reference's."""
+    exact = windows.exact
+
+    def by_condition(x: np.ndarray) -> dict[str, float | None]:
+        return {c: metrics.point_metrics(x[m], exact[m]).mae_deg if m.any() else None
+                for c, m in masks.items()}  # fmt: skip
+
+    return {
+        "reference_error": {**point_row(windows.truth, exact),
+                            "by_condition": by_condition(windows.truth)},
+        "table1": {n: point_row(b, exact) for n, b in estimates.items()},
+        "table2": {n: by_condition(b) for n, b in estimates.items()},
+    }
 
 
 def mae_by_beta_bin(

@@ -65,6 +65,9 @@ def quality_targets(ev: SensorEvaluation) -> dict[str, Any]:
     mae = t1[ev.output]["mae_deg"]
     out["output_mae_vs_best"] = {"value": mae, "best": best, "bound": 0.85 * t1[best]["mae_deg"],
                                  "holds": mae <= 0.85 * t1[best]["mae_deg"]}  # fmt: skip
+    if e.exact_beta is not None:
+        # The reference's own MAE: no estimator's Table 1 MAE can fall below it.
+        out["output_mae_vs_best"]["reference_floor"] = e.exact_beta["reference_error"]["mae_deg"]
     bound = min(t1[n]["maxe_deg"] for n in parts)
     out["output_maxe_below_components"] = {"value": t1[ev.output]["maxe_deg"], "bound": bound,
                                            "holds": t1[ev.output]["maxe_deg"] < bound}
@@ -107,11 +110,23 @@ def tables(ev: SensorEvaluation, context: dict[str, Any]) -> dict[str, Any]:
         "n_windows": e.n_windows,
         "hypothesis1": ev.hypothesis1,
         "quality_targets": quality_targets(ev),
+        "exact_beta": _exact_beta(ev),
         "figures": {k: p.name for k, p in ev.figures.items()},
         "ml_trust": ev.ml_trust,
         "timings_s": ev.timings_s,
         **context,
     }
+
+
+def _exact_beta(ev: SensorEvaluation) -> dict[str, Any] | None:
+    """The scores against the simulator's exact β (Table 1's estimators), or None."""
+    x = ev.evaluation.exact_beta
+    if x is None:
+        return None
+    keep = [n for n in ev.table1_names if n in x["table1"]]
+    return {"reference_error": x["reference_error"],
+            "table1": {n: x["table1"][n] for n in keep},
+            "table2": {n: x["table2"][n] for n in keep}}  # fmt: skip
 
 
 def _sensor_output(ev: SensorEvaluation, context: dict[str, Any]) -> dict[str, Any]:
@@ -209,6 +224,29 @@ def _point_tables(ev: SensorEvaluation) -> list[str]:
     return out
 
 
+def _exact_table(ev: SensorEvaluation) -> list[str]:
+    """Table 1's MAE / MaxE against the reference and against the exact β, and the
+    reference's own error, overall and by condition (simulated data only)."""
+    x, e = ev.evaluation.exact_beta, ev.evaluation
+    if x is None:
+        return []
+    conds, ref = list(e.condition_shares), x["reference_error"]
+    rows = [["the reference itself", "–", "–", _num(ref["mae_deg"]), _num(ref["maxe_deg"]),
+             *(_num(ref["by_condition"][c]) for c in conds)]]  # fmt: skip
+    rows += [[n, _num(e.table1[n]["mae_deg"]), _num(e.table1[n]["maxe_deg"]),
+              _num(x["table1"][n]["mae_deg"]), _num(x["table1"][n]["maxe_deg"]),
+              *(_num(x["table2"][n][c]) for c in conds)]
+             for n in ev.table1_names if n in x["table1"]]  # fmt: skip
+    return ["", "## The reference's own error (simulated data: the exact β)", "",
+            f"The reference β is a Correvit's, with its noise; against the simulator's exact β "
+            f"it is {ref['mae_deg']:.3f}° off on average ({ref['maxe_deg']:.2f}° at most). "
+            "No estimate of the onboard signals has a Table 1 MAE below that floor "
+            "(docs/evaluation.md). Columns: against the reference (Table 1), then against "
+            "the exact β, overall and MAE by condition.", "",
+            _table(["estimator", "MAE (ref.)", "MaxE (ref.)", "MAE (exact)", "MaxE (exact)",
+                    *conds], rows)]  # fmt: skip
+
+
 def _uncertainty_table(ev: SensorEvaluation) -> list[str]:
     e = ev.evaluation
     header = ["estimator", "NLL", "coverage 90 %", "width 90 % (deg)", "CRPS (deg)",
@@ -246,6 +284,8 @@ def _targets(ev: SensorEvaluation) -> list[str]:
     out = ["", "## Quality targets as measured", ""]
     for k, v in targets.items():
         bound = f" (bound {_num(v['bound'])})" if "bound" in v else ""
+        if "reference_floor" in v:
+            bound += f" (the reference's own MAE, the floor: {_num(v['reference_floor'])})"
         out.append(f"- {k}: {_num(v['value'])}{bound} — {'holds' if v['holds'] else 'missed'}")
     return out
 
@@ -259,8 +299,9 @@ def _figures_and_run(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:
 
 
 def markdown(ev: SensorEvaluation, data: dict[str, Any]) -> str:
-    """``report.md``: methods, Tables 1-3, uncertainty, variants, targets, figures, run."""
-    parts = (_intro(ev, data), _output_section(ev, data), _point_tables(ev),
+    """``report.md``: methods, Tables 1-3, the reference's own error (simulated data),
+    uncertainty, variants, targets, figures, run."""
+    parts = (_intro(ev, data), _output_section(ev, data), _point_tables(ev), _exact_table(ev),
              _uncertainty_table(ev), _variants_table(ev), _rows_table(ev, data), _targets(ev),
              _figures_and_run(ev, data))  # fmt: skip
     return "\n".join(line for part in parts for line in part) + "\n"

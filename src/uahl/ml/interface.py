@@ -117,15 +117,23 @@ class SideslipModel(nn.Module):
     def normalise_target(self, y: Tensor) -> Tensor:
         return (y - self.target_loc) / self.target_scale
 
-    def sample_losses(self, out: dict[str, Tensor], y: Tensor) -> Tensor:
+    def sample_losses(self, out: dict[str, Tensor], y: Tensor, *, nll_beta: float = 0.0
+                      ) -> Tensor:  # fmt: skip
         """Per-window loss (N,) for SI targets ``y`` (N, F+1), summed over t = L … L+F.
 
         Student-t: the NLL of Eq. 4; point models: the squared error. Computed in
-        normalised target units (the SI NLL is this plus (F+1)·ln scale).
+        normalised target units (the SI NLL is this plus (F+1)·ln scale). ``nll_beta`` > 0
+        (Student-t only) weights each step's NLL by its predictive variance to that power,
+        held constant (β-NLL, Seitzer et al. 2022): μ's gradient then scales as
+        1/Var^(1−β) instead of 1/Var, so the noisy windows (low speed, where the
+        reference's noise is largest) do not learn μ slowest.
         """
         y_norm = self.normalise_target(y)
         if self.output == "student_t":
-            return student_t_nll(y_norm, out["mu"], out["sigma"], out["nu"]).sum(dim=-1)
+            nll = student_t_nll(y_norm, out["mu"], out["sigma"], out["nu"])
+            if nll_beta > 0:
+                nll = nll * predictive_variance(out["sigma"], out["nu"]).detach() ** nll_beta
+            return nll.sum(dim=-1)
         return ((out["mu"] - y_norm) ** 2).sum(dim=-1)
 
     def point_losses(self, out: dict[str, Tensor], y: Tensor) -> Tensor:

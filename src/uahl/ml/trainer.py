@@ -114,6 +114,9 @@ class TrainConfig(Config):
     rare regimes (low speed, large |β|) without extra steps."""
     point_warmup_epochs: int = 0
     """Epochs trained on the squared error of μ before the Student-t NLL (warm start)."""
+    nll_beta: float = 0.0
+    """β-NLL: each step's Student-t NLL weighted by its predictive variance^nll_beta (held
+    constant); 0 is the paper's NLL. The validation loss stays the plain NLL."""
     lr_schedule: str = "constant"
     """``constant``: ``learning_rate`` for every step (the paper's). ``cosine``: from
     ``learning_rate`` down to 0 along half a cosine over the planned steps (epochs × steps
@@ -125,6 +128,7 @@ class TrainConfig(Config):
         "rare_weight": [Interval(float, 0.0, 2.0)],
         "point_warmup_epochs": [Interval(int, 0, None)],
         "lr_schedule": [Options(("constant", "cosine"))],
+        "nll_beta": [Interval(float, 0.0, 1.0)],
         "epochs": [Interval(int, 1, None)],
         "batch_size": [Interval(int, 1, None)],
         "learning_rate": [positive()],
@@ -520,7 +524,7 @@ def _training_step(run: _Run, train_data: BatchSource, global_idx: Tensor) -> No
     if state.epoch < run.config.point_warmup_epochs:
         losses = run.model.point_losses(out, batch["y"])
     else:
-        losses = run.model.sample_losses(out, batch["y"])
+        losses = run.model.sample_losses(out, batch["y"], nll_beta=run.config.nll_beta)
     # Scaled so that DDP's average over ranks is the global batch mean.
     loss = losses.sum() * (info.world_size / len(global_idx))
     run.optimizer.zero_grad(set_to_none=True)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -442,14 +442,15 @@ def generate_benchmark(
     seed: int | None = None,
     workers: int = 1,
     file_format: str = "csv",
-    include_truth: bool = False,
+    include_truth: bool | Collection[str] = False,
 ) -> list[Recording]:
     """Generate the benchmark; SI recordings with scenarios (and files when ``out_dir``).
 
     ``config``: a :class:`BenchmarkConfig` or a preset name (``"small"``, ``"default"``);
     ``seed`` overrides the config's seed. Each recording's ``extra`` holds the exact
     simulator states (``sim_beta``, ``sim_vx``, ``sim_vy``, ``sim_yaw_rate``,
-    ``sim_lat_acc_cog``, ``sim_roll``, ``sim_speed``, …), SI.
+    ``sim_lat_acc_cog``, ``sim_roll``, ``sim_speed``, …), SI; ``include_truth`` writes
+    them into the files too (True: all; or the names given, e.g. ``(EXACT_BETA,)``).
     """
     if isinstance(config, str):
         config = BenchmarkConfig.preset(config)
@@ -462,7 +463,7 @@ def generate_benchmark(
 
 
 def write_benchmark(bench: Benchmark, out_dir: str | os.PathLike, *, file_format: str = "csv",
-                    include_truth: bool = False) -> Path:
+                    include_truth: bool | Collection[str] = False) -> Path:
     """One ReV-StED file per recording, ``manifest.json`` (written last), raw streams under
     ``raw/``."""
     from uahl.data.io import write_revsted

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, ClassVar
@@ -186,7 +186,7 @@ def generate_layout(
     layout: RevstedLayout | None = None,
     *,
     workers: int = 1,
-    include_truth: bool = False,
+    include_truth: bool | Collection[str] = False,
     on_progress: Callable[[float], None] | None = None,
 ) -> list[Recording]:
     """The seven recordings in index order (SI; see the module docstring)."""
@@ -206,7 +206,7 @@ def write_layout(
     layout: RevstedLayout,
     *,
     file_format: str = "csv",
-    include_truth: bool = False,
+    include_truth: bool | Collection[str] = False,
 ) -> Path:
     """One file per recording in the full dataset's schema, then ``layout.json``."""
     from uahl.data.io import write_revsted
