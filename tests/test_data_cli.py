@@ -98,6 +98,11 @@ def test_split_command(tmp_path):
     assert len(split.train) + len(split.validation) + len(split.test) == 20
     assert split.seed == 3
     assert f"train {len(split.train)}" in result.output
+    assert not split.every_maneuver
+    covered = _run("data", "split", tmp_path, tmp_path / "split2.json", "--seed", "3",
+                   "--every-maneuver")  # fmt: skip
+    assert covered.exit_code == 0, covered.output
+    assert read_split(tmp_path / "split2.json").every_maneuver
 
 
 def test_inspect_truncated_file_summarises_complete_rows(tmp_path):

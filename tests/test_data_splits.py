@@ -157,3 +157,65 @@ def test_scenarios_of_gives_each_scenario_as_its_own_recording_in_the_order_aske
     assert got[0].scenarios[0].start == 0 and len(got[0]) == 300
     with pytest.raises(DataError, match="not in the data"):
         scenarios_of([rec], [ids[0], "nope"])
+
+
+def _rare_maneuver_recording():
+    """60 long cruise scenarios and four rare maneuvers of 3-5 short scenarios each: the
+    global running deficits leave some rare maneuver out of the 10 % validation share."""
+    spec = [("cruise", 60, 1500)] + [(f"rare{k}", n, 400) for k, n in enumerate((3, 4, 5, 3))]
+    scenarios, start = [], 0
+    for maneuver, count, length in spec:
+        for j in range(count):
+            scenarios.append(Scenario(f"{maneuver}/{j}", start, start + length + 7 * j,
+                                      maneuver=maneuver))  # fmt: skip
+            start += length + 7 * j
+    rec = synthetic_recording(start, name="rare", seed=3)
+    return [Recording(rec.name, rec.time, rec.inputs, rec.target, scenarios=tuple(scenarios))]
+
+
+def test_every_maneuver_puts_each_maneuver_in_every_split_and_both_fusion_halves():
+    recs = _rare_maneuver_recording()
+    plain = split_scenarios(recs, seed=0)
+    covered = split_scenarios(recs, seed=0, every_maneuver=True)
+
+    def maneuvers_in(split, part):
+        return {split.maneuvers[s] for s in getattr(split, part)}
+
+    everything = set(plain.maneuvers.values())
+    assert maneuvers_in(plain, "validation") != everything  # the gap the option closes
+    for part in ("train", "validation", "test"):
+        assert maneuvers_in(covered, part) == everything, part
+    # Both fusion halves hold every maneuver with two or more validation scenarios.
+    counts = {m: sum(covered.maneuvers[s] == m for s in covered.validation) for m in everything}
+    for half in ("fusion_fit", "fusion_check"):
+        assert {m for m, n in counts.items() if n >= 2} <= maneuvers_in(covered, half)
+    # Only rare scenarios moved; the shares stay within the moved durations.
+    moved = {s for part in ("train", "validation", "test")
+             for s in set(getattr(covered, part)) - set(getattr(plain, part))}  # fmt: skip
+    assert moved and all(not s.startswith("cruise") for s in moved)
+    total = sum(covered.durations.values())
+    slack = sum(covered.durations[s] for s in moved) / total
+    for part, share in zip(("train", "validation", "test"), (0.7, 0.1, 0.2), strict=True):
+        assert abs(covered.duration(part) / total - share) <= 0.02 + slack
+    assert covered.every_maneuver and not plain.every_maneuver
+    assert SplitManifest.from_dict(covered.to_dict()).every_maneuver
+
+
+def test_every_maneuver_leaves_a_split_that_already_covers_every_maneuver_unchanged(
+        recordings):
+    plain = split_scenarios(recordings, seed=0)
+    assert all({plain.maneuvers[s] for s in getattr(plain, part)} == set(MANEUVERS)
+               for part in ("train", "validation", "test"))  # fmt: skip
+    covered = split_scenarios(recordings, seed=0, every_maneuver=True)
+    for part in ("train", "validation", "test", "fusion_fit", "fusion_check"):
+        assert getattr(covered, part) == getattr(plain, part), part
+
+
+def test_the_fit_config_asks_for_the_split_with_every_maneuver():
+    from uahl.sensor.fit import FitConfig, _checked_split
+
+    recs = _rare_maneuver_recording()
+    split = _checked_split(recs, None, FitConfig(split_every_maneuver=True), lambda _m: None)
+    assert split.every_maneuver
+    assert split.train == split_scenarios(recs, seed=0, every_maneuver=True).train
+    assert not _checked_split(recs, None, FitConfig(), lambda _m: None).every_maneuver

@@ -131,7 +131,12 @@ def convert_cmd(
     "printed as pieces; scenario: whole scenarios 70/10/20 by duration, stratified, seeded. "
     "Default: time-continuous for the seven ReVSTED_recording_N files, else scenario.",
 )
-def split_cmd(dataset: Path, output: Path, seed: int, method: str | None) -> None:
+@click.option("--every-maneuver", is_flag=True,
+              help="Scenario split: every maneuver with at least three scenarios gets one in "
+              "train, validation and test (and, with two validation scenarios, one in each "
+              "fusion half), so that the fusions see it.")
+def split_cmd(dataset: Path, output: Path, seed: int, method: str | None,
+              every_maneuver: bool) -> None:  # fmt: skip
     """Split DATASET and write the OUTPUT manifest (the method's name is printed)."""
     from uahl.data import continuous
 
@@ -146,7 +151,7 @@ def split_cmd(dataset: Path, output: Path, seed: int, method: str | None) -> Non
         click.echo(continuous.pieces_table(split))
         click.echo(f"wrote {output}")
         return
-    split = split_scenarios(io.load_dataset(dataset), seed=seed)
+    split = split_scenarios(io.load_dataset(dataset), seed=seed, every_maneuver=every_maneuver)
     _write_split(output, split)
     total = sum(split.durations.values())
     parts = ", ".join(

@@ -44,6 +44,9 @@ class SplitManifest:
     seed: int = 0
     fractions: tuple[float, float, float] = (0.7, 0.1, 0.2)
     fusion_fit_fraction: float = 0.5
+    every_maneuver: bool = False
+    """Whether every maneuver with enough scenarios was put in every split (and in both
+    fusion halves) (:func:`split_scenarios`)."""
     durations: dict[str, float] = field(default_factory=dict)
     """Duration in s of every scenario."""
     maneuvers: dict[str, str] = field(default_factory=dict)
@@ -83,6 +86,7 @@ class SplitManifest:
             "seed": self.seed,
             "fractions": list(self.fractions),
             "fusion_fit_fraction": self.fusion_fit_fraction,
+            "every_maneuver": self.every_maneuver,
             "train": self.train,
             "validation": self.validation,
             "test": self.test,
@@ -111,6 +115,7 @@ class SplitManifest:
                 seed=int(data.get("seed", 0)),
                 fractions=tuple(float(f) for f in data.get("fractions", (0.7, 0.1, 0.2))),
                 fusion_fit_fraction=float(data.get("fusion_fit_fraction", 0.5)),
+                every_maneuver=bool(data.get("every_maneuver", False)),
                 durations={str(k): float(v) for k, v in data.get("durations", {}).items()},
                 maneuvers={str(k): str(v) for k, v in data.get("maneuvers", {}).items()},
                 method=str(data.get("method", "scenario")),
@@ -167,9 +172,11 @@ def scenario_table(recordings: Sequence[Recording]) -> list[tuple[str, str, floa
 
 
 def _assign(
-    items: Sequence[tuple[str, str, float]], fractions: Sequence[float], seed: int
+    items: Sequence[tuple[str, str, float]], fractions: Sequence[float], seed: int,
+    every_maneuver: bool = False,
 ) -> list[list[str]]:
-    """Stratified running-deficit assignment (see the module docstring)."""
+    """Stratified running-deficit assignment (see the module docstring); with
+    ``every_maneuver``, then :func:`_cover_maneuvers`."""
     fractions = np.asarray(fractions, dtype=np.float64)
     rng = np.random.default_rng(seed)
     by_maneuver: dict[str, list[tuple[str, float]]] = {}
@@ -190,6 +197,8 @@ def _assign(
             assigned[k] += duration
     durations = {sid: d for sid, _, d in items}
     needed = [k for k in range(fractions.size) if fractions[k] > 0]
+    if every_maneuver:
+        _cover_maneuvers(parts, by_maneuver, needed, durations)
     if len(items) >= len(needed):
         for k in needed:
             if not parts[k]:
@@ -200,12 +209,35 @@ def _assign(
     return parts
 
 
+def _cover_maneuvers(parts: list[list[str]], by_maneuver: dict[str, list[tuple[str, float]]],
+                     needed: list[int], durations: dict[str, float]) -> None:
+    """Every maneuver with at least as many scenarios as splits gets one in each: where a
+    split has none of it, the maneuver's shortest scenario moves there from the split that
+    holds most of them. The running deficits are global, so a maneuver of a few scenarios
+    can otherwise miss the small validation share altogether (the default benchmark's
+    slalom, step steer and U-turn did), and then the fusions never see it."""
+    where = {sid: k for k, part in enumerate(parts) for sid in part}
+    for maneuver in sorted(by_maneuver):
+        ids = [sid for sid, _ in by_maneuver[maneuver]]
+        if len(ids) < len(needed):
+            continue
+        for k in needed:
+            if any(where[s] == k for s in ids):
+                continue
+            donor = max(needed, key=lambda q: (sum(where[s] == q for s in ids), -q))
+            moved = min((s for s in ids if where[s] == donor), key=lambda s: durations[s])
+            parts[donor].remove(moved)
+            parts[k].append(moved)
+            where[moved] = k
+
+
 def split_scenarios(
     recordings: Sequence[Recording],
     *,
     fractions: tuple[float, float, float] = (0.7, 0.1, 0.2),
     seed: int = 0,
     fusion_fit_fraction: float = 0.5,
+    every_maneuver: bool = False,
 ) -> SplitManifest:
     """Scenario-level split by duration, stratified by maneuver, seeded.
 
@@ -217,9 +249,10 @@ def split_scenarios(
     items = scenario_table(recordings)
     if not items:
         raise DataError("no scenarios to split")
-    train, validation, test = _assign(items, fractions, seed)
+    train, validation, test = _assign(items, fractions, seed, every_maneuver)
     fusion_fit, fusion_check = split_fusion(
-        items, validation, fit_fraction=fusion_fit_fraction, seed=seed
+        items, validation, fit_fraction=fusion_fit_fraction, seed=seed,
+        every_maneuver=every_maneuver,
     )
     return SplitManifest(
         train=train,
@@ -230,6 +263,7 @@ def split_scenarios(
         seed=seed,
         fractions=tuple(float(f) for f in fractions),
         fusion_fit_fraction=fusion_fit_fraction,
+        every_maneuver=every_maneuver,
         durations={sid: d for sid, _, d in items},
         maneuvers={sid: m for sid, m, _ in items},
     )
@@ -241,6 +275,7 @@ def split_fusion(
     *,
     fit_fraction: float = 0.5,
     seed: int = 0,
+    every_maneuver: bool = False,
 ) -> tuple[list[str], list[str]]:
     """Split the validation scenarios into (fusion-fit, fusion-check), stratified, seeded.
 
@@ -253,5 +288,5 @@ def split_fusion(
     wanted = set(validation_ids)
     chosen = [it for it in items if it[0] in wanted]  # type: ignore[index]
     # A separate random stream from the main split's.
-    fit, check = _assign(chosen, (fit_fraction, 1 - fit_fraction), seed + 7919)
+    fit, check = _assign(chosen, (fit_fraction, 1 - fit_fraction), seed + 7919, every_maneuver)
     return fit, check

@@ -77,6 +77,11 @@ class FitConfig(Config):
     split_fractions: tuple[float, float, float] = (0.7, 0.1, 0.2)
     """Train / validation / test shares by duration when no split is given (70:10:20,
     docs/conventions.md)."""
+    split_every_maneuver: bool = False
+    """When no split is given: every maneuver with enough scenarios in every split and in
+    both fusion halves (:func:`uahl.data.splits.split_scenarios`). Off by default: on the
+    default benchmark it did not improve the sensor (docs/fusion.md, "A split with every
+    maneuver")."""
     fusion_stride: int = 1
     """Every how many windows of fusion-fit / fusion-check enter D_f."""
     uncertainty_key: str = "delta_vm2"
@@ -116,6 +121,7 @@ class FitConfig(Config):
         "ml_trust_prior_s": [None, Interval(float, 0, None, closed="neither")],
         "uncertainty_key": [Options(("auto", "delta_vm2", "delta_vm2_adaptive"))],
         "default_fusion": [Options(("auto", *FUSIONS))],
+        "split_every_maneuver": [bool],
     }
 
     def _check(self) -> None:
@@ -534,7 +540,8 @@ def fit_fusions(
 def _checked_split(recordings, split, config: FitConfig, echo) -> SplitManifest:
     """The given split, or a seeded one; it must have fusion-fit and fusion-check parts."""
     split = split or split_scenarios(
-        recordings, fractions=tuple(config.split_fractions), seed=config.seed
+        recordings, fractions=tuple(config.split_fractions), seed=config.seed,
+        every_maneuver=config.split_every_maneuver,
     )
     if not split.fusion_fit or not split.fusion_check:
         raise DataError(
