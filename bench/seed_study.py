@@ -3,7 +3,9 @@
 Runs ``uahl demo`` (:func:`uahl.demo.run_demo`) once per seed, each into its own folder
 (``OUT/seed_N``; a finished seed's ``report/tables.json`` is reused, so a rerun
 continues), and prints, per estimator of Table 1, MAE, MaxE and (where it has a
-predictive distribution) the 90 % coverage as mean ± sd over the seeds::
+predictive distribution) the 90 % coverage as mean ± sd over the seeds, and the MAE
+against the simulator's exact β (the demo's data hold it), with the reference's own
+error as the row "the reference itself"::
 
     python bench/seed_study.py --out /tmp/seeds --seeds 0 1 2 [--benchmark small]
 
@@ -43,13 +45,21 @@ def summary(all_tables: dict[int, dict]) -> dict[str, dict[str, list[float]]]:
     out: dict[str, dict[str, list[float]]] = {}
     for tables in all_tables.values():
         unc = tables.get("uncertainty", {})
+        exact = tables.get("exact_beta") or {}
         for name, row in tables["table1"].items():
             key = "UAHL (sensor output)" if name.startswith("UAHL (sensor output") else name
-            entry = out.setdefault(key, {"mae_deg": [], "maxe_deg": [], "coverage90": []})
+            entry = out.setdefault(key, {"mae_deg": [], "maxe_deg": [], "coverage90": [],
+                                         "exact_mae_deg": []})  # fmt: skip
             entry["mae_deg"].append(row["mae_deg"])
             entry["maxe_deg"].append(row["maxe_deg"])
             if name in unc:
                 entry["coverage90"].append(unc[name]["coverage90"])
+            if name in exact.get("table1", {}):
+                entry["exact_mae_deg"].append(exact["table1"][name]["mae_deg"])
+        if exact:
+            ref = out.setdefault("the reference itself", {"mae_deg": [], "maxe_deg": [],
+                                                          "coverage90": [], "exact_mae_deg": []})
+            ref["exact_mae_deg"].append(exact["reference_error"]["mae_deg"])
     return out
 
 
@@ -62,10 +72,11 @@ def main() -> None:
     all_tables = {s: tables_for(s, args.out, args.benchmark) for s in args.seeds}
     rows = summary(all_tables)
     print(f"{len(args.seeds)} seeds {args.seeds}, {args.benchmark} benchmark (mean ± sd)")
-    print(f"{'estimator':<40}{'MAE (deg)':>18}{'MaxE (deg)':>18}{'coverage 90 %':>18}")
+    print(f"{'estimator':<40}{'MAE (deg)':>18}{'MaxE (deg)':>18}{'coverage 90 %':>18}"
+          f"{'MAE vs exact β':>18}")
     for name, s in rows.items():
         print(f"{name:<40}{_mean_sd(s['mae_deg']):>18}{_mean_sd(s['maxe_deg']):>18}"
-              f"{_mean_sd(s['coverage90']):>18}")
+              f"{_mean_sd(s['coverage90']):>18}{_mean_sd(s['exact_mae_deg']):>18}")
     outputs = {s: t.get("default_fusion") for s, t in all_tables.items()}
     print("sensor output per seed: " + ", ".join(f"{s} {o}" for s, o in outputs.items()))
     (args.out / "seed_study.json").write_text(json.dumps(rows, indent=2) + "\n")
