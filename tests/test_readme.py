@@ -53,6 +53,10 @@ def test_readme_walkthrough_runs_as_written(tmp_path):
         ".json", ".safetensors", ".onnx"}
     tables = json.loads((tmp_path / "report" / "tables.json").read_text())
     assert {"UAHL-EF", "UAHL-DF", "UAHL-GF", "VMM-1", "VMM-2"} <= set(tables["table1"])
+    # --exact-beta: the evaluation also scores against the exact β, and no Table 1 MAE
+    # falls below the reference's own error.
+    floor = tables["exact_beta"]["reference_error"]["mae_deg"]
+    assert 0 < floor < min(row["mae_deg"] for row in tables["table1"].values())
     run = pd.read_csv(tmp_path / "run.csv")
     assert len(run) == len(original) and run["beta_deg"].notna().all()
     assert (run["beta_low90_deg"] <= run["beta_deg"]).all()
