@@ -124,6 +124,12 @@ def score(model, test: WindowDataset, exact: np.ndarray | None = None) -> dict:
     return row
 
 
+def score_on_test(model, normalizer, recordings, split, cfg, stride: int) -> dict:
+    """:func:`score` on the test windows at ``stride``, with the exact β where present."""
+    test = test_windows(recordings, split, normalizer, cfg, stride)
+    return score(model, test, exact_at(recordings, split, cfg, stride))
+
+
 def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     import scipy.stats
 
@@ -162,8 +168,7 @@ def main() -> None:
     if args.checkpoint:
         model, normalizer, _ = load_model(args.checkpoint)
         row = {"variant": f"checkpoint:{args.checkpoint}"}
-        test = test_windows(recordings, split, normalizer, cfg, args.test_stride)
-        row.update(score(model, test, exact_at(recordings, split, cfg, args.test_stride)))
+        row.update(score_on_test(model, normalizer, recordings, split, cfg, args.test_stride))
     else:
         config = TrainConfig.preset(
             "compact",
@@ -190,7 +195,6 @@ def main() -> None:
         )
         wall = time.perf_counter() - start
         model, normalizer, _ = load_model(out_dir)
-        test = test_windows(recordings, split, normalizer, cfg, args.test_stride)
         row = {
             "variant": args.variant,
             "model_overrides": model_overrides,
@@ -201,7 +205,7 @@ def main() -> None:
             "train_wall_seconds": round(wall, 1),
             "train_seconds_in_trainer": round(result.train_seconds, 1),
         }
-        row.update(score(model, test, exact_at(recordings, split, cfg, args.test_stride)))
+        row.update(score_on_test(model, normalizer, recordings, split, cfg, args.test_stride))
     row["load_average_before"] = [round(v, 2) for v in load_before]
     row["load_average_after"] = [round(v, 2) for v in os.getloadavg()]
     row["threads"] = args.threads

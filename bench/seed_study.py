@@ -39,6 +39,10 @@ def _mean_sd(values: list[float]) -> str:
     return f"{statistics.fmean(values):.3f} ± {sd:.3f}"
 
 
+def _scores() -> dict[str, list[float]]:
+    return {"mae_deg": [], "maxe_deg": [], "coverage90": [], "exact_mae_deg": []}
+
+
 def summary(all_tables: dict[int, dict]) -> dict[str, dict[str, list[float]]]:
     """Estimator → score → one value per seed (Table 1's estimators; the sensor's output
     under the name ``UAHL (sensor output)``, whichever fusion it was)."""
@@ -48,8 +52,7 @@ def summary(all_tables: dict[int, dict]) -> dict[str, dict[str, list[float]]]:
         exact = tables.get("exact_beta") or {}
         for name, row in tables["table1"].items():
             key = "UAHL (sensor output)" if name.startswith("UAHL (sensor output") else name
-            entry = out.setdefault(key, {"mae_deg": [], "maxe_deg": [], "coverage90": [],
-                                         "exact_mae_deg": []})  # fmt: skip
+            entry = out.setdefault(key, _scores())
             entry["mae_deg"].append(row["mae_deg"])
             entry["maxe_deg"].append(row["maxe_deg"])
             if name in unc:
@@ -57,8 +60,7 @@ def summary(all_tables: dict[int, dict]) -> dict[str, dict[str, list[float]]]:
             if name in exact.get("table1", {}):
                 entry["exact_mae_deg"].append(exact["table1"][name]["mae_deg"])
         if exact:
-            ref = out.setdefault("the reference itself", {"mae_deg": [], "maxe_deg": [],
-                                                          "coverage90": [], "exact_mae_deg": []})
+            ref = out.setdefault("the reference itself", _scores())
             ref["exact_mae_deg"].append(exact["reference_error"]["mae_deg"])
     return out
 
