@@ -148,13 +148,16 @@ def test_reference_sideslip_is_correvit_like(small):
     beta = np.concatenate([rec.extra["sim_beta"] for rec in small.recordings])
     speed = np.concatenate([rec.extra["sim_speed"] for rec in small.recordings])
     err = np.rad2deg(target - beta)
-    # ±0.1° accuracy class at speed; 6 ms latency adds a little in fast transients.
+    # ±0.1° accuracy class at speed; the chain's latency adds a little in fast transients.
     fast = speed > 5.0
     assert 0.01 < np.sqrt(np.mean(err[fast] ** 2)) < 0.1
-    # Slower, the 0.01 m/s velocity noise per component is a larger angle: σ_β ≈ 0.01/v.
+    # Slower, the velocity error per component (white floor and band-limited part) is a
+    # larger angle: σ_β ≈ σ_v / v.
+    sensors = small.config.sensors
+    sigma_v = np.hypot(sensors.correvit_velocity_noise, sensors.correvit_band_noise)
     slow = ~fast
-    bound = np.rad2deg(np.sqrt(2) * 0.01 / speed[slow])
-    assert np.sqrt(np.mean((err[slow] / bound) ** 2)) < 1.5
+    ratio = err[slow] / np.rad2deg(sigma_v / speed[slow])
+    assert 0.5 < np.sqrt(np.mean(ratio**2)) < 1.5
     assert np.abs(err[fast]).max() < 1.0
 
 
@@ -234,7 +237,9 @@ def test_a_rewrite_that_fails_midway_leaves_no_stale_manifest(tmp_path, small, m
 
 def test_raw_streams_sync_back_to_the_50hz_rows():
     """Closest-preceding sync + Eq. 16 lever arm (uahl.data.sync) on the raw streams
-    reproduces the 50 Hz CAN rows and the CoG reference exactly."""
+    reproduces the 50 Hz CAN rows and the CoG reference exactly, through the signal chain:
+    the ADMA's 100 Hz rows hold the Correvit's latest 500 Hz sample, the 50 Hz rows the
+    ADMA's latest row."""
     from uahl.data.sync import correvit_to_cog, sideslip_from_velocity, sync_to_reference
 
     cfg = _tiny(seed=5, raw_streams=True)
@@ -244,9 +249,17 @@ def test_raw_streams_sync_back_to_the_50hz_rows():
         raw = raw_streams_of(rec, bench.simulated)
         assert np.median(np.diff(raw["correvit"]["time"])) == pytest.approx(0.002, rel=1e-3)
         assert np.median(np.diff(raw["imu"]["time"])) == pytest.approx(0.01, rel=1e-3)
+        correvit = np.column_stack([raw["correvit"]["vx_poi"], raw["correvit"]["vy_poi"]])
+        adma_held = np.column_stack([raw["imu"]["ext_vel_x"], raw["imu"]["ext_vel_y"]])
+        # The ADMA's copy is the Correvit's sample that had arrived at its acquisition time.
+        acquired = raw["imu"]["time"] - cfg.sensors.adma_latency
+        at_adma = sync_to_reference(acquired, {"c": (raw["correvit"]["time"], correvit)},
+                                    before_first="nan")["c"]
+        seen = np.isfinite(at_adma).all(axis=1)
+        assert seen[5:].all()
+        np.testing.assert_array_equal(at_adma[seen], adma_held[seen])
         streams = {
-            "correvit": (raw["correvit"]["time"],
-                         np.column_stack([raw["correvit"]["vx_poi"], raw["correvit"]["vy_poi"]])),
+            "correvit": (raw["imu"]["time"], adma_held),
             "imu_yaw": (raw["imu"]["time"], raw["imu"]["yaw_rate"]),
         }
         for key in signals.INPUT_KEYS:

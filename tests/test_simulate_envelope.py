@@ -28,12 +28,12 @@ def small():
 def test_small_preset_envelope_is_pinned_and_inside_the_targets(small):
     env = envelope(small.recordings)
     pinned = {  # seed 0: (min, max); degrees, m/s², °/s, km/h
-        "steering_wheel_angle": (-309.0, 439.5),
-        "beta": (-5.75, 9.38),
+        "steering_wheel_angle": (-309.5, 439.5),
+        "beta": (-5.53, 9.26),
         "lateral_acceleration": (-7.05, 6.6),
         "yaw_rate": (-37.12, 37.12),
         "mean_speed": (20.71, 20.71),
-        "max_speed": (63.0, 63.0),
+        "max_speed": (63.06, 63.06),
     }
     for key, (lo, hi) in pinned.items():
         assert env[key][0] == pytest.approx(lo, abs=0.01), key

@@ -155,4 +155,80 @@ def _simulate_revsted(hours, seed, out_dir, file_format, include_truth, vehicle,
                f"({time.perf_counter() - start:.1f} s)")  # fmt: skip
 
 
-COMMANDS: list[click.Command] = [simulate]
+def _noise_recordings(path: Path) -> list:
+    from uahl.data.io import load_dataset, read_recording
+
+    if path.is_dir():
+        return load_dataset(path, cut=False)
+    return [read_recording(path)]
+
+
+@click.command("noise-fidelity")
+@click.argument("real", type=click.Path(exists=True, path_type=Path))
+@click.option("--against", "against", type=click.Path(exists=True, file_okay=False,
+              path_type=Path), default=None,
+              help="A simulated dataset folder to compare with (default: simulate --hours "
+              "now, in memory, with the exact β).")
+@click.option("--hours", type=click.FloatRange(min=0.01), default=1.0, show_default=True,
+              help="Length of the simulation made when --against is not given.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--vehicle", default=next(iter(VEHICLES)), show_default=True,
+              metavar="PRESET|FILE", help="The simulated car (as in `uahl simulate`).")
+@click.option("--workers", type=click.IntRange(min=1), default=min(2, os.cpu_count() or 1),
+              show_default=True, help="Processes for the simulation.")
+@click.option("--json", "json_out", type=OutPath("file"), default=None,
+              help="Also write the table and both noise profiles as JSON (atomically).")
+def noise_fidelity(real, against, hours, seed, vehicle, workers, json_out):
+    """Noise fidelity: the reference β's white level and colour (PSD bands, the second
+    difference's autocorrelation) and every onboard signal's quantisation step and white
+    level, measured on REAL (a ReV-StED-schema file or folder: the real sample, the full
+    dataset, your own car) against a simulation, with the bounds the simulator's defaults
+    are held to. Rows with the speedometer in 11–37 km/h only. Where the simulation holds
+    the exact β, also its own motion content and the reference's error (the floor)."""
+    import json
+
+    from uahl.atomic import write_text_atomic
+    from uahl.data.noise_fidelity import (
+        fidelity_json,
+        fidelity_rows,
+        format_fidelity,
+        measure_noise,
+        profile_lines,
+        reference_floor,
+    )
+
+    real_recs = _noise_recordings(real)
+    if against is not None:
+        sim_recs = _noise_recordings(against)
+        sim_name = str(against)
+    else:
+        from uahl.simulate.benchmark import generate_benchmark
+
+        config = _vehicle_config("default", vehicle, {"seed": seed, "hours": hours})
+        sim_recs = generate_benchmark(config, workers=workers)
+        sim_name = f"a {hours:g}-h simulation ({config.vehicle_name}, seed {seed})"
+    real_profile, sim_profile = measure_noise(real_recs), measure_noise(sim_recs)
+    if real_profile.rows == 0 or sim_profile.rows == 0:
+        raise UahlError(f"no rows with the speedometer in 11–37 km/h in "
+                        f"{real if real_profile.rows == 0 else sim_name}: nothing to measure")
+    rows = fidelity_rows(real_profile, sim_profile)
+    floor = reference_floor(sim_recs)
+    click.echo(f"real: {real} ({real_profile.rows} rows in band); sim: {sim_name} "
+               f"({sim_profile.rows} rows in band)")
+    click.echo(format_fidelity(rows))
+    for line in profile_lines("sim", sim_profile):
+        click.echo(line)
+    if floor is not None:
+        click.echo(f"sim reference's own error against the exact β (the floor of every "
+                   f"Table 1 MAE), v ≥ 5 km/h: {floor:.4f}°")
+    missed = [r.quantity for r in rows if r.within is False]
+    click.echo("every bounded row within its bound" if not missed
+               else f"outside the bound: {'; '.join(missed)}")
+    if json_out is not None:
+        write_text_atomic(json_out, json.dumps(
+            fidelity_json(rows, real_profile, sim_profile, floor), indent=2,
+            allow_nan=False, default=float) + "\n")
+        click.echo(f"wrote {json_out}")
+
+
+COMMANDS: list[click.Command] = [simulate, noise_fidelity]

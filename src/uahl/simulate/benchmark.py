@@ -32,9 +32,10 @@ from uahl.simulate.guard import StableEnvelope, redrawn_seed
 from uahl.simulate.maneuvers import ScenarioSpec, build_plan
 from uahl.simulate.runner import ScenarioRun, simulate_batch
 from uahl.simulate.sensors import (
-    IMU_LATENCY,
     STAMP_MARGIN,
     VehicleCalibration,
+    adma_correvit_steps,
+    adma_every,
     apply_can_sensors,
     can_message_timing,
     correvit_streams,
@@ -188,9 +189,9 @@ def _measure(run: ScenarioRun, timing, rng_sensor, rng_correvit, config: Benchma
     inputs = apply_can_sensors(run.can, run.truth["speed"], timing, config.vehicle, sensors,
                                calibration, rng_sensor, row_dt)
     # Correvit / IMU noise for every raw sample, shared by the reference and raw streams.
-    n_steps, n_imu = m * sub, m * 2
-    nvx, nvy, nr = correvit_streams(np.zeros(n_steps), np.zeros(n_steps), np.zeros(n_imu),
-                                    sensors, rng_correvit)
+    n_steps = m * sub
+    nvx, nvy, nr = correvit_streams(n_steps, n_steps // adma_every(sensors, dt), sensors,
+                                    rng_correvit, dt)
     c = run.correvit
     step, qi = c["step"], c["imu_index"]
     target = reference_sideslip(c["vx_poi"] + nvx[step], c["vy_poi"] + nvy[step],
@@ -213,6 +214,7 @@ def _raw_streams(run, timing, inputs, nvx, nvy, nr, config,
     n_steps = len(r["correvit_vx_poi"])
     period = float(r["imu_period"])
     n_imu = len(r["imu_yaw_rate"])
+    held = adma_correvit_steps(n_imu, dt, sensors)  # the Correvit sample each ADMA row holds
     out = {
         "correvit": {
             "time": np.arange(n_steps) * dt + sensors.correvit_latency - STAMP_MARGIN,
@@ -220,12 +222,15 @@ def _raw_streams(run, timing, inputs, nvx, nvy, nr, config,
             "vy_poi": r["correvit_vy_poi"] + nvy[:n_steps],
         },
         "imu": {
-            "time": np.arange(n_imu) * period + IMU_LATENCY - STAMP_MARGIN,
+            "time": np.arange(n_imu) * period + sensors.adma_latency - STAMP_MARGIN,
             # Drawn after the reference's noise, so raw streams never change the 50 Hz data.
             **{f"acc_{axis}": r[f"imu_acc_{axis}"] + rng.normal(0, sensors.imu_acc_noise, n_imu)
                for axis in "xyz"},
             "roll_rate": r["imu_roll_rate"],
             "yaw_rate": r["imu_yaw_rate"] + nr[:n_imu],
+            # The Correvit's PoI velocity as the ADMA records it (ext_vel_an_x/y).
+            "ext_vel_x": r["correvit_vx_poi"][held] + nvx[held],
+            "ext_vel_y": r["correvit_vy_poi"][held] + nvy[held],
         },
     }
     # CAN: the messages the 50 Hz rows received, at their receive times.

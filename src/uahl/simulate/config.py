@@ -204,11 +204,19 @@ class SensorParams(Config):
     lat_acc_resolution: float = 0.075
     """m/s² (sample)."""
     lat_acc_bandwidth_hz: float = 25.0
-    steering_noise: float = 0.1 * DEG
+    steering_noise: float = 0.03 * DEG
+    """rad per message. On the real sample's straight stretch (|ψ̇| ≤ 1.3 °/s, 9 s) the
+    steering's white level is 0: its noise stays well below the ≈ 0.5° step. 0.1° made
+    the simulated wheel toggle between steps (white level 0.30° there); 0.03° does not."""
     steering_offset_max: float = 2.0 * DEG
     steering_resolution: float = 0.5 * DEG
     """rad (sample: ≈ 0.48–0.53° steps)."""
     wheel_speed_noise: float = 0.03 * KMH
+    """m/s, the front wheels (sample: white level 0.030 km/h as measured by
+    ``uahl noise-fidelity``, the same as the simulated front wheels')."""
+    rear_wheel_speed_noise: float = 0.06 * KMH
+    """m/s, the rear (driven) wheels: the driveline's torsional oscillation doubles their
+    scatter (sample: white level 0.061 km/h against the front wheels' 0.030)."""
     wheel_speed_resolution: float = 0.05 * KMH
     """m/s (sample)."""
     wheel_radius_error_max: float = 0.02
@@ -218,9 +226,15 @@ class SensorParams(Config):
     speedometer_resolution: float = 0.0625 * KMH
     """m/s (sample: 1/16 km/h)."""
     speedometer_time_constant: float = 0.25
+    speedometer_noise: float = 0.04 * KMH
+    """m/s per message, after the low-pass: the real speedometer changes on 44 % of the rows
+    of the sample (nearly every 40 ms message) with a white level of 0.038 km/h, where a
+    noise-free filtered reading would rarely leave its 1/16 km/h step."""
     brake_pressure_noise: float = 0.05
-    brake_pressure_resolution: float = 1.0 / 11.0
-    """bar (sample: 0.0909 steps)."""
+    brake_pressure_resolution: float = 2.0 / 11.0
+    """bar (sample: the smallest change between rows is 2/11 = 0.182; its values are
+    multiples of 1/11 of both parities, so the 2/11 grid's offset moves between stretches:
+    modelled as 2/11 steps from the drawn resting offset)."""
     brake_pressure_offset_range: tuple[float, float] = (0.2, 1.2)
     can_periods: dict[str, float] = field(
         default_factory=lambda: {
@@ -235,10 +249,35 @@ class SensorParams(Config):
     """CAN message period per signal, s: the closest-preceding value is up to one period old."""
     can_latency: float = 0.004
     """Transport + gateway latency, s, on top of the message age."""
-    correvit_velocity_noise: float = 0.01
-    """m/s per velocity component at the point of installation (β noise ≈ 0.06° at 10 m/s:
-    the Correvit's ±0.1° accuracy class)."""
+    correvit_velocity_noise: float = 0.0019
+    """White floor of the Correvit's velocity error, m/s per component at its 500 Hz rate
+    (one draw per sample). The real sample's 15–25 Hz band of ``v tan β`` is −64.4 dB
+    (white noise of 0.003 m/s at 50 Hz), where the Correvit and the INS are nearly
+    incoherent (0.08 in ADMA_data_sample.csv): almost all of it is error. The simulated
+    exact β carries −68.5 dB there and the band-limited part below leaks some, which leaves
+    0.0019 m/s for the floor (fitted with the band-limited part, see below)."""
+    correvit_band_noise: float = 0.0042
+    """Band-limited part of the Correvit's velocity error, m/s (standard deviation) per
+    component: the sensor head's motion with the body on its mount, white noise through a
+    Butterworth band-pass (:attr:`correvit_band_hz`) at 500 Hz. Below 15 Hz the real
+    sample's ``v tan β`` lies 7–9 dB above its white floor, more than the simulated exact
+    β's own motion content there (−58.5 dB at 3–8 Hz, −65.2 dB at 8–15 Hz) explains; this
+    part carries the rest. Fitted with the floor on a 1-h simulation against the real
+    sample, measured as ``uahl noise-fidelity`` does: white level 0.88 ×, the three bands
+    +0.1, −0.2, +0.1 dB, the second difference's autocorrelation −0.36, −0.21, −0.02
+    (real: −0.35, −0.28, 0.03; white noise: −0.67, 0.17, 0)."""
+    correvit_band_hz: tuple[float, float] = (3.0, 13.0)
+    """Pass band of the band-limited part, Hz: the real sample's excess over the white
+    floor lies at 3–15 Hz, with none left above 15 Hz."""
+    correvit_band_order: int = 3
+    """Order of the Butterworth band-pass (each edge rolls off at 20·order dB/decade)."""
     correvit_latency: float = 0.006
+    """s, from the Correvit's sample to its arrival at the ADMA (facts file: 6 ms)."""
+    adma_period: float = 0.01
+    """The ADMA's sample period, s (100 Hz): it records the Correvit's latest sample and its
+    own IMU each period; the dataset then takes the closest preceding ADMA sample at 50 Hz."""
+    adma_latency: float = 0.001
+    """s, from an ADMA sample to its time stamp (facts file: 1 ms)."""
     correvit_position: tuple[float, float, float] = (-1.45, -0.70, 0.45)
     """Correvit's point of installation relative to the CoG (x fwd, y left, z up), m:
     rear right corner, as on ReV-StED's test vehicle photo-typical mounts."""
@@ -253,13 +292,17 @@ class SensorParams(Config):
         **{name: [Interval(float, 0, None)] for name in (
             "yaw_rate_noise", "yaw_rate_bias_max", "lat_acc_noise", "lat_acc_bias_max",
             "steering_noise", "steering_offset_max", "wheel_speed_noise",
+            "rear_wheel_speed_noise", "speedometer_noise",
             "wheel_radius_error_max", "brake_pressure_noise", "can_latency",
-            "correvit_velocity_noise", "correvit_latency", "imu_acc_noise", "imu_rate_noise")},
+            "correvit_velocity_noise", "correvit_band_noise", "correvit_latency",
+            "adma_latency", "imu_acc_noise", "imu_rate_noise")},
         **{name: [positive()] for name in (
             "yaw_rate_resolution", "yaw_rate_bandwidth_hz", "lat_acc_resolution",
             "lat_acc_bandwidth_hz", "steering_resolution", "wheel_speed_resolution",
             "speedometer_resolution", "speedometer_time_constant",
-            "brake_pressure_resolution")},
+            "brake_pressure_resolution", "adma_period")},
+        "correvit_band_hz": [_ordered_pair(0.0)],
+        "correvit_band_order": [Interval(int, 1, 8)],
         "speedometer_gain_range": [_ordered_pair(0.0, 0.1)],
         "speedometer_offset_range": [_ordered_pair(0.0)],
         "brake_pressure_offset_range": [_ordered_pair(0.0)],

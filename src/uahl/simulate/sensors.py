@@ -17,15 +17,18 @@ bias, white noise and quantisation; resolutions are the real sample's.
 - steering wheel angle: offset + noise, ≈ 0.5° steps.
 - wheel speeds: the wheels' spin ω (real longitudinal slip) times the ECU's nominal
   radius, which is wrong by a per-vehicle axle error and a small per-wheel error
-  (±1–3 %); noise; 0.05 km/h steps.
-- speedometer: ``v (1 + g) + o`` low-passed, then held inside EU 75/443/EEC:
+  (±1–3 %); noise (the rear, driven wheels twice the front's); 0.05 km/h steps.
+- speedometer: ``v (1 + g) + o`` low-passed, plus noise, then held inside EU 75/443/EEC:
   ``0 ≤ v_shown − v ≤ 0.1 v + 4 km/h`` for every row showing the message.
 - brake pressure (bar, passed through as the dataset does): resting offset + noise,
-  1/11 bar steps, never negative.
-- Correvit (reference β): velocities at its point of installation (PoI) at 500 Hz with
-  6 ms latency and 0.01 m/s noise per component; β at the CoG follows from Eq. 16
-  (``v_CoG = v_PoI + ω × r``, ω from the ADMA-like IMU at 100 Hz, 1 ms latency), exactly
-  as :mod:`uahl.data.sync` recovers it from the raw streams.
+  2/11 bar steps, never negative.
+- Correvit (reference β), as a signal chain: velocities at its point of installation
+  (PoI) at 500 Hz with 6 ms latency and an error per component of a white floor plus a
+  band-limited part (the head's motion on its mount; both sized on the real sample, see
+  :class:`SensorParams`); the ADMA records the latest Correvit sample and its IMU's yaw
+  rate at 100 Hz (1 ms latency); β at the CoG follows from Eq. 16 (``v_CoG = v_PoI + ω ×
+  r``); the 50 Hz row takes the closest preceding ADMA sample, exactly as
+  :mod:`uahl.data.sync` recovers it from the raw streams.
 """
 
 from __future__ import annotations
@@ -33,10 +36,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
+from scipy.signal import butter, lfilter, sosfilt
 
 from uahl import signals
 from uahl.data.sync import correvit_to_cog, lever_arm, sideslip_from_velocity
+from uahl.errors import ConfigError
 from uahl.simulate.config import KMH, SensorParams, SimVehicle
 
 CAN_GROUPS: tuple[str, ...] = (
@@ -60,8 +64,6 @@ RING_CHANNELS: dict[str, str] = {
     "speed": "speedometer",
 }
 SEND_JITTER = 0.0002
-IMU_LATENCY = 0.001
-IMU_PERIOD = 0.01
 STAMP_MARGIN = 1e-5
 """Raw sensor stamps sit this much before the exact step time, so closest-preceding sync
 never meets a floating-point tie with the 50 Hz grid."""
@@ -177,7 +179,9 @@ def apply_can_sensors(
     out[:, signals.I_STEERING] = _quantise(sw, sensors.steering_resolution)
 
     radius = vehicle.params.wheel_radius
-    wheel_noise = noise("wheel_speeds", sensors.wheel_speed_noise, 4)
+    # Unit noise scaled per corner: front wheels, then the (driven) rear wheels.
+    wheel_noise = noise("wheel_speeds", 1.0, 4) * np.array(
+        [sensors.wheel_speed_noise] * 2 + [sensors.rear_wheel_speed_noise] * 2)
     wi = idx[:, g["wheel_speeds"]]
     for w, (column, corner) in enumerate(zip(signals.I_WHEELS, ("fl", "fr", "rl", "rr"),
                                             strict=True)):
@@ -193,14 +197,14 @@ def apply_can_sensors(
 
     out[:, signals.I_SPEEDOMETER] = speedometer(
         can["speed"], true_speed, idx[:, g["speedometer"]], n_msgs[g["speedometer"]],
-        sensors, calibration,
+        sensors, calibration, noise("speedometer", sensors.speedometer_noise),
     )
     return out
 
 
 def speedometer(speed_at_message: np.ndarray, true_speed: np.ndarray, index: np.ndarray,
                 n_messages: int, sensors: SensorParams,
-                calibration: VehicleCalibration) -> np.ndarray:
+                calibration: VehicleCalibration, noise: np.ndarray) -> np.ndarray:
     """Over-reading speedometer, kept within EU 75/443/EEC for every row.
 
     Built in the message domain (each message low-passed over the message sequence), then
@@ -213,7 +217,7 @@ def speedometer(speed_at_message: np.ndarray, true_speed: np.ndarray, index: np.
     period = sensors.can_periods["speedometer"]
     a = np.exp(-period / sensors.speedometer_time_constant)
     filtered = lfilter([1 - a], [1, -a], value[seen], zi=[a * value[seen[0]]])[0]
-    value[seen] = filtered
+    value[seen] = filtered + noise[seen]
     res = sensors.speedometer_resolution
     lower = np.full(n_messages, -np.inf)
     upper = np.full(n_messages, np.inf)
@@ -225,31 +229,88 @@ def speedometer(speed_at_message: np.ndarray, true_speed: np.ndarray, index: np.
     return q[index]
 
 
-def correvit_streams(
-    vx: np.ndarray,
-    vy: np.ndarray,
-    yaw_rate_imu: np.ndarray,
-    sensors: SensorParams,
-    rng: np.random.Generator,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Noisy Correvit PoI velocities at 500 Hz and the IMU yaw rate at 100 Hz.
+def correvit_velocity_error(n: int, sensors: SensorParams, rng: np.random.Generator,
+                            dt: float) -> np.ndarray:
+    """The Correvit's error on one velocity component at each of its ``n`` samples (rate
+    1/dt): a white floor plus a band-limited part (SensorParams, "Correvit").
 
-    ``vx``, ``vy`` are the clean PoI velocities at every integration step, ``yaw_rate_imu``
-    the clean yaw rate at every IMU sample. Noise is drawn for every sample so that the
-    50 Hz reference and the raw streams share it.
+    The band-limited part is white noise through a Butterworth band-pass (scipy), run
+    from a second of warm-up so that the first samples already have the stationary level,
+    then scaled to ``correvit_band_noise``: the filter's noise gain is the sum of its
+    squared impulse response.
     """
-    sv = sensors.correvit_velocity_noise
-    return (vx + rng.normal(0, sv, vx.shape), vy + rng.normal(0, sv, vy.shape),
-            yaw_rate_imu + rng.normal(0, sensors.imu_rate_noise, yaw_rate_imu.shape))
+    white = rng.normal(0.0, sensors.correvit_velocity_noise, n)
+    if sensors.correvit_band_noise == 0.0:
+        return white
+    sos = _band_filter(sensors, dt)
+    warm = int(round(1.0 / dt))
+    band = sosfilt(sos, rng.normal(0.0, 1.0, n + warm))[warm:]
+    return white + band * (sensors.correvit_band_noise / _noise_gain(sos, warm))
+
+
+def _band_filter(sensors: SensorParams, dt: float) -> np.ndarray:
+    lo, hi = sensors.correvit_band_hz
+    nyquist = 0.5 / dt
+    if not 0.0 < lo < hi < nyquist:
+        raise ConfigError(
+            f"SensorParams.correvit_band_hz must satisfy 0 < low < high < {nyquist:g} Hz "
+            f"(half the Correvit's rate), got {sensors.correvit_band_hz}")
+    return butter(sensors.correvit_band_order, [lo, hi], btype="bandpass", fs=1.0 / dt,
+                  output="sos")
+
+
+def _noise_gain(sos: np.ndarray, n: int) -> float:
+    impulse = np.zeros(n)
+    impulse[0] = 1.0
+    return float(np.sqrt(np.sum(sosfilt(sos, impulse) ** 2)))
+
+
+def correvit_streams(n_steps: int, n_imu: int, sensors: SensorParams,
+                     rng: np.random.Generator, dt: float,
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Correvit's errors on v_x and v_y at each of its ``n_steps`` samples (500 Hz, one
+    per integration step) and the IMU yaw rate's at each of the ADMA's ``n_imu`` samples.
+
+    Drawn for every sample so that the 50 Hz reference and the raw streams share them.
+    """
+    return (correvit_velocity_error(n_steps, sensors, rng, dt),
+            correvit_velocity_error(n_steps, sensors, rng, dt),
+            rng.normal(0, sensors.imu_rate_noise, n_imu))
+
+
+def adma_every(sensors: SensorParams, dt: float) -> int:
+    """Integration steps per ADMA sample; the ADMA period must be a whole number of them."""
+    every = int(round(sensors.adma_period / dt))
+    if every < 1 or abs(every * dt - sensors.adma_period) > 1e-9:
+        raise ConfigError(f"SensorParams.adma_period must be a whole number of integration "
+                          f"steps ({dt:g} s), got {sensors.adma_period:g}")
+    return every
 
 
 def correvit_row_steps(n_rows: int, sub: int, dt: float, sensors: SensorParams) -> tuple:
-    """Correvit step and IMU sample index each 50 Hz row picks (closest preceding)."""
+    """The signal chain's timing: the Correvit step and ADMA sample each 50 Hz row holds.
+
+    The Correvit (500 Hz, ``correvit_latency``) feeds the ADMA; each ADMA sample (every
+    ``adma_period``) holds the Correvit's latest arrived sample and the IMU's, and is
+    stamped ``adma_latency`` later; the dataset's 50 Hz row takes the closest preceding
+    ADMA sample (shared/docs/vehicle-facts.md). Returns the Correvit step per row, the
+    ADMA sample per row, and the steps per ADMA sample.
+    """
+    every = adma_every(sensors, dt)
     t = np.arange(n_rows) * sub * dt
-    j_c = np.floor((t - sensors.correvit_latency + STAMP_MARGIN) / dt + 1e-9).astype(np.int64)
-    imu_every = int(round(IMU_PERIOD / dt))
-    q = np.floor((t - IMU_LATENCY + STAMP_MARGIN) / (imu_every * dt) + 1e-9).astype(np.int64)
-    return np.maximum(j_c, 0), np.maximum(q, 0), imu_every
+    q = np.floor((t - sensors.adma_latency + STAMP_MARGIN) / (every * dt) + 1e-9)
+    q = np.maximum(q.astype(np.int64), 0)
+    t_adma = q * every * dt
+    j_c = np.floor((t_adma - sensors.correvit_latency + STAMP_MARGIN) / dt + 1e-9)
+    return np.maximum(j_c.astype(np.int64), 0), q, every
+
+
+def adma_correvit_steps(n_adma: int, dt: float, sensors: SensorParams) -> np.ndarray:
+    """The Correvit step each ADMA sample holds (its latest arrived sample)."""
+    every = adma_every(sensors, dt)
+    t_adma = np.arange(n_adma) * every * dt
+    j_c = np.floor((t_adma - sensors.correvit_latency + STAMP_MARGIN) / dt + 1e-9)
+    return np.maximum(j_c.astype(np.int64), 0)
 
 
 def reference_sideslip(vx_poi: np.ndarray, vy_poi: np.ndarray, yaw_rate: np.ndarray,
