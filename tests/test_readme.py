@@ -61,6 +61,12 @@ def test_readme_walkthrough_runs_as_written(tmp_path):
     assert len(run) == len(original) and run["beta_deg"].notna().all()
     assert (run["beta_low90_deg"] <= run["beta_deg"]).all()
     assert (run["beta_deg"] <= run["beta_high90_deg"]).all()
+    # A folder of drives: each output the single-file run's; one summary row per drive.
+    fleet = pd.read_csv(tmp_path / "fleet" / "summary.csv")
+    assert len(fleet) == 4 and (fleet["status"] == "ok").all() and fleet["drive"].is_unique
+    assert (tmp_path / "fleet" / "sim_000_driver_1_calm_dry.csv").read_bytes() == (
+        tmp_path / "run.csv").read_bytes()  # fmt: skip
+    assert (fleet["mae_deg"] > 0).all() and fleet["coverage90"].between(0, 1).all()
     # --adapt --save-adaptation: the learnt state per car, bounded and valid.
     (state_file,) = (tmp_path / "sensor" / "adaptation").glob("*.json")
     state = json.loads(state_file.read_text())
