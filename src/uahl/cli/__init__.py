@@ -5,23 +5,18 @@ Each area registers its commands from its own module here, so that the CLI holds
 
 from __future__ import annotations
 
-import sys
-
 import click
 
 from uahl import __version__
-from uahl.errors import UahlError
+from uahl.cli._guard import guard_command, run_guarded
 
 
 class _Group(click.Group):
-    """Print a user's error (bad file, bad option value) as one line, exit 2."""
+    """Print a user's error (bad file, bad option value, unwritable path) as one line, exit
+    2; an interrupt as one line, exit 130 (:mod:`uahl.cli._guard`)."""
 
     def invoke(self, ctx: click.Context):
-        try:
-            return super().invoke(ctx)
-        except UahlError as exc:
-            click.secho(f"error: {exc}", fg="red", err=True)
-            sys.exit(2)
+        return run_guarded(lambda: super(_Group, self).invoke(ctx))
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
@@ -43,7 +38,7 @@ def _register() -> None:
 
     for module in (demo, data_cmds, simulate_cmds, physics_cmds, ml_cmds, sensor_cmds, run_cmds):
         for command in module.COMMANDS:
-            main.add_command(command)
+            main.add_command(guard_command(command))
 
 
 _register()

@@ -163,8 +163,8 @@ def vmm(data: str, params_file: str | None, model_file: str | None, out: str | N
 @click.command()
 @_DATA
 @_PARAMS
-@click.option("--figure", type=click.Path(dir_okay=False), default=None, help="PNG path.")
-@click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None)
+@click.option("--figure", type=OutPath("file"), default=None, help="PNG path.")
+@click.option("--json", "json_out", type=OutPath("file"), default=None)
 def hypothesis1(data: str, params_file: str | None, figure: str | None, json_out: str | None):
     """Hypothesis 1: correlation of VMM-1's yaw-rate and sideslip residuals (needs β)."""
     import numpy as np

@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from uahl.atomic import atomic_path
+from uahl.cli._options import OutPath
 from uahl.data.vehicle_logs.sources import is_vehicle_log
 from uahl.errors import DataError, UahlError
 
@@ -74,7 +75,7 @@ def inspect_vehicle_log(path: Path, channel_map: Path | None, dbc: Path | None,
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--dbc", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="The car's DBC file (BLF/ASC logs).")  # fmt: skip
-@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--out", type=OutPath("file"), default=None,
               help="Write the guessed map here (default: print it).")  # fmt: skip
 def map_template_cmd(file: Path, dbc: Path | None, out: Path | None) -> None:
     """List the signals of a vehicle log FILE (units, rates) and guess its channel map.

@@ -12,7 +12,11 @@
   heads), X (n, k) float64 → β and raw variance (rad, rad²); the variance recalibration
   map (a monotone table, :mod:`uahl.fusion.calibration`) is applied after the graph, in
   Python, exactly as :meth:`DeepFusion.predict` does;
-* ``onnx.json``: window, columns, input/output names and the opset.
+* ``onnx.json``: window, columns, input/output names, the opset and each graph's SHA-256
+  (checked by the backend on load).
+
+The files are written into a temporary folder and moved in with ``onnx.json`` last, so an
+interrupted export leaves no graphs without their manifest.
 
 onnx and onnxruntime are the optional extra ``onnx`` (``pip install uahl[onnx]``).
 """
@@ -25,7 +29,7 @@ import os
 import warnings
 from pathlib import Path
 
-from uahl.atomic import atomic_path, write_text_atomic
+from uahl.atomic import atomic_dir, atomic_path, sha256_file, write_text_atomic
 from uahl.fusion import CrossFitFusion, DeepFusion
 from uahl.sensor.backends import (
     MANIFEST,
@@ -102,11 +106,15 @@ def export_onnx(bundle, out_dir: str | os.PathLike) -> Path:
     """Write the ML model and the DeepFusion nets of ``bundle`` as ONNX under ``out_dir``."""
     require_onnx()
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    manifest = {"format": ONNX_FORMAT, "opset": OPSET, "ml": _export_ml(bundle, out_dir),
-                "fusions": {}}  # fmt: skip
-    for name, fusion in bundle.fusions.items():
-        if _exportable(fusion.estimator):
-            manifest["fusions"][name] = _export_deep_fusion(name, fusion, out_dir)
-    write_text_atomic(out_dir / MANIFEST, json.dumps(manifest, indent=2) + "\n")
+    # Into a temporary folder, moved in with onnx.json last: an interrupted export leaves
+    # the folder as it was, never graphs without their manifest.
+    with atomic_dir(out_dir, index=MANIFEST) as tmp:
+        manifest = {"format": ONNX_FORMAT, "opset": OPSET, "ml": _export_ml(bundle, tmp),
+                    "fusions": {}}  # fmt: skip
+        for name, fusion in bundle.fusions.items():
+            if _exportable(fusion.estimator):
+                manifest["fusions"][name] = _export_deep_fusion(name, fusion, tmp)
+        for entry in (manifest["ml"], *manifest["fusions"].values()):
+            entry["sha256"] = sha256_file(tmp / entry["file"])
+        write_text_atomic(tmp / MANIFEST, json.dumps(manifest, indent=2) + "\n")
     return out_dir
