@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from uahl.atomic import read_json
-from uahl.errors import ConfigError, DataError
+from uahl.errors import ConfigError, DataError, UahlError
 from uahl.fusion.calibration import VarianceMixin
 from uahl.signals import N_INPUTS
 
@@ -121,6 +121,20 @@ def _session(path: Path):
     return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 
 
+def _checked_session(path: Path, sha256: str | None):
+    """The session of a graph whose digest (from ``onnx.json``; exports before the digests
+    have none) matches; a damaged graph is one line naming the file."""
+    from uahl.sensor.integrity import unreadable, verify_file
+
+    verify_file(path, sha256)
+    try:
+        return _session(path)
+    except UahlError:  # onnxruntime missing: its own message
+        raise
+    except Exception as exc:  # onnxruntime's own error types are not importable portably
+        raise unreadable(path, exc) from None
+
+
 def _manifest(onnx_dir: Path) -> dict:
     path = onnx_dir / MANIFEST
     if not path.is_file():
@@ -146,7 +160,7 @@ class OnnxBackend:
         if got != want:
             raise DataError(f"the ONNX model's window {got} is not the sensor's {want}",
                             file=str(onnx_dir))  # fmt: skip
-        self.session = _session(onnx_dir / ml["file"])
+        self.session = _checked_session(onnx_dir / ml["file"], ml.get("sha256"))
         self._feed = {"x_enc": None, "x_dec": None}
         self.onnx_dir = onnx_dir
 
@@ -176,7 +190,8 @@ class OnnxBackend:
                 f"{list(fusion.columns)}",
                 file=str(self.onnx_dir / MANIFEST),
             )
-        return OnnxDeepFusion(_session(self.onnx_dir / entry["file"]), fusion.estimator)
+        session = _checked_session(self.onnx_dir / entry["file"], entry.get("sha256"))
+        return OnnxDeepFusion(session, fusion.estimator)
 
 
 class OnnxDeepFusion(VarianceMixin):

@@ -6,7 +6,8 @@ fusions (EF, DF, GF and variants, each a :class:`uahl.fusion.FittedFusion`: esti
 H columns it reads, display name) and a manifest saying how it was made. :func:`save` /
 :func:`load` write and read a folder holding only JSON and safetensors::
 
-    manifest.json            format, versions, config, seed, data fingerprint, fusions
+    manifest.json            format, versions, config, seed, data fingerprint, fusions,
+                             files (the SHA-256 of every file below, checked on load)
     ml/                      the ML checkpoint (model.safetensors, config.json, normalizer.json)
     vehicle_params.json
     vmm2.json
@@ -32,8 +33,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from safetensors import SafetensorError
 
-from uahl.atomic import read_json, write_text_atomic
+from uahl.atomic import atomic_dir, read_json, write_text_atomic
 from uahl.data.recording import Recording
 from uahl.data.windows import Normalizer, WindowDataset
 from uahl.errors import DataError
@@ -42,6 +44,7 @@ from uahl.ml.interface import SideslipModel, WindowSpec
 from uahl.ml.student_t import scaled_delta_ml
 from uahl.physics.params import VehicleParams
 from uahl.physics.vmm2 import Vmm2
+from uahl.sensor.integrity import file_digests, unreadable, verify_folder
 from uahl.sensor.ml_trust import N_CONDITIONS, OnlineReference, causal_scale
 from uahl.signals import IDX
 
@@ -278,11 +281,21 @@ def _versions() -> dict[str, str]:
 
 
 def save(bundle: SensorBundle, directory: str | os.PathLike) -> Path:
-    """Write the bundle to ``directory`` (JSON and safetensors only; the manifest last)."""
+    """Write the bundle to ``directory`` (JSON and safetensors only; the manifest last,
+    with the SHA-256 of every file the sensor reads, :mod:`uahl.sensor.integrity`).
+
+    The files are written into a temporary folder and moved in with the manifest last (an
+    existing manifest is removed first): an interrupted save never leaves a manifest
+    beside files it does not describe."""
+    directory = Path(directory)
+    with atomic_dir(directory, index=MANIFEST_FILE) as tmp:
+        _save_files(bundle, tmp)
+    return directory
+
+
+def _save_files(bundle: SensorBundle, directory: Path) -> None:
     from uahl.ml.checkpoint import save_model
 
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
     save_model(directory / "ml", bundle.ml_model, name=bundle.ml_name, normalizer=bundle.normalizer)
     bundle.params.save(directory / "vehicle_params.json")
     bundle.vmm2.save(directory / "vmm2.json")
@@ -323,9 +336,9 @@ def save(bundle: SensorBundle, directory: str | os.PathLike) -> Path:
                                 "mean_square_rad2": [None if math.isnan(m) else m
                                                      for m in bundle.ml_trust.mean_square],
                                 "overall_rad2": bundle.ml_trust.overall}  # fmt: skip
+    manifest["files"] = file_digests(directory)
     bundle.manifest = manifest
     write_text_atomic(directory / MANIFEST_FILE, json.dumps(manifest, indent=2) + "\n")
-    return directory
 
 
 def load(directory: str | os.PathLike, *, baselines: bool = True) -> SensorBundle:
@@ -342,15 +355,16 @@ def load(directory: str | os.PathLike, *, baselines: bool = True) -> SensorBundl
             f"not a uahl sensor (format {manifest.get('format')!r}, expected {BUNDLE_FORMAT!r})",
             file=str(path),
         )
-    model, normalizer, _ = load_model(directory / manifest["ml"]["dir"])
+    verify_folder(directory, manifest)
+    model, normalizer, _ = _read(load_model, directory / manifest["ml"]["dir"])
     fusions = {
-        name: fitted(name, load_fusion(directory / entry["file"]), entry["columns"])
+        name: fitted(name, _read(load_fusion, directory / entry["file"]), entry["columns"])
         for name, entry in manifest["fusions"].items()
     }
     base = {}
     if baselines:
         for display, entry in manifest.get("baselines", {}).items():
-            m, norm, _ = load_model(directory / entry["dir"])
+            m, norm, _ = _read(load_model, directory / entry["dir"])
             base[display] = Baseline(entry["model"], m, norm)
     return SensorBundle(
         ml_name=manifest["ml"]["model"],
@@ -358,8 +372,8 @@ def load(directory: str | os.PathLike, *, baselines: bool = True) -> SensorBundl
         ml_config=model.config,
         normalizer=normalizer,
         window=model.window,
-        params=VehicleParams.load(directory / "vehicle_params.json"),
-        vmm2=Vmm2.load(directory / "vmm2.json"),
+        params=_read(VehicleParams.load, directory / "vehicle_params.json"),
+        vmm2=_read(Vmm2.load, directory / "vmm2.json"),
         fusions=fusions,
         default_fusion=manifest["default_fusion"],
         uncertainty_key=manifest["uncertainty_key"],
@@ -370,6 +384,17 @@ def load(directory: str | os.PathLike, *, baselines: bool = True) -> SensorBundl
         ml_variance_scale=_variance_scale(manifest, path),
         ml_trust=_trust_reference(manifest, path),
     )
+
+
+def _read(reader, path: Path):
+    """``reader(path)``, a library's parse error (a damaged file of a sensor saved without
+    digests) as one line naming the file."""
+    try:
+        return reader(path)
+    except DataError:
+        raise
+    except (RuntimeError, ValueError, KeyError, TypeError, OSError, SafetensorError) as exc:
+        raise unreadable(path, exc) from None
 
 
 def _trust_reference(manifest: dict, path: Path) -> OnlineReference | None:

@@ -81,6 +81,9 @@ class Flag(enum.IntFlag):
     REVERSING = enum.auto()
     FUSION_FALLBACK = enum.auto()
     """The fusion gave a non-finite value; the fallback estimate was used."""
+    BETA_OUT_OF_RANGE = enum.auto()
+    """A component's β (ML, VMM-1, VMM-2) or the fused β left the physically possible range
+    (:mod:`uahl.sensor.beta_range`); it was dropped for this tick."""
 
     def names(self) -> str:
         """``"ML_FALLBACK|SPIKE"``; ``"OK"`` for no flag."""
@@ -99,6 +102,7 @@ _EVENTS = (Flag.MISSING_TICK, Flag.GAP_FILLED, Flag.RESTART, Flag.OUT_OF_ORDER, 
 _CHANNEL_FAULTS = (Flag.INVALID_VALUE, Flag.SPIKE, Flag.STUCK, Flag.WHEEL_FAULT)
 _STATES = (Flag.STANDSTILL, Flag.REVERSING, Flag.COLD_START, Flag.ML_FORECAST, Flag.ML_FALLBACK,
            Flag.FUSION_FALLBACK, Flag.RAISED_UNCERTAINTY)  # fmt: skip
+# BETA_OUT_OF_RANGE is named by its component (``beta_ml_out_of_range``) in the faults.
 _NAME_CACHE: dict[tuple[int, tuple[str, ...], tuple[str, ...]], str] = {}
 
 

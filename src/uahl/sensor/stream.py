@@ -51,6 +51,7 @@ from uahl.fusion import column_value, row_predictor
 from uahl.metrics import unit_quantile
 from uahl.ml.student_t import delta_ml, scaled_delta_ml
 from uahl.physics.vmm1 import Vmm1
+from uahl.sensor import beta_range
 from uahl.sensor.adaptation import (
     AdaptationConfig,
     adaptation_for,
@@ -162,6 +163,7 @@ _RESTART, _MISSING_TICK, _GAP_FILLED, _ML_FORECAST, _COLD_START, _RAISED, _FUSIO
     int(f) for f in (Flag.RESTART, Flag.MISSING_TICK, Flag.GAP_FILLED, Flag.ML_FORECAST,
                      Flag.COLD_START, Flag.RAISED_UNCERTAINTY, Flag.FUSION_FALLBACK))  # fmt: skip
 _ML_FALLBACK, _REVERSING = int(Flag.ML_FALLBACK), int(Flag.REVERSING)
+_BETA_RANGE = int(Flag.BETA_OUT_OF_RANGE)
 _NOT_MOVING, _FAULT_BITS = int(Flag.STANDSTILL | Flag.REVERSING), int(FAULT_FLAGS)
 # Ticks the online ML trust does not count: an input or timing fault (the batch path has
 # none on a clean recording; standstill is its own speed rule in uahl.sensor.ml_trust).
@@ -390,7 +392,7 @@ class VirtualSensor:
             flags |= _GAP_FILLED
         self._t_last = t
         est = self._advance(t, row, bad, flags)
-        est.faults = faults
+        est.faults = (*faults, *est.faults) if est.faults else faults
         return est
 
     def _fill_gap(self, row: np.ndarray, n: int) -> None:
@@ -445,6 +447,9 @@ class VirtualSensor:
     def _advance(self, t: float, row, bad: bool, flags: int) -> Estimate:
         self._tick += 1
         comps = self._models(row)
+        dropped = beta_range.screen(comps)  # an impossible β never reaches the fusion
+        if dropped:
+            flags |= _BETA_RANGE
         if self.adaptation is not None and self.adaptation.update(
                 row, bad=bad or bool(flags & FAULT_FLAGS)):
             self._vmm2 = retuned(self._vmm2, self.adaptation.params(), self.bundle.vmm2)
@@ -461,6 +466,10 @@ class VirtualSensor:
         age = -1 if ml is None else self._tick - ml.window_tick
         if ml is not None:
             comps["beta_ml"] = beta_ml = float(ml.beta[age])
+            if not beta_range.possible(beta_ml):  # e.g. damaged weights: an ML fallback
+                comps["beta_ml"] = beta_ml = math.nan
+                flags |= _BETA_RANGE
+                dropped += (beta_range.label("beta_ml"),)
             if ml.variance is not None:
                 variance = float(ml.variance[age])
                 scale = self._ml_scale  # > 1: a sensor moved to another car (ml_trust)
@@ -495,6 +504,10 @@ class VirtualSensor:
         beta_f = var_f = math.nan
         if ml is not None and math.isfinite(beta_ml):
             beta_f, var_f = self._fuse(comps)
+            if math.isfinite(beta_f) and not beta_range.possible(beta_f):
+                beta_f = var_f = math.nan  # a fusion fallback
+                flags |= _BETA_RANGE
+                dropped += (beta_range.label("beta_fused"),)
         if ml_ok and math.isfinite(beta_f) and math.isfinite(var_f) and var_f >= 0:
             beta, var = beta_f, var_f
             if flags & _FAULT_BITS or ml.bad_rows or self._n_bad:
@@ -509,7 +522,7 @@ class VirtualSensor:
             flags |= _ML_FALLBACK | _RAISED
         del comps["speed"], comps["lat_acc"]
         est = Estimate(t, beta, var, beta_f, var_f, comps, _flag(flags), age, self.fusion_name,
-                       nu=math.inf if flags & _ML_FALLBACK else self._nu)  # fmt: skip
+                       dropped, nu=math.inf if flags & _ML_FALLBACK else self._nu)  # fmt: skip
         self._last = est
         return est
 
