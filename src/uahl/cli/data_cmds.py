@@ -63,6 +63,41 @@ def inspect_cmd(file: Path, sensor_dir: Path | None, channel_map: Path | None, d
         raise report.error
 
 
+SHIFT_OPTION = click.option(
+    "--shift", "shifts", multiple=True, metavar="CHANNEL=SECONDS",
+    help="Correct a stated clock offset: read CHANNEL (a canonical key, or sideslip for the "
+    "reference) SECONDS later (positive: it comes late). Repeatable.")
+
+
+def shifted(rec, shifts):
+    """``rec`` with the ``--shift`` offsets corrected (:mod:`uahl.data.shift`)."""
+    from uahl.data.shift import parse_shift, shift_channels
+
+    return shift_channels(rec, dict(parse_shift(s) for s in shifts))
+
+
+@data.command("check")
+@click.argument("file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@SHIFT_OPTION
+@vehicle_log_options
+def check_cmd(file: Path, shifts, channel_map, dbc, gaps) -> None:
+    """Print every consistency and timing check of FILE with its measured value and
+    tolerance: units, signs and scales between the channels (a_y vs v·yaw rate, the rear
+    track, speedometer vs wheels, the steering ratio), the lags between tied signals and
+    the sample rate. Exits with status 2 when a check fails."""
+    from uahl.data.check_report import check_recording
+
+    if is_vehicle_log(file):
+        rec = read_input(file, channel_map, dbc, gaps, as_logged=True)
+    else:
+        rec = io.read_as_logged(file, physics_checks=False)
+    report = check_recording(shifted(rec, shifts))
+    click.echo(report.to_text())
+    if report.refused or report.failed:
+        raise UahlError(f"{file}: {len(report.failed)} check(s) outside their tolerance"
+                        + (" (refused when read)" if report.refused else ""))
+
+
 @data.command("convert")
 @click.argument("source", type=click.Path(dir_okay=False, path_type=Path))
 @click.argument("target", type=OutPath("file"))
@@ -86,6 +121,7 @@ def inspect_cmd(file: Path, sensor_dir: Path | None, channel_map: Path | None, d
     help="Put the recording on a regular grid at this rate (Hz), each grid time taking the "
     "closest preceding sample (uahl.data.resample).",
 )
+@SHIFT_OPTION
 @vehicle_log_options
 def convert_cmd(
     source: Path,
@@ -93,6 +129,7 @@ def convert_cmd(
     fill_gaps: bool,
     schema: str,
     rate_hz: float | None,
+    shifts,
     channel_map,
     dbc,
     gaps,
@@ -103,7 +140,7 @@ def convert_cmd(
     (an existing TARGET is replaced; a folder is refused, see uahl.cli._options).
     SOURCE may be an MDF4/BLF/ASC vehicle log read through --map (and --dbc).
     """
-    rec = read_input(source, channel_map, dbc, gaps, fill_gaps=fill_gaps)
+    rec = shifted(read_input(source, channel_map, dbc, gaps, fill_gaps=fill_gaps), shifts)
     if rate_hz is not None:
         rec, _ = resample(rec, rate_hz)
     for note in rec.notes:

@@ -10,7 +10,6 @@ from pathlib import Path
 import click
 
 from uahl import signals
-from uahl.cli._fleet import RunOut, fleet_mode
 from uahl.cli._options import OutPath
 from uahl.cli.vehicle_log_cmds import read_input, vehicle_log_options
 from uahl.errors import ConfigError, DataError
@@ -64,13 +63,13 @@ def _line(row: dict, time_digits: int = 4) -> list[str]:
 
 @click.command("run")
 @click.argument("sensor_dir", type=click.Path(exists=True, file_okay=False))
-@click.argument("file", type=click.Path(exists=True), metavar="FILE|FOLDER", is_eager=True)
+@click.argument("file", type=click.Path(exists=True, dir_okay=False))
 @click.option(
     "--out",
     "out_file",
     required=True,
-    type=RunOut(),
-    help="CSV with one row per nominal tick (a folder for a FOLDER: one CSV per drive).",
+    type=OutPath("file"),
+    help="CSV with one row per nominal tick.",
 )
 @click.option(
     "--strict",
@@ -95,7 +94,6 @@ def _line(row: dict, time_digits: int = 4) -> list[str]:
 @_ONNX_DIR
 @_EVERY
 @vehicle_log_options
-@fleet_mode  # a FOLDER: every drive in it (uahl.cli._fleet)
 def run_cmd(
     sensor_dir, file, out_file, strict, adapt, save_adaptation, backend, fusion, onnx_dir,
     ml_every, channel_map, dbc, gaps,
@@ -109,13 +107,9 @@ def run_cmd(
     tick: time, beta_deg, its 90 % interval, the fused and component estimates, the
     status bits and the flags by name (e.g. gap|yaw_rate_nan|ml_fallback); with a
     reference β in FILE also beta_true_deg. Ends with one line of what was flagged.
-
-    A FOLDER replays every drive in it (--glob) into --out DIR/<drive>.csv, each as if
-    run alone, on --workers local processes or a Dask cluster (--scheduler), with
-    DIR/summary.csv (rows, flags by kind, MAE and 90 % coverage against a reference β);
-    a drive that fails is listed with its error (exit status 1); --resume skips those done.
     """
     from uahl.atomic import atomic_path
+    from uahl.data.timing_checks import run_findings
     from uahl.data.validate import check_distribution
     from uahl.sensor.replay import ReplaySummary, replay
     from uahl.sensor.stream import ROW_COLUMNS
@@ -133,11 +127,14 @@ def run_cmd(
     findings = check_distribution(rec.inputs, sensor.bundle.normalizer)
     for finding in findings:
         click.echo(f"warning: {finding.message}; flagged {finding.label}", err=True)
+    timing = run_findings(rec.time, rec.inputs)  # lags between tied signals, the rate
+    for label, message in timing:
+        click.echo(f"warning: {message}; flagged {label}", err=True)
     summary = ReplaySummary()
     target = rec.target if rec.has_target else None
     columns = [*ROW_COLUMNS, *(("beta_true_deg",) if target is not None else ())]
-    ticks = replay(sensor, rec.time, rec.inputs, extra_faults=[f.label for f in findings],
-                   summary=summary)  # fmt: skip
+    labels = [*(f.label for f in findings), *(label for label, _ in timing)]
+    ticks = replay(sensor, rec.time, rec.inputs, extra_faults=labels, summary=summary)
     with atomic_path(out_file) as tmp, open(tmp, "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(columns)
@@ -196,6 +193,19 @@ def _number(cells: list[str], i: int) -> float:
         return math.nan  # a damaged cell: the sensor substitutes the channel
 
 
+def ragged_tick(sensor, line: int, got: int, want: int):
+    """A stdin row with the wrong field count, stepped as a missing sample and flagged
+    ``ragged_row`` (the first one also named on stderr)."""
+    if not getattr(sensor, "_ragged_named", False):
+        click.echo(f"warning: <stdin> line {line}: {got} field(s), the header has {want}: "
+                   f"treated as a missing sample (flag ragged_row), never shifted into "
+                   f"other columns", err=True)  # fmt: skip
+        sensor._ragged_named = True
+    est = sensor.step(None)
+    est.faults = (*est.faults, "ragged_row")
+    return est
+
+
 @click.command("stream")
 @click.argument("sensor_dir", type=click.Path(exists=True, file_okay=False))
 @_BACKEND
@@ -206,6 +216,7 @@ def stream_cmd(sensor_dir, backend, fusion, onnx_dir, ml_every):
     """Read CSV rows (header first; ReV-StED or canonical columns) on stdin and write one
     estimate line per row on stdout, flushed, for piping from a logger."""
     from uahl.sensor.stream import ROW_COLUMNS
+    from uahl.sensor.stream_checks import StreamChecks
 
     sensor = _sensor(sensor_dir, backend, fusion, onnx_dir, ml_every)
     reader = csv.reader(sys.stdin)
@@ -213,15 +224,25 @@ def stream_cmd(sensor_dir, backend, fusion, onnx_dir, ml_every):
     if header is None:
         raise DataError("no CSV header on stdin", file="<stdin>")
     columns = _stdin_columns([h.strip() for h in header])
+    checks = StreamChecks(sensor.dt)
     out = sys.stdout
     out.write(",".join(ROW_COLUMNS) + "\n")
     out.flush()
     for cells in reader:
         if not cells:
             continue
+        if len(cells) != len(header):  # a field missing or extra: no cell is in its column
+            est = ragged_tick(sensor, reader.line_num, len(cells), len(header))
+            out.write(",".join(_line(est.row())) + "\n")
+            out.flush()
+            continue
         t = _number(cells, columns["time"][0])
         x = [_number(cells, i) * f for i, f in (columns[k] for k in signals.INPUT_KEYS)]
         est = sensor.step(x, t if math.isfinite(t) else None)
+        for message in checks.add(t, x):  # units, scales, lags, rate per block
+            click.echo(f"warning: {message}", err=True)
+        if checks.labels:
+            est.faults = (*est.faults, *checks.labels)
         out.write(",".join(_line(est.row())) + "\n")
         out.flush()
 

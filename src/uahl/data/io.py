@@ -36,7 +36,7 @@ import pyarrow.csv as pacsv
 
 from uahl import signals
 from uahl.atomic import atomic_path
-from uahl.data import timebase, validate
+from uahl.data import consistency, timebase, timing_checks, validate
 from uahl.data.recording import EXACT_BETA, Recording, Scenario
 from uahl.data.tables import CSV_SUFFIXES, PARQUET_SUFFIXES, file_kind, read_table
 from uahl.errors import DataError, DataWarning
@@ -174,10 +174,11 @@ class _Values:
     notes: list[str]
 
 
-def _open_table(path: Path, *, require_target: bool) -> _Table:
-    """The file's table and column map (a missing required target is an error)."""
+def _open_table(path: Path, *, require_target: bool, dropped: list[int] | None = None) -> _Table:
+    """The file's table and column map (a missing required target is an error); ragged
+    rows are left out into ``dropped`` when it is given (:func:`read_table`)."""
     file = str(path)
-    frame, line_offset = read_table(path)
+    frame, line_offset = read_table(path, dropped=dropped)
     schema, mapping = resolve_columns(frame.columns, file)
     if require_target and mapping[signals.TARGET.key] is None:
         names = signals.TARGET.revsted_names if schema == "revsted" else (signals.TARGET.key,)
@@ -247,14 +248,21 @@ def _fill_gaps(values: _Values, table: _Table, max_gap_s: float) -> None:
     values.scenarios = _move_scenarios(values.scenarios, new_index, table.file)
 
 
+def _names(table: _Table) -> dict[str, str]:
+    return {k: v for k, v in table.mapping.items() if v is not None}
+
+
 def _check_physics(inputs: np.ndarray, table: _Table) -> None:
-    """Refuse a unit or sign that contradicts the other channels; warn about the rest."""
-    names = {k: v for k, v in table.mapping.items() if v is not None}
-    problems = validate.check_physics(inputs, names=names)
+    """Refuse a unit, sign or scale that contradicts the other channels; warn about the rest."""
+    problems = consistency.check_physics(inputs, names=_names(table))
     validate.raise_first(problems, table.file)
-    for p in problems:  # only non-fatal ones are left
-        # stacklevel 3: the warning names the caller of read_recording.
-        warnings.warn(f"{table.file}: column {p.column!r}: {p.message}", DataWarning, stacklevel=3)
+    _warn(problems, table)  # only non-fatal ones are left
+
+
+def _warn(problems: Sequence[validate.Problem], table: _Table) -> None:
+    for p in problems:
+        # stacklevel 4: the warning names the caller of read_recording.
+        warnings.warn(f"{table.file}: column {p.column!r}: {p.message}", DataWarning, stacklevel=4)
 
 
 def read_recording(
@@ -297,6 +305,7 @@ def read_recording(
         values.notes.append(reversing)
     if physics_checks:
         _check_physics(inputs, table)
+        _warn(timing_checks.lag_problems(values.time, inputs, _names(table)), table)
     try:
         return Recording(
             name=name or path.stem,
@@ -361,8 +370,9 @@ def read_as_logged(
     (:func:`uahl.data.validate.check_physics`, on the rows without damage).
     """
     path = Path(path)
-    table = _open_table(path, require_target=False)
-    notes: list[str] = []
+    ragged: list[int] = []
+    table = _open_table(path, require_target=False, dropped=ragged)
+    notes: list[str] = [ragged_note(ragged)] if ragged else []
     time = _logged_time(table, notes)
     column = table.mapping[signals.TIME.key]
     for p in validate.check_time(time, column=column, allow_gaps=True):
@@ -391,6 +401,14 @@ def read_as_logged(
         _check_physics(inputs[validate.undamaged_rows(inputs) & np.isfinite(time)], table)
     return Recording(name=name or path.stem, time=time, inputs=inputs, target=target,
                      source=table.file, notes=tuple(notes))  # fmt: skip
+
+
+def ragged_note(lines: Sequence[int]) -> str:
+    """The note on CSV rows left out for their field count (never shifted into columns)."""
+    shown = ", ".join(map(str, lines[:5])) + (" ..." if len(lines) > 5 else "")
+    return (f"{len(lines)} ragged row(s) (a field missing or extra: file line(s) {shown}) "
+            f"left out and replayed as missing samples (flag gap), never shifted into other "
+            f"columns")
 
 
 def _move_scenarios(

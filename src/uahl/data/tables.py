@@ -87,6 +87,21 @@ def _check_csv_structure(data: bytes, header: list[str], file: str) -> None:
     )
 
 
+def ragged_lines(data: bytes, n_fields: int) -> np.ndarray:
+    """0-based file lines (after the header) whose field count is not ``n_fields``."""
+    per_line = _field_counts(data, quoted=b'"' in data)
+    bad = np.flatnonzero((per_line != n_fields) & (per_line > 0))
+    return bad[bad > 0]
+
+
+def drop_lines(data: bytes, lines: np.ndarray) -> bytes:
+    """``data`` without the given 0-based lines (unquoted CSV: a line is a row)."""
+    rows = data.split(b"\n")
+    keep = np.ones(len(rows), dtype=bool)
+    keep[lines[lines < len(rows)]] = False
+    return b"\n".join(r for r, k in zip(rows, keep, strict=True) if k)
+
+
 def _check_unique_header(names: list[str], file: str) -> None:
     """A channel named twice is ambiguous (pandas would rename the second ``name.1`` and
     silently use the first)."""
@@ -169,9 +184,17 @@ def _read_parquet(path: Path) -> pd.DataFrame:
     return frame
 
 
-def read_table(path: Path) -> tuple[pd.DataFrame, int | None]:
+def read_table(
+    path: Path, *, dropped: list[int] | None = None
+) -> tuple[pd.DataFrame, int | None]:
     """The raw table (structure checked, values unconverted) and the data-row -> file-line
-    offset (1 for CSV, None for Parquet)."""
+    offset (1 for CSV, None for Parquet).
+
+    ``dropped`` (a list, for a replay of a damaged log): a CSV row whose field count is not
+    the header's (ragged, or the last line cut) is left out instead of refused, and its
+    1-based file line appended, so that no value is ever read into another column; the
+    replay sees the row as a missing sample. Without it such a row is an error.
+    """
     file = str(path)
     kind = file_kind(path)
     if not path.is_file():
@@ -185,6 +208,12 @@ def read_table(path: Path) -> tuple[pd.DataFrame, int | None]:
     _check_line_format(data, file)
     header_line = data[: data.find(b"\n")].decode().rstrip("\r")
     header = [n.strip() for n in next(csv.reader([header_line]))]
+    if dropped is not None and b'"' not in data:
+        bad = ragged_lines(data, len(header))
+        # Most rows ragged is the header's fault (a trailing delimiter): still refused.
+        if bad.size and 2 * bad.size < data.count(b"\n"):
+            dropped.extend(int(line) + 1 for line in bad)
+            data = drop_lines(data, bad)
     _check_csv_structure(data, header, file)
     _check_unique_header(header, file)
     try:

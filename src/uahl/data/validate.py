@@ -497,6 +497,9 @@ def check_physics(inputs: np.ndarray, *, names: dict[str, str]) -> list[Problem]
 
     Before 3-5: when two of them disagree in sign with the yaw rate, the yaw rate is the
     flipped channel (it is the one they share).
+
+    Readers call it through :func:`uahl.data.consistency.check_physics`, which adds the
+    scale checks (any factor outside the band clean drives stay in).
     """
     stats = physics_ratios(inputs)
     out = _Findings(names)

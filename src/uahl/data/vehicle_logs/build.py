@@ -26,6 +26,7 @@ import numpy as np
 
 from uahl import signals
 from uahl.data import timebase, validate
+from uahl.data.consistency import check_physics
 from uahl.data.recording import Recording, Scenario
 from uahl.data.sync import preceding_indices, sync_to_reference
 from uahl.data.vehicle_logs import units
@@ -315,7 +316,7 @@ def _check_logged_physics(inputs: np.ndarray, channel_map: ChannelMap, file: str
     """The unit/sign physics on the rows without NaN or impossible values (``as_logged``)."""
     labels = {k: e.label for k, e in channel_map.entries.items()}
     clean = validate.undamaged_rows(inputs)
-    validate.raise_first(validate.check_physics(inputs[clean], names=labels), file)
+    validate.raise_first(check_physics(inputs[clean], names=labels), file)
 
 
 def _check_values(inputs: np.ndarray, target: np.ndarray | None, channel_map: ChannelMap,
@@ -335,6 +336,6 @@ def _check_values(inputs: np.ndarray, target: np.ndarray | None, channel_map: Ch
         if np.isnan(target).any():
             report.notes.append(f"{labels[signals.TARGET.key]}: {int(np.isnan(target).sum())} "
                                 f"row(s) without a reference value (NaN in the log)")  # fmt: skip
-    problems = validate.check_physics(inputs, names=labels)
+    problems = check_physics(inputs, names=labels)
     validate.raise_first(problems, file)
     report.notes += [f"{p.column}: {p.message}" for p in problems]
