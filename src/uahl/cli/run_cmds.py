@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 
 from uahl import signals
+from uahl.cli._fleet import RunOut, fleet_mode
 from uahl.cli._options import OutPath
 from uahl.cli.vehicle_log_cmds import read_input, vehicle_log_options
 from uahl.errors import ConfigError, DataError
@@ -63,13 +64,13 @@ def _line(row: dict, time_digits: int = 4) -> list[str]:
 
 @click.command("run")
 @click.argument("sensor_dir", type=click.Path(exists=True, file_okay=False))
-@click.argument("file", type=click.Path(exists=True, dir_okay=False))
+@click.argument("file", type=click.Path(exists=True), metavar="FILE|FOLDER", is_eager=True)
 @click.option(
     "--out",
     "out_file",
     required=True,
-    type=OutPath("file"),
-    help="CSV with one row per nominal tick.",
+    type=RunOut(),
+    help="CSV with one row per nominal tick (a folder for a FOLDER: one CSV per drive).",
 )
 @click.option(
     "--strict",
@@ -94,6 +95,7 @@ def _line(row: dict, time_digits: int = 4) -> list[str]:
 @_ONNX_DIR
 @_EVERY
 @vehicle_log_options
+@fleet_mode  # a FOLDER: every drive in it (uahl.cli._fleet)
 def run_cmd(
     sensor_dir, file, out_file, strict, adapt, save_adaptation, backend, fusion, onnx_dir,
     ml_every, channel_map, dbc, gaps,
@@ -107,6 +109,11 @@ def run_cmd(
     tick: time, beta_deg, its 90 % interval, the fused and component estimates, the
     status bits and the flags by name (e.g. gap|yaw_rate_nan|ml_fallback); with a
     reference β in FILE also beta_true_deg. Ends with one line of what was flagged.
+
+    A FOLDER replays every drive in it (--glob) into --out DIR/<drive>.csv, each as if
+    run alone, on --workers local processes or a Dask cluster (--scheduler), with
+    DIR/summary.csv (rows, flags by kind, MAE and 90 % coverage against a reference β);
+    a drive that fails is listed with its error (exit status 1); --resume skips those done.
     """
     from uahl.atomic import atomic_path
     from uahl.data.timing_checks import run_findings
