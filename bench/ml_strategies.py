@@ -18,7 +18,11 @@ epoch), ``*_rare*`` (rare-regime weights, exponent 0.5, 1 or 2), ``*_warm`` (one
 point-loss warm-start epoch), ``*cosine*`` (the cosine decay);
 ``fresh_rare1_cosine_warm`` is :data:`uahl.ml.trainer.STUDENT_T_RECIPE`; ``beta_nll``,
 ``beta_nll1`` (β-NLL with exponent 0.5, 1) and ``recipe_beta_nll`` (the recipe with β-NLL
-0.5). Where the data hold the simulator's exact β (``uahl simulate --exact-beta``), the
+0.5); ``faithful`` (μ by the squared error, σ and ν by the NLL with μ's gradient stopped),
+``warm_nll`` (the NLL after one squared-error epoch) and ``recipe_faithful``. ``--model``
+trains another registered network (``ann_sse``, ``informer``, …) and ``--output point``
+the same network for the mean alone (the bar the faithful head is held to). Where the
+data hold the simulator's exact β (``uahl simulate --exact-beta``), the
 row also has the MAE against it (``exact_mae_deg``, per condition). Model options
 via ``--model-override`` (e.g. ``mirror=true``). The table in docs/ml.md, "Training
 strategies", comes from this script.
@@ -65,6 +69,9 @@ VARIANTS: dict[str, dict] = {
     "beta_nll": {"window_sampling": "fixed", "nll_beta": 0.5},
     "beta_nll1": {"window_sampling": "fixed", "nll_beta": 1.0},
     "recipe_beta_nll": {**STUDENT_T_RECIPE, "nll_beta": 0.5},
+    "faithful": {"window_sampling": "fixed", "student_t_loss": "faithful"},
+    "warm_nll": {"window_sampling": "fixed", "point_warmup_epochs": 1},
+    "recipe_faithful": {**STUDENT_T_RECIPE, "student_t_loss": "faithful"},
 }
 
 
@@ -151,6 +158,8 @@ def main() -> None:
     parser.add_argument("--variant", choices=sorted(VARIANTS), default="fixed")
     parser.add_argument("--checkpoint", help="score this model folder instead of training")
     parser.add_argument("--model-override", action="append", default=[], help="key=json")
+    parser.add_argument("--model", default="informer_star", help="registered network")
+    parser.add_argument("--output", choices=("student_t", "point"), default="student_t")
     parser.add_argument("--epochs", type=int, default=3)
     parser.add_argument("--train-stride", type=int, default=25)
     parser.add_argument("--test-stride", type=int, default=25)
@@ -163,7 +172,7 @@ def main() -> None:
     recordings = load_dataset(args.data)
     split = read_split(args.split)
     model_overrides = _overrides(args.model_override)
-    cfg = make_config("informer_star", "compact", **model_overrides)
+    cfg = make_config(args.model, "compact", output=args.output, **model_overrides)
     load_before = os.getloadavg()
     if args.checkpoint:
         model, normalizer, _ = load_model(args.checkpoint)
@@ -185,7 +194,7 @@ def main() -> None:
         out_dir = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="ml_strat_"))
         start = time.perf_counter()
         result = train(
-            "informer_star",
+            args.model,
             cfg,
             data.train,
             data.validation,
@@ -197,6 +206,8 @@ def main() -> None:
         model, normalizer, _ = load_model(out_dir)
         row = {
             "variant": args.variant,
+            "model": args.model,
+            "output": args.output,
             "model_overrides": model_overrides,
             "train_config": {k: v for k, v in config.to_dict().items() if k != "progress"},
             "train_windows_per_epoch": len(data.train),

@@ -343,6 +343,50 @@ def test_beta_nll_scales_each_steps_mu_gradient_by_its_variance_held_constant():
         TrainConfig(nll_beta=1.5)
 
 
+def test_faithful_loss_trains_mu_by_the_squared_error_and_sigma_by_the_nll():
+    """Faithful (Stirn et al. 2023): ∂loss/∂μ is the squared error's alone (the NLL's μ
+    gradient stopped), ∂loss/∂σ and ∂loss/∂ν the NLL's; the value is MSE + NLL."""
+    from uahl.ml.student_t import student_t_nll
+
+    cfg = make_config("informer_star", "compact", **TINY)
+    model = build_model("informer_star", cfg)
+    torch.manual_seed(3)
+    n, k = 5, cfg.forecast_length + 1
+    y = torch.randn(n, k, dtype=torch.float64) * 0.02
+    mu = torch.randn(n, k, dtype=torch.float64, requires_grad=True)
+    sigma = (torch.rand(n, k, dtype=torch.float64) + 0.1).requires_grad_()
+    nu = (torch.rand(n, k, dtype=torch.float64) + 4.0).requires_grad_()
+    out = {"mu": mu, "sigma": sigma, "nu": nu}
+    loss = model.sample_losses(out, y, faithful=True)
+    y_norm = model.normalise_target(y)
+    nll = student_t_nll(y_norm, mu, sigma, nu)
+    torch.testing.assert_close(loss, ((mu - y_norm) ** 2 + nll).sum(dim=-1))
+    g_mu, g_sigma, g_nu = torch.autograd.grad(loss.sum(), (mu, sigma, nu))
+    torch.testing.assert_close(g_mu, 2 * (mu - y_norm).detach())
+    g_sigma_nll, g_nu_nll = torch.autograd.grad(nll.sum(), (sigma, nu))
+    torch.testing.assert_close(g_sigma, g_sigma_nll)
+    torch.testing.assert_close(g_nu, g_nu_nll)
+    # A point model ignores it: its loss is the squared error either way.
+    point = build_model("ann_sse", make_config("ann_sse", "compact"))
+    out_p = {"mu": mu}
+    torch.testing.assert_close(point.sample_losses(out_p, y, faithful=True),
+                               point.sample_losses(out_p, y))
+    with pytest.raises(ConfigError, match="faithful"):
+        TrainConfig(student_t_loss="faithful", nll_beta=0.5)
+    with pytest.raises(ConfigError, match="student_t_loss"):
+        TrainConfig(student_t_loss="mse")
+
+
+def test_faithful_loss_reaches_training(tmp_path):
+    train_ds, val_ds, norm = tiny_windows()
+    cfg = make_config("informer_star", "compact", **TINY)
+    kw = {"batch_size": 32, "progress": False, "epochs": 1}
+    runs = [train("informer_star", cfg, train_ds, val_ds, normalizer=norm, out_dir=tmp_path / t,
+                  config=TrainConfig(**kw, student_t_loss=t)) for t in ("nll", "faithful")]
+    assert any(not torch.equal(runs[0].final_state[k], v)
+               for k, v in runs[1].final_state.items())
+
+
 def test_beta_nll_reaches_training_and_the_validation_loss_stays_the_nll(tmp_path):
     train_ds, val_ds, norm = tiny_windows()
     cfg = make_config("informer_star", "compact", **TINY)

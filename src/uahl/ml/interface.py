@@ -117,8 +117,8 @@ class SideslipModel(nn.Module):
     def normalise_target(self, y: Tensor) -> Tensor:
         return (y - self.target_loc) / self.target_scale
 
-    def sample_losses(self, out: dict[str, Tensor], y: Tensor, *, nll_beta: float = 0.0
-                      ) -> Tensor:  # fmt: skip
+    def sample_losses(self, out: dict[str, Tensor], y: Tensor, *, nll_beta: float = 0.0,
+                      faithful: bool = False) -> Tensor:  # fmt: skip
         """Per-window loss (N,) for SI targets ``y`` (N, F+1), summed over t = L … L+F.
 
         Student-t: the NLL of Eq. 4; point models: the squared error. Computed in
@@ -127,14 +127,22 @@ class SideslipModel(nn.Module):
         held constant (β-NLL, Seitzer et al. 2022): μ's gradient then scales as
         1/Var^(1−β) instead of 1/Var, so the noisy windows (low speed, where the
         reference's noise is largest) do not learn μ slowest.
+
+        ``faithful`` (Student-t only; Stirn et al., AISTATS 2023): μ learns by the squared
+        error alone and σ, ν by the NLL with μ's gradient stopped, ``(μ − y)² +
+        NLL(y | sg(μ), σ, ν)``. The mean is then the network trained for the mean, and the
+        variance head cannot excuse its errors where it widens.
         """
         y_norm = self.normalise_target(y)
-        if self.output == "student_t":
-            nll = student_t_nll(y_norm, out["mu"], out["sigma"], out["nu"])
-            if nll_beta > 0:
-                nll = nll * predictive_variance(out["sigma"], out["nu"]).detach() ** nll_beta
-            return nll.sum(dim=-1)
-        return ((out["mu"] - y_norm) ** 2).sum(dim=-1)
+        if self.output != "student_t":
+            return ((out["mu"] - y_norm) ** 2).sum(dim=-1)
+        if faithful:
+            nll = student_t_nll(y_norm, out["mu"].detach(), out["sigma"], out["nu"])
+            return ((out["mu"] - y_norm) ** 2 + nll).sum(dim=-1)
+        nll = student_t_nll(y_norm, out["mu"], out["sigma"], out["nu"])
+        if nll_beta > 0:
+            nll = nll * predictive_variance(out["sigma"], out["nu"]).detach() ** nll_beta
+        return nll.sum(dim=-1)
 
     def point_losses(self, out: dict[str, Tensor], y: Tensor) -> Tensor:
         """Per-window squared error of μ (N,), normalised units (the point warm start)."""

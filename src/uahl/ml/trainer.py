@@ -117,6 +117,11 @@ class TrainConfig(Config):
     nll_beta: float = 0.0
     """β-NLL: each step's Student-t NLL weighted by its predictive variance^nll_beta (held
     constant); 0 is the paper's NLL. The validation loss stays the plain NLL."""
+    student_t_loss: str = "nll"
+    """How a Student-t model learns: ``nll``, the paper's NLL (Eq. 4) for μ, σ and ν
+    together; ``faithful``, μ by the squared error and σ, ν by the NLL with μ's gradient
+    stopped (:meth:`uahl.ml.interface.SideslipModel.sample_losses`), so that the mean is as
+    good as the network trained for the mean alone. Point models ignore it."""
     lr_schedule: str = "constant"
     """``constant``: ``learning_rate`` for every step (the paper's). ``cosine``: from
     ``learning_rate`` down to 0 along half a cosine over the planned steps (epochs × steps
@@ -129,6 +134,7 @@ class TrainConfig(Config):
         "point_warmup_epochs": [Interval(int, 0, None)],
         "lr_schedule": [Options(("constant", "cosine"))],
         "nll_beta": [Interval(float, 0.0, 1.0)],
+        "student_t_loss": [Options(("nll", "faithful"))],
         "epochs": [Interval(int, 1, None)],
         "batch_size": [Interval(int, 1, None)],
         "learning_rate": [positive()],
@@ -140,6 +146,11 @@ class TrainConfig(Config):
         "eval_batch_size": [Interval(int, 1, None)],
         "progress": [bool],
     }
+
+    def _check(self) -> None:
+        if self.student_t_loss == "faithful" and self.nll_beta > 0:
+            raise ConfigError("TrainConfig: nll_beta weights the NLL of μ, which the faithful "
+                              "loss does not train by the NLL; set one of the two")
 
     @classmethod
     def preset(cls, name: str, model_config: WindowSpec, **overrides: Any) -> TrainConfig:
@@ -524,7 +535,8 @@ def _training_step(run: _Run, train_data: BatchSource, global_idx: Tensor) -> No
     if state.epoch < run.config.point_warmup_epochs:
         losses = run.model.point_losses(out, batch["y"])
     else:
-        losses = run.model.sample_losses(out, batch["y"], nll_beta=run.config.nll_beta)
+        losses = run.model.sample_losses(out, batch["y"], nll_beta=run.config.nll_beta,
+                                         faithful=run.config.student_t_loss == "faithful")
     # Scaled so that DDP's average over ranks is the global batch mean.
     loss = losses.sum() * (info.world_size / len(global_idx))
     run.optimizer.zero_grad(set_to_none=True)
