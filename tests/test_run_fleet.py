@@ -163,8 +163,8 @@ def test_a_local_pool_writes_the_same(sensor_dir, drives, serial, tmp_path):
     for name, row in pool.items():
         for key in ("status", "error", "rows", "flagged", "mae_deg", "coverage90"):
             assert row[key] == ref[name][key], (name, key)
-    assert len({row["worker"] for row in pool.values()}) == 2  # two processes
-    assert all(row["worker"].split(":")[1] != str(os.getpid()) for row in pool.values())
+    workers = {row["worker"] for row in pool.values()}  # which took a drive: the OS's choice
+    assert 1 <= len(workers) <= 2 and str(os.getpid()) not in {w.split(":")[1] for w in workers}
 
 
 def test_a_dask_cluster_writes_the_same_loading_the_sensor_once(sensor_dir, drives, serial,

@@ -181,11 +181,14 @@ def find_drives(folder: str | os.PathLike, out_dir: str | os.PathLike,
     folder, out_dir = Path(folder), Path(out_dir)
     if folder.resolve() == out_dir.resolve():
         raise ConfigError(f"--out {out_dir} is the folder of drives: give another folder")
-    candidates = folder.glob(pattern) if pattern else folder.iterdir()
+    try:
+        candidates = sorted(folder.glob(pattern) if pattern else folder.iterdir())
+    except (ValueError, NotImplementedError) as exc:  # e.g. an absolute pattern
+        raise ConfigError(f"--glob {pattern!r}: {exc}") from exc
     out_root = out_dir.resolve()
     drives: dict[str, Drive] = {}
     sources: dict[str, Path] = {}
-    for path in sorted(candidates):
+    for path in candidates:
         rel = path.relative_to(folder)
         if not path.is_file() or any(part.startswith(".") for part in rel.parts):
             continue
