@@ -8,7 +8,9 @@ to ``--json``:
 
 * **speed-up of 2 workers over 1**: ``workers=1`` (in this process) against ``workers=2``
   (the local pool of 2 spawned processes), on the whole run of ``--drives`` drives and in
-  the steady state (the slopes);
+  the steady state (the slopes), by the wall clock; and what two free cores give, from
+  the CPU seconds per drive (2 × CPU per drive on 1 worker / CPU per drive on 2), where
+  other jobs share the machine;
 * **start-up**: the one-off cost of each engine (1: building the sensor; 2: spawning the
   pool, imports, loading and tracing the sensor in each worker, the first calls' warm-up);
 * **overhead per drive**: the steady CPU cost per drive in this process less the bare replay
@@ -207,6 +209,7 @@ def main() -> None:
         "s_per_drive": {"workers_1": per1, "workers_2": per2},
         "speedup_2_over_1_whole_run": wall[1, args.drives] / wall[2, args.drives],
         "speedup_2_over_1_steady": per1 / per2,
+        "speedup_2_over_1_on_free_cores_from_cpu": 2 * cpu1 / cpu2,
         "overhead_cpu_s_per_drive": cpu1 - bare,
         "drive_hours_per_cpu_hour": {"workers_1": tp_cpu1, "workers_2": tp_cpu2},
         "drive_hours_per_core_hour": {"workers_1": tp1, "workers_2": tp2,
@@ -231,7 +234,8 @@ def main() -> None:
     print(f"per drive: {per1:.2f} s on 1 worker, {per2:.2f} s on 2 → speed-up "
           f"{per1 / per2:.2f} steady, {figures['speedup_2_over_1_whole_run']:.2f} over the "
           f"whole run of {args.drives} drives")  # fmt: skip
-    print(f"CPU per drive: {cpu1:.2f} s on 1 worker, {cpu2:.2f} s on 2; overhead per drive "
+    print(f"CPU per drive: {cpu1:.2f} s on 1 worker, {cpu2:.2f} s on 2 (on two free cores: a "
+          f"speed-up of {2 * cpu1 / cpu2:.2f}); overhead per drive "
           f"{1000 * (cpu1 - bare):.0f} CPU-ms ({100 * (cpu1 - bare) / cpu1:.1f} % of a "
           f"drive's {cpu1:.2f} CPU-s)")  # fmt: skip
     print(f"throughput: {tp_cpu1:.0f} / {tp_cpu2:.0f} drive-hours per CPU-hour at 1 / 2 "
