@@ -48,14 +48,14 @@ def sensor_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def drives(sensor_dir, tmp_path_factory):
-    """a.csv (clean, with β), b.csv (a 0.6 s gap), c.parquet (no β), broken.csv (no rows),
-    notes.txt (not a drive)."""
+    """a.csv (clean, with β), b.csv (a 0.6 s gap), c.parquet (no β, logged at 25 Hz: the
+    rate flagged), broken.csv (no rows), notes.txt (not a drive)."""
     folder = tmp_path_factory.mktemp("drives")
     sims = sorted((sensor_dir.parent / "data").glob("sim_*.csv"))
     pd.read_csv(sims[0]).head(ROWS).to_csv(folder / "a.csv", index=False)
     pd.read_csv(sims[1]).head(ROWS).drop(index=GAP).to_csv(folder / "b.csv", index=False)
-    write_canonical(synthetic_recording(ROWS, seed=3, noise=0.002, with_target=False),
-                    folder / "c.parquet")  # fmt: skip
+    write_canonical(synthetic_recording(ROWS, seed=3, noise=0.002, with_target=False,
+                                        rate_hz=25.0), folder / "c.parquet")  # fmt: skip
     (folder / "broken.csv").write_text(pd.read_csv(sims[0]).head(0).to_csv(index=False))
     (folder / "notes.txt").write_text("not a drive\n")
     return folder
@@ -130,6 +130,8 @@ def test_the_summary_agrees_with_the_outputs(serial):
         inside = np.mean((low <= truth[has]) & (truth[has] <= high))
         assert float(row["coverage90"]) == pytest.approx(inside, abs=1.5 / has.sum())
     assert int(summary["b"]["flag_gap"]) == len(GAP)  # the gap's ticks, flagged
+    assert int(summary["c"]["flag_sample_rate_outside_training"]) == int(summary["c"]["rows"])
+    assert "flagged sample_rate_outside_training" in summary["c"]["warnings"]
     assert not (out / "broken.csv").exists()
     assert summary["broken"]["status"] == "failed"
     assert "no data rows" in summary["broken"]["error"] and "\n" not in summary["broken"]["error"]

@@ -277,6 +277,7 @@ def replay_drive(sensor, drive: Drive, options: ReadOptions) -> DriveResult:
 
 
 def _replay(sensor, drive: Drive, options: ReadOptions) -> DriveResult:
+    from uahl.data.timing_checks import run_findings
     from uahl.data.validate import check_distribution
     from uahl.data.vehicle_logs import load_recording
     from uahl.sensor.replay import ReplaySummary, replay
@@ -292,11 +293,12 @@ def _replay(sensor, drive: Drive, options: ReadOptions) -> DriveResult:
         rec = load_recording(path, **read, as_logged=True)
         notes = [f"note: {note}" for note in rec.notes]
     findings = check_distribution(rec.inputs, sensor.bundle.normalizer)
+    timing = run_findings(rec.time, rec.inputs)  # lags between tied signals, the rate
     summary = ReplaySummary()
     target = rec.target if rec.has_target else None
     columns = [*ROW_COLUMNS, *(("beta_true_deg",) if target is not None else ())]
-    ticks = replay(sensor, rec.time, rec.inputs, extra_faults=[f.label for f in findings],
-                   summary=summary)  # fmt: skip
+    labels = [*(f.label for f in findings), *(label for label, _ in timing)]
+    ticks = replay(sensor, rec.time, rec.inputs, extra_faults=labels, summary=summary)
     beta, variance, nu, truth = [], [], [], []
     with atomic_path(drive.out) as tmp, open(tmp, "w", newline="") as fh:
         writer = csv.writer(fh)
@@ -317,7 +319,8 @@ def _replay(sensor, drive: Drive, options: ReadOptions) -> DriveResult:
         duration_s=summary.ticks * sensor.dt, flagged=summary.flagged,
         flags=dict(summary.labels), restarts=len(summary.restarts),
         dropped=sum(summary.dropped.values()),
-        warnings=[*notes, *(f"{f.message}; flagged {f.label}" for f in findings)],
+        warnings=[*notes, *(f"{f.message}; flagged {f.label}" for f in findings),
+                  *(f"{message}; flagged {label}" for label, message in timing)],
     )  # fmt: skip
     if target is not None:
         result.scored, result.mae_deg, result.coverage90 = drive_scores(
