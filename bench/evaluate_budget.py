@@ -24,7 +24,8 @@ from uahl.data.windows import WindowDataset
 from uahl.evaluation import Prediction, evaluate, window_set
 from uahl.evaluation.run import load_data
 from uahl.ml.pipeline import predict_windows
-from uahl.sensor.fit import FitConfig, train_model
+from uahl.sensor.fit import FitConfig
+from uahl.sensor.training import train_model
 
 
 def main() -> None:

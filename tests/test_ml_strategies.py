@@ -255,7 +255,8 @@ def test_compact_preset_keeps_fixed_windows_and_the_recipe_is_opt_in():
 def test_the_fit_gives_the_ml_train_overrides_to_the_ml_model_alone(tmp_path):
     from helpers.sensor import TINY_INFORMER, tiny_data
     from uahl.data.splits import split_scenarios
-    from uahl.sensor.fit import FitConfig, train_model
+    from uahl.sensor.fit import FitConfig
+    from uahl.sensor.training import train_model
 
     recordings = tiny_data(tmp_path / "data", seed=0)
     split = split_scenarios(recordings, fractions=(0.5, 0.3, 0.2), seed=0)

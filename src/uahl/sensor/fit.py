@@ -20,17 +20,15 @@ Steps (docs/conventions.md, "Splits", "Fusion"):
 
 from __future__ import annotations
 
-import hashlib
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 
 from uahl.atomic import jsonable
-from uahl.config import Config, Constraints, Interval, Options
 from uahl.data.recording import Recording
 from uahl.data.splits import SplitManifest, scenarios_of, split_scenarios, write_split
 from uahl.data.window_rows import window_set
@@ -46,198 +44,18 @@ from uahl.fusion import (
     fusion_matrix,
 )
 from uahl.metrics import predictive_crps_rows, table2_masks, unit_quantile
-from uahl.ml.registry import MODEL_NAMES, MODELS, ml_display_name
 from uahl.sensor.bundle import (
-    Baseline,
     SensorBundle,
     component_arrays,
     ml_estimates,
     save,
     vmm_estimates,
 )
-from uahl.sensor.ml_trust import PRIOR_S, OnlineReference, disagreement_by_condition, pooled
+from uahl.sensor.fit_config import FitConfig, FitReport, fingerprint
+from uahl.sensor.ml_trust import OnlineReference, disagreement_by_condition, pooled
+from uahl.sensor.training import RECIPE_KEYS, train_baselines, train_ml_component
 from uahl.signals import DEG
 from uahl.timing import Stopwatch
-
-
-@dataclass(frozen=True)
-class FitConfig(Config):
-    """What ``uahl fit`` runs; the ML budget applies to the sensor's model and baselines."""
-
-    preset: str = "compact"
-    ml_model: str = "informer_star"
-    seed: int = 0
-    epochs: int | None = None
-    """Override the preset's epochs (every Table 1 model gets the same)."""
-    train_stride: int | None = None
-    """Override the preset's training-window stride."""
-    patience: int | None = None
-    baselines: tuple[str, ...] = ()
-    """Registry names of baselines to train with the same budget (Table 1)."""
-    split_fractions: tuple[float, float, float] = (0.7, 0.1, 0.2)
-    """Train / validation / test shares by duration when no split is given (70:10:20,
-    docs/conventions.md)."""
-    split_every_maneuver: bool = False
-    """When no split is given: every maneuver with enough scenarios in every split and in
-    both fusion halves (:func:`uahl.data.splits.split_scenarios`). Off by default: on the
-    default benchmark it did not improve the sensor (docs/fusion.md, "A split with every
-    maneuver")."""
-    fusion_stride: int = 1
-    """Every how many windows of fusion-fit / fusion-check enter D_f."""
-    uncertainty_key: str = "delta_vm2"
-    """VMM-2 δ for the fusions: ``delta_vm2`` (the paper's P_ββ), ``delta_vm2_adaptive``
-    (the onboard remedy of uahl.physics), ``auto`` (the remedy when present). The default
-    stays P_ββ: on the default benchmark the remedy did not improve DF (test MaxE 3.38° vs
-    3.15°) and made the zero-shot real-sample fusions worse (DF MAE 0.51° vs 0.29°); the
-    other δ is always fitted as a DF variant, so the report shows both."""
-    default_fusion: str = "auto"
-    """The sensor's output: ``auto`` (chosen on fusion_check, :func:`choose_output`) or a
-    fusion key of :data:`uahl.fusion.FUSIONS`."""
-    gf_components: tuple[int, ...] = (1, 2, 3, 4, 6, 8)
-    ml_trust_prior_s: float | None = PRIOR_S
-    """The online ML trust (:mod:`uahl.sensor.ml_trust`): its prior T₀ in seconds, or None
-    for a sensor without it. Beyond the paper: on the real ReV-StED sample it moves every
-    seed's output MAE below VMM-2's and its 90 % coverage above 0.80 (docs/fusion.md)."""
-    ablations: bool = True
-    model_overrides: dict | None = None
-    """Config overrides of the sensor's ML model (e.g. a tiny Informer* for tests)."""
-    ml_train_overrides: dict | None = None
-    """TrainConfig overrides for the sensor's ML model alone (the baselines keep the
-    preset), e.g. :data:`uahl.ml.trainer.STUDENT_T_RECIPE`."""
-    progress: bool = True
-    device: str | None = None
-    workers: int = 1
-    """Processes for the fusion fits (each fit seeds itself and runs on one thread, so the
-    fitted fusions do not depend on the count)."""
-
-    _constraints: ClassVar[Constraints] = {
-        "preset": [Options(("compact", "paper"))],
-        "workers": [Interval(int, 1, None)],
-        "seed": [Interval(int, 0, None)],
-        "epochs": [None, Interval(int, 1, None)],
-        "train_stride": [None, Interval(int, 1, None)],
-        "patience": [None, Interval(int, 1, None)],
-        "fusion_stride": [Interval(int, 1, None)],
-        "ml_trust_prior_s": [None, Interval(float, 0, None, closed="neither")],
-        "uncertainty_key": [Options(("auto", "delta_vm2", "delta_vm2_adaptive"))],
-        "default_fusion": [Options(("auto", *FUSIONS))],
-        "split_every_maneuver": [bool],
-    }
-
-    def _check(self) -> None:
-        unknown = [m for m in (self.ml_model, *self.baselines) if m not in MODEL_NAMES]
-        if unknown:
-            raise ConfigError(f"FitConfig: unknown model(s) {unknown}; known: {MODEL_NAMES}")
-        if not self.gf_components or min(self.gf_components) < 1:
-            raise ConfigError("FitConfig.gf_components needs positive component counts")
-        if self.ml_train_overrides:
-            from uahl.ml.trainer import TrainConfig
-
-            try:  # TrainConfig's own validation: unknown keys and bad values are refused
-                TrainConfig.from_dict(dict(self.ml_train_overrides))
-            except ConfigError as exc:
-                raise ConfigError(f"FitConfig.ml_train_overrides: {exc}") from None
-
-    def train_overrides(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"seed": self.seed, "progress": self.progress}
-        for key in ("epochs", "train_stride", "patience"):
-            if getattr(self, key) is not None:
-                out[key] = getattr(self, key)
-        return out
-
-
-@dataclass
-class FitReport:
-    timings_s: dict[str, float] = field(default_factory=dict)
-    budget: dict[str, Any] = field(default_factory=dict)
-    training: dict[str, dict[str, Any]] = field(default_factory=dict)
-    fusion_data: dict[str, int] = field(default_factory=dict)
-    choices: dict[str, Any] = field(default_factory=dict)
-
-
-def fingerprint(recordings: Sequence[Recording]) -> str:
-    """SHA-256 over every recording's name, time, inputs, target and scenarios."""
-    h = hashlib.sha256()
-    for rec in recordings:
-        h.update(rec.name.encode())
-        for a in (rec.time, rec.inputs, rec.target if rec.has_target else np.empty(0)):
-            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
-        for sc in rec.scenarios:
-            h.update(f"{sc.scenario_id}:{sc.start}:{sc.stop}:{sc.maneuver}".encode())
-    return h.hexdigest()
-
-
-# ------------------------------------------------------------------ ML training
-
-
-RECIPE_KEYS = ("lr_schedule", "window_sampling", "rare_weight", "point_warmup_epochs")
-"""The TrainConfig settings of the training recipe, recorded with every trained model."""
-
-
-def train_model(
-    name: str,
-    recordings: Sequence[Recording],
-    split: SplitManifest,
-    work_dir: Path,
-    config: FitConfig,
-    *,
-    output: str | None = None,
-    resume: bool = False,
-):
-    """Train one registered model on the split; (model, normaliser, train info)."""
-    from uahl.ml.checkpoint import find_training_state, load_model
-    from uahl.ml.pipeline import prepare_data
-    from uahl.ml.registry import make_config
-    from uahl.ml.trainer import LAST_DIR, TrainConfig, train
-
-    kw = {} if output is None else {"output": output}
-    if name == config.ml_model:
-        kw.update(config.model_overrides or {})
-    model_config = make_config(name, config.preset, **kw)
-    overrides = config.train_overrides()
-    if name == config.ml_model:
-        overrides.update(config.ml_train_overrides or {})
-    tc = TrainConfig.preset(config.preset, model_config, **overrides)
-    data = prepare_data(
-        list(recordings),
-        model_config,
-        split=split,
-        seed=config.seed,
-        train_stride=tc.train_stride,
-        val_stride=tc.val_stride,
-    )
-    folder = work_dir / name
-    # Resume only where an earlier run left a state (a first run starts fresh).
-    resume = resume and find_training_state(folder / LAST_DIR) is not None
-    result = train(
-        name,
-        model_config,
-        data.train,
-        data.validation,
-        normalizer=data.normalizer,
-        out_dir=folder,
-        config=tc,
-        resume=resume,
-        device=config.device,
-    )
-    model, normalizer, _ = load_model(folder)
-    info = {
-        "train_windows": len(data.train),
-        "validation_windows": len(data.validation),
-        "train_stride": tc.train_stride,
-        "val_stride": tc.val_stride,
-        "epochs_max": tc.epochs,
-        "epochs_run": len(result.history),
-        "patience": tc.patience,
-        "batch_size": tc.batch_size,
-        "learning_rate": tc.learning_rate,
-        **{key: getattr(tc, key) for key in RECIPE_KEYS},
-        "best_epoch": result.best_epoch,
-        "stopped_early": result.stopped_early,
-        "seconds": round(result.train_seconds, 1),
-    }
-    return model, normalizer, info
-
 
 # ------------------------------------------------------------------ fusion data
 
@@ -580,34 +398,6 @@ def _identify_and_fit_vmm2(recordings, split, report: FitReport, echo, vehicle=N
     return ident.params, vfit.model
 
 
-def _train_ml_component(recordings, split, work_dir, config: FitConfig, report, resume, echo):
-    """The sensor's ML model, with a Student-t head (the fusion needs δ_ml)."""
-    echo(f"  training {config.ml_model} ({config.preset} preset) ...")
-    model, normalizer, info = train_model(
-        config.ml_model, recordings, split, work_dir, config, output=None
-        if MODELS[config.ml_model].student_t else "student_t", resume=resume,
-    )  # fmt: skip
-    if model.output != "student_t":
-        raise ConfigError(f"the sensor's ML model needs a Student-t head; {config.ml_model} has "
-                          f"output={model.output!r}")  # fmt: skip
-    report.training[ml_display_name(config.ml_model)] = info
-    return model, normalizer, info
-
-
-def _train_baselines(recordings, split, work_dir, config: FitConfig, report, resume, echo,
-                     stopwatch: Stopwatch) -> dict:  # fmt: skip
-    """Table 1's baselines, each on the ML component's budget."""
-    baselines = {}
-    for name in config.baselines:
-        echo(f"  training baseline {name} (same budget) ...")
-        b_model, b_norm, b_info = train_model(name, recordings, split, work_dir, config,
-                                              resume=resume)  # fmt: skip
-        display = MODELS[name].display_name
-        baselines[display] = Baseline(name, b_model, b_norm)
-        report.training[display] = b_info
-        stopwatch.lap(f"train_{name}")
-    return baselines
-
 
 def _uncertainty_key(bundle: SensorBundle, probe_recs, requested: str) -> tuple[str, bool]:
     """Which VMM-2 δ the fusions see ("auto": the adaptive one where VMM-2 gives it)."""
@@ -713,15 +503,14 @@ def fit_sensor(
 
     params, vmm2 = _identify_and_fit_vmm2(recordings, split, report, echo, vehicle)
     stopwatch.lap("identify+fit_vmm2")
-    model, normalizer, info = _train_ml_component(
-        recordings, split, work_dir, config, report, resume, echo
+    ml_name, model, normalizer, info = train_ml_component(
+        recordings, split, work_dir, config, report, resume, echo, stopwatch
     )
-    stopwatch.lap("train_ml")
-    baselines = _train_baselines(
+    baselines = train_baselines(
         recordings, split, work_dir, config, report, resume, echo, stopwatch
     )
     bundle = SensorBundle(
-        ml_name=config.ml_model,
+        ml_name=ml_name,
         ml_model=model,
         ml_config=model.config,
         normalizer=normalizer,
