@@ -22,7 +22,8 @@ from uahl.ml.informer import InformerConfig
 from uahl.ml.interface import WindowSpec
 from uahl.ml.pipeline import check_sample_rate, predict_folder, predict_windows, prepare_data
 from uahl.ml.registry import build_model, config_from_dict, make_config
-from uahl.ml.trainer import NonFiniteLossError, TrainConfig, _gradients_finite, train
+from uahl.ml.train_loop import NonFiniteLossError, _gradients_finite
+from uahl.ml.trainer import TrainConfig, train
 from uahl.signals import TARGET
 
 pytestmark = pytest.mark.usefixtures("one_thread")

@@ -16,15 +16,8 @@ from uahl.ml import checkpoint as ckpt
 from uahl.ml import novelty
 from uahl.ml.registry import build_model, make_config
 from uahl.ml.symmetry import MirrorSymmetric, mirror_physical
-from uahl.ml.trainer import (
-    STUDENT_T_RECIPE,
-    TrainConfig,
-    epoch_order,
-    full_window_pool,
-    regime_weights,
-    scheduled_lr,
-    train,
-)
+from uahl.ml.train_loop import epoch_order, full_window_pool, regime_weights, scheduled_lr
+from uahl.ml.trainer import STUDENT_T_RECIPE, TrainConfig, train
 from uahl.signals import (
     I_BRAKE,
     I_LAT_ACC,
@@ -402,7 +395,7 @@ def test_beta_nll_reaches_training_and_the_validation_loss_stays_the_nll(tmp_pat
     # Validation is scored by the plain NLL of the saved model, whatever the training loss.
     from uahl.ml.checkpoint import load_model
     from uahl.ml.distributed import DistInfo
-    from uahl.ml.trainer import evaluate_loss
+    from uahl.ml.train_loop import evaluate_loss
 
     model, _, _ = load_model(tmp_path / "b")
     val_loss, _ = evaluate_loss(model, val_ds, batch_size=256, info=DistInfo())

@@ -15,7 +15,8 @@ from helpers.ml_data import tiny_windows
 from uahl.errors import DataError
 from uahl.ml import checkpoint as ckpt
 from uahl.ml.registry import make_config
-from uahl.ml.trainer import LOG_COLUMNS, TrainConfig, train
+from uahl.ml.train_loop import LOG_COLUMNS
+from uahl.ml.trainer import TrainConfig, train
 
 WINDOW = {"encoder_length": 20, "context_length": 5}
 TINY = {"d_model": 16, "n_heads": 2, "d_ff": 32, **WINDOW}
