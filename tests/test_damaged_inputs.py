@@ -23,7 +23,7 @@ from uahl.data import consistency, io
 from uahl.data.check_report import check_recording
 from uahl.data.shift import shift_channels
 from uahl.data.synthetic import synthetic_recording
-from uahl.data.timing_checks import rate_check, signal_lags
+from uahl.data.timing_checks import rate_check, reference_lag, signal_lags
 from uahl.errors import DataError
 from uahl.sensor import beta_range
 from uahl.sensor.integrity import file_digests, verify_folder
@@ -190,8 +190,10 @@ def test_the_sensor_never_outputs_an_impossible_beta(one_thread):
 
 # ----------------------------------------------------------------- 4. scale factors
 def _factor() -> float:
-    """A factor that is no unit conversion: 2.7-20 or its inverse."""
-    f = float(RNG.uniform(2.7, 20.0))
+    """A factor that is no unit conversion: 4-20 or its inverse (the bands hold the clean
+    drives' range with a margin, so that a factor below about 3.5 on a_y or the yaw rate
+    can pass: docs/data.md lists the detection rates)."""
+    f = float(RNG.uniform(4.0, 20.0))
     return f if RNG.random() < 0.5 else 1.0 / f
 
 
@@ -296,3 +298,110 @@ def test_data_check_prints_every_check_with_its_tolerance(drive, tmp_path):
     assert result.exit_code == 2 and "FAILS" in result.output
     result = _run("data", "check", bad, "--shift", "yaw_rate=0.5")
     assert result.exit_code == 0, result.output
+
+
+# ----------------------------------------------------------------- 6. timing: the reference
+def _speed(rec):
+    return rec.inputs[:, [signals.IDX[k] for k in signals.WHEEL_SPEED_KEYS]].mean(axis=1)
+
+
+def test_the_reference_lag_after_an_estimate_is_measured_and_flagged():
+    rec = synthetic_recording(3000, seed=int(RNG.integers(100)))
+    estimate = rec.target + np.random.default_rng(1).normal(0, 2e-4, len(rec))
+    clean, corr = reference_lag([(rec.target, estimate, _speed(rec))], 0.02)
+    assert clean.passed and abs(clean.measured) < 0.02 and corr > 0.9
+    offset = float(RNG.uniform(0.3, 0.8))
+    late = shift_channels(rec, {"sideslip": -offset})  # the reference comes offset s late
+    lagged, _ = reference_lag([(late.target, estimate, _speed(rec))], 0.02)
+    assert not lagged.passed and abs(lagged.measured - offset) < 0.05
+    assert "--reference-shift" in lagged.problem({}).message
+    # pieces are joined with a gap: two recordings give the lag of each
+    two, _ = reference_lag([(late.target, estimate, _speed(rec))] * 2, 0.02)
+    assert abs(two.measured - offset) < 0.05
+    assert not reference_lag([], 0.02)[0].tested
+
+
+def test_a_shift_keeps_a_missing_reference_missing():
+    rec = synthetic_recording(200, seed=1)
+    target = rec.target.copy()
+    target[50:60] = np.nan
+    from dataclasses import replace
+
+    moved = shift_channels(replace(rec, target=target), {"sideslip": 0.1}).target  # 5 rows
+    assert np.isnan(moved[45:55]).all() and np.isfinite(moved[:45]).all()
+    assert np.isfinite(moved[55:]).all()
+    np.testing.assert_allclose(moved[60:190], rec.target[65:195], atol=1e-7)  # t0 ~ 1.7e9 s
+
+
+@pytest.fixture(scope="module")
+def tiny_sensor(tmp_path_factory):
+    from helpers.sensor import tiny_sensor_dir
+
+    return tiny_sensor_dir(tmp_path_factory, "damaged")
+
+
+def _late_reference_copy(data, target, seconds):
+    """The benchmark folder ``data`` copied to ``target`` with its reference β read
+    ``seconds`` late (the first rows hold its first value)."""
+    import shutil
+
+    import pandas as pd
+
+    shutil.copytree(data, target)
+    rows = int(round(seconds * signals.SAMPLE_RATE_HZ))
+    for path in sorted(target.glob("*.csv")):
+        frame = pd.read_csv(path)
+        column = next(c for c in frame.columns if c in signals.TARGET.revsted_names)
+        frame[column] = frame[column].shift(rows).bfill()
+        frame.to_csv(path, index=False)
+
+
+@pytest.mark.usefixtures("one_thread")
+def test_evaluate_states_the_reference_lag_and_corrects_a_stated_offset(tiny_sensor, tmp_path):
+    data = tiny_sensor.parent / "data"
+    result = _run("evaluate", tiny_sensor, data, "--scenarios", "all", "--report",
+                  tmp_path / "clean", "--no-progress")  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert "reference β lag after the sensor's output" in result.output
+    clean = json.loads((tmp_path / "clean" / "tables.json").read_text())
+    lag = clean["reference_lag"]["output"]
+    assert lag["passed"] and abs(lag["lag_s"]) < 0.05, lag
+    assert "warning: reference β" not in result.output
+    _late_reference_copy(data, tmp_path / "late", 0.5)
+    result = _run("evaluate", tiny_sensor, tmp_path / "late", "--scenarios", "all",
+                  "--report", tmp_path / "late_report", "--no-progress")  # fmt: skip
+    assert result.exit_code == 0, result.output
+    flagged = [line for line in result.output.splitlines() if "warning: reference β" in line]
+    assert len(flagged) == 1 and "--reference-shift" in flagged[0], result.output
+    late = json.loads((tmp_path / "late_report" / "tables.json").read_text())
+    assert abs(late["reference_lag"]["output"]["lag_s"] - 0.5) < 0.05
+    result = _run("evaluate", tiny_sensor, tmp_path / "late", "--scenarios", "all",
+                  "--report", tmp_path / "fixed", "--no-progress", "--reference-shift", "0.5")
+    assert result.exit_code == 0, result.output
+    assert "warning: reference β" not in result.output
+    fixed = json.loads((tmp_path / "fixed" / "tables.json").read_text())
+    assert fixed["reference_shift_s"] == 0.5 and fixed["reference_lag"]["output"]["passed"]
+    name = clean["sensor_output"]["table1_name"]
+    mae = {k: t["table1"][name]["mae_deg"] for k, t in
+           (("clean", clean), ("late", late), ("fixed", fixed))}  # fmt: skip
+    assert mae["fixed"] < mae["late"] and mae["fixed"] == pytest.approx(mae["clean"], rel=0.05)
+    assert "--reference-shift" in (tmp_path / "fixed" / "report.md").read_text()
+
+
+@pytest.mark.usefixtures("one_thread")
+def test_run_flags_a_late_channel_and_a_stated_shift_corrects_it(tiny_sensor, tmp_path):
+    lagged = shift_channels(synthetic_recording(3000, seed=5), {"yaw_rate": -0.5})
+    path = tmp_path / "lagged.csv"
+    io.write_revsted(lagged, path)
+    result = _run("run", tiny_sensor, path, "--out", tmp_path / "out.csv")
+    assert result.exit_code == 0, result.output
+    assert "_lag" in result.output
+    result = _run("run", tiny_sensor, path, "--out", tmp_path / "fixed.csv", "--shift",
+                  "yaw_rate=0.5")  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert "_lag" not in result.output and "clock offset corrected" in result.output
+    result = _run("run", tiny_sensor, tmp_path, "--out", tmp_path / "folder_out", "--shift",
+                  "yaw_rate=0.5")  # fmt: skip
+    assert result.exit_code == 2 and "is a folder" in result.output
+    result = _run("run", tiny_sensor, path, "--out", tmp_path / "bad.csv", "--shift", "yaw=1")
+    assert result.exit_code == 2 and "--shift" in result.output

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import click
@@ -17,7 +18,7 @@ from uahl.cli.vehicle_log_cmds import (
 from uahl.data import io, resample
 from uahl.data.inspect import inspect_file
 from uahl.data.splits import split_scenarios, write_split
-from uahl.errors import UahlError
+from uahl.errors import ConfigError, UahlError
 
 
 @click.group("data")
@@ -74,6 +75,23 @@ def shifted(rec, shifts):
     from uahl.data.shift import parse_shift, shift_channels
 
     return shift_channels(rec, dict(parse_shift(s) for s in shifts))
+
+
+def shift_for_a_file(callback):
+    """``--shift`` on a command whose FILE may be a FOLDER (``uahl run``): passed on for
+    a FILE; for a FOLDER left out, and refused in one line when given (each drive of a
+    folder is read on its own)."""
+
+    @functools.wraps(callback)
+    def command(*args, shifts=(), **kwargs):
+        if Path(kwargs["file"]).is_dir():
+            if shifts:
+                raise ConfigError(f"--shift corrects a stated offset of one FILE; "
+                                  f"{kwargs['file']} is a folder")  # fmt: skip
+            return callback(*args, **kwargs)
+        return callback(*args, shifts=shifts, **kwargs)
+
+    return SHIFT_OPTION(command)
 
 
 @data.command("check")

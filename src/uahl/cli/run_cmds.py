@@ -12,6 +12,7 @@ import click
 from uahl import signals
 from uahl.cli._fleet import RunOut, fleet_mode
 from uahl.cli._options import OutPath
+from uahl.cli.data_cmds import shift_for_a_file, shifted
 from uahl.cli.vehicle_log_cmds import read_input, vehicle_log_options
 from uahl.errors import ConfigError, DataError
 
@@ -95,10 +96,11 @@ def _line(row: dict, time_digits: int = 4) -> list[str]:
 @_ONNX_DIR
 @_EVERY
 @vehicle_log_options
+@shift_for_a_file  # --shift CHANNEL=SECONDS (one FILE)
 @fleet_mode  # a FOLDER: every drive in it (uahl.cli._fleet)
 def run_cmd(
     sensor_dir, file, out_file, strict, adapt, save_adaptation, backend, fusion, onnx_dir,
-    ml_every, channel_map, dbc, gaps,
+    ml_every, channel_map, dbc, gaps, shifts=(),
 ):  # fmt: skip
     """Replay one recording FILE (CSV or Parquet, ReV-StED or canonical) through the sensor.
 
@@ -109,6 +111,7 @@ def run_cmd(
     tick: time, beta_deg, its 90 % interval, the fused and component estimates, the
     status bits and the flags by name (e.g. gap|yaw_rate_nan|ml_fallback); with a
     reference β in FILE also beta_true_deg. Ends with one line of what was flagged.
+    A lag between tied signals is flagged; --shift CHANNEL=SECONDS corrects a stated one.
 
     A FOLDER replays every drive in it (--glob) into --out DIR/<drive>.csv, each as if
     run alone, on --workers local processes or a Dask cluster (--scheduler), with
@@ -123,9 +126,10 @@ def run_cmd(
     from uahl.signals import DEG
 
     if strict:
-        rec = read_input(Path(file), channel_map, dbc, gaps, allow_target_nan=True)
+        rec = shifted(read_input(Path(file), channel_map, dbc, gaps, allow_target_nan=True),
+                      shifts)  # fmt: skip
     else:
-        rec = read_input(Path(file), channel_map, dbc, gaps, as_logged=True)
+        rec = shifted(read_input(Path(file), channel_map, dbc, gaps, as_logged=True), shifts)
         for note in rec.notes:
             click.echo(f"note: {note}", err=True)
     if save_adaptation and not adapt:

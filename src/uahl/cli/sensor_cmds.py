@@ -208,10 +208,25 @@ def _transfer(init_dir, chosen, out_dir, car, minutes: float, ml: bool, seed: in
     help="With --protocol: HDF5 prediction files per test recording (beta_deg), the "
     "streaming sensor's in DIR, each estimator's in DIR/NAME (needs uahl[protocol]).",
 )
+@click.option(
+    "--reference-shift",
+    "reference_shift",
+    type=click.FloatRange(-5.0, 5.0),
+    default=0.0,
+    metavar="SECONDS",
+    help="Correct a stated clock offset of the reference β: read it SECONDS later "
+    "(positive: it comes late) before scoring. The reference's lag after the sensor's "
+    "output is measured and flagged outside ±0.2 s either way.",
+)
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def evaluate(sensor_dir: Path, data: Path, scenarios: str, report_dir: Path, stride: int,
-             protocol: str | None, export_dir: Path | None, no_progress: bool) -> None:  # fmt: skip
-    """Score the sensor, its fusions and baselines: report.md, figures, tables.json."""
+             protocol: str | None, export_dir: Path | None, reference_shift: float,
+             no_progress: bool) -> None:  # fmt: skip
+    """Score the sensor, its fusions and baselines: report.md, figures, tables.json.
+
+    Prints (and reports) the lag of the reference β after the sensor's output: a lag
+    beyond its tolerance is a clock offset between the reference and the onboard log,
+    which --reference-shift corrects."""
     from uahl.errors import ConfigError
     from uahl.evaluation.report import format_tables
     from uahl.evaluation.run import run_evaluation
@@ -219,6 +234,9 @@ def evaluate(sensor_dir: Path, data: Path, scenarios: str, report_dir: Path, str
     if export_dir is not None and protocol is None:
         raise ConfigError("--export-predictions writes the files of a protocol: add "
                           "--protocol revsted-ssa-1")  # fmt: skip
+    if reference_shift and protocol is not None:
+        raise ConfigError("--reference-shift applies to the window scores, not to a "
+                          "protocol's own run: leave out --protocol")  # fmt: skip
     from uahl.progress import Heartbeat
 
     click.echo(f"evaluate {sensor_dir} on {data}: {scenarios} scenarios, every "
@@ -226,7 +244,8 @@ def evaluate(sensor_dir: Path, data: Path, scenarios: str, report_dir: Path, str
     _warn_distribution(sensor_dir, data, click.echo)
     if protocol is None:  # a bar over the windows scored (a line every 10 s in a log)
         ev = run_evaluation(sensor_dir, data, report_dir, scenarios=scenarios, stride=stride,
-                            echo=click.echo, progress=not no_progress)  # fmt: skip
+                            echo=click.echo, progress=not no_progress,
+                            reference_shift_s=reference_shift)  # fmt: skip
     else:
         with Heartbeat(click.echo, "evaluate") as beat:  # a line every 15 s while scoring
             from uahl.evaluation.protocol import evaluate_with_protocol, format_scores

@@ -76,8 +76,11 @@ class Check:
 
 
 # Bands: the clean drives' range widened by a safety margin (see the module docstring).
-LATERAL_GAIN = (0.6, 1.6)
-REAR_TRACK_M = (0.45, 2.6)
+# Measured (bench/check_false_alarms.py, docs/data.md) over whole files and 60 s stream
+# blocks: a_y/(v·ψ̇) 0.92-2.16 (a wet drive near the limit: a_y = v·(ψ̇ + β̇)), so the
+# upper bound is 2.16 x 1.6; the rear track 1.10-2.52 m, upper bound 2.52 x 1.4.
+LATERAL_GAIN = (0.6, 3.5)
+REAR_TRACK_M = (0.45, 3.5)
 # The speedometer: 1.5-2 stays the non-fatal warning of check_physics (an odd ratio).
 SPEEDOMETER_GAIN = (0.5, 2.0)
 STEERING_GAIN_M = (12.0, 260.0)

@@ -3,7 +3,8 @@
 When :mod:`uahl.data.timing_checks` names a lag (a channel on a bus whose clock runs a
 few tenths of a second late), the user who knows the offset states it and the channel is
 moved back onto the common time axis: its value at time t becomes the one it logged at
-t + SECONDS (linear interpolation; the ends hold the first and last values). A positive
+t + SECONDS (linear interpolation; the ends hold the first and last values; a time next to a
+missing value stays missing). A positive
 SECONDS corrects a channel that comes late. The reference β (``sideslip``) may be
 shifted the same way before scoring.
 """
@@ -40,10 +41,20 @@ def parse_shift(text: str) -> tuple[str, float]:
 
 
 def _moved(time: np.ndarray, values: np.ndarray, seconds: float) -> np.ndarray:
+    """``values`` read ``seconds`` later; a time that falls next to a missing (NaN) value
+    stays missing (a reference dropout is not interpolated over)."""
     ok = np.isfinite(time) & np.isfinite(values)
     out = np.full(values.shape, np.nan)
     if ok.sum() >= 2:
-        out[np.isfinite(time)] = np.interp(time[np.isfinite(time)] + seconds, time[ok], values[ok])
+        at = np.isfinite(time)
+        out[at] = np.interp(time[at] + seconds, time[ok], values[ok])
+        if not ok[at].all():
+            t, missing = time[at], ~ok[at]
+            eps = 1e-3 * float(np.median(np.diff(t))) if t.size > 1 else 0.0  # round-off
+            after = np.clip(np.searchsorted(t, t + seconds - eps), 0, t.size - 1)
+            before = np.clip(after - 1, 0, t.size - 1)
+            hole = missing[after] | (missing[before] & (t[after] > t + seconds + eps))
+            out[np.flatnonzero(at)[hole]] = np.nan
     return out
 
 

@@ -10,7 +10,8 @@ Physics ties the channels in time:
   track, at once);
 * ``steering_vs_yaw``: the yaw rate follows the steering by the car's yaw response time,
   a few hundredths of a second to about 0.2 s; the band is measured on clean drives;
-* ``reference_vs_estimate`` (when scoring): the reference β against the onboard estimate.
+* ``reference_vs_estimate`` (when scoring, :func:`reference_lag`): the reference β against
+  the sensor's estimate (``uahl evaluate``; ``--reference-shift`` corrects a stated offset).
 
 :func:`estimate_lag` finds the lag maximising the normalised cross-correlation over
 ±:data:`MAX_LAG_S` (refined to a fraction of a sample), only where the recording has
@@ -21,6 +22,7 @@ and the real sample). A positive lag: the second signal comes later.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -36,10 +38,12 @@ MIN_CORRELATION = 0.5
 MIN_EXCITED_S = 5.0
 """Seconds of excitation (|ψ̇| above 0.03 rad/s while moving) a lag needs."""
 
-#: name -> (lowest, highest) lag of the second signal after the first on clean drives, s.
+#: name -> (lowest, highest) lag of the second signal after the first on clean drives, s:
+#: the measured range (files and 60 s stream blocks, docs/data.md) widened by about 0.1 s:
+#: yaw_vs_lateral -0.45..0.08 s, yaw_vs_wheels -0.15..0.19 s, steering_vs_yaw 0.00..0.13 s.
 LAG_BANDS_S = {
-    "yaw_vs_lateral": (-0.4, 0.15),
-    "yaw_vs_wheels": (-0.12, 0.12),
+    "yaw_vs_lateral": (-0.6, 0.2),
+    "yaw_vs_wheels": (-0.25, 0.3),
     "steering_vs_yaw": (-0.08, 0.25),
     "reference_vs_estimate": (-0.2, 0.2),
 }
@@ -136,6 +140,38 @@ def signal_lags(time: np.ndarray, inputs: np.ndarray) -> list[Check]:
         _lag_check("steering_vs_yaw", lags["steering_vs_yaw"], "steering_wheel_angle",
                    "lag of the yaw rate after the steering", hint + "a stated offset"),
     ]  # fmt: skip
+
+
+def reference_lag(
+    pieces: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], period_s: float,
+    estimate_name: str = "the estimate",
+) -> tuple[Check, float]:
+    """The lag of the reference β after an onboard estimate over scored pieces, and its
+    peak correlation (``reference_vs_estimate``).
+
+    ``pieces``: per recording (or scenario) ``(reference, estimate, speed)`` on one time
+    axis of period ``period_s``; each is standardised with the others (joined with a gap
+    of missing samples, so that no piece is correlated with the next), and only samples
+    while moving (> 3 m/s) with both values count. Too little β movement: not tested.
+    """
+    n_gap = int(round(MAX_LAG_S / period_s)) + SMOOTH_SAMPLES if period_s > 0 else 0
+    gap = np.full(n_gap, np.nan)
+    ref, est, keep = [], [], []
+    for reference, estimate, speed in pieces:
+        ref += [np.asarray(reference, dtype=np.float64), gap]
+        est += [np.asarray(estimate, dtype=np.float64), gap]
+        keep += [np.abs(np.asarray(speed, dtype=np.float64)) > 3.0, np.zeros(n_gap, bool)]
+    lag, corr = None, 0.0
+    if ref:
+        r, e, k = np.concatenate(ref), np.concatenate(est), np.concatenate(keep)
+        k &= np.isfinite(r) & np.isfinite(e)
+        if k.sum() * period_s >= MIN_EXCITED_S:
+            lag, corr = estimate_lag(e, r, period_s, k)
+    check = _lag_check("reference_vs_estimate", lag, signals.TARGET.key,
+                       f"lag of the reference β after {estimate_name}",
+                       "the reference's clock is offset from the onboard log; "
+                       "--reference-shift SECONDS corrects a stated offset")  # fmt: skip
+    return check, corr
 
 
 def rate_check(time: np.ndarray, band: tuple[float, float] = RATE_BAND_HZ) -> Check:

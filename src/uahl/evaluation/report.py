@@ -9,7 +9,7 @@ from typing import Any
 
 from uahl.atomic import jsonable, write_text_atomic
 from uahl.evaluation.core import POINT_KEYS
-from uahl.evaluation.sensor_eval import SensorEvaluation
+from uahl.evaluation.sensor_eval import SensorEvaluation, reference_lag_line
 from uahl.ml.registry import BASELINE_DISPLAY_NAMES
 
 METHODS = (
@@ -113,6 +113,7 @@ def tables(ev: SensorEvaluation, context: dict[str, Any]) -> dict[str, Any]:
         "exact_beta": _exact_beta(ev),
         "figures": {k: p.name for k, p in ev.figures.items()},
         "ml_trust": ev.ml_trust,
+        "reference_lag": ev.reference_lag,
         "timings_s": ev.timings_s,
         **context,
     }
@@ -153,9 +154,19 @@ def _intro(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:
         f"# UAHL evaluation: {data.get('data', '')}", "",
         f"{e.n_windows} windows at t = L of the **{ev.scenarios}** scenarios; "
         f"condition shares (Table 2's conditions): {shares}.",
+        *_lag_lines(ev, data),
         "", "## Methods", "",
         METHODS.format(L=L, B=B, F=F, scenarios=ev.scenarios, budget=budget_text),
     ]  # fmt: skip
+
+
+def _lag_lines(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:
+    """The reference β's lag after the sensor's output (one line; and the stated shift)."""
+    if not ev.reference_lag:
+        return []
+    shift = data.get("reference_shift_s")
+    shifted = f" The reference β was read {shift:+g} s later (--reference-shift)." if shift else ""
+    return ["", reference_lag_line(ev.reference_lag) + "." + shifted]
 
 
 def _output_section(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:

@@ -45,13 +45,16 @@ def run_evaluation(
     echo: Callable[[str], None] = print,
     extra_context: dict | None = None,
     progress: bool = True,
+    reference_shift_s: float = 0.0,
 ) -> SensorEvaluation:
     """Load the sensor and the data, score every estimator, write report.md/tables.json.
 
     ``scenarios``: a split name of the sensor's ``split.json`` or ``all``. Data the sensor
     was not fitted on (a real file) has none of its scenarios: it is scored whole
     (zero-shot) when ``scenarios`` is ``test`` and no test scenario is present.
-    ``progress``: a bar over the windows scored.
+    ``progress``: a bar over the windows scored. ``reference_shift_s``: a stated clock
+    offset of the reference β corrected before scoring (read that many seconds later,
+    :mod:`uahl.data.shift`); the report states the reference's measured lag either way.
     """
     from uahl.data.continuous import load_for_split
     from uahl.data.splits import read_split
@@ -63,6 +66,12 @@ def run_evaluation(
     split = read_split(split_path) if split_path.is_file() else None
     # A time-continuous split: rows as stored, its pieces as the scenarios.
     recordings = load_for_split(data, split, load_scenario_data=load_data)
+    if reference_shift_s:
+        from uahl.data.shift import shift_channels
+
+        key = {"sideslip": reference_shift_s}
+        recordings = [shift_channels(r, key) for r in recordings]
+        echo(f"  the reference β read {reference_shift_s:+g} s later (--reference-shift)")
     split_ids = None
     if split is not None:
         split_ids = {k: getattr(split, k) for k in ("train", "validation", "test",
@@ -91,6 +100,7 @@ def run_evaluation(
         "uncertainty_key": bundle.uncertainty_key,
         "default_fusion": bundle.default_fusion,
         "fit_timings_s": m.get("timings_s"),
+        **({"reference_shift_s": reference_shift_s} if reference_shift_s else {}),
         **(extra_context or {}),
     }
     write_report(ev, report_dir, context)

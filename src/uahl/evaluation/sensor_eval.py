@@ -56,6 +56,9 @@ class SensorEvaluation:
     ml_trust: dict | None = None
     """The online ML trust's s_t (:mod:`uahl.sensor.ml_trust`) over the scored windows and
     at each recording's end; None for a sensor without it."""
+    reference_lag: dict | None = None
+    """The lag of the reference β after the sensor's output and after VMM-2 over the
+    scored scenarios (:func:`reference_lags`)."""
 
 
 def select_scenarios(
@@ -154,6 +157,49 @@ def trust_summary(bundle: SensorBundle, per_rec: list[dict], ws: WindowSet) -> d
             "recording_end": {"median": q(ends, 50), "max": q(ends, 100), "n": len(ends)}}
 
 
+def reference_lags(bundle: SensorBundle, recs: Sequence[Recording], per_rec: list[dict]
+                   ) -> dict:  # fmt: skip
+    """The lag (s) of the reference β after the sensor's output and after VMM-2
+    (:func:`uahl.data.timing_checks.reference_lag`), with its tolerance and verdict; a
+    lag outside it means the reference's clock is offset (``--reference-shift``)."""
+    from uahl import signals
+    from uahl.data.timing_checks import reference_lag
+    from uahl.data.validate import median_period
+
+    wheels = [signals.IDX[k] for k in signals.WHEEL_SPEED_KEYS]
+    periods = [median_period(r.time) for r in recs if len(r) > 1]
+    period = float(np.median(periods)) if periods else math.nan
+    out_key = f"beta_{bundle.default_fusion}"
+    names = {"output": out_key if per_rec and out_key in per_rec[0] else "beta_vm2",
+             "VMM-2": "beta_vm2"}  # fmt: skip
+    out = {}
+    for name, key in names.items():
+        pieces = [(r.target, e[key], r.inputs[:, wheels].mean(axis=1))
+                  for r, e in zip(recs, per_rec, strict=True)]  # fmt: skip
+        what = "the sensor's output" if name == "output" else name
+        check, corr = reference_lag(pieces, period, what) if np.isfinite(period) else (
+            reference_lag([], 1.0, what))  # fmt: skip
+        out[name] = {"lag_s": check.measured if check.tested else None,
+                     "correlation": round(corr, 3), "tolerance_s": [check.low, check.high],
+                     "passed": check.passed, "line": check.line(),
+                     "problem": None if check.passed else check.problem({}).message}  # fmt: skip
+    return out
+
+
+def reference_lag_line(lags: dict) -> str:
+    """One line: the reference's lag after the sensor's output (a warning outside the
+    tolerance)."""
+    o = lags["output"]
+    if o["problem"]:
+        return f"warning: reference β: {o['problem']}"
+    lo, hi = o["tolerance_s"]
+    if o["lag_s"] is None:
+        return (f"reference β lag after the sensor's output: not tested (too little β "
+                f"movement or no clear correlation), tolerance [{lo:g}, {hi:g}] s")
+    return (f"reference β lag after the sensor's output: {o['lag_s']:+.3f} s "
+            f"(tolerance [{lo:g}, {hi:g}] s: ok)")
+
+
 def _coverage_rows(ws: WindowSet) -> dict:
     from uahl.sensor.fit import coverage_rows
 
@@ -230,6 +276,8 @@ def evaluate_sensor(
                            scenarios=scenarios, output=output)  # fmt: skip
     out.coverage_rows = _coverage_rows(ws)
     out.ml_trust = trust_summary(bundle, per_rec, ws)
+    out.reference_lag = reference_lags(bundle, recs, per_rec)
+    echo(f"  {reference_lag_line(out.reference_lag)}")
     clock.lap("scores")
 
     # Figures.
