@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from uahl import signals
-from uahl.data import io, timebase, validate
+from uahl.data import distribution_checks, io, timebase, validate
 from uahl.data.recording import same_rate
 from uahl.errors import DataError
 
@@ -152,7 +152,7 @@ def _distribution(report: FileInspection, path: Path, mapping: dict, normalizer)
     except DataError:
         return  # the loader's verdict says why
     names = {k: v for k, v in mapping.items() if v is not None}
-    for finding in validate.check_distribution(rec.inputs, normalizer, names=names):
+    for finding in distribution_checks.check_distribution(rec.inputs, normalizer, names=names):
         report.problems.append(finding.message)
 
 

@@ -18,11 +18,13 @@ Checks (in this order, each on the SI arrays after unit conversion):
   enough excitation for the test to be conclusive; the thresholds sit far from the normal
   values and near the factors of the typical mistakes (3.6 for m/s vs km/h, 57.3 for rad vs
   deg, -1 for a flipped sign).
+
+The check of a recording against the training data's distribution (switches, dead
+channels, another scale) is :mod:`uahl.data.distribution_checks`, re-exported here.
 """
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -30,6 +32,10 @@ import numpy as np
 
 from uahl import signals
 from uahl.data import timebase
+from uahl.data.distribution_checks import (  # re-exported, the name its callers use
+    DistributionFinding as DistributionFinding,
+)
+from uahl.data.distribution_checks import check_distribution as check_distribution
 from uahl.errors import DataError
 
 MAX_FILL_GAP_S = 1.0
@@ -556,96 +562,3 @@ def check_sample(x: np.ndarray) -> list[Problem]:
             )
         )
     return problems
-
-
-# --------------------------------------------------------------------------- distributions
-
-#: Finite samples a channel needs before its distribution is judged.
-MIN_DISTRIBUTION_SAMPLES = 50
-#: A percentile (1st or 99th) this many training standard deviations from the training
-#: mean: the channel is not on the training data's scale (a unit, a factor, an offset).
-FAR_OUTSIDE_SIGMAS = 10.0
-#: Mean wheel speed (m/s) above which a constant steering, yaw-rate or a_y channel is dead.
-MOVING_SPEED = 1.0
-
-
-@dataclass(frozen=True)
-class DistributionFinding:
-    """A channel whose values cannot come from the distribution the sensor was trained on."""
-
-    key: str
-    kind: str
-    """``constant``, ``two_valued`` or ``outside_training``."""
-    message: str
-
-    @property
-    def label(self) -> str:
-        """The flag name of the finding: ``"brake_pressure_two_valued"``."""
-        return f"{self.key}_{self.kind}"
-
-
-def check_distribution(
-    inputs: np.ndarray, normalizer=None, *, names: dict[str, str] | None = None
-) -> list[DistributionFinding]:
-    """Channels of the SI inputs ``(N, 9)`` that cannot be the trained signal.
-
-    * two-valued: exactly two distinct values (a switch; e.g. a brake switch written as
-      ``True``/``False`` or 0/1 where the model was trained on pressures);
-    * constant while the vehicle moves (a dead or unconnected channel; a constant brake at
-      0, no braking, is normal);
-    * outside the training range: the 1st or 99th percentile more than
-      :data:`FAR_OUTSIDE_SIGMAS` training standard deviations from the training mean
-      (``normalizer``: :class:`uahl.data.windows.Normalizer`; skipped without one).
-
-    Only finite values count, and a channel needs :data:`MIN_DISTRIBUTION_SAMPLES` of them.
-    """
-    inputs = np.asarray(inputs, dtype=np.float64)
-    names = names or {}
-    out: list[DistributionFinding] = []
-    wheels = inputs[:, [signals.IDX[k] for k in signals.WHEEL_SPEED_KEYS]]
-    with warnings.catch_warnings():  # rows without any finite wheel speed: no speed
-        warnings.simplefilter("ignore", RuntimeWarning)
-        speed = np.nanmedian(np.abs(np.nanmean(wheels, axis=1))) if len(inputs) else 0.0
-    moving = bool(np.isfinite(speed) and speed > MOVING_SPEED)
-    for j, channel in enumerate(signals.INPUT_CHANNELS):
-        key = channel.key
-        col = names.get(key, key)
-        v = inputs[:, j]
-        v = v[np.isfinite(v)]
-        if v.size < MIN_DISTRIBUTION_SAMPLES:
-            continue
-        distinct = np.unique(v[:10_000]) if v.size > 10_000 else np.unique(v)
-        if distinct.size <= 2 and v.size > 10_000:
-            distinct = np.unique(v)
-        f = channel.si_to_file
-        if distinct.size == 2:
-            a, b = (float(f(x)) for x in distinct)
-            what = " (a brake switch read as a pressure?)" if key == "brake_pressure" else ""
-            out.append(DistributionFinding(key, "two_valued", (
-                f"{col}: only two values, {a:g} and {b:g}, in {v.size} rows: a switch, not "
-                f"the measured signal the sensor was trained on{what}")))  # fmt: skip
-            continue
-        if distinct.size == 1:
-            value = float(distinct[0])
-            if (key == "brake_pressure" and value == 0.0) or (
-                key not in ("brake_pressure",) and not moving
-            ):
-                continue
-            out.append(DistributionFinding(key, "constant", (
-                f"{col}: constant {float(f(value)):g} in all {v.size} rows"
-                f"{' while the vehicle moves' if moving else ''}: a dead or unconnected "
-                f"channel")))  # fmt: skip
-            continue
-        if normalizer is None:
-            continue
-        mean = float(normalizer.input_mean[j])
-        std = float(normalizer.input_std[j])
-        lo, hi = np.percentile(v, [1.0, 99.0])
-        far = max((hi - mean) / std, (mean - lo) / std)
-        if far > FAR_OUTSIDE_SIGMAS:
-            edge = hi if (hi - mean) >= (mean - lo) else lo
-            out.append(DistributionFinding(key, "outside_training", (
-                f"{col}: {'99th' if edge == hi else '1st'} percentile {float(f(edge)):.4g} "
-                f"is {far:.0f} σ from the training mean {float(f(mean)):.4g} "
-                f"(σ {std:.3g} SI): not the training data's unit or scale")))  # fmt: skip
-    return out
