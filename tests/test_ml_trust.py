@@ -14,6 +14,7 @@ from uahl.data.synthetic import synthetic_recording
 from uahl.errors import DataError
 from uahl.sensor import batch_estimate
 from uahl.sensor.bundle import load, save
+from uahl.sensor.estimate import estimates_to_arrays
 from uahl.sensor.ml_trust import (
     MIN_ROWS,
     MIN_SPEED,
@@ -24,7 +25,7 @@ from uahl.sensor.ml_trust import (
     pooled,
     variance_scale,
 )
-from uahl.sensor.stream import VirtualSensor, estimates_to_arrays
+from uahl.sensor.stream import VirtualSensor
 from uahl.signals import DEG, IDX
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py

@@ -16,8 +16,9 @@ import pytest
 
 from helpers.sensor import clean_recording, make_bundle
 from uahl.physics.params import VehicleParams
+from uahl.sensor.estimate import estimates_to_arrays
 from uahl.sensor.faults import FAULT_FLAGS, FaultConfig, Flag, InputGuard
-from uahl.sensor.stream import VirtualSensor, estimates_to_arrays
+from uahl.sensor.stream import VirtualSensor
 from uahl.signals import (
     DEG,
     I_LAT_ACC,

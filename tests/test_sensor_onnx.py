@@ -8,7 +8,8 @@ import pytest
 from helpers.sensor import assert_estimates_match, batch_reference, clean_recording, make_bundle
 from uahl.errors import ConfigError, DataError
 from uahl.fusion import H_COLUMNS, fitted
-from uahl.sensor.stream import VirtualSensor, estimates_to_arrays
+from uahl.sensor.estimate import estimates_to_arrays
+from uahl.sensor.stream import VirtualSensor
 from uahl.signals import DEG
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py

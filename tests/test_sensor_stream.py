@@ -18,8 +18,9 @@ from helpers.sensor import (
 from uahl.data.io import read_recording
 from uahl.data.sync import sync_to_reference
 from uahl.errors import ConfigError, DataError
+from uahl.sensor.estimate import estimates_to_arrays
 from uahl.sensor.faults import FAULT_FLAGS, Flag
-from uahl.sensor.stream import VirtualSensor, estimates_to_arrays
+from uahl.sensor.stream import VirtualSensor
 from uahl.signals import DEG, INPUT_KEYS
 
 KEYS = ("beta", "variance", "beta_ml", "delta_ml", "variance_ml", "beta_vm1", "delta_vm1",

@@ -19,8 +19,9 @@ from uahl.data.synthetic import synthetic_recording
 from uahl.fusion import fusion_matrix
 from uahl.metrics import unit_quantile
 from uahl.sensor import batch_estimate
+from uahl.sensor.estimate import ROW_COLUMNS, estimates_to_arrays
 from uahl.sensor.faults import FAULT_FLAGS
-from uahl.sensor.stream import ROW_COLUMNS, VirtualSensor, estimates_to_arrays
+from uahl.sensor.stream import VirtualSensor
 from uahl.signals import DEG, IDX
 
 KEYS = ("beta", "variance", "beta_ml", "delta_ml", "variance_ml", "beta_vm1", "delta_vm1",

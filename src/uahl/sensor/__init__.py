@@ -4,7 +4,8 @@ streaming sensor that runs it on the car (:class:`VirtualSensor`).
 ``load(dir)`` / ``save(bundle, dir)`` read and write the folder (JSON and safetensors
 only); :func:`batch_estimate` is the batch reference of every estimate; :mod:`.fit`
 builds a sensor from data (``uahl fit``). Modules by job: :mod:`.bundle` (the folder, the
-batch reference), :mod:`.stream` (:class:`VirtualSensor`, :class:`Estimate`),
+batch reference), :mod:`.stream` (:class:`VirtualSensor`; its answers to faults
+:mod:`.stream_faults`), :mod:`.estimate` (:class:`Estimate`, the output of a tick),
 :mod:`.faults` (input checks, :class:`Flag`, :class:`FaultConfig`), :mod:`.backends`
 (the ML model in torch or onnxruntime), :mod:`.onnx_export` (``uahl export --onnx``).
 """
@@ -17,8 +18,9 @@ from uahl.sensor.bundle import (
     load,
     save,
 )
+from uahl.sensor.estimate import Estimate
 from uahl.sensor.faults import FaultConfig, Flag
-from uahl.sensor.stream import Estimate, VirtualSensor
+from uahl.sensor.stream import VirtualSensor
 
 __all__ = [
     "Baseline",

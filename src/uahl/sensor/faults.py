@@ -47,7 +47,7 @@ from uahl.signals import (
 
 
 class Flag(enum.IntFlag):
-    """Status bits of an :class:`~uahl.sensor.stream.Estimate` (0 = a clean tick)."""
+    """Status bits of an :class:`~uahl.sensor.estimate.Estimate` (0 = a clean tick)."""
 
     OK = 0
     COLD_START = enum.auto()

@@ -26,8 +26,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from uahl.sensor.estimate import Estimate
 from uahl.sensor.faults import Flag, flag_names
-from uahl.sensor.stream import Estimate, VirtualSensor
+from uahl.sensor.stream import VirtualSensor
 
 _DROPPED = Flag.DUPLICATE | Flag.OUT_OF_ORDER
 

@@ -25,7 +25,9 @@ sees it; rows that were repaired count as bad in the ML window; with more than
 ``max_bad_rows`` bad rows in the window, while standing still, reversing, or before the
 window is full, β comes from VMM-2 with a raised variance. β and its variance are
 never NaN. Component values that do not exist at a tick (β_ml before the first window)
-are NaN.
+are NaN. The sensor's answers to faults (a gap bridged, a tick repeated, the VMM-2
+fallback) are :mod:`uahl.sensor.stream_faults`; its output, :class:`Estimate`, is
+:mod:`uahl.sensor.estimate`.
 
 Asynchronous buses: :meth:`VirtualSensor.push` takes per-channel updates with their own
 timestamps; :meth:`VirtualSensor.tick` samples them on the 50 Hz tick with the
@@ -35,20 +37,17 @@ closest-preceding rule of :mod:`uahl.data.sync` (the last update with ``t <= t_t
 from __future__ import annotations
 
 import bisect
-import functools
 import math
 import os
 from collections import deque
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
-from typing import Any
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from uahl import signals
 from uahl.errors import ConfigError, DataError
 from uahl.fusion import column_value, row_predictor
-from uahl.metrics import unit_quantile
 from uahl.ml.student_t import delta_ml, scaled_delta_ml
 from uahl.physics.vmm1 import Vmm1
 from uahl.sensor import beta_range
@@ -61,102 +60,18 @@ from uahl.sensor.adaptation import (
 from uahl.sensor.adaptation import vehicle_name as adaptation_vehicle
 from uahl.sensor.backends import make_backend
 from uahl.sensor.bundle import load
+from uahl.sensor.estimate import ROW_COLUMNS as ROW_COLUMNS  # re-exported: the CSV's columns
+from uahl.sensor.estimate import Estimate
 from uahl.sensor.faults import (
     FAULT_FLAGS,
     FaultConfig,
     Flag,
     InputGuard,
-    flag_names,
     motion_bits,
 )
 from uahl.sensor.ml_trust import OnlineTrust
-from uahl.signals import DEG, INPUT_KEYS, N_INPUTS, SAMPLE_RATE_HZ
-
-Z90 = 1.6448536269514722  # standard normal 95 % quantile: a central 90 % interval
-COMPONENT_KEYS = (
-    "beta_ml", "delta_ml", "variance_ml", "beta_vm1", "delta_vm1", "beta_vm2", "delta_vm2",
-    "delta_vm2_paper", "delta_vm2_adaptive", "ml_trust",
-)  # fmt: skip
-
-
-@functools.lru_cache(maxsize=64)
-def _z90(nu: float) -> float:
-    """Half width of the central 90 % interval per unit standard deviation."""
-    return Z90 if math.isinf(nu) else unit_quantile(0.95, nu)
-
-
-@dataclass
-class Estimate:
-    """The sensor's output for one tick, SI (rad, rad²).
-
-    ``beta`` and ``variance`` are the sensor's answer (never NaN); ``beta_fused`` and
-    ``variance_fused`` the fusion's own output (NaN when it did not run); ``components``
-    the fusion inputs of this tick; ``ml_age`` the forecast step used (ticks since the ML
-    window closed, −1 without an ML value); ``flags`` the status bits; ``faults`` the
-    channels behind them.
-    """
-
-    time: float
-    beta: float
-    variance: float
-    beta_fused: float
-    variance_fused: float
-    components: dict[str, float]
-    flags: Flag
-    ml_age: int = -1
-    fusion: str = ""
-    faults: tuple[str, ...] = ()
-    """The input faults of this tick by channel (``"yaw_rate_nan"``; :mod:`uahl.sensor.faults`)."""
-    nu: float = math.inf
-    """The predictive's tails: Student-t ν of the fusion's recalibration, ∞ (Gaussian) for
-    the fallback (:mod:`uahl.fusion.calibration`); ``variance`` is its variance."""
-
-    @property
-    def std(self) -> float:
-        return math.sqrt(self.variance)
-
-    @property
-    def beta_low90(self) -> float:
-        """Lower end of the central 90 % interval (Gaussian, or Student-t with ``nu``), rad."""
-        return self.beta - _z90(self.nu) * self.std
-
-    @property
-    def beta_high90(self) -> float:
-        return self.beta + _z90(self.nu) * self.std
-
-    @property
-    def ok(self) -> bool:
-        """No fault flag (a forecast from an earlier window is not a fault)."""
-        return not (self.flags & FAULT_FLAGS)
-
-    def row(self) -> dict[str, Any]:
-        """File units for CSV output: degrees, deg², the flags as int and as names
-        (:func:`uahl.sensor.faults.flag_names`: ``"gap|ml_fallback|raised_uncertainty"``)."""
-        out: dict[str, Any] = {
-            "time": self.time,
-            "beta_deg": self.beta / DEG,
-            "beta_low90_deg": self.beta_low90 / DEG,
-            "beta_high90_deg": self.beta_high90 / DEG,
-            "variance_deg2": self.variance / DEG**2,
-            "nu": self.nu,
-            "beta_fused_deg": self.beta_fused / DEG,
-            "variance_fused_deg2": self.variance_fused / DEG**2,
-        }
-        for key in COMPONENT_KEYS:
-            value = self.components.get(key, math.nan)
-            if key.startswith("beta"):
-                out[f"{key}_deg"] = value / DEG
-            elif key == "delta_vm1":
-                out["delta_vm1_deg_s"] = value / DEG
-            elif key == "ml_trust":  # s_t of the online ML trust: a ratio
-                out["ml_trust"] = value
-            else:
-                out[f"{key}_deg2"] = value / DEG**2
-        out["ml_age"] = self.ml_age
-        out["status"] = int(self.flags)
-        out["flags"] = flag_names(self.flags, self.faults)
-        return out
-
+from uahl.sensor.stream_faults import FaultHandling
+from uahl.signals import INPUT_KEYS, N_INPUTS, SAMPLE_RATE_HZ
 
 # Flag bits as ints for the per-tick path
 _RESTART, _MISSING_TICK, _GAP_FILLED, _ML_FORECAST, _COLD_START, _RAISED, _FUSION_FALLBACK = (
@@ -180,11 +95,6 @@ def _flag(bits: int) -> Flag:
     return flag
 
 
-ROW_COLUMNS = tuple(
-    Estimate(0.0, 0.0, 1.0, 0.0, 1.0, {}, Flag.OK).row().keys()
-)  # column order of :meth:`Estimate.row`
-
-
 # ----------------------------------------------------------------------------- the sensor
 @dataclass
 class _MlResult:
@@ -203,7 +113,7 @@ class _Channel:
     current: tuple[float, float] | None = None
 
 
-class VirtualSensor:
+class VirtualSensor(FaultHandling):
     """Streaming β estimator over a sensor bundle; see the module docstring."""
 
     def __init__(
@@ -395,31 +305,6 @@ class VirtualSensor:
         est.faults = (*faults, *est.faults) if est.faults else faults
         return est
 
-    def _fill_gap(self, row: np.ndarray, n: int) -> None:
-        """Bridge ``n`` missing ticks by linear interpolation (marked bad in the window)."""
-        prev, new = np.asarray(self._last_row), np.asarray(row)
-        for k in range(1, n + 1):
-            xi = prev + (new - prev) * (k / (n + 1))
-            self._models(xi)
-            self._push_window(xi, True)
-            self._tick += 1
-
-    def _repeat(self, flag: Flag, t: float) -> Estimate:
-        if self._last is None:  # nothing to repeat yet: an honest "know nothing" answer
-            var = math.radians(self.faults.fallback_floor_deg) ** 2 * 100
-            return Estimate(
-                t,
-                0.0,
-                var,
-                math.nan,
-                math.nan,
-                {},
-                flag | Flag.COLD_START | Flag.ML_FALLBACK | Flag.RAISED_UNCERTAINTY,
-                -1,
-                self.fusion_name,
-            )
-        return replace(self._last, flags=self._last.flags | flag)
-
     def _models(self, row) -> dict[str, float]:
         b1, _, d1 = self._vmm1.update(row)
         b2, _, p = self._vmm2.update(row)
@@ -556,24 +441,6 @@ class VirtualSensor:
             beta, var = self.fusion.predict(X, return_var=True)
         return float(np.asarray(beta).flat[0]), float(np.asarray(var).flat[0])
 
-    def _track_clean(self, var: float) -> None:
-        """Slow average (1 s) of the clean variance: the fallback never claims less."""
-        a = self.dt / 1.0
-        self._clean_var = var if self._clean_var is None else (1 - a) * self._clean_var + a * var
-
-    def _fallback(self, comps: dict[str, float]) -> tuple[float, float]:
-        cfg = self.faults
-        p = comps["delta_vm2"]
-        var = max(cfg.fallback_inflation * p, math.radians(cfg.fallback_floor_deg) ** 2)
-        if self._clean_var is not None:
-            var = max(var, cfg.fallback_inflation * self._clean_var)
-        beta = comps["beta_vm2"]
-        if not math.isfinite(beta):
-            beta = comps["beta_vm1"] if math.isfinite(comps["beta_vm1"]) else 0.0
-        if not math.isfinite(var):
-            var = math.radians(cfg.fallback_floor_deg) ** 2 * 100
-        return beta, var
-
     # ------------------------------------------------------------------ asynchronous bus
     def push(self, channel: str | int, value: float, t: float) -> None:
         """One channel's update with its own timestamp (any order, any rate)."""
@@ -626,19 +493,3 @@ class VirtualSensor:
         return [
             self.step(row, t) for row, t in zip(x.tolist(), np.asarray(time).tolist(), strict=True)
         ]
-
-
-def estimates_to_arrays(estimates: Sequence[Estimate]) -> dict[str, np.ndarray]:
-    """Per-tick arrays (SI) of a list of estimates: beta, variance, components, flags."""
-    out: dict[str, np.ndarray] = {
-        "time": np.array([e.time for e in estimates]),
-        "beta": np.array([e.beta for e in estimates]),
-        "variance": np.array([e.variance for e in estimates]),
-        "beta_fused": np.array([e.beta_fused for e in estimates]),
-        "variance_fused": np.array([e.variance_fused for e in estimates]),
-        "flags": np.array([int(e.flags) for e in estimates], dtype=np.int64),
-        "ml_age": np.array([e.ml_age for e in estimates], dtype=np.int64),
-    }
-    for key in COMPONENT_KEYS:
-        out[key] = np.array([e.components.get(key, math.nan) for e in estimates])
-    return out
