@@ -233,7 +233,7 @@ def _empty(tmp_path: Path) -> Path:
 
 
 def test_round_significant_matches_printf_and_prints_short():
-    from uahl.data.io import round_significant
+    from uahl.data.io_write import round_significant
 
     rng = np.random.default_rng(1)
     x = rng.normal(size=20_000) * 10.0 ** rng.integers(-8, 12, 20_000)
