@@ -6,8 +6,8 @@ import json
 
 import pytest
 import torch
-from helpers.sensor import TINY_INFORMER, tiny_data
 
+from helpers.sensor import TINY_INFORMER, tiny_data
 from uahl.data.splits import split_scenarios
 from uahl.errors import ConfigError
 from uahl.sensor import load

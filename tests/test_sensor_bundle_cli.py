@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from scipy.stats import norm
+from scipy.stats import t as student_t
 
 from helpers.sensor import tiny_data
 from uahl.cli import main
@@ -78,15 +79,36 @@ def _gaussian_crps(mu, sigma, y, n=2001):
     return sigma * (left + right)
 
 
-def _uncertainty_row(beta, var, y):
-    """NLL, 90 % coverage and width, CRPS of a Gaussian prediction, β in degrees."""
+def _t_crps(mu, scale, y, nu):
+    """CRPS of a Student-t (ν, μ, scale) at y: ∫ (F − 1{x ≥ y})² by scipy's adaptive
+    quadrature on both sides of y (independent of the evaluator's closed form)."""
+    from scipy.integrate import quad
+
+    z = (y - mu) / scale
+    left = [quad(lambda x: student_t.cdf(x, df=nu) ** 2, -np.inf, zi)[0] for zi in z]
+    right = [quad(lambda x: student_t.sf(x, df=nu) ** 2, zi, np.inf)[0] for zi in z]
+    return scale * (np.array(left) + np.array(right))
+
+
+def _uncertainty_row(beta, var, y, nu=None):
+    """NLL, 90 % coverage and width, CRPS of a Gaussian prediction (or, with ``nu``, a
+    Student-t of that predictive variance), β in degrees."""
     mu, sigma, y = beta / DEG, np.sqrt(var) / DEG, y / DEG
-    z = (y - mu) / sigma
+    if nu is None:
+        z = (y - mu) / sigma
+        return {
+            "nll": float(np.mean(np.log(sigma) + 0.5 * np.log(2 * np.pi) + 0.5 * z**2)),
+            "coverage90": float(np.mean(np.abs(z) <= 1.6448536269514722)),
+            "width90_deg": float(np.mean(2 * 1.6448536269514722 * sigma)),
+            "crps_deg": float(np.mean(_gaussian_crps(mu, sigma, y))),
+        }
+    scale = sigma * np.sqrt((nu - 2.0) / nu)
+    q = student_t.ppf(0.95, df=nu)
     return {
-        "nll": float(np.mean(np.log(sigma) + 0.5 * np.log(2 * np.pi) + 0.5 * z**2)),
-        "coverage90": float(np.mean(np.abs(z) <= 1.6448536269514722)),
-        "width90_deg": float(np.mean(2 * 1.6448536269514722 * sigma)),
-        "crps_deg": float(np.mean(_gaussian_crps(mu, sigma, y))),
+        "nll": float(np.mean(-student_t.logpdf(y, df=nu, loc=mu, scale=scale))),
+        "coverage90": float(np.mean(np.abs(y - mu) <= q * scale)),
+        "width90_deg": float(np.mean(2 * q * scale)),
+        "crps_deg": float(np.mean(_t_crps(mu, scale, y, nu))),
     }
 
 
@@ -128,9 +150,13 @@ def test_evaluator_equals_the_batch_reference_on_the_test_windows(fitted):
         assert tables["table1"][name]["mae_deg"] == pytest.approx(err.mean(), rel=1e-6)
         assert tables["table1"][name]["maxe_deg"] == pytest.approx(err.max(), rel=1e-6)
     printed = _printed_uncertainty(output)
-    for name, beta, var in ((chosen, "beta", "variance"),
-                            ("VMM-2", "beta_vm2", "delta_vm2_paper")):  # fmt: skip
-        want = _uncertainty_row(got[beta], got[var], got["truth"])
+    # The output's predictive is its fusion's: Student-t where its recalibration fitted
+    # tails (FittedFusion.nu), else Gaussian; VMM-2's is Gaussian.
+    nu = bundle.fusions[bundle.default_fusion].nu
+    nu = nu if np.isfinite(nu) else None
+    for name, beta, var, dof in ((chosen, "beta", "variance", nu),
+                                 ("VMM-2", "beta_vm2", "delta_vm2_paper", None)):  # fmt: skip
+        want = _uncertainty_row(got[beta], got[var], got["truth"], dof)
         assert tables["uncertainty"][name] == pytest.approx(want, rel=1e-5, abs=1e-9), name
         np.testing.assert_allclose(printed[name], list(want.values()), rtol=0, atol=6e-4,
                                    err_msg=name)  # fmt: skip
