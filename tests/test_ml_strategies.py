@@ -371,6 +371,35 @@ def test_faithful_loss_trains_mu_by_the_squared_error_and_sigma_by_the_nll():
         TrainConfig(student_t_loss="mse")
 
 
+def test_faithful_loss_keeps_the_nll_out_of_informer_stars_trunk():
+    """With the faithful loss every parameter outside the head's projection gets exactly
+    the squared error's gradient: the trunk learns for μ alone; the projection's σ, ν rows
+    get the NLL's. In eval mode the head gives the usual outputs only."""
+    train_ds, _, norm = tiny_windows()
+    cfg = make_config("informer_star", "compact", **TINY)
+    torch.manual_seed(0)
+    model = build_model("informer_star", cfg)
+    model.train()
+    batch = train_ds.get_batch(torch.arange(16))
+
+    def grads(loss_of):
+        model.zero_grad(set_to_none=True)
+        torch.manual_seed(1)  # the same dropout masks in both passes
+        loss_of(model(batch)).sum().backward()
+        return {n: (p.grad.clone() if p.grad is not None else torch.zeros_like(p))
+                for n, p in model.named_parameters()}
+
+    faithful = grads(lambda out: model.sample_losses(out, batch["y"], faithful=True))
+    mse = grads(lambda out: ((out["mu"] - model.normalise_target(batch["y"])) ** 2).sum(-1))
+    for name, g in faithful.items():
+        if "head.projection" not in name:
+            torch.testing.assert_close(g, mse[name], msg=name)
+    assert faithful["head.projection.weight"][1:].abs().sum() > 0  # σ, ν rows learn
+    model.eval()
+    with torch.no_grad():
+        assert set(model(batch)) == {"mu", "sigma", "nu"}
+
+
 def test_faithful_loss_reaches_training(tmp_path):
     train_ds, val_ds, norm = tiny_windows()
     cfg = make_config("informer_star", "compact", **TINY)

@@ -137,7 +137,12 @@ class SideslipModel(nn.Module):
         if self.output != "student_t":
             return ((out["mu"] - y_norm) ** 2).sum(dim=-1)
         if faithful:
-            nll = student_t_nll(y_norm, out["mu"].detach(), out["sigma"], out["nu"])
+            # A head that offers σ, ν from trunk-stopped features (StudentTHead in training)
+            # keeps the NLL out of the trunk too; the baselines' last layer gives μ, σ, ν
+            # together, so there only μ's own gradient is stopped.
+            sigma = out.get("sigma_trunk_stopped", out["sigma"])
+            nu = out.get("nu_trunk_stopped", out["nu"])
+            nll = student_t_nll(y_norm, out["mu"].detach(), sigma, nu)
             return ((out["mu"] - y_norm) ** 2 + nll).sum(dim=-1)
         nll = student_t_nll(y_norm, out["mu"], out["sigma"], out["nu"])
         if nll_beta > 0:

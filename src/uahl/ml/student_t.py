@@ -39,7 +39,14 @@ class StudentTHead(nn.Module):
         self.sigma_eps = sigma_eps
 
     def forward(self, h: Tensor) -> dict[str, Tensor]:
-        return student_t_params(self.projection(h), sigma_eps=self.sigma_eps)  # (N, T, 3)
+        out = student_t_params(self.projection(h), sigma_eps=self.sigma_eps)  # (N, T, 3)
+        if self.training and torch.is_grad_enabled():
+            # σ and ν again from the features with their gradient stopped: the faithful
+            # loss trains them by the NLL without the NLL reaching the network's trunk,
+            # which then learns for μ alone (Stirn et al. 2023). Same values; training only.
+            stopped = student_t_params(self.projection(h.detach()), sigma_eps=self.sigma_eps)
+            out["sigma_trunk_stopped"], out["nu_trunk_stopped"] = stopped["sigma"], stopped["nu"]
+        return out
 
 
 def student_t_params(raw, *, sigma_eps: float, softplus=F.softplus) -> dict:
