@@ -62,3 +62,17 @@ def test_a_candidate_with_a_student_t_head_never_overwrites_the_point_baseline(f
 def test_an_unknown_candidate_is_refused_by_name():
     with pytest.raises(ConfigError, match="unknown model"):
         FitConfig(ml_candidates=("no_such_net",))
+
+
+def test_the_cli_names_an_unknown_candidate_in_one_line(tmp_path):
+    from click.testing import CliRunner
+
+    from uahl.cli import main
+
+    for args in (["fit", str(tmp_path), "--out", str(tmp_path / "s"), "--ml-candidates",
+                  "ann_sse,bogus"],
+                 ["demo", "--out", str(tmp_path / "d"), "--ml-candidates", "bogus"]):
+        result = CliRunner().invoke(main, args)
+        assert result.exit_code == 2
+        assert "--ml-candidates: unknown model(s) ['bogus']" in result.output
+        assert result.output.count("\n") == 1

@@ -44,6 +44,8 @@ class DemoConfig(Config):
     train_stride: int | None = 25
     """Every how many training windows (None: the preset's)."""
     baselines: tuple[str, ...] = BASELINES
+    ml_candidates: tuple[str, ...] = ()
+    """Networks tried as the ML component beside ``model`` (FitConfig.ml_candidates)."""
     fusion_stride: int = 1
     """Every how many windows of fusion-fit / fusion-check enter D_f (1: all; measured on
     the default benchmark, the gated DF 0.189° MAE at stride 4, 0.166° at stride 1)."""
@@ -134,6 +136,7 @@ def run_demo(config: DemoConfig, echo: Callable[[str], None] = print) -> DemoRes
     fit_config = FitConfig(
         preset=config.ml_preset,
         ml_model=config.model,
+        ml_candidates=tuple(config.ml_candidates),
         seed=config.seed,
         epochs=config.epochs,
         train_stride=config.train_stride,

@@ -132,3 +132,18 @@ SPLIT_OPTION = click.option(
     "scenario (seeded, stratified by maneuver) or a split.json FILE. Default: "
     "time-continuous for the seven ReVSTED_recording_N files, else scenario.",
 )
+
+
+def model_list(text: str, option: str) -> tuple[str, ...]:
+    """A comma list of registered model names (``none``: empty), refused in one line when
+    one is unknown."""
+    from uahl.errors import ConfigError
+    from uahl.ml.registry import MODEL_NAMES
+
+    if text.strip() == "none":
+        return ()
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = sorted(set(names) - set(MODEL_NAMES))
+    if unknown:
+        raise ConfigError(f"{option}: unknown model(s) {unknown}; known: {', '.join(MODEL_NAMES)}")
+    return names

@@ -52,6 +52,13 @@ COMMANDS: list[click.Command] = []
     show_default=True,
     help="Score every N-th test window.",
 )
+@click.option(
+    "--ml-candidates",
+    default=None,
+    help="Networks tried as the ML component beside Informer* (comma list, or none; "
+    "default: DemoConfig's), each with a Student-t head; the sensor keeps the one of the "
+    "lowest validation MAE.",
+)
 @click.option("--no-baselines", is_flag=True, help="Skip training the Table 1 baselines.")
 @click.option("--no-progress", is_flag=True, help="No progress bars.")
 def demo(
@@ -63,6 +70,7 @@ def demo(
     epochs: int,
     train_stride: int,
     eval_stride: int,
+    ml_candidates: str | None,
     no_baselines: bool,
     no_progress: bool,
 ) -> None:
@@ -70,6 +78,7 @@ def demo(
 
     Prints Tables 1-3 and the uncertainty scores; leaves the sensor in OUT/sensor/.
     """
+    from uahl.cli._options import model_list
     from uahl.demo import DemoConfig, run_demo
 
     run_demo(
@@ -84,6 +93,8 @@ def demo(
             eval_stride=eval_stride,
             progress=not no_progress,
             **({"baselines": ()} if no_baselines else {}),
+            **({} if ml_candidates is None
+               else {"ml_candidates": model_list(ml_candidates, "--ml-candidates")}),
         ),
         echo=click.echo,
     )

@@ -45,6 +45,14 @@ def _trust_prior() -> float:
     show_default=True,
     help="The sensor's ML component (given a Student-t head).",
 )
+@click.option(
+    "--ml-candidates",
+    default="none",
+    show_default=True,
+    help="Further networks tried as the ML component (comma list), each with a Student-t "
+    "head on the same budget; the one of the lowest MAE against the reference on the "
+    "validation split is kept.",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--epochs", type=click.IntRange(1), default=None, help="Epochs of every model.")
 @click.option(
@@ -99,6 +107,7 @@ def fit(
     preset: str,
     split_file,
     ml_model: str,
+    ml_candidates: str,
     seed: int,
     epochs,
     train_stride,
@@ -129,9 +138,12 @@ def fit(
         names = tuple(b.strip() for b in baselines.split(",") if b.strip())
         if not set(names) <= set(BASELINES):
             raise ConfigError(f"--baselines: unknown {sorted(set(names) - set(BASELINES))}")
+    from uahl.cli._options import model_list
+
     config = FitConfig(
         preset=preset,
         ml_model=ml_model,
+        ml_candidates=model_list(ml_candidates, "--ml-candidates"),
         seed=seed,
         epochs=epochs,
         train_stride=train_stride,
