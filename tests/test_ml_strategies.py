@@ -371,14 +371,22 @@ def test_faithful_loss_trains_mu_by_the_squared_error_and_sigma_by_the_nll():
         TrainConfig(student_t_loss="mse")
 
 
-def test_faithful_loss_keeps_the_nll_out_of_informer_stars_trunk():
-    """With the faithful loss every parameter outside the head's projection gets exactly
-    the squared error's gradient: the trunk learns for μ alone; the projection's σ, ν rows
-    get the NLL's. In eval mode the head gives the usual outputs only."""
+#: Each Student-t model's last layer (the only parameters the faithful NLL reaches).
+LAST_LAYER = {"informer_star": "head.projection.", "ann_sse": "head.", "rann": "head.2.",
+              "dnn": "net.5."}
+
+
+@pytest.mark.parametrize("name", sorted(LAST_LAYER))
+def test_faithful_loss_keeps_the_nll_out_of_the_trunk(name):
+    """With the faithful loss every parameter outside the last layer gets exactly the
+    squared error's gradient: the trunk learns for μ alone; the last layer's σ, ν outputs
+    get the NLL's. In eval mode the model gives the usual outputs only."""
     train_ds, _, norm = tiny_windows()
-    cfg = make_config("informer_star", "compact", **TINY)
+    window = {"encoder_length": 20, "context_length": 5, "forecast_length": 5}
+    kw = TINY if name == "informer_star" else window
+    cfg = make_config(name, "compact", output="student_t", **kw)
     torch.manual_seed(0)
-    model = build_model("informer_star", cfg)
+    model = build_model(name, cfg)
     model.train()
     batch = train_ds.get_batch(torch.arange(16))
 
@@ -391,10 +399,12 @@ def test_faithful_loss_keeps_the_nll_out_of_informer_stars_trunk():
 
     faithful = grads(lambda out: model.sample_losses(out, batch["y"], faithful=True))
     mse = grads(lambda out: ((out["mu"] - model.normalise_target(batch["y"])) ** 2).sum(-1))
-    for name, g in faithful.items():
-        if "head.projection" not in name:
-            torch.testing.assert_close(g, mse[name], msg=name)
-    assert faithful["head.projection.weight"][1:].abs().sum() > 0  # σ, ν rows learn
+    last = [n for n in faithful if n.startswith(LAST_LAYER[name])]
+    assert last
+    for n, g in faithful.items():
+        if n not in last:
+            torch.testing.assert_close(g, mse[n], msg=n)
+    assert any(not torch.equal(faithful[n], mse[n]) for n in last)  # σ, ν learn there
     model.eval()
     with torch.no_grad():
         assert set(model(batch)) == {"mu", "sigma", "nu"}

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
+import torch
 from torch import Tensor, nn
 
 from uahl.config import Constraints, Interval, Options, positive
@@ -132,6 +133,17 @@ class _Baseline(SideslipModel):
         n = self.config.n_outputs
         return 3 * n if self.output == "student_t" else n
 
+    def last_layer_outputs(self, features: Tensor, last: nn.Linear, horizon: Horizon
+                           ) -> dict[str, Tensor]:  # fmt: skip
+        """The last layer on the penultimate ``features``; in training, a Student-t model
+        also gives σ, ν from the features with their gradient stopped, so that the faithful
+        loss trains them without the NLL reaching the trunk (as Informer*'s head does)."""
+        out = self.outputs(last(features), horizon)
+        if self.output == "student_t" and self.training and torch.is_grad_enabled():
+            stopped = self.outputs(last(features.detach()), horizon)
+            out["sigma_trunk_stopped"], out["nu_trunk_stopped"] = stopped["sigma"], stopped["nu"]
+        return out
+
     def outputs(self, raw: Tensor, horizon: Horizon) -> dict[str, Tensor]:
         """Last layer's (N, F+1) or (N, 3·(F+1)) → the model outputs for ``horizon``."""
         steps = self.output_steps(horizon)
@@ -159,7 +171,7 @@ class DynamicNN(_Baseline):
     def forward(self, batch: dict[str, Tensor], *, horizon: Horizon = "all") -> dict[str, Tensor]:
         x_enc, _ = self.check_batch(batch)
         taps = x_enc[:, -self.config.taps :, :].flatten(1)  # (N, taps·9)
-        return self.outputs(self.net(taps), horizon)
+        return self.last_layer_outputs(self.net[:-1](taps), self.net[-1], horizon)
 
 
 class ANNSSE(_Baseline):
@@ -179,7 +191,7 @@ class ANNSSE(_Baseline):
     def forward(self, batch: dict[str, Tensor], *, horizon: Horizon = "all") -> dict[str, Tensor]:
         x_enc, _ = self.check_batch(batch)
         _, (h_n, _) = self.lstm(x_enc)  # h_n (layers, N, h)
-        return self.outputs(self.head(h_n[-1]), horizon)
+        return self.last_layer_outputs(h_n[-1], self.head, horizon)
 
 
 class RANN(_Baseline):
@@ -200,4 +212,4 @@ class RANN(_Baseline):
     def forward(self, batch: dict[str, Tensor], *, horizon: Horizon = "all") -> dict[str, Tensor]:
         x_enc, _ = self.check_batch(batch)
         _, h_n = self.gru(self.projection(x_enc))  # h_n (layers, N, h)
-        return self.outputs(self.head(h_n[-1]), horizon)
+        return self.last_layer_outputs(self.head[:-1](h_n[-1]), self.head[-1], horizon)

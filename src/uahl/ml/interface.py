@@ -137,9 +137,9 @@ class SideslipModel(nn.Module):
         if self.output != "student_t":
             return ((out["mu"] - y_norm) ** 2).sum(dim=-1)
         if faithful:
-            # A head that offers σ, ν from trunk-stopped features (StudentTHead in training)
-            # keeps the NLL out of the trunk too; the baselines' last layer gives μ, σ, ν
-            # together, so there only μ's own gradient is stopped.
+            # Every Student-t model offers σ, ν from trunk-stopped features in training
+            # (Informer*'s head, the baselines' last layer), so the NLL stays out of the
+            # trunk too.
             sigma = out.get("sigma_trunk_stopped", out["sigma"])
             nu = out.get("nu_trunk_stopped", out["nu"])
             nll = student_t_nll(y_norm, out["mu"].detach(), sigma, nu)
