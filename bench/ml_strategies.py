@@ -53,7 +53,7 @@ from uahl.physics.quality import condition_masks
 from uahl.signals import DEG, I_LAT_ACC, I_SPEEDOMETER
 
 VARIANTS: dict[str, dict] = {
-    "fixed": {"window_sampling": "fixed"},
+    "fixed": {"window_sampling": "fixed", "student_t_loss": "nll"},
     "fresh": {"window_sampling": "fresh"},
     "fresh_rare": {"window_sampling": "fresh", "rare_weight": 0.5},
     "fresh_warm": {"window_sampling": "fresh", "point_warmup_epochs": 1},
@@ -66,11 +66,11 @@ VARIANTS: dict[str, dict] = {
     "fresh_rare_cosine_warm": {**STUDENT_T_RECIPE, "rare_weight": 0.5},
     "fresh_rare1_cosine_warm": dict(STUDENT_T_RECIPE),
     "fresh_rare2_cosine_warm": {**STUDENT_T_RECIPE, "rare_weight": 2.0},
-    "beta_nll": {"window_sampling": "fixed", "nll_beta": 0.5},
-    "beta_nll1": {"window_sampling": "fixed", "nll_beta": 1.0},
-    "recipe_beta_nll": {**STUDENT_T_RECIPE, "nll_beta": 0.5},
+    "beta_nll": {"window_sampling": "fixed", "nll_beta": 0.5, "student_t_loss": "nll"},
+    "beta_nll1": {"window_sampling": "fixed", "nll_beta": 1.0, "student_t_loss": "nll"},
+    "recipe_beta_nll": {**STUDENT_T_RECIPE, "nll_beta": 0.5, "student_t_loss": "nll"},
     "faithful": {"window_sampling": "fixed", "student_t_loss": "faithful"},
-    "warm_nll": {"window_sampling": "fixed", "point_warmup_epochs": 1},
+    "warm_nll": {"window_sampling": "fixed", "point_warmup_epochs": 1, "student_t_loss": "nll"},
     "recipe_faithful": {**STUDENT_T_RECIPE, "student_t_loss": "faithful"},
 }
 

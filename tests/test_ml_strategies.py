@@ -410,14 +410,22 @@ def test_faithful_loss_keeps_the_nll_out_of_the_trunk(name):
         assert set(model(batch)) == {"mu", "sigma", "nu"}
 
 
-def test_faithful_loss_reaches_training(tmp_path):
+def test_faithful_loss_reaches_training_and_keeps_the_epoch_of_the_best_mae(tmp_path):
     train_ds, val_ds, norm = tiny_windows()
     cfg = make_config("informer_star", "compact", **TINY)
-    kw = {"batch_size": 32, "progress": False, "epochs": 1}
+    kw = {"batch_size": 32, "progress": False, "epochs": 3, "patience": 3}
     runs = [train("informer_star", cfg, train_ds, val_ds, normalizer=norm, out_dir=tmp_path / t,
                   config=TrainConfig(**kw, student_t_loss=t)) for t in ("nll", "faithful")]
     assert any(not torch.equal(runs[0].final_state[k], v)
                for k, v in runs[1].final_state.items())
+    nll, faithful = runs
+    best = min(faithful.history, key=lambda h: h["val_mae_deg"])
+    assert faithful.best_epoch == best["epoch"]
+    assert faithful.best_val_loss == pytest.approx(best["val_mae_deg"])
+    assert nll.best_val_loss == pytest.approx(min(h["val_loss"] for h in nll.history))
+    # The compact preset trains a Student-t head faithfully; the paper's keeps the NLL.
+    assert TrainConfig.preset("compact", cfg).student_t_loss == "faithful"
+    assert TrainConfig.preset("paper", cfg).student_t_loss == "nll"
 
 
 def test_beta_nll_reaches_training_and_the_validation_loss_stays_the_nll(tmp_path):

@@ -282,11 +282,14 @@ def _validate_and_keep_best(run: _Run, val_data: BatchSource) -> tuple[float, fl
         raise NonFiniteLossError(
             "validation loss", epoch=state.epoch + 1, step=state.step, global_step=state.global_step
         )
-    improved = val_loss < state.best_val_loss
+    # The faithful loss trains μ for the mean: its epoch is kept (and patience counted) by
+    # the mean's own validation score, the MAE; every other loss by the validation loss.
+    criterion = val_mae if run.config.student_t_loss == "faithful" else val_loss
+    improved = criterion < state.best_val_loss
     if not improved:
         state.bad_epochs += 1
         return val_loss, val_mae, False
-    state.best_val_loss, state.best_epoch, state.bad_epochs = val_loss, state.epoch, 0
+    state.best_val_loss, state.best_epoch, state.bad_epochs = criterion, state.epoch, 0
     if info.is_main:
         ckpt.save_model(
             run.out_dir,

@@ -92,7 +92,9 @@ class TrainConfig(Config):
     """How a Student-t model learns: ``nll``, the paper's NLL (Eq. 4) for μ, σ and ν
     together; ``faithful``, μ by the squared error and σ, ν by the NLL with μ's gradient
     stopped (:meth:`uahl.ml.interface.SideslipModel.sample_losses`), so that the mean is as
-    good as the network trained for the mean alone. Point models ignore it."""
+    good as the network trained for the mean alone; its kept epoch is the one of the lowest
+    validation MAE (``TrainResult.best_val_loss`` then holds that MAE, deg). Point models
+    ignore it."""
     lr_schedule: str = "constant"
     """``constant``: ``learning_rate`` for every step (the paper's). ``cosine``: from
     ``learning_rate`` down to 0 along half a cosine over the planned steps (epochs × steps
@@ -130,6 +132,8 @@ class TrainConfig(Config):
         lr at least 1e-3 — a few minutes per model on one CPU core for the 5 h default
         benchmark. The paper's lr 1e-4 is for its 20 epochs on every window; within a CPU
         budget it barely moves Informer* (docs/ml.md, "Training budget and loss"). The
+        compact preset trains a Student-t head by the faithful loss (the paper's NLL lets
+        the variance excuse the mean's errors at a short budget); the
         fixed windows and the constant rate stay the compact default;
         :data:`STUDENT_T_RECIPE` is the measured alternative for a Student-t model."""
         base = {
@@ -146,6 +150,10 @@ class TrainConfig(Config):
                 "patience": 2,
                 "train_stride": 50,
                 "val_stride": 20,
+                # Measured on the demo's benchmark (docs/ml.md, "Training strategies"):
+                # Informer*'s test MAE against the exact β 0.168° by the paper's NLL,
+                # 0.105° faithful, 0.095° for the same network trained for the mean.
+                "student_t_loss": "faithful",
             }
         else:
             raise ConfigError(f"unknown preset {name!r}; known: paper, compact")
