@@ -44,8 +44,12 @@ class DemoConfig(Config):
     train_stride: int | None = 25
     """Every how many training windows (None: the preset's)."""
     baselines: tuple[str, ...] = BASELINES
-    ml_candidates: tuple[str, ...] = ()
-    """Networks tried as the ML component beside ``model`` (FitConfig.ml_candidates)."""
+    ml_candidates: tuple[str, ...] = ("ann_sse",)
+    """Networks tried as the ML component beside ``model`` (FitConfig.ml_candidates), each
+    with a Student-t head trained faithfully on the same budget: ANN-SSE costs about a tenth
+    of Informer*'s training and scored 0.081° against the exact β on the demo's benchmark
+    (Informer* 0.105°; docs/ml.md, "Training strategies"); the sensor keeps the one of the
+    lower validation MAE. FitConfig's default stays the paper's Informer* alone."""
     fusion_stride: int = 1
     """Every how many windows of fusion-fit / fusion-check enter D_f (1: all; measured on
     the default benchmark, the gated DF 0.189° MAE at stride 4, 0.166° at stride 1)."""
