@@ -58,7 +58,12 @@ def test_demo_runs_every_stage_and_reports_consistent_tables(tmp_path):
     assert set(exact["table1"]) == set(t1) and 0.01 < floor < 0.5
     assert all(row["mae_deg"] > floor for row in t1.values())
     assert result.tables["quality_targets"]["output_mae_vs_best"]["reference_floor"] == floor
-    assert "## The reference's own error" in (tmp_path / "report" / "report.md").read_text()
+    # The report and the printed summary lead with the exact β where the data hold it.
+    report = (tmp_path / "report" / "report.md").read_text()
+    exact_at = report.index("## Against the exact β: Table 1 and Table 2")
+    assert exact_at < report.index("## Table 1: point errors")
+    assert exact_at < report.index("## The sensor's output")
+    assert "| the reference itself |" in report
     assert result.tables["n_windows"] > 300
     for row in t1.values():
         assert 0 < row["mae_deg"] <= np.sqrt(row["mse_deg2"]) + 1e-12 <= row["maxe_deg"] + 1e-9

@@ -15,6 +15,7 @@ from uahl.cli._options import OutPath
 from uahl.cli.data_cmds import shift_for_a_file, shifted
 from uahl.cli.vehicle_log_cmds import read_input, vehicle_log_options
 from uahl.errors import ConfigError, DataError
+from uahl.evaluation.fleet import csv_line as _line
 
 _BACKEND = click.option(
     "--backend",
@@ -49,18 +50,6 @@ def _sensor(sensor_dir, backend, fusion, onnx_dir, ml_every=1, adapt=False):
     if onnx_dir is not None:
         kwargs["onnx_dir"] = onnx_dir
     return VirtualSensor.load(sensor_dir, backend=backend, fusion=fusion, **kwargs)
-
-
-def _fmt(value) -> str:
-    if isinstance(value, str):
-        return value
-    if isinstance(value, int):
-        return str(value)
-    return "nan" if math.isnan(value) else f"{value:.7g}"
-
-
-def _line(row: dict, time_digits: int = 4) -> list[str]:
-    return [f"{row['time']:.{time_digits}f}" if k == "time" else _fmt(v) for k, v in row.items()]
 
 
 @click.command("run")

@@ -213,8 +213,8 @@ def find_drives(folder: str | os.PathLike, out_dir: str | os.PathLike,
 
 
 # ----------------------------------------------------------------------------- one drive
-def _fmt(value) -> str:
-    """A CSV cell as ``uahl run`` writes it (uahl.cli.run_cmds)."""
+def csv_cell(value) -> str:
+    """A CSV cell as ``uahl run`` writes it, one drive or a folder of them."""
     if isinstance(value, str):
         return value
     if isinstance(value, int):
@@ -222,8 +222,10 @@ def _fmt(value) -> str:
     return "nan" if math.isnan(value) else f"{value:.7g}"
 
 
-def _line(row: dict, time_digits: int = 4) -> list[str]:
-    return [f"{row['time']:.{time_digits}f}" if k == "time" else _fmt(v) for k, v in row.items()]
+def csv_line(row: dict, time_digits: int = 4) -> list[str]:
+    """One estimate row's CSV cells (time to ``time_digits`` decimals)."""
+    return [f"{row['time']:.{time_digits}f}" if k == "time" else csv_cell(v)
+            for k, v in row.items()]
 
 
 def one_line(exc: BaseException) -> str:
@@ -313,7 +315,7 @@ def _replay(sensor, drive: Drive, options: ReadOptions) -> DriveResult:
                 variance.append(est.variance)
                 nu.append(est.nu)
                 truth.append(true)
-            writer.writerow(_line(row))
+            writer.writerow(csv_line(row))
     result = DriveResult(
         drive.name, drive.source, "ok", rows=summary.ticks,
         duration_s=summary.ticks * sensor.dt, flagged=summary.flagged,

@@ -248,7 +248,7 @@ def _exact_table(ev: SensorEvaluation) -> list[str]:
               _num(x["table1"][n]["mae_deg"]), _num(x["table1"][n]["maxe_deg"]),
               *(_num(x["table2"][n][c]) for c in conds)]
              for n in ev.table1_names if n in x["table1"]]  # fmt: skip
-    return ["", "## The reference's own error (simulated data: the exact β)", "",
+    return ["", "## Against the exact β: Table 1 and Table 2 (simulated data)", "",
             f"The reference β is a Correvit's, with its noise; against the simulator's exact β "
             f"it is {ref['mae_deg']:.3f}° off on average ({ref['maxe_deg']:.2f}° at most). "
             "No estimate of the onboard signals has a Table 1 MAE below that floor "
@@ -312,7 +312,9 @@ def _figures_and_run(ev: SensorEvaluation, data: dict[str, Any]) -> list[str]:
 def markdown(ev: SensorEvaluation, data: dict[str, Any]) -> str:
     """``report.md``: methods, Tables 1-3, the reference's own error (simulated data),
     uncertainty, variants, targets, figures, run."""
-    parts = (_intro(ev, data), _output_section(ev, data), _point_tables(ev), _exact_table(ev),
+    # Where the data hold the exact β it leads: the reference's noise is the floor of
+    # every score against the reference, so the ranking reads truest against the truth.
+    parts = (_intro(ev, data), _exact_table(ev), _output_section(ev, data), _point_tables(ev),
              _uncertainty_table(ev), _variants_table(ev), _rows_table(ev, data), _targets(ev),
              _figures_and_run(ev, data))  # fmt: skip
     return "\n".join(line for part in parts for line in part) + "\n"
@@ -328,10 +330,31 @@ def write_report(ev: SensorEvaluation, report_dir: str | Path, context: dict[str
     return path
 
 
+def _exact_lines(ev: SensorEvaluation) -> list[str]:
+    """Against the exact β first, where the data hold it: MAE, MaxE and MAE by condition,
+    with the reference's own error (the floor) as the first row."""
+    x, e = ev.evaluation.exact_beta, ev.evaluation
+    if x is None:
+        return []
+    conds, ref = list(e.condition_shares), x["reference_error"]
+    lines = [f"Against the exact β (simulated; {e.n_windows} windows at t = L): MAE, MaxE, "
+             "MAE by condition",
+             f"  {'model':<24}{'MAE':>9}{'MaxE':>9}" + "".join(f"{c:>20}" for c in conds),
+             f"  {'the reference itself':<24}{ref['mae_deg']:>9.3f}{ref['maxe_deg']:>9.3f}"
+             + "".join(f"{_num(ref['by_condition'][c]):>20}" for c in conds)]
+    for n in ev.table1_names:
+        if n in x["table1"]:
+            lines.append(f"  {n:<24}{x['table1'][n]['mae_deg']:>9.3f}"
+                         f"{x['table1'][n]['maxe_deg']:>9.3f}"
+                         + "".join(f"{_num(x['table2'][n][c]):>20}" for c in conds))
+    return lines
+
+
 def format_tables(ev: SensorEvaluation) -> str:
-    """Table 1, 2, 3 and the uncertainty table as plain text (the CLI's summary)."""
+    """Against the exact β (where known), then Tables 1, 2, 3 and the uncertainty table as
+    plain text (the CLI's summary)."""
     e = ev.evaluation
-    lines = [
+    lines = _exact_lines(ev) + [
         f"Table 1 ({ev.scenarios} scenarios, {e.n_windows} windows at t = L)",
         f"  {'model':<24}{'MAE':>9}{'MSE':>9}{'MaxE':>9}",
     ]
