@@ -149,7 +149,7 @@ def main() -> None:
     if not 2 <= args.few < args.drives or args.few > 10 or args.few % 2 or args.drives % 2:
         ap.error("need even --few (2 to 10) < even --drives (2 workers take them in pairs)")
 
-    from uahl.evaluation.fleet import SensorSpec
+    from uahl.evaluation.fleet_settings import SensorSpec
 
     tmp = tempfile.TemporaryDirectory(prefix="bench_fleet_")
     root = Path(tmp.name)

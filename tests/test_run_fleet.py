@@ -23,7 +23,9 @@ from uahl.cli import main
 from uahl.data.io import write_canonical
 from uahl.data.synthetic import synthetic_recording
 from uahl.evaluation import fleet as fleet_module
-from uahl.evaluation.fleet import ReadOptions, SensorSpec, read_summary, run_fleet
+from uahl.evaluation.fleet import run_fleet
+from uahl.evaluation.fleet_records import read_summary
+from uahl.evaluation.fleet_settings import ReadOptions, SensorSpec
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
@@ -223,7 +225,7 @@ def test_an_interrupt_inside_a_drive_leaves_no_part_of_it(sensor_dir, drives, se
     out = tmp_path / "out"
     spec = SensorSpec(str(sensor_dir))
     lines = []
-    line = fleet_module._line
+    line = fleet_module.csv_line
 
     def interrupted(row, *args):
         lines.append(1)
@@ -231,10 +233,10 @@ def test_an_interrupt_inside_a_drive_leaves_no_part_of_it(sensor_dir, drives, se
             raise KeyboardInterrupt
         return line(row, *args)
 
-    monkeypatch.setattr(fleet_module, "_line", interrupted)
+    monkeypatch.setattr(fleet_module, "csv_line", interrupted)
     with pytest.raises(KeyboardInterrupt):
         run_fleet(drives, out, spec, workers=1, progress=False)
-    monkeypatch.setattr(fleet_module, "_line", line)
+    monkeypatch.setattr(fleet_module, "csv_line", line)
     assert [r["status"] for r in _summary(out).values()] == ["ok", "pending", "pending", "pending"]
     assert not (out / "b.csv").exists() and not list(out.rglob("*.tmp"))
     result = _run("run", sensor_dir, drives, "--out", out, "--workers", 1, "--resume")

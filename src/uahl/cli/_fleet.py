@@ -76,7 +76,9 @@ def run_fleet_command(*, sensor_dir, file, out_file, strict, adapt, save_adaptat
                       scheduler, resume) -> None:  # fmt: skip
     """Replay every drive of the folder ``file`` into the folder ``out_file``; print the
     table; exit 1 when some drives failed."""
-    from uahl.evaluation.fleet import ReadOptions, SensorSpec, format_table, run_fleet
+    from uahl.evaluation.fleet import run_fleet
+    from uahl.evaluation.fleet_records import format_table
+    from uahl.evaluation.fleet_settings import ReadOptions, SensorSpec
 
     if save_adaptation:
         raise ConfigError("--save-adaptation keeps one drive's learning; with a FOLDER each "

@@ -35,9 +35,7 @@ its CSV and its one summary row, or it runs again and replaces what it left.
 from __future__ import annotations
 
 import csv
-import dataclasses
 import hashlib
-import json
 import math
 import os
 import signal
@@ -46,130 +44,30 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from uahl.atomic import atomic_path, jsonable, write_text_atomic
-from uahl.errors import ConfigError, DataError, DataWarning, UahlError
-
-#: Hidden folder of per-drive records under the output folder.
-STATE_DIR = ".uahl-fleet"
-SUMMARY_NAME = "summary.csv"
-#: Suffixes of the drives the default pattern picks up (CSV, Parquet, vehicle logs).
-DRIVE_SUFFIXES = (".csv", ".parquet", ".pq", ".mf4", ".mdf", ".blf", ".asc")
-#: Rows of the terminal table before "… more in summary.csv".
-TABLE_ROWS = 20
-_RECORD_FORMAT = "uahl-fleet-drive/1"
-
-
-# ----------------------------------------------------------------------------- settings
-@dataclass(frozen=True)
-class SensorSpec:
-    """How to build the sensor: what ``uahl run`` passes to :meth:`VirtualSensor.load`."""
-
-    sensor_dir: str
-    backend: str = "torch"
-    fusion: str | None = None
-    onnx_dir: str | None = None
-    ml_every: int = 1
-    adapt: bool = False
-
-    def build(self):
-        """The sensor, on one torch thread (a sensor's latency; as ``uahl run``)."""
-        import torch
-
-        from uahl.sensor import VirtualSensor
-
-        torch.set_num_threads(1)
-        kwargs: dict = {"ml_every": self.ml_every, "adapt": self.adapt}
-        if self.onnx_dir is not None:
-            kwargs["onnx_dir"] = self.onnx_dir
-        return VirtualSensor.load(self.sensor_dir, backend=self.backend, fusion=self.fusion,
-                                  **kwargs)  # fmt: skip
-
-    def check(self) -> None:
-        """The errors :meth:`build` would raise for the folder and the names, without
-        building (the workers build): a bundle that does not load, an unknown fusion, a
-        missing ONNX export."""
-        from uahl.sensor import load
-        from uahl.sensor.backends import MANIFEST, require_onnx
-
-        bundle = load(self.sensor_dir, baselines=False)
-        if self.fusion is not None and self.fusion not in bundle.fusions:
-            raise ConfigError(f"unknown fusion {self.fusion!r}; the bundle has "
-                              f"{sorted(bundle.fusions)}")  # fmt: skip
-        if self.backend == "onnx":
-            require_onnx()
-            onnx_dir = Path(self.onnx_dir or Path(self.sensor_dir) / "onnx")
-            if not (onnx_dir / MANIFEST).is_file():
-                raise DataError("no ONNX export here (run `uahl export SENSOR_DIR --onnx DIR`)",
-                                file=str(onnx_dir))  # fmt: skip
-
-
-@dataclass(frozen=True)
-class ReadOptions:
-    """How to read each drive: ``uahl run``'s ``--strict``, ``--map``, ``--dbc``, ``--gaps``."""
-
-    strict: bool = False
-    channel_map: str | None = None
-    dbc: str | None = None
-    gaps: str = "error"
-
-
-@dataclass(frozen=True)
-class Drive:
-    """One drive: its name (the output's path below OUT without ``.csv``), its file and
-    its output CSV."""
-
-    name: str
-    source: str
-    out: str
-
-
-@dataclass
-class DriveResult:
-    """What one drive gave (``status``: ``ok``, ``failed`` or ``pending``: not run yet)."""
-
-    drive: str
-    file: str
-    status: str
-    error: str = ""
-    rows: int = 0
-    duration_s: float = math.nan
-    """Seconds of driving replayed: rows × the 20 ms tick."""
-    flagged: int = 0
-    flags: dict[str, int] = field(default_factory=dict)
-    restarts: int = 0
-    dropped: int = 0
-    scored: int = 0
-    """Ticks with a reference β (those the MAE and coverage are over)."""
-    mae_deg: float = math.nan
-    coverage90: float = math.nan
-    warnings: list[str] = field(default_factory=list)
-    adaptation: dict[str, float] = field(default_factory=dict)
-    seconds: float = math.nan
-    """Wall-clock seconds the drive took (reading, replay, writing)."""
-    worker: str = ""
-    resumed: bool = False
-
-    @property
-    def ok(self) -> bool:
-        return self.status == "ok"
-
-    def to_dict(self) -> dict:
-        return jsonable(dataclasses.asdict(self))
-
-    @classmethod
-    def from_dict(cls, data: dict) -> DriveResult:
-        names = {f.name for f in dataclasses.fields(cls)}
-        values = {k: v for k, v in data.items() if k in names}
-        for key in ("duration_s", "mae_deg", "coverage90", "seconds"):
-            if values.get(key) is None:
-                values[key] = math.nan
-        return cls(**values)
+from uahl.atomic import atomic_path
+from uahl.errors import ConfigError, DataWarning, UahlError
+from uahl.evaluation.fleet_records import (
+    _drive_fingerprint,
+    _read_done,
+    _remove_leftovers,
+    _write_record,
+    settings_fingerprint,
+    write_summary,
+)
+from uahl.evaluation.fleet_settings import (
+    DRIVE_SUFFIXES,
+    SUMMARY_NAME,
+    Drive,
+    DriveResult,
+    ReadOptions,
+    SensorSpec,
+)
 
 
 # ----------------------------------------------------------------------------- drives
@@ -511,162 +409,6 @@ def _dask(todo: Sequence[Drive], spec, key, options, on_result: OnResult, addres
         client.close()
 
 
-# ----------------------------------------------------------------------------- state
-def _record_path(out_dir: Path, name: str) -> Path:
-    return out_dir / STATE_DIR / f"{name}.json"
-
-
-def _sensor_fingerprint(sensor_dir: str | os.PathLike) -> list:
-    root = Path(sensor_dir)
-    files = sorted(p for p in root.rglob("*") if p.is_file())
-    return [[p.relative_to(root).as_posix(), p.stat().st_size, p.stat().st_mtime_ns]
-            for p in files]  # fmt: skip
-
-
-def _file_fingerprint(path: str | os.PathLike | None):
-    if path is None:
-        return None
-    p = Path(path)
-    stat = p.stat()
-    return [str(p.resolve()), stat.st_size, stat.st_mtime_ns]
-
-
-def settings_fingerprint(spec: SensorSpec, options: ReadOptions) -> str:
-    """What makes a drive's output what it is, besides the drive: the sensor folder's
-    files, the sensor's and the reading's settings."""
-    data = {
-        "spec": dataclasses.asdict(spec) | {"sensor_dir": str(Path(spec.sensor_dir).resolve())},
-        "sensor": _sensor_fingerprint(spec.sensor_dir),
-        "options": dataclasses.asdict(options),
-        "map": _file_fingerprint(options.channel_map),
-        "dbc": _file_fingerprint(options.dbc),
-    }
-    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
-
-
-def _drive_fingerprint(settings: str, drive: Drive) -> str:
-    return hashlib.sha256(json.dumps([settings, _file_fingerprint(drive.source)]).encode()
-                          ).hexdigest()  # fmt: skip
-
-
-def _read_done(out_dir: Path, drive: Drive, fingerprint: str) -> DriveResult | None:
-    """The drive's earlier result, if it is done with these settings and its CSV is there."""
-    path = _record_path(out_dir, drive.name)
-    try:
-        record = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    if (record.get("format") != _RECORD_FORMAT or record.get("fingerprint") != fingerprint
-            or not Path(drive.out).is_file()):  # fmt: skip
-        return None
-    result = DriveResult.from_dict(record.get("result", {}))
-    if not result.ok:
-        return None
-    result.resumed = True
-    return result
-
-
-def _write_record(out_dir: Path, result: DriveResult, fingerprint: str) -> None:
-    record = {"format": _RECORD_FORMAT, "fingerprint": fingerprint, "result": result.to_dict()}
-    write_text_atomic(_record_path(out_dir, result.drive), json.dumps(record, indent=1) + "\n")
-
-
-def _remove_leftovers(out_dir: Path, drives: Iterable[Drive]) -> None:
-    """Temporary files a killed run left beside the outputs (never under the final names)."""
-    for drive in drives:
-        out = Path(drive.out)
-        for tmp in out.parent.glob(f".{out.name}.*.tmp"):
-            tmp.unlink(missing_ok=True)
-
-
-# ----------------------------------------------------------------------------- summary
-SUMMARY_COLUMNS = ("drive", "file", "status", "error", "rows", "duration_s", "flagged",
-                   "restarts", "dropped", "scored", "mae_deg", "coverage90", "seconds",
-                   "worker", "resumed", "warnings")  # fmt: skip
-
-
-def _cell(value) -> str:
-    if isinstance(value, bool):
-        return "yes" if value else ""
-    if isinstance(value, float):
-        return "" if math.isnan(value) else f"{value:.6g}"
-    if isinstance(value, list):
-        return " | ".join(value)
-    return str(value)
-
-
-def write_summary(path: str | os.PathLike, results: Sequence[DriveResult]) -> None:
-    """``summary.csv``: one row per drive (the columns of :data:`SUMMARY_COLUMNS`, then
-    ``flag_<kind>`` per flag kind seen, then the adapted parameters), atomically."""
-    kinds = sorted({k for r in results for k in r.flags})
-    adapted = sorted({k for r in results for k in r.adaptation})
-    header = [*SUMMARY_COLUMNS, *(f"flag_{k}" for k in kinds), *(f"adapt_{k}" for k in adapted)]
-    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(header)
-        for r in results:
-            cells = [_cell(getattr(r, c)) for c in SUMMARY_COLUMNS]
-            done = r.status == "ok"
-            cells += [str(r.flags.get(k, 0)) if done else "" for k in kinds]
-            cells += [_cell(float(r.adaptation[k])) if k in r.adaptation else "" for k in adapted]
-            writer.writerow(cells)
-
-
-def read_summary(path: str | os.PathLike) -> list[dict[str, str]]:
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
-
-
-def pooled(results: Sequence[DriveResult]) -> tuple[int, float, float]:
-    """(ticks, MAE, coverage) over every scored tick of the drives: the per-drive values
-    weighted by their ticks."""
-    scored = [r for r in results if r.ok and r.scored]
-    n = sum(r.scored for r in scored)
-    if n == 0:
-        return 0, math.nan, math.nan
-    mae = sum(r.mae_deg * r.scored for r in scored) / n
-    return n, mae, sum(r.coverage90 * r.scored for r in scored) / n
-
-
-def _num(value: float, digits: int) -> str:
-    return "–" if math.isnan(value) else f"{value:.{digits}f}"
-
-
-def format_table(results: Sequence[DriveResult], limit: int = TABLE_ROWS) -> str:
-    """The terminal's short table: failed drives first, then the others in order, at most
-    ``limit`` rows, and a line over all drives."""
-    shown = [r for r in results if not r.ok] + [r for r in results if r.ok]
-    width = max([5, *(len(r.drive) for r in shown[:limit])])
-    lines = [f"{'drive':<{width}}  {'status':<7} {'rows':>8} {'min':>7} {'flagged':>8}  "
-             f"{'MAE °':>6} {'cov90':>5}  flags / error"]  # fmt: skip
-    for r in shown[:limit]:
-        if r.ok:
-            share = f"{100.0 * r.flagged / r.rows:.1f} %" if r.rows else "–"
-            top = sorted(r.flags.items(), key=lambda kv: (-kv[1], kv[0]))[:3]
-            note = ", ".join(f"{k} {n}" for k, n in top) + (" (resumed)" if r.resumed else "")
-            lines.append(f"{r.drive:<{width}}  {'ok':<7} {r.rows:>8} {r.duration_s / 60:>7.1f} "
-                         f"{share:>8}  {_num(r.mae_deg, 3):>6} {_num(r.coverage90, 2):>5}  "
-                         f"{note}")  # fmt: skip
-        else:
-            lines.append(f"{r.drive:<{width}}  {r.status:<7} {'':>8} {'':>7} {'':>8}  "
-                         f"{'':>6} {'':>5}  {r.error}")  # fmt: skip
-    if len(shown) > limit:
-        lines.append(f"… {len(shown) - limit} more drives in {SUMMARY_NAME}")
-    ok = [r for r in results if r.ok]
-    n, mae, cov = pooled(results)
-    hours = sum(r.duration_s for r in ok) / 3600.0
-    resumed = sum(r.resumed for r in ok)
-    failed = sum(r.status == "failed" for r in results)
-    pending = sum(r.status == "pending" for r in results)
-    line = (f"{len(results)} drives: {len(ok)} ok ({resumed} resumed), {failed} failed"
-            + (f", {pending} not run" if pending else "")
-            + f"; {hours:.2f} h of driving")  # fmt: skip
-    if n:
-        line += f"; over the {n} ticks with a reference β: MAE {mae:.3f}°, 90 % coverage {cov:.3f}"
-    lines.append(line)
-    return "\n".join(lines)
-
-
 # ----------------------------------------------------------------------------- a fleet
 @dataclass
 class FleetRun:
@@ -689,7 +431,7 @@ def run_fleet(
     folder: str | os.PathLike,
     out_dir: str | os.PathLike,
     spec: SensorSpec,
-    options: ReadOptions = ReadOptions(),
+    options: ReadOptions = ReadOptions(),  # noqa: B008 (a frozen dataclass)
     *,
     pattern: str | None = None,
     workers: int | None = None,
