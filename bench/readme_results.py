@@ -81,7 +81,8 @@ def render(results: dict) -> str:
     real = results.get("real_sample")
     if real:
         out += ["**The real ReV-StED sample**, zero-shot with the seed-"
-                f"{real['sensor_seed']} sensor (999 rows, against its Correvit): "
+                f"{real['sensor_seed']} sensor ({real['windows']} windows at t = L, against "
+                "its Correvit; MAE): "
                 + ", ".join(f"{n} {_f(v)}" for n, v in real["mae"].items())
                 + f"; the output's MaxE {_f(real['output_maxe'], 2)}°, 90 % coverage "
                 f"{_f(real['output_coverage90'])}.", ""]
@@ -92,7 +93,7 @@ def render(results: dict) -> str:
 def real_summary(tables: dict, sensor_seed: int) -> dict:
     output = tables["sensor_output"]["table1_name"]
     names = [*SHOWN, _ml_row(tables["table1"]), output]
-    return {"sensor_seed": sensor_seed,
+    return {"sensor_seed": sensor_seed, "windows": tables["n_windows"],
             "mae": {n: tables["table1"][n]["mae_deg"] for n in names if n in tables["table1"]},
             "output_maxe": tables["table1"][output]["maxe_deg"],
             "output_coverage90": tables["uncertainty"][output]["coverage90"]}
@@ -110,10 +111,13 @@ def main() -> None:
     parser.add_argument("--real", help="tables.json of `uahl evaluate` on the real sample")
     parser.add_argument("--real-sensor-seed", type=int, default=0)
     parser.add_argument("--write", action="store_true", help="write demo.json and README")
+    parser.add_argument("--machine-note", default="",
+                        help="appended to the machine's stamp, e.g. the measured sgemm peak")
     args = parser.parse_args()
     runs = [summarise(json.loads((Path(r) / "tables.json").read_text())) for r in args.reports]
     results = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, "
-                          f"{platform.processor() or platform.platform()}",
+                          f"{platform.processor() or platform.platform()}"
+                          + (f", {args.machine_note}" if args.machine_note else ""),
                "date": time.strftime("%Y-%m-%d"), "runs": runs}
     if args.real:
         results["real_sample"] = real_summary(json.loads(Path(args.real).read_text()),
