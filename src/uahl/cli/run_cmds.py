@@ -16,6 +16,7 @@ from uahl.cli.data_cmds import shift_for_a_file, shifted
 from uahl.cli.vehicle_log_cmds import read_input, vehicle_log_options
 from uahl.errors import ConfigError, DataError
 from uahl.evaluation.fleet import csv_line as _line
+from uahl.evaluation.fleet import replay_to_csv
 
 _BACKEND = click.option(
     "--backend",
@@ -107,12 +108,8 @@ def run_cmd(
     DIR/summary.csv (rows, flags by kind, MAE and 90 % coverage against a reference β);
     a drive that fails is listed with its error (exit status 1); --resume skips those done.
     """
-    from uahl.atomic import atomic_path
     from uahl.data.timing_checks import run_findings
     from uahl.data.validate import check_distribution
-    from uahl.sensor.replay import ReplaySummary, replay
-    from uahl.sensor.stream import ROW_COLUMNS
-    from uahl.signals import DEG
 
     if strict:
         rec = shifted(read_input(Path(file), channel_map, dbc, gaps, allow_target_nan=True),
@@ -130,20 +127,8 @@ def run_cmd(
     timing = run_findings(rec.time, rec.inputs)  # lags between tied signals, the rate
     for label, message in timing:
         click.echo(f"warning: {message}; flagged {label}", err=True)
-    summary = ReplaySummary()
-    target = rec.target if rec.has_target else None
-    columns = [*ROW_COLUMNS, *(("beta_true_deg",) if target is not None else ())]
     labels = [*(f.label for f in findings), *(label for label, _ in timing)]
-    ticks = replay(sensor, rec.time, rec.inputs, extra_faults=labels, summary=summary)
-    with atomic_path(out_file) as tmp, open(tmp, "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(columns)
-        for est, row_index, names in ticks:
-            row = est.row()
-            row["flags"] = names
-            if target is not None:
-                row["beta_true_deg"] = math.nan if row_index is None else target[row_index] / DEG
-            writer.writerow(_line(row))
+    summary, _ = replay_to_csv(sensor, rec, labels, out_file)
     click.echo(f"{summary.ticks} ticks → {out_file} (fusion {sensor.fusion_name}, backend "
                f"{backend})")  # fmt: skip
     click.echo(summary.line())

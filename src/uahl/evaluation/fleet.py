@@ -176,31 +176,22 @@ def replay_drive(sensor, drive: Drive, options: ReadOptions) -> DriveResult:
     return result
 
 
-def _replay(sensor, drive: Drive, options: ReadOptions) -> DriveResult:
-    from uahl.data.timing_checks import run_findings
-    from uahl.data.validate import check_distribution
-    from uahl.data.vehicle_logs import load_recording
+def replay_to_csv(sensor, rec, labels: Sequence[str], out: str | os.PathLike):
+    """Replay ``rec`` through ``sensor`` into the CSV ``out`` (atomically), one row per
+    nominal tick with its flags (``labels`` flag every tick) and, where the recording has
+    a reference β, ``beta_true_deg``: what ``uahl run`` writes for one file and for each
+    drive of a folder. Returns the replay's summary and, with a reference, the arrays
+    (β, variance, ν, reference) of every tick for :func:`drive_scores` (else None)."""
     from uahl.sensor.replay import ReplaySummary, replay
     from uahl.sensor.stream import ROW_COLUMNS
     from uahl.signals import DEG
 
-    path = Path(drive.source)
-    read = {"channel_map": options.channel_map, "dbc": options.dbc, "gaps": options.gaps}
-    if options.strict:
-        rec = load_recording(path, **read, allow_target_nan=True)
-        notes: list[str] = []
-    else:
-        rec = load_recording(path, **read, as_logged=True)
-        notes = [f"note: {note}" for note in rec.notes]
-    findings = check_distribution(rec.inputs, sensor.bundle.normalizer)
-    timing = run_findings(rec.time, rec.inputs)  # lags between tied signals, the rate
     summary = ReplaySummary()
     target = rec.target if rec.has_target else None
     columns = [*ROW_COLUMNS, *(("beta_true_deg",) if target is not None else ())]
-    labels = [*(f.label for f in findings), *(label for label, _ in timing)]
-    ticks = replay(sensor, rec.time, rec.inputs, extra_faults=labels, summary=summary)
+    ticks = replay(sensor, rec.time, rec.inputs, extra_faults=list(labels), summary=summary)
     beta, variance, nu, truth = [], [], [], []
-    with atomic_path(drive.out) as tmp, open(tmp, "w", newline="") as fh:
+    with atomic_path(out) as tmp, open(tmp, "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(columns)
         for est, row_index, names in ticks:
@@ -214,6 +205,29 @@ def _replay(sensor, drive: Drive, options: ReadOptions) -> DriveResult:
                 nu.append(est.nu)
                 truth.append(true)
             writer.writerow(csv_line(row))
+    if target is None:
+        return summary, None
+    return summary, tuple(np.asarray(a, dtype=np.float64) for a in (beta, variance, nu, truth))
+
+
+def _replay(sensor, drive: Drive, options: ReadOptions) -> DriveResult:
+    from uahl.data.timing_checks import run_findings
+    from uahl.data.validate import check_distribution
+    from uahl.data.vehicle_logs import load_recording
+    from uahl.signals import DEG
+
+    path = Path(drive.source)
+    read = {"channel_map": options.channel_map, "dbc": options.dbc, "gaps": options.gaps}
+    if options.strict:
+        rec = load_recording(path, **read, allow_target_nan=True)
+        notes: list[str] = []
+    else:
+        rec = load_recording(path, **read, as_logged=True)
+        notes = [f"note: {note}" for note in rec.notes]
+    findings = check_distribution(rec.inputs, sensor.bundle.normalizer)
+    timing = run_findings(rec.time, rec.inputs)  # lags between tied signals, the rate
+    labels = [*(f.label for f in findings), *(label for label, _ in timing)]
+    summary, scored = replay_to_csv(sensor, rec, labels, drive.out)
     result = DriveResult(
         drive.name, drive.source, "ok", rows=summary.ticks,
         duration_s=summary.ticks * sensor.dt, flagged=summary.flagged,
@@ -222,9 +236,8 @@ def _replay(sensor, drive: Drive, options: ReadOptions) -> DriveResult:
         warnings=[*notes, *(f"{f.message}; flagged {f.label}" for f in findings),
                   *(f"{message}; flagged {label}" for label, message in timing)],
     )  # fmt: skip
-    if target is not None:
-        result.scored, result.mae_deg, result.coverage90 = drive_scores(
-            *(np.asarray(a, dtype=np.float64) for a in (beta, variance, nu, truth)))
+    if scored is not None:
+        result.scored, result.mae_deg, result.coverage90 = drive_scores(*scored)
     if sensor.adaptation is not None:
         params = sensor.adaptation.params()
         result.adaptation = {"steering_offset_deg": params.steering_offset / DEG,
