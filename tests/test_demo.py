@@ -41,7 +41,15 @@ def test_demo_runs_every_stage_and_reports_consistent_tables(tmp_path):
     chosen = result.tables["sensor_output"]
     output = f"UAHL (sensor output: {chosen['display']})"
     assert chosen["chosen"] == result.tables["default_fusion"] and chosen["table1_name"] == output
-    assert set(t1) == {"DNN", "ML (Informer*)", "VMM-1", "VMM-2", "UAHL-EF", "UAHL-DF",
+    # The ML component is the candidate of the lower validation MAE (Informer* or ANN-SSE).
+    from uahl.ml.registry import ml_display_name
+
+    ml_choice = result.tables["choices"]["ml_component"]
+    scores = ml_choice["validation_mae_deg"]
+    assert set(scores) == {"informer_star", "ann_sse"}
+    assert ml_choice["chosen"] == min(scores, key=scores.get)
+    ml_row = ml_display_name(ml_choice["chosen"])
+    assert set(t1) == {"DNN", ml_row, "VMM-1", "VMM-2", "UAHL-EF", "UAHL-DF",
                        "UAHL-GDF", "UAHL-GF", "UAHL-PF", output}  # fmt: skip
     assert t1[output] == t1.get(chosen["display"], t1[output])
     # Per condition, the four uncertainty scores of every estimator with a distribution.
@@ -114,7 +122,10 @@ def _check_table3(root, tables):
 def _check_timings(root, timings, text):
     """The stages add up (each rounded to 0.1 s), and the saved and printed ones agree."""
     stages = ("simulate", "fit", "evaluate")
-    assert all(timings[k] > 0 for k in (*stages, "fit/train_ml", "fit/train_dnn"))
+    # Each ML candidate's training is its own stage (fit/train_ml_<name>).
+    ml_stages = [k for k in timings if k.startswith("fit/train_ml")]
+    assert set(ml_stages) == {"fit/train_ml_informer_star", "fit/train_ml_ann_sse"}
+    assert all(timings[k] > 0 for k in (*stages, *ml_stages, "fit/train_dnn"))
     assert timings["total"] == pytest.approx(sum(timings[k] for k in stages), abs=0.25)
     fit_parts = [v for k, v in timings.items() if k.startswith("fit/")]
     assert sum(fit_parts) <= timings["fit"] + 0.05 * len(fit_parts) + 0.1
