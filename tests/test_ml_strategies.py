@@ -304,21 +304,29 @@ def test_cosine_schedule_reaches_the_optimiser_and_resumes_exactly(tmp_path):
         run(tmp_path / "a", resume=True, epochs=3)
 
 
+def _student_t_outputs(*, seed: int, n: int, nu_grad: bool):
+    """A tiny Informer*, targets y (n, F+1) and float64 head outputs μ, σ (and ν: fixed at 5,
+    or random in [4, 5) with a gradient) that autograd can differentiate."""
+    cfg = make_config("informer_star", "compact", **TINY)
+    model = build_model("informer_star", cfg)
+    torch.manual_seed(seed)
+    k = cfg.forecast_length + 1
+    y = torch.randn(n, k, dtype=torch.float64) * 0.02
+    mu = torch.randn(n, k, dtype=torch.float64, requires_grad=True)
+    sigma = (torch.rand(n, k, dtype=torch.float64) + 0.1).requires_grad_()
+    nu = ((torch.rand(n, k, dtype=torch.float64) + 4.0).requires_grad_() if nu_grad
+          else torch.full((n, k), 5.0, dtype=torch.float64))
+    return model, y, {"mu": mu, "sigma": sigma, "nu": nu}
+
+
 def test_beta_nll_scales_each_steps_mu_gradient_by_its_variance_held_constant():
     """β-NLL: the loss of each step is the NLL × Var^β with Var not differentiated, so
     ∂loss/∂μ is the NLL's ∂/∂μ times Var^β (checked by autograd against that product),
     and β = 0 is the plain NLL."""
     from uahl.ml.student_t import predictive_variance, student_t_nll
 
-    cfg = make_config("informer_star", "compact", **TINY)
-    model = build_model("informer_star", cfg)
-    torch.manual_seed(0)
-    n, k = 6, cfg.forecast_length + 1
-    y = torch.randn(n, k, dtype=torch.float64) * 0.02
-    mu = torch.randn(n, k, dtype=torch.float64, requires_grad=True)
-    sigma = (torch.rand(n, k, dtype=torch.float64) + 0.1).requires_grad_()
-    nu = torch.full((n, k), 5.0, dtype=torch.float64)
-    out = {"mu": mu, "sigma": sigma, "nu": nu}
+    model, y, out = _student_t_outputs(seed=0, n=6, nu_grad=False)
+    mu, sigma, nu = out["mu"], out["sigma"], out["nu"]
     plain = model.sample_losses(out, y)
     torch.testing.assert_close(model.sample_losses(out, y, nll_beta=0.0), plain)
     weighted = model.sample_losses(out, y, nll_beta=0.5)
@@ -342,15 +350,8 @@ def test_faithful_loss_trains_mu_by_the_squared_error_and_sigma_by_the_nll():
     gradient stopped), ∂loss/∂σ and ∂loss/∂ν the NLL's; the value is MSE + NLL."""
     from uahl.ml.student_t import student_t_nll
 
-    cfg = make_config("informer_star", "compact", **TINY)
-    model = build_model("informer_star", cfg)
-    torch.manual_seed(3)
-    n, k = 5, cfg.forecast_length + 1
-    y = torch.randn(n, k, dtype=torch.float64) * 0.02
-    mu = torch.randn(n, k, dtype=torch.float64, requires_grad=True)
-    sigma = (torch.rand(n, k, dtype=torch.float64) + 0.1).requires_grad_()
-    nu = (torch.rand(n, k, dtype=torch.float64) + 4.0).requires_grad_()
-    out = {"mu": mu, "sigma": sigma, "nu": nu}
+    model, y, out = _student_t_outputs(seed=3, n=5, nu_grad=True)
+    mu, sigma, nu = out["mu"], out["sigma"], out["nu"]
     loss = model.sample_losses(out, y, faithful=True)
     y_norm = model.normalise_target(y)
     nll = student_t_nll(y_norm, mu, sigma, nu)
